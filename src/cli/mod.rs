@@ -1,0 +1,106 @@
+//! The `intersync` command line: argument parsing and the shell around each command.
+//!
+//! Exit status: 0 on success, 2 for bad input (config, CSV, unreachable pose), 1 when the
+//! machine itself fails (I/O, privileges).
+
+mod kinematics;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use crate::config::{ConfigError, FirmwareConfig};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "intersync",
+    version,
+    about = "Intermittent synchronisation of a dVRK arm with rhythmic platform motion"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Validate a firmware config and print its derived facts.
+    CheckConfig {
+        file: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Inverse kinematics: CSV `t,x,y,z,roll,pitch,yaw` in, CSV `t,a1..a6` out.
+    Ik(kinematics::KinematicsArgs),
+    /// Forward kinematics: CSV `t,a1..a6` in, CSV `t,x,y,z,roll,pitch,yaw` out.
+    Fk(kinematics::KinematicsArgs),
+}
+
+/// A command's failure: what to print and which exit status to return.
+#[derive(Debug)]
+pub struct Failure {
+    pub status: u8,
+    pub message: String,
+}
+
+impl Failure {
+    /// Bad input from the user: exit status 2.
+    pub fn input(message: impl std::fmt::Display) -> Failure {
+        Failure {
+            status: 2,
+            message: message.to_string(),
+        }
+    }
+
+    /// The machine failed (I/O, privileges): exit status 1.
+    pub fn system(message: impl std::fmt::Display) -> Failure {
+        Failure {
+            status: 1,
+            message: message.to_string(),
+        }
+    }
+}
+
+impl From<ConfigError> for Failure {
+    fn from(e: ConfigError) -> Failure {
+        match e {
+            ConfigError::Io { .. } => Failure::system(e),
+            _ => Failure::input(e),
+        }
+    }
+}
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::CheckConfig { file, json } => check_config(&file, json),
+        Command::Ik(args) => kinematics::ik(&args),
+        Command::Fk(args) => kinematics::fk(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("intersync: {}", f.message);
+            ExitCode::from(f.status)
+        }
+    }
+}
+
+fn check_config(file: &std::path::Path, json: bool) -> Result<(), Failure> {
+    let cfg = FirmwareConfig::load(file)?;
+    let facts = crate::config::DerivedFacts::of(&cfg);
+    if json {
+        let text = serde_json::to_string(&facts).map_err(Failure::system)?;
+        println!("{text}");
+    } else {
+        print!("{}", facts.to_text());
+    }
+    Ok(())
+}
+
+/// The config at `path`, or the embedded default.
+fn load_config(path: Option<&std::path::Path>) -> Result<FirmwareConfig, Failure> {
+    Ok(FirmwareConfig::load_or_default(path)?)
+}

@@ -1,0 +1,88 @@
+//! Firmware configuration: one TOML file describes one platform controller box.
+//!
+//! Owns loading, validation with key paths, and the facts derived from a valid file. The
+//! rest of the crate only ever sees the validated [`FirmwareConfig`]; nothing starts with
+//! an invalid config.
+
+mod error;
+mod facts;
+mod platform;
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+pub use error::ConfigError;
+pub use facts::DerivedFacts;
+pub use platform::ActuatorLimits;
+
+use crate::kinematics::Platform;
+
+/// The embedded default: the desktop rotary-servo platform, fully simulated.
+pub const DEFAULT_TOML: &str = include_str!("../../firmware_cfg/default.toml");
+/// The name the embedded default is reported under.
+pub const DEFAULT_NAME: &str = "firmware_cfg/default.toml";
+
+/// A validated controller-box configuration.
+#[derive(Debug, Clone)]
+pub struct FirmwareConfig {
+    /// Where it came from, for messages.
+    pub source: String,
+    pub name: String,
+    pub platform: Platform,
+    pub limits: ActuatorLimits,
+}
+
+/// The file as written, before validation.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFile {
+    platform: platform::RawPlatform,
+    limits: platform::RawLimits,
+}
+
+impl FirmwareConfig {
+    /// Reads and validates `path`.
+    pub fn load(path: &Path) -> Result<FirmwareConfig, ConfigError> {
+        let source = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::io(&source, &e))?;
+        FirmwareConfig::parse(&source, &text)
+    }
+
+    /// The embedded default.
+    pub fn embedded_default() -> Result<FirmwareConfig, ConfigError> {
+        FirmwareConfig::parse(DEFAULT_NAME, DEFAULT_TOML)
+    }
+
+    /// `path` if given, else the embedded default.
+    pub fn load_or_default(path: Option<&Path>) -> Result<FirmwareConfig, ConfigError> {
+        match path {
+            Some(p) => FirmwareConfig::load(p),
+            None => FirmwareConfig::embedded_default(),
+        }
+    }
+
+    /// Parses and validates TOML text; `source` names it in errors.
+    pub fn parse(source: &str, text: &str) -> Result<FirmwareConfig, ConfigError> {
+        let raw: RawFile = error::deserialize(source, text)?;
+        let at = |path: &str, reason: String| ConfigError::invalid(source, path, reason);
+        let platform = raw
+            .platform
+            .validate()
+            .map_err(|(p, r)| at(&format!("platform.{p}"), r))?;
+        let limits = raw
+            .limits
+            .validate(&platform.actuator)
+            .map_err(|(p, r)| at(&format!("limits.{p}"), r))?;
+        Ok(FirmwareConfig {
+            source: source.to_string(),
+            name: raw
+                .platform
+                .name
+                .clone()
+                .unwrap_or_else(|| source.to_string()),
+            platform,
+            limits,
+        })
+    }
+}

@@ -1,0 +1,10 @@
+//! intersync: a real-time controller that drives a Stewart platform through rhythmic body
+//! motion and releases dVRK arm motions at the motion's predicted extrema.
+//!
+//! The library is a functional core (kinematics, config) wrapped by a thin shell (the CLI);
+//! see ARCHITECTURE in the README for the module map.
+
+pub mod cli;
+pub mod config;
+pub mod kinematics;
+pub mod table;

@@ -1,0 +1,238 @@
+//! Numeric CSV tables with a fixed header, as read by `ik`, `fk`, `estimate` and playback.
+//!
+//! Every error names the 1-based line (the header is line 1) and the reason. Fields are
+//! trimmed; an empty field is `None`, so each caller decides whether it is allowed.
+
+use std::io::BufRead;
+
+use thiserror::Error;
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TableError {
+    #[error("line {line}: cannot read: {reason}")]
+    Io { line: usize, reason: String },
+    #[error("line 1: expected header `{expected}`, found `{found}`")]
+    BadHeader { expected: String, found: String },
+    #[error("line {line}: expected {expected} fields, found {found}")]
+    FieldCount {
+        line: usize,
+        expected: usize,
+        found: usize,
+    },
+    #[error("line {line}: column `{column}`: `{text}` is not a number")]
+    BadNumber {
+        line: usize,
+        column: String,
+        text: String,
+    },
+    #[error("line {line}: column `{column}`: value is not finite")]
+    NotFinite { line: usize, column: String },
+    #[error("line {line}: column `{column}`: value is missing")]
+    Missing { line: usize, column: String },
+    #[error("line {line}: t = {t} does not increase (previous {previous})")]
+    TimeNotIncreasing { line: usize, t: f64, previous: f64 },
+    #[error("no data rows after the header")]
+    NoRows,
+}
+
+/// One data row: its line number and one value per column (`None` for an empty field).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row<const N: usize> {
+    pub line: usize,
+    pub values: [Option<f64>; N],
+}
+
+impl<const N: usize> Row<N> {
+    /// All values, or `Missing` naming the first empty column.
+    pub fn complete(&self, header: &[&str; N]) -> Result<[f64; N], TableError> {
+        let mut out = [0.0; N];
+        for (i, v) in self.values.iter().enumerate() {
+            out[i] = v.ok_or_else(|| TableError::Missing {
+                line: self.line,
+                column: header[i].to_string(),
+            })?;
+        }
+        Ok(out)
+    }
+}
+
+/// Whether the first column, a time, must strictly increase from row to row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeOrder {
+    Increasing,
+    Any,
+}
+
+/// Reads every row of a table whose header is exactly `header` (blank lines are skipped).
+/// The first column is a time and may never be empty.
+pub fn read_rows<const N: usize>(
+    input: impl BufRead,
+    header: &[&str; N],
+    order: TimeOrder,
+) -> Result<Vec<Row<N>>, TableError> {
+    let mut lines = input.lines().enumerate().map(|(i, l)| (i + 1, l));
+    let expected = header.join(",");
+    let (_, first) = lines.next().ok_or(TableError::NoRows)?;
+    let first = first.map_err(|e| TableError::Io {
+        line: 1,
+        reason: e.to_string(),
+    })?;
+    let found: Vec<&str> = first.trim().split(',').map(str::trim).collect();
+    if found != header[..] {
+        return Err(TableError::BadHeader {
+            expected,
+            found: first.trim().to_string(),
+        });
+    }
+    let mut rows = Vec::new();
+    let mut previous_t = f64::NEG_INFINITY;
+    for (line, text) in lines {
+        let text = text.map_err(|e| TableError::Io {
+            line,
+            reason: e.to_string(),
+        })?;
+        if text.trim().is_empty() {
+            continue;
+        }
+        let row = parse_row(line, &text, header)?;
+        let t = row.values[0].ok_or_else(|| TableError::Missing {
+            line,
+            column: header[0].to_string(),
+        })?;
+        if order == TimeOrder::Increasing && t <= previous_t {
+            return Err(TableError::TimeNotIncreasing {
+                line,
+                t,
+                previous: previous_t,
+            });
+        }
+        previous_t = t;
+        rows.push(row);
+    }
+    if rows.is_empty() {
+        return Err(TableError::NoRows);
+    }
+    Ok(rows)
+}
+
+fn parse_row<const N: usize>(
+    line: usize,
+    text: &str,
+    header: &[&str; N],
+) -> Result<Row<N>, TableError> {
+    let fields: Vec<&str> = text.trim().split(',').map(str::trim).collect();
+    if fields.len() != N {
+        return Err(TableError::FieldCount {
+            line,
+            expected: N,
+            found: fields.len(),
+        });
+    }
+    let mut values = [None; N];
+    for (i, field) in fields.iter().enumerate() {
+        if field.is_empty() {
+            continue;
+        }
+        let column = || header[i].to_string();
+        let v: f64 = field.parse().map_err(|_| TableError::BadNumber {
+            line,
+            column: column(),
+            text: field.to_string(),
+        })?;
+        if !v.is_finite() {
+            return Err(TableError::NotFinite {
+                line,
+                column: column(),
+            });
+        }
+        values[i] = Some(v);
+    }
+    Ok(Row { line, values })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const H: [&str; 3] = ["t", "a", "b"];
+
+    fn read(text: &str) -> Result<Vec<Row<3>>, TableError> {
+        read_rows(text.as_bytes(), &H, TimeOrder::Increasing)
+    }
+
+    #[test]
+    fn reads_rows_with_line_numbers_and_empty_fields() {
+        let rows = read("t,a,b\n0,1.5,2\n\n0.5, ,3\n").unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(
+            rows[0],
+            Row {
+                line: 2,
+                values: [Some(0.0), Some(1.5), Some(2.0)]
+            }
+        );
+        assert_eq!(
+            rows[1],
+            Row {
+                line: 4,
+                values: [Some(0.5), None, Some(3.0)]
+            }
+        );
+        assert_eq!(
+            rows[1].complete(&H),
+            Err(TableError::Missing {
+                line: 4,
+                column: "a".into()
+            })
+        );
+    }
+
+    #[test]
+    fn every_documented_error() {
+        assert!(matches!(
+            read("t,a\n0,1\n"),
+            Err(TableError::BadHeader { .. })
+        ));
+        assert_eq!(
+            read("t,a,b\n0,1\n"),
+            Err(TableError::FieldCount {
+                line: 2,
+                expected: 3,
+                found: 2
+            })
+        );
+        assert_eq!(
+            read("t,a,b\n0,1,x\n"),
+            Err(TableError::BadNumber {
+                line: 2,
+                column: "b".into(),
+                text: "x".into()
+            })
+        );
+        assert_eq!(
+            read("t,a,b\n0,inf,1\n"),
+            Err(TableError::NotFinite {
+                line: 2,
+                column: "a".into()
+            })
+        );
+        assert_eq!(
+            read("t,a,b\n,1,1\n"),
+            Err(TableError::Missing {
+                line: 2,
+                column: "t".into()
+            })
+        );
+        assert_eq!(
+            read("t,a,b\n1,0,0\n1,0,0\n"),
+            Err(TableError::TimeNotIncreasing {
+                line: 3,
+                t: 1.0,
+                previous: 1.0
+            })
+        );
+        assert!(read_rows("t,a,b\n1,0,0\n1,0,0\n".as_bytes(), &H, TimeOrder::Any).is_ok());
+        assert_eq!(read("t,a,b\n"), Err(TableError::NoRows));
+        assert_eq!(read(""), Err(TableError::NoRows));
+    }
+}

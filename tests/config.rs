@@ -1,0 +1,248 @@
+//! One test for each documented config error: each names the file, key path and reason.
+
+use intersync::config::{ConfigError, FirmwareConfig};
+
+const DEFAULT: &str = include_str!("../firmware_cfg/default.toml");
+const LINEAR: &str = include_str!("../firmware_cfg/linear_actuator.toml");
+
+fn error_of(text: &str) -> ConfigError {
+    FirmwareConfig::parse("firmware_cfg/x.toml", text).unwrap_err()
+}
+
+/// The default with `key = value` lines replaced (or appended to `section` when absent).
+fn edit(base: &str, section: &str, key: &str, value: Option<&str>) -> String {
+    let mut out = String::new();
+    let mut done = false;
+    let mut current = String::new();
+    for line in base.lines() {
+        if line.starts_with('[') {
+            if current == section && !done {
+                if let Some(v) = value {
+                    out.push_str(&format!("{key} = {v}\n"));
+                }
+                done = true;
+            }
+            current = line.trim_matches(|c| c == '[' || c == ']').to_string();
+        }
+        if current == section && line.split('=').next().map(str::trim) == Some(key) {
+            if let Some(v) = value {
+                out.push_str(&format!("{key} = {v}\n"));
+            }
+            done = true;
+            continue;
+        }
+        out.push_str(line);
+        out.push('\n');
+    }
+    if let (false, Some(v)) = (done, value) {
+        out.push_str(&format!("{key} = {v}\n"));
+    }
+    out
+}
+
+fn assert_invalid(text: &str, path: &str, reason_contains: &str) {
+    let err = error_of(text);
+    assert_eq!(err.path(), Some(path), "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.starts_with(&format!("firmware_cfg/x.toml: {path}: ")),
+        "{msg}"
+    );
+    assert!(msg.contains(reason_contains), "{msg}");
+}
+
+#[test]
+fn shipped_configs_are_valid() {
+    FirmwareConfig::embedded_default().unwrap();
+    FirmwareConfig::parse("linear", LINEAR).unwrap();
+}
+
+#[test]
+fn rod_not_longer_than_horn() {
+    let err = error_of(&edit(DEFAULT, "platform", "rod_length_m", Some("0.02")));
+    assert_eq!(
+        err.to_string(),
+        "firmware_cfg/x.toml: platform.rod_length_m: must be greater than horn_length_m (0.025)"
+    );
+}
+
+#[test]
+fn unknown_keys() {
+    assert_invalid(
+        &edit(DEFAULT, "platform", "colour", Some("\"red\"")),
+        "platform.colour",
+        "unknown field `colour`",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform.anchors", "base_radius", Some("0.1")),
+        "platform.anchors.base_radius",
+        "unknown field `base_radius`",
+    );
+    assert_invalid(
+        &format!("{DEFAULT}\n[extras]\nx = 1\n"),
+        "extras",
+        "unknown field `extras`",
+    );
+}
+
+#[test]
+fn wrong_types_and_missing_keys() {
+    assert_invalid(
+        &edit(DEFAULT, "platform", "horn_length_m", Some("\"long\"")),
+        "platform.horn_length_m",
+        "invalid type",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform", "horn_length_m", None),
+        "platform.horn_length_m",
+        "is required",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform", "actuator", Some("\"hydraulic\"")),
+        "platform.actuator",
+        "unknown variant",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform.anchors", "base_radius_m", None),
+        "platform.anchors.base_radius_m",
+        "is required",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform", "horn_range_rad", Some("[1.0]")),
+        "platform.horn_range_rad",
+        "",
+    );
+}
+
+#[test]
+fn values_out_of_range() {
+    assert_invalid(
+        &edit(DEFAULT, "platform", "horn_length_m", Some("-0.01")),
+        "platform.horn_length_m",
+        "greater than 0",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform", "horn_length_m", Some("nan")),
+        "platform.horn_length_m",
+        "finite",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform", "horn_range_rad", Some("[0.5, -0.5]")),
+        "platform.horn_range_rad",
+        "min < max",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform", "horn_range_rad", Some("[-4.0, 0.5]")),
+        "platform.horn_range_rad",
+        "within [-π, π]",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "platform.anchors", "base_spacing_rad", Some("2.5")),
+        "platform.anchors.base_spacing_rad",
+        "[0, 2π/3)",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "limits", "max_velocity_rad_per_s", Some("0")),
+        "limits.max_velocity_rad_per_s",
+        "greater than 0",
+    );
+    assert_invalid(
+        &edit(LINEAR, "platform", "stroke_m", Some("[0.3, 0.2]")),
+        "platform.stroke_m",
+        "min < max",
+    );
+    assert_invalid(
+        &edit(LINEAR, "platform", "stroke_m", Some("[-0.1, 0.2]")),
+        "platform.stroke_m",
+        "greater than 0",
+    );
+}
+
+#[test]
+fn keys_of_the_other_actuator_kind() {
+    assert_invalid(
+        &edit(DEFAULT, "platform", "stroke_m", Some("[0.2, 0.3]")),
+        "platform.stroke_m",
+        "does not apply to a rotary platform",
+    );
+    assert_invalid(
+        &edit(LINEAR, "platform", "rod_length_m", Some("0.2")),
+        "platform.rod_length_m",
+        "does not apply to a prismatic platform",
+    );
+    assert_invalid(
+        &edit(LINEAR, "platform", "stroke_m", None),
+        "platform.stroke_m",
+        "is required",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "limits", "max_velocity_m_per_s", Some("1.0")),
+        "limits.max_velocity_m_per_s",
+        "does not apply to a rotary",
+    );
+}
+
+/// The linear config with its multi-line `platform_m = [...]` list cut out.
+fn linear_without_platform_anchors() -> String {
+    let start = LINEAR.find("platform_m = [").unwrap();
+    let end = start + LINEAR[start..].find("]\n\n").unwrap() + 2;
+    format!("{}{}", &LINEAR[..start], &LINEAR[end..])
+}
+
+#[test]
+fn anchor_lists() {
+    assert_invalid(
+        &linear_without_platform_anchors(),
+        "platform.anchors.platform_m",
+        "required when base_m",
+    );
+    assert_invalid(
+        &edit(LINEAR, "platform.anchors", "base_radius_m", Some("0.1")),
+        "platform.anchors.base_radius_m",
+        "cannot be combined",
+    );
+    let five = LINEAR.replacen("    [0.147010, -0.029800, 0.000000],\n", "", 1);
+    assert_invalid(&five, "platform.anchors.base_m", "invalid length 5");
+    assert_invalid(
+        &edit(LINEAR, "platform", "home_height_m", None),
+        "platform.home_height_m",
+        "asymmetric",
+    );
+}
+
+#[test]
+fn geometry_that_cannot_stand() {
+    // A rod too short to span the horizontal distance between its anchors.
+    let short = edit(
+        &edit(DEFAULT, "platform", "rod_length_m", Some("0.03")),
+        "platform",
+        "horn_length_m",
+        Some("0.02"),
+    );
+    assert_invalid(&short, "platform.rod_length_m", "too short");
+    // An explicit home height that no leg can reach.
+    assert_invalid(
+        &edit(LINEAR, "platform", "home_height_m", Some("0.5")),
+        "platform.home_height_m",
+        "home pose is unreachable: leg 1",
+    );
+}
+
+#[test]
+fn syntax_errors_name_the_line() {
+    let err = error_of("[platform]\nactuator = \"rotary\"\nhorn_length_m = = 3\n");
+    let ConfigError::Syntax { line, .. } = err else {
+        panic!("{err}")
+    };
+    assert_eq!(line, 3);
+}
+
+#[test]
+fn unreadable_file() {
+    let err = FirmwareConfig::load("/nonexistent/x.toml".as_ref()).unwrap_err();
+    assert!(matches!(err, ConfigError::Io { .. }));
+    assert!(
+        err.to_string()
+            .starts_with("/nonexistent/x.toml: cannot read")
+    );
+}
