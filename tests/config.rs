@@ -246,3 +246,37 @@ fn unreadable_file() {
             .starts_with("/nonexistent/x.toml: cannot read")
     );
 }
+
+#[test]
+fn rt_section() {
+    assert_invalid(
+        &edit(DEFAULT, "rt", "rate_hz", Some("0.0")),
+        "rt.rate_hz",
+        "[1, 20000]",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "rt", "priority", Some("120")),
+        "rt.priority",
+        "[1, 99]",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "rt", "cpu", Some("4096")),
+        "rt.cpu",
+        "does not exist",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "rt", "stop_ramp_s", Some("-1.0")),
+        "rt.stop_ramp_s",
+        "greater than 0",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "rt", "ik_fault_timeout_s", Some("nan")),
+        "rt.ik_fault_timeout_s",
+        "greater than 0",
+    );
+    assert_invalid(
+        &edit(DEFAULT, "rt", "rate", Some("1.0")),
+        "rt.rate",
+        "unknown field",
+    );
+}

@@ -17,6 +17,7 @@ pub use facts::DerivedFacts;
 pub use platform::ActuatorLimits;
 
 use crate::kinematics::Platform;
+use crate::rt::config::RtConfig;
 
 /// The embedded default: the desktop rotary-servo platform, fully simulated.
 pub const DEFAULT_TOML: &str = include_str!("../../firmware_cfg/default.toml");
@@ -31,6 +32,7 @@ pub struct FirmwareConfig {
     pub name: String,
     pub platform: Platform,
     pub limits: ActuatorLimits,
+    pub rt: RtConfig,
 }
 
 /// The file as written, before validation.
@@ -39,6 +41,8 @@ pub struct FirmwareConfig {
 struct RawFile {
     platform: platform::RawPlatform,
     limits: platform::RawLimits,
+    #[serde(default)]
+    rt: RtConfig,
 }
 
 impl FirmwareConfig {
@@ -74,6 +78,9 @@ impl FirmwareConfig {
             .limits
             .validate(&platform.actuator)
             .map_err(|(p, r)| at(&format!("limits.{p}"), r))?;
+        raw.rt
+            .validate()
+            .map_err(|(p, r)| at(&format!("rt.{p}"), r))?;
         Ok(FirmwareConfig {
             source: source.to_string(),
             name: raw
@@ -83,6 +90,7 @@ impl FirmwareConfig {
                 .unwrap_or_else(|| source.to_string()),
             platform,
             limits,
+            rt: raw.rt,
         })
     }
 }

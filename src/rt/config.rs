@@ -1,0 +1,76 @@
+//! The `[rt]` section: control rate, CPU, priority and the safe-stop timings.
+
+use serde::Deserialize;
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtConfig {
+    /// Control rate of the platform loop.
+    pub rate_hz: f64,
+    /// SCHED_FIFO priority (1–99).
+    pub priority: i32,
+    /// CPU the RT thread is pinned to; none leaves it free.
+    pub cpu: Option<usize>,
+    /// Time to ramp from the current setpoint to home on a stop request.
+    pub stop_ramp_s: f64,
+    /// How long IK may keep failing (holding the last setpoint) before ramping home.
+    pub ik_fault_timeout_s: f64,
+    /// Refuse to start without SCHED_FIFO and mlockall.
+    pub require_rt: bool,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        RtConfig {
+            rate_hz: 1000.0,
+            priority: 80,
+            cpu: None,
+            stop_ramp_s: 2.0,
+            ik_fault_timeout_s: 0.05,
+            require_rt: false,
+        }
+    }
+}
+
+impl RtConfig {
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, r: String| Err((k.to_string(), r));
+        if !(self.rate_hz.is_finite() && (1.0..=20_000.0).contains(&self.rate_hz)) {
+            return bad(
+                "rate_hz",
+                format!("must be in [1, 20000] Hz, got {}", self.rate_hz),
+            );
+        }
+        if !(1..=99).contains(&self.priority) {
+            return bad(
+                "priority",
+                format!(
+                    "must be a SCHED_FIFO priority in [1, 99], got {}",
+                    self.priority
+                ),
+            );
+        }
+        if let Some(cpu) = self.cpu {
+            let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if cpu >= online {
+                return bad(
+                    "cpu",
+                    format!("CPU {cpu} does not exist (this machine has {online})"),
+                );
+            }
+        }
+        for (key, v) in [
+            ("stop_ramp_s", self.stop_ramp_s),
+            ("ik_fault_timeout_s", self.ik_fault_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, format!("must be greater than 0 s, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}

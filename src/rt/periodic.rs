@@ -1,0 +1,196 @@
+//! The periodic loop shell: sleep to each absolute deadline, run one controller cycle,
+//! hand the setpoints to the sink, record latency. Runs on the RT thread.
+//!
+//! Critical path rules: no allocation, no locks, no printing, no blocking call but the
+//! deadline sleep and the sink's non-blocking write. Statistics leave through an SPSC ring
+//! and relaxed atomics; an overrun skips the deadlines already past, as cyclictest does.
+
+use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
+
+use ringbuf::HeapProd;
+use ringbuf::traits::Producer;
+
+use super::clock::Clock;
+use super::controller::{LoopState, PlatformController, StopReason};
+use super::sink::{SetpointSink, SinkError};
+use super::stats::CycleSample;
+use crate::kinematics::Pose;
+
+/// Counters the RT thread publishes every cycle and anyone may read at any time.
+#[derive(Debug, Default)]
+pub struct LoopCounters {
+    pub cycles: AtomicU64,
+    pub missed_deadlines: AtomicU64,
+    pub ik_faults: AtomicU64,
+    pub clamps: AtomicU64,
+    pub queue_full: AtomicU64,
+    pub bus_off: AtomicU64,
+    pub samples_dropped: AtomicU64,
+}
+
+/// A plain copy of [`LoopCounters`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CounterSnapshot {
+    pub cycles: u64,
+    pub missed_deadlines: u64,
+    pub ik_faults: u64,
+    pub clamps: u64,
+    pub queue_full: u64,
+    pub bus_off: u64,
+    pub samples_dropped: u64,
+}
+
+impl LoopCounters {
+    pub fn snapshot(&self) -> CounterSnapshot {
+        let r = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        CounterSnapshot {
+            cycles: r(&self.cycles),
+            missed_deadlines: r(&self.missed_deadlines),
+            ik_faults: r(&self.ik_faults),
+            clamps: r(&self.clamps),
+            queue_full: r(&self.queue_full),
+            bus_off: r(&self.bus_off),
+            samples_dropped: r(&self.samples_dropped),
+        }
+    }
+}
+
+/// Stop requests raised from outside the loop: signals, the CLI, a drive-fault monitor.
+#[derive(Debug, Default)]
+pub struct StopSignal {
+    requests: AtomicU8,
+    drive_fault: AtomicU8,
+}
+
+impl StopSignal {
+    pub const fn new() -> StopSignal {
+        StopSignal {
+            requests: AtomicU8::new(0),
+            drive_fault: AtomicU8::new(0),
+        }
+    }
+
+    /// One more request: the first ramps home, the second stops at once.
+    pub fn request(&self) {
+        let _ = self
+            .requests
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
+                Some(n.saturating_add(1))
+            });
+    }
+
+    pub fn level(&self) -> u8 {
+        self.requests.load(Ordering::SeqCst)
+    }
+
+    /// The drives are faulted: the loop ramps home (the drives themselves are in quick stop).
+    pub fn drive_fault(&self) {
+        self.drive_fault.store(1, Ordering::SeqCst);
+    }
+
+    pub fn has_drive_fault(&self) -> bool {
+        self.drive_fault.load(Ordering::SeqCst) != 0
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopEnd {
+    /// The configured duration elapsed (and the loop ramped home).
+    Completed,
+    Stopped(StopReason),
+}
+
+pub struct PeriodicLoop<'a, C: Clock, S: SetpointSink> {
+    pub clock: &'a C,
+    pub sink: &'a mut S,
+    pub samples: &'a mut HeapProd<CycleSample>,
+    pub counters: &'a LoopCounters,
+    pub stop: &'a StopSignal,
+    pub period_ns: u64,
+}
+
+impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
+    /// Runs `controller` from the next period boundary until it stops; after `duration_ns`
+    /// of motion (if given) it ramps home.
+    pub fn run<M: Fn(f64) -> Pose>(
+        &mut self,
+        controller: &mut PlatformController<M>,
+        duration_ns: Option<u64>,
+    ) -> LoopEnd {
+        let start_ns = self.clock.now_ns() + self.period_ns;
+        let mut deadline = start_ns;
+        let mut duration_elapsed = false;
+        loop {
+            self.clock.sleep_until(deadline);
+            let woke = self.clock.now_ns();
+            let t_ns = deadline - start_ns;
+            let t_s = super::clock::ns_to_s(t_ns);
+            if !duration_elapsed && duration_ns.is_some_and(|d| t_ns >= d) {
+                duration_elapsed = true;
+                controller.stop(t_s, StopReason::Requested);
+            }
+            if self.stop.has_drive_fault() {
+                controller.stop(t_s, StopReason::DriveFault);
+            }
+            if let Some(setpoints) = controller.step(t_ns, self.stop.level()) {
+                match self.sink.write(deadline, &setpoints) {
+                    Ok(()) => {}
+                    Err(SinkError::QueueFull) => {
+                        _ = self.counters.queue_full.fetch_add(1, Ordering::Relaxed)
+                    }
+                    Err(SinkError::BusOff) => {
+                        self.counters.bus_off.fetch_add(1, Ordering::Relaxed);
+                        self.stop.drive_fault();
+                    }
+                }
+            }
+            let done = self.clock.now_ns();
+            // Deadlines already past are skipped, never run as a burst of catch-up cycles.
+            let next = deadline + self.period_ns;
+            let missed = if done > next {
+                (done - next) / self.period_ns + 1
+            } else {
+                0
+            };
+            self.publish(
+                controller,
+                CycleSample {
+                    latency_ns: woke - deadline,
+                    compute_ns: done - woke,
+                    missed,
+                },
+            );
+            deadline = next + missed * self.period_ns;
+            if let LoopState::Stopped(reason) = controller.state() {
+                return match reason {
+                    StopReason::Requested if duration_elapsed => LoopEnd::Completed,
+                    _ => LoopEnd::Stopped(reason),
+                };
+            }
+        }
+    }
+
+    fn publish<M: Fn(f64) -> Pose>(
+        &mut self,
+        controller: &PlatformController<M>,
+        sample: CycleSample,
+    ) {
+        let counts = controller.counts();
+        self.counters.cycles.fetch_add(1, Ordering::Relaxed);
+        self.counters
+            .missed_deadlines
+            .fetch_add(sample.missed, Ordering::Relaxed);
+        self.counters
+            .ik_faults
+            .store(counts.ik_faults, Ordering::Relaxed);
+        self.counters
+            .clamps
+            .store(counts.clamps.total(), Ordering::Relaxed);
+        if self.samples.try_push(sample).is_err() {
+            self.counters
+                .samples_dropped
+                .fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}

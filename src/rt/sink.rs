@@ -1,0 +1,35 @@
+//! Where the loop's setpoints go: the bus writer, behind a non-blocking interface.
+//!
+//! The CAN backends implement [`SetpointSink`]; [`MemorySink`] stands in for them where no
+//! bus is wanted (tests, `bench latency` without `--can`).
+
+use crate::kinematics::Actuators;
+
+/// Why a setpoint could not be handed over. The loop counts these; it never waits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SinkError {
+    #[error("transmit queue full")]
+    QueueFull,
+    #[error("bus off")]
+    BusOff,
+}
+
+/// Takes one cycle's setpoints without blocking, allocating or locking.
+pub trait SetpointSink {
+    fn write(&mut self, t_ns: u64, setpoints: &Actuators) -> Result<(), SinkError>;
+}
+
+/// Keeps the last setpoints and how many were written.
+#[derive(Debug, Clone, Default)]
+pub struct MemorySink {
+    pub last: Option<(u64, Actuators)>,
+    pub writes: u64,
+}
+
+impl SetpointSink for MemorySink {
+    fn write(&mut self, t_ns: u64, setpoints: &Actuators) -> Result<(), SinkError> {
+        self.last = Some((t_ns, *setpoints));
+        self.writes += 1;
+        Ok(())
+    }
+}

@@ -1,0 +1,269 @@
+//! The platform loop on the simulated clock: exact deadlines, overrun skipping, the ramp
+//! home on a stop request, clamps and rate limits, and persistent IK faults.
+
+use intersync::config::FirmwareConfig;
+use intersync::kinematics::{Actuators, Pose};
+use intersync::rt::clock::SimClock;
+use intersync::rt::controller::{ControllerTiming, LoopState, PlatformController, StopReason};
+use intersync::rt::periodic::{LoopCounters, LoopEnd, PeriodicLoop, StopSignal};
+use intersync::rt::sink::{SetpointSink, SinkError};
+use intersync::rt::stats::CycleSample;
+use ringbuf::HeapRb;
+use ringbuf::traits::{Consumer, Split};
+
+const PERIOD_NS: u64 = 1_000_000;
+const TIMING: ControllerTiming = ControllerTiming {
+    period_s: 1e-3,
+    stop_ramp_s: 0.5,
+    ik_fault_timeout_s: 0.05,
+};
+
+/// Records every write; runs `hook(cycle)` inside the cycle, e.g. to make it slow.
+struct Recorder<F: FnMut(usize)> {
+    writes: Vec<(u64, Actuators)>,
+    hook: F,
+}
+
+impl<F: FnMut(usize)> SetpointSink for Recorder<F> {
+    fn write(&mut self, t_ns: u64, setpoints: &Actuators) -> Result<(), SinkError> {
+        (self.hook)(self.writes.len());
+        self.writes.push((t_ns, *setpoints));
+        Ok(())
+    }
+}
+
+fn sine(t: f64) -> Pose {
+    Pose {
+        x: 0.01 * (2.0 * std::f64::consts::PI * 0.5 * t).sin(),
+        ..Pose::ZERO
+    }
+}
+
+struct Run {
+    end: LoopEnd,
+    writes: Vec<(u64, Actuators)>,
+    samples: Vec<CycleSample>,
+    counters: intersync::rt::periodic::CounterSnapshot,
+    home: Actuators,
+    state: LoopState,
+}
+
+fn run_with(
+    motion: impl Fn(f64) -> Pose,
+    duration_ns: Option<u64>,
+    stop: &StopSignal,
+    clock: &SimClock,
+    hook: impl FnMut(usize),
+) -> Run {
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let mut controller = PlatformController::new(cfg.platform, cfg.limits, TIMING, motion).unwrap();
+    let mut sink = Recorder {
+        writes: Vec::new(),
+        hook,
+    };
+    let (mut producer, mut consumer) = HeapRb::<CycleSample>::new(100_000).split();
+    let counters = LoopCounters::default();
+    let end = PeriodicLoop {
+        clock,
+        sink: &mut sink,
+        samples: &mut producer,
+        counters: &counters,
+        stop,
+        period_ns: PERIOD_NS,
+    }
+    .run(&mut controller, duration_ns);
+    let samples = std::iter::from_fn(|| consumer.try_pop()).collect();
+    Run {
+        end,
+        writes: sink.writes,
+        samples,
+        counters: counters.snapshot(),
+        home: *controller.home(),
+        state: controller.state(),
+    }
+}
+
+#[test]
+fn wakes_on_exact_deadlines_and_stops_after_the_duration() {
+    let clock = SimClock::starting_at(7_000_000_123);
+    let stop = StopSignal::default();
+    let r = run_with(sine, Some(2_000 * PERIOD_NS), &stop, &clock, |_| {});
+    assert_eq!(r.end, LoopEnd::Completed);
+    let first = 7_000_000_123 + PERIOD_NS;
+    for (k, (t, _)) in r.writes.iter().enumerate() {
+        assert_eq!(*t, first + k as u64 * PERIOD_NS, "cycle {k}");
+    }
+    // Two seconds of motion (the sine is back at 0 m at t = 2 s but moving), then the ramp.
+    assert!(r.writes.len() >= 2_000 + 500, "{}", r.writes.len());
+    assert!(r.samples.iter().all(|s| s.latency_ns == 0 && s.missed == 0));
+    assert_eq!(r.counters.cycles, r.samples.len() as u64);
+    assert_eq!(r.writes.last().unwrap().1, r.home);
+}
+
+#[test]
+fn an_overrun_is_counted_and_its_deadlines_skipped() {
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    let slow = |cycle: usize| {
+        if cycle == 10 {
+            clock.advance(3 * PERIOD_NS + PERIOD_NS / 2);
+        }
+    };
+    let r = run_with(sine, Some(100 * PERIOD_NS), &stop, &clock, slow);
+    let t: Vec<u64> = r.writes.iter().map(|(t, _)| *t / PERIOD_NS).collect();
+    assert_eq!(
+        &t[8..13],
+        &[9, 10, 11, 15, 16],
+        "cycle 10 (deadline 11) overran by 3.5 periods"
+    );
+    assert_eq!(r.counters.missed_deadlines, 3);
+    assert_eq!(r.samples[10].missed, 3);
+    assert_eq!(r.samples[10].compute_ns, 3 * PERIOD_NS + PERIOD_NS / 2);
+    assert!(
+        r.samples
+            .iter()
+            .enumerate()
+            .all(|(i, s)| i == 10 || s.missed == 0)
+    );
+}
+
+#[test]
+fn a_stop_request_ramps_home_smoothly_and_a_second_stops_at_once() {
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    let r = run_with(sine, None, &stop, &clock, |cycle| {
+        if cycle == 700 {
+            stop.request();
+        }
+    });
+    assert_eq!(r.end, LoopEnd::Stopped(StopReason::Requested));
+    // Requested during cycle 700's write: the ramp starts with cycle 701 and lasts 0.5 s.
+    assert!(
+        (1_200..=1_205).contains(&r.writes.len()),
+        "{}",
+        r.writes.len()
+    );
+    assert_eq!(r.writes.last().unwrap().1, r.home);
+    let leg0: Vec<f64> = r.writes.iter().map(|(_, q)| q[0]).collect();
+    let max_step = leg0
+        .windows(2)
+        .skip(700)
+        .map(|w| (w[1] - w[0]).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        max_step < 6.0 * 1e-3,
+        "ramp steps stay under the velocity limit: {max_step}"
+    );
+
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    let r = run_with(sine, None, &stop, &clock, |cycle| {
+        if cycle == 700 || cycle == 710 {
+            stop.request();
+        }
+    });
+    assert_eq!(r.end, LoopEnd::Stopped(StopReason::Immediate));
+    assert_eq!(r.writes.len(), 711);
+    assert_eq!(r.state, LoopState::Stopped(StopReason::Immediate));
+}
+
+#[test]
+fn too_fast_motion_is_clamped_and_rate_limited() {
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    // A 15 mm step at t = 0.1 s: IK can reach it, the legs must not jump there.
+    let step = |t: f64| Pose {
+        z: if t < 0.1 { 0.0 } else { 0.015 },
+        ..Pose::ZERO
+    };
+    let r = run_with(step, Some(400 * PERIOD_NS), &stop, &clock, |_| {});
+    assert!(r.counters.clamps > 0);
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let (v_max, a_max) = (
+        cfg.limits.max_velocity_per_s,
+        cfg.limits.max_acceleration_per_s2,
+    );
+    let dt = 1e-3;
+    for leg in 0..6 {
+        let q: Vec<f64> = r.writes.iter().map(|(_, q)| q[leg]).collect();
+        let v: Vec<f64> = q.windows(2).map(|w| (w[1] - w[0]) / dt).collect();
+        assert!(
+            v.iter().all(|v| v.abs() <= v_max + 1e-9),
+            "leg {leg} velocity"
+        );
+        assert!(
+            v.windows(2)
+                .all(|w| (w[1] - w[0]).abs() <= a_max * dt + 1e-9),
+            "leg {leg} acceleration"
+        );
+    }
+    // It still gets there: 0.3 s after the step the legs are at the stepped pose.
+    let target = cfg.platform.inverse(&step(1.0)).unwrap();
+    let at = r.writes[399].1;
+    assert!(
+        (0..6).all(|i| (at[i] - target[i]).abs() < 1e-3),
+        "{at:?} vs {target:?}"
+    );
+}
+
+#[test]
+fn a_brief_ik_fault_holds_and_recovers() {
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    let glitch = |t: f64| {
+        if (0.2..0.22).contains(&t) {
+            Pose {
+                x: 1.0,
+                ..Pose::ZERO
+            }
+        } else {
+            sine(t)
+        }
+    };
+    let r = run_with(glitch, Some(500 * PERIOD_NS), &stop, &clock, |_| {});
+    assert_eq!(r.end, LoopEnd::Completed);
+    assert_eq!(r.counters.ik_faults, 20);
+}
+
+#[test]
+fn a_persistent_ik_fault_ramps_home_and_stops() {
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    let broken = |t: f64| {
+        if t >= 0.3 {
+            Pose {
+                x: 1.0,
+                ..Pose::ZERO
+            }
+        } else {
+            sine(t)
+        }
+    };
+    let r = run_with(broken, None, &stop, &clock, |_| {});
+    assert_eq!(r.end, LoopEnd::Stopped(StopReason::PersistentIkFault));
+    // Held from t = 0.3 s for the 50 ms timeout, then the 0.5 s ramp home.
+    assert!(
+        (51..=52).contains(&r.counters.ik_faults),
+        "{}",
+        r.counters.ik_faults
+    );
+    assert!((850..=855).contains(&r.writes.len()), "{}", r.writes.len());
+    assert_eq!(r.writes.last().unwrap().1, r.home);
+}
+
+#[test]
+fn a_drive_fault_ramps_home() {
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    let r = run_with(sine, None, &stop, &clock, |cycle| {
+        if cycle == 100 {
+            stop.drive_fault();
+        }
+    });
+    assert_eq!(r.end, LoopEnd::Stopped(StopReason::DriveFault));
+    assert!(
+        (600..=605).contains(&r.writes.len()),
+        "ramp of 0.5 s after cycle 100: {}",
+        r.writes.len()
+    );
+}
