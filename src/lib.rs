@@ -7,5 +7,6 @@
 pub mod cli;
 pub mod config;
 pub mod kinematics;
+pub mod motion;
 pub mod rt;
 pub mod table;

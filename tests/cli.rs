@@ -39,7 +39,7 @@ fn check_config_json_has_the_documented_fields() {
     assert_eq!(v["platform_anchors_m"][5].as_array().unwrap().len(), 3);
     assert!(v["home_height_m"].as_f64().unwrap() > 0.1);
     assert_eq!(v["rod_length_m"], 0.155);
-    assert_eq!(v["horn_length_m"], 0.025);
+    assert_eq!(v["horn_length_m"], 0.03);
     assert_eq!(v["horn_azimuth_rad"].as_array().unwrap().len(), 6);
     assert!(
         v["actuator_limits"]["max_velocity_per_s"]
@@ -76,9 +76,8 @@ fn check_config_text_and_invalid_file() {
     let o = intersync(&["check-config", bad.to_str().unwrap()], "");
     assert_eq!(o.status.code(), Some(2));
     assert!(
-        stderr(&o).contains(
-            "bad.toml: platform.rod_length_m: must be greater than horn_length_m (0.025)"
-        ),
+        stderr(&o)
+            .contains("bad.toml: platform.rod_length_m: must be greater than horn_length_m (0.03)"),
         "{}",
         stderr(&o)
     );

@@ -62,7 +62,7 @@ fn rod_not_longer_than_horn() {
     let err = error_of(&edit(DEFAULT, "platform", "rod_length_m", Some("0.02")));
     assert_eq!(
         err.to_string(),
-        "firmware_cfg/x.toml: platform.rod_length_m: must be greater than horn_length_m (0.025)"
+        "firmware_cfg/x.toml: platform.rod_length_m: must be greater than horn_length_m (0.03)"
     );
 }
 

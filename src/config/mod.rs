@@ -17,6 +17,7 @@ pub use facts::DerivedFacts;
 pub use platform::ActuatorLimits;
 
 use crate::kinematics::Platform;
+use crate::motion::MotionConfig;
 use crate::rt::config::RtConfig;
 
 /// The embedded default: the desktop rotary-servo platform, fully simulated.
@@ -33,6 +34,7 @@ pub struct FirmwareConfig {
     pub platform: Platform,
     pub limits: ActuatorLimits,
     pub rt: RtConfig,
+    pub motion: MotionConfig,
 }
 
 /// The file as written, before validation.
@@ -43,6 +45,8 @@ struct RawFile {
     limits: platform::RawLimits,
     #[serde(default)]
     rt: RtConfig,
+    #[serde(default)]
+    motion: MotionConfig,
 }
 
 impl FirmwareConfig {
@@ -91,6 +95,7 @@ impl FirmwareConfig {
             platform,
             limits,
             rt: raw.rt,
+            motion: raw.motion,
         })
     }
 }

@@ -159,11 +159,6 @@ impl Platform {
 
     /// Actuator values without range checks, for Newton's intermediate poses.
     fn unchecked_inverse(&self, pose: &Pose) -> Option<Actuators> {
-        let legs = self.leg_vectors(pose);
-        let mut out = [0.0; LEGS];
-        for (i, l) in legs.iter().enumerate() {
-            out[i] = self.leg_value(i, l).ok()?;
-        }
-        Some(out)
+        self.unchecked_values(&self.leg_vectors(pose)).ok()
     }
 }

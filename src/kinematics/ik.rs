@@ -3,6 +3,7 @@
 use nalgebra::Vector3;
 use thiserror::Error;
 
+use super::fastmath::atan2_array;
 use super::geometry::{Actuator, Platform};
 use super::pose::{AXIS_NAMES, Pose};
 use super::{Actuators, LEGS};
@@ -56,44 +57,46 @@ impl Platform {
     /// Actuator values for `pose`, checked against the actuator limits.
     pub fn inverse(&self, pose: &Pose) -> Result<Actuators, IkError> {
         check_finite("pose", pose)?;
-        let legs = self.leg_vectors(pose);
-        let mut out = [0.0; LEGS];
+        let values = self.unchecked_values(&self.leg_vectors(pose))?;
         let [min, max] = self.actuator.range();
-        for (i, l) in legs.iter().enumerate() {
-            let value = self.leg_value(i, l)?;
-            if !(min..=max).contains(&value) {
-                return Err(self.out_of_range(i, value));
-            }
-            out[i] = value;
+        match values.iter().position(|v| !(min..=max).contains(v)) {
+            Some(i) => Err(self.out_of_range(i, values[i])),
+            None => Ok(values),
         }
-        Ok(out)
     }
 
-    /// The actuator value of leg `i` for leg vector `l`, without the range check.
-    pub(super) fn leg_value(&self, i: usize, l: &Vector3<f64>) -> Result<f64, IkError> {
-        match &self.actuator {
-            Actuator::Prismatic { .. } => Ok(l.norm()),
-            Actuator::Rotary(h) => {
-                // sin(α + θ) = L/√(M²+N²) with θ = atan2(N, M); expanding sin and cos of
-                // α = asin(L/R) − θ gives α with one square root and one atan2.
-                let (a, s) = (h.horn_length_m(), h.rod_length_m());
-                let [cos_b, sin_b] = h.direction(i);
-                let big_l = l.norm_squared() - (s * s - a * a);
-                let m = 2.0 * a * l.z;
-                let n = 2.0 * a * (cos_b * l.x + sin_b * l.y);
-                let reach_sq = m * m + n * n;
-                let c_sq = reach_sq - big_l * big_l;
-                if c_sq < 0.0 {
-                    return Err(IkError::Unreachable {
-                        leg: i + 1,
-                        l: big_l,
-                        reach: reach_sq.sqrt(),
-                    });
-                }
-                let c = c_sq.sqrt();
-                Ok((big_l * m - c * n).atan2(c * m + big_l * n))
+    /// The actuator values for the leg vectors `legs`, without the range check.
+    pub(super) fn unchecked_values(
+        &self,
+        legs: &[Vector3<f64>; LEGS],
+    ) -> Result<Actuators, IkError> {
+        let Actuator::Rotary(h) = &self.actuator else {
+            return Ok(legs.map(|l| l.norm()));
+        };
+        // sin(α + θ) = L/√(M²+N²) with θ = atan2(N, M). Expanding sin and cos of
+        // α = asin(L/R) − θ gives α = atan2(L·M − c·N, c·M + L·N) with c = √(R² − L²): one
+        // square root and one atan2 per leg, the six atan2 done together (see `fastmath`).
+        let (a, s) = (h.horn_length_m(), h.rod_length_m());
+        let (mut num, mut den) = ([0.0; LEGS], [0.0; LEGS]);
+        for (i, l) in legs.iter().enumerate() {
+            let [cos_b, sin_b] = h.direction(i);
+            let big_l = l.norm_squared() - (s * s - a * a);
+            let m = 2.0 * a * l.z;
+            let n = 2.0 * a * (cos_b * l.x + sin_b * l.y);
+            let reach_sq = m * m + n * n;
+            let c_sq = reach_sq - big_l * big_l;
+            if c_sq < 0.0 {
+                return Err(IkError::Unreachable {
+                    leg: i + 1,
+                    l: big_l,
+                    reach: reach_sq.sqrt(),
+                });
             }
+            let c = c_sq.sqrt();
+            num[i] = big_l * m - c * n;
+            den[i] = c * m + big_l * n;
         }
+        Ok(atan2_array(&num, &den))
     }
 
     fn out_of_range(&self, i: usize, value: f64) -> IkError {

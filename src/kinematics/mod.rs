@@ -4,6 +4,7 @@
 //! kinematics by Newton–Raphson, velocity IK and the workspace. Nothing here allocates,
 //! reads a clock or does I/O, so the RT thread can call it every cycle.
 
+mod fastmath;
 mod fk;
 pub(crate) mod geometry;
 mod ik;

@@ -87,3 +87,24 @@ fn prefault_stack() {
     }
     std::hint::black_box(&buf);
 }
+
+/// Holds `/dev/cpu_dma_latency` at 0 µs while alive, keeping the CPUs out of deep C-states
+/// (what cyclictest does by default). Dropping it restores the previous policy.
+#[derive(Debug)]
+pub struct DmaLatencyGuard {
+    _file: std::fs::File,
+}
+
+impl DmaLatencyGuard {
+    /// Fails (with the reason) where the file is missing or not writable.
+    pub fn request_zero() -> Result<DmaLatencyGuard, String> {
+        use std::io::Write;
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/cpu_dma_latency")
+            .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+        file.write_all(&0i32.to_ne_bytes())
+            .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+        Ok(DmaLatencyGuard { _file: file })
+    }
+}
