@@ -4,6 +4,7 @@
 //! machine itself fails (I/O, privileges).
 
 mod kinematics;
+mod platform;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -36,6 +37,17 @@ enum Command {
     Ik(kinematics::KinematicsArgs),
     /// Forward kinematics: CSV `t,a1..a6` in, CSV `t,x,y,z,roll,pitch,yaw` out.
     Fk(kinematics::KinematicsArgs),
+    /// Drive the platform alone: the RT loop with a motion profile, no vision or arm.
+    Platform(platform::PlatformArgs),
+    /// Measurements of the running system.
+    #[command(subcommand)]
+    Bench(Bench),
+}
+
+#[derive(Debug, Subcommand)]
+enum Bench {
+    /// The real RT loop's wake-up latency and compute time, in cyclictest's format.
+    Latency(platform::LatencyArgs),
 }
 
 /// A command's failure: what to print and which exit status to return.
@@ -78,6 +90,8 @@ pub fn main() -> ExitCode {
         Command::CheckConfig { file, json } => check_config(&file, json),
         Command::Ik(args) => kinematics::ik(&args),
         Command::Fk(args) => kinematics::fk(&args),
+        Command::Platform(args) => platform::platform(&args),
+        Command::Bench(Bench::Latency(args)) => platform::latency(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

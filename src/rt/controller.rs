@@ -68,6 +68,7 @@ pub struct PlatformController<M> {
     ramp: Option<Ramp>,
     failing_since_s: Option<f64>,
     ik_faults: u64,
+    last_step_s: Option<f64>,
 }
 
 /// 6t⁵ − 15t⁴ + 10t³: zero velocity and acceleration at both ends.
@@ -85,7 +86,7 @@ impl<M: Fn(f64) -> Pose> PlatformController<M> {
         motion: M,
     ) -> Result<PlatformController<M>, crate::kinematics::IkError> {
         let home = platform.inverse(&Pose::ZERO)?;
-        let limiter = RateLimiter::new(platform.actuator.range(), limits, timing.period_s, home);
+        let limiter = RateLimiter::new(platform.actuator.range(), limits, home);
         Ok(PlatformController {
             platform,
             motion,
@@ -96,6 +97,7 @@ impl<M: Fn(f64) -> Pose> PlatformController<M> {
             ramp: None,
             failing_since_s: None,
             ik_faults: 0,
+            last_step_s: None,
         })
     }
 
@@ -131,15 +133,16 @@ impl<M: Fn(f64) -> Pose> PlatformController<M> {
         }
     }
 
-    /// At rest within a nanometre (or nanoradian) of home on every leg: no ramp needed.
+    /// Within a micrometre (or microradian) of home on every leg and slower than 0.1 mm/s
+    /// (or 0.1 mrad/s): stopping there is no noticeable velocity step, so no ramp is needed.
     fn at_home(&self) -> bool {
         let near = self
             .limiter
             .last()
             .iter()
             .zip(&self.home)
-            .all(|(q, h)| (q - h).abs() < 1e-9);
-        near && self.limiter.velocity().iter().all(|v| v.abs() < 1e-9)
+            .all(|(q, h)| (q - h).abs() < 1e-6);
+        near && self.limiter.velocity().iter().all(|v| v.abs() < 1e-4)
     }
 
     /// One cycle at `t_ns` (since the loop started) with the current stop request level.
@@ -185,6 +188,11 @@ impl<M: Fn(f64) -> Pose> PlatformController<M> {
                 }
             }
         };
-        Some(self.limiter.apply(&target))
+        // After skipped deadlines the setpoints are further apart in time than a period.
+        let dt_s = self
+            .last_step_s
+            .map_or(self.timing.period_s, |last| t_s - last);
+        self.last_step_s = Some(t_s);
+        Some(self.limiter.apply(&target, dt_s.max(self.timing.period_s)))
     }
 }

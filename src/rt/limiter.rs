@@ -23,24 +23,17 @@ impl ClampCounts {
 pub struct RateLimiter {
     range: [f64; 2],
     limits: ActuatorLimits,
-    dt_s: f64,
     last: Actuators,
     velocity: Actuators,
     pub counts: ClampCounts,
 }
 
 impl RateLimiter {
-    /// A limiter at rest at `start`, stepping every `dt_s` seconds.
-    pub fn new(
-        range: [f64; 2],
-        limits: ActuatorLimits,
-        dt_s: f64,
-        start: Actuators,
-    ) -> RateLimiter {
+    /// A limiter at rest at `start`.
+    pub fn new(range: [f64; 2], limits: ActuatorLimits, start: Actuators) -> RateLimiter {
         RateLimiter {
             range,
             limits,
-            dt_s,
             last: start,
             velocity: [0.0; LEGS],
             counts: ClampCounts::default(),
@@ -57,15 +50,16 @@ impl RateLimiter {
         &self.velocity
     }
 
-    /// The setpoint to send this cycle for the wanted `target`. A target within the limits
-    /// passes through untouched; otherwise the leg moves towards it as fast as the limits
-    /// allow while still being able to brake at the target, so it arrives without ringing.
-    pub fn apply(&mut self, target: &Actuators) -> Actuators {
+    /// The setpoint to send this cycle for the wanted `target`, `dt_s` after the last one
+    /// (longer than a period after skipped deadlines). A target within the limits passes
+    /// through untouched; otherwise the leg moves towards it as fast as the limits allow
+    /// while still being able to brake at the target, so it arrives without ringing.
+    pub fn apply(&mut self, target: &Actuators, dt_s: f64) -> Actuators {
         let [lo, hi] = self.range;
         let (v_max, a_max, dt) = (
             self.limits.max_velocity_per_s,
             self.limits.max_acceleration_per_s2,
-            self.dt_s,
+            dt_s,
         );
         let dv_max = a_max * dt;
         for (i, &wanted_q) in target.iter().enumerate() {
@@ -106,8 +100,8 @@ mod tests {
 
     #[test]
     fn within_limits_passes_through_untouched() {
-        let mut r = RateLimiter::new([-1.0, 1.0], LIMITS, 0.001, [0.0; LEGS]);
-        let out = r.apply(&[0.00005; LEGS]);
+        let mut r = RateLimiter::new([-1.0, 1.0], LIMITS, [0.0; LEGS]);
+        let out = r.apply(&[0.00005; LEGS], 0.001);
         assert_eq!(out, [0.00005; LEGS]);
         assert_eq!(r.counts.total(), 0);
     }
@@ -120,10 +114,9 @@ mod tests {
                 max_velocity_per_s: 1e9,
                 max_acceleration_per_s2: 1e12,
             },
-            0.001,
             [0.99; LEGS],
         );
-        let out = r.apply(&[1.5, 0.99, 0.99, 0.99, 0.99, 0.99]);
+        let out = r.apply(&[1.5, 0.99, 0.99, 0.99, 0.99, 0.99], 0.001);
         assert_eq!(out[0], 1.0);
         assert_eq!(r.counts.position, 1);
     }
@@ -131,11 +124,11 @@ mod tests {
     #[test]
     fn a_step_becomes_an_acceleration_then_velocity_limited_ramp() {
         let dt = 0.001;
-        let mut r = RateLimiter::new([-1.0, 1.0], LIMITS, dt, [0.0; LEGS]);
+        let mut r = RateLimiter::new([-1.0, 1.0], LIMITS, [0.0; LEGS]);
         let mut previous = 0.0;
         let mut previous_v = 0.0;
         for cycle in 0..2000 {
-            let q = r.apply(&[0.5; LEGS])[0];
+            let q = r.apply(&[0.5; LEGS], dt)[0];
             let v = (q - previous) / dt;
             assert!(v.abs() <= 1.0 + 1e-9, "cycle {cycle}: v = {v}");
             assert!(
@@ -149,5 +142,25 @@ mod tests {
         assert!((previous - 0.5).abs() < 1e-12, "{previous}");
         assert!(r.counts.velocity > 400 * LEGS as u64);
         assert!(r.counts.acceleration >= 9 * LEGS as u64);
+    }
+}
+
+#[cfg(test)]
+mod skipped_deadlines {
+    use super::*;
+
+    #[test]
+    fn a_gap_of_two_periods_allows_twice_the_step() {
+        let limits = ActuatorLimits {
+            max_velocity_per_s: 1.0,
+            max_acceleration_per_s2: 1e9,
+        };
+        let mut r = RateLimiter::new([-1.0, 1.0], limits, [0.0; LEGS]);
+        // 1.5 mm at 1 m/s: too far for one 1 ms period, fine for a 2 ms gap.
+        assert_eq!(r.apply(&[0.0015; LEGS], 0.001)[0], 0.001);
+        assert_eq!(r.counts.velocity, LEGS as u64);
+        let mut r = RateLimiter::new([-1.0, 1.0], limits, [0.0; LEGS]);
+        assert_eq!(r.apply(&[0.0015; LEGS], 0.002)[0], 0.0015);
+        assert_eq!(r.counts.total(), 0);
     }
 }

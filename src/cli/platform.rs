@@ -1,0 +1,226 @@
+//! `intersync platform` and `intersync bench latency`: the RT platform loop on its own,
+//! for hardware-in-the-loop tests of the platform and for latency measurements.
+
+use std::path::PathBuf;
+
+use super::{Failure, load_config};
+use crate::config::FirmwareConfig;
+use crate::motion::{Profile, Ramped};
+use crate::rt::clock::{MonotonicClock, s_to_ns};
+use crate::rt::controller::{ControllerTiming, PlatformController, StopReason};
+use crate::rt::periodic::{LoopCounters, LoopEnd, StopSignal};
+use crate::rt::runner::{PlatformRun, RunSummary};
+use crate::rt::setup::{DmaLatencyGuard, RtSettings};
+use crate::rt::signals::install_stop_handlers;
+use crate::rt::sink::MemorySink;
+
+/// How far ahead an endless profile is checked against the platform before it starts.
+const CHECK_HORIZON_S: f64 = 300.0;
+/// Profile check resolution.
+const CHECK_STEP_S: f64 = 1e-3;
+
+#[derive(Debug, clap::Args)]
+pub struct PlatformArgs {
+    /// Firmware config (default: the embedded default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Motion profile: a preset or a name under [motion.profiles] (default: motion.profile).
+    #[arg(long)]
+    profile: Option<String>,
+    /// Seconds of motion, then the ramp home (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Refuse to start without SCHED_FIFO and mlockall.
+    #[arg(long)]
+    require_rt: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct LatencyArgs {
+    /// Firmware config (default: the embedded default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seconds to measure.
+    #[arg(long, default_value_t = 10.0)]
+    duration: f64,
+    /// Loop period in µs (default: from rt.rate_hz).
+    #[arg(long)]
+    interval_us: Option<u64>,
+    /// SCHED_FIFO priority (default: rt.priority).
+    #[arg(long)]
+    prio: Option<i32>,
+    /// CPU to pin the loop to (default: rt.cpu).
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Print cyclictest's histogram block with bins up to MAX_US.
+    #[arg(long, value_name = "MAX_US")]
+    histogram: Option<usize>,
+    /// Motion profile (default: motion.profile).
+    #[arg(long)]
+    profile: Option<String>,
+}
+
+/// The profile `name` (or the configured one), checked against the platform's workspace
+/// and velocity limits over its whole run (or [`CHECK_HORIZON_S`] when it never ends).
+fn checked_profile(
+    cfg: &FirmwareConfig,
+    name: Option<&str>,
+    duration_s: Option<f64>,
+) -> Result<Ramped, Failure> {
+    let profile = cfg.motion.build(name, duration_s).map_err(Failure::input)?;
+    let horizon = profile.duration_s().unwrap_or(CHECK_HORIZON_S);
+    crate::motion::validate(&profile, &cfg.platform, &cfg.limits, horizon, CHECK_STEP_S).map_err(
+        |e| {
+            Failure::input(format!(
+                "profile `{}`: {e}",
+                name.unwrap_or(&cfg.motion.profile)
+            ))
+        },
+    )?;
+    Ok(profile)
+}
+
+fn run_loop(
+    cfg: &FirmwareConfig,
+    profile: Ramped,
+    settings: RtSettings,
+    period_ns: u64,
+    max_latency_us: usize,
+) -> Result<RunSummary, Failure> {
+    let timing = ControllerTiming {
+        period_s: period_ns as f64 * 1e-9,
+        stop_ramp_s: cfg.rt.stop_ramp_s,
+        ik_fault_timeout_s: cfg.rt.ik_fault_timeout_s,
+    };
+    let duration_ns = profile.duration_s().map(s_to_ns);
+    let controller = PlatformController::new(cfg.platform.clone(), cfg.limits, timing, move |t| {
+        profile.pose_at(t)
+    })
+    .map_err(|e| Failure::input(format!("home pose: {e}")))?;
+    let stop: &'static StopSignal = install_stop_handlers()
+        .map_err(|e| Failure::system(format!("cannot install signal handlers: {e}")))?;
+    let counters = LoopCounters::default();
+    let run = PlatformRun {
+        clock: &MonotonicClock,
+        settings,
+        period_ns,
+        duration_ns,
+        stop,
+        counters: &counters,
+        max_latency_us,
+    };
+    run.run(controller, MemorySink::default(), |line| {
+        eprintln!("{line}")
+    })
+    .map_err(Failure::system)
+}
+
+fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings {
+    RtSettings {
+        cpu: cfg.rt.cpu,
+        priority: cfg.rt.priority,
+        require_rt: require_rt || cfg.rt.require_rt,
+    }
+}
+
+pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
+    let cfg = load_config(args.config.as_deref())?;
+    let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
+    let summary = run_loop(
+        &cfg,
+        profile,
+        rt_settings(&cfg, args.require_rt),
+        cfg.rt.period_ns(),
+        10_000,
+    )?;
+    print!("{}", summary_text(&summary));
+    match summary.end {
+        LoopEnd::Completed | LoopEnd::Stopped(StopReason::Requested | StopReason::Immediate) => {
+            Ok(())
+        }
+        LoopEnd::Stopped(reason) => Err(Failure::system(format!(
+            "platform stopped on a fault: {reason:?}"
+        ))),
+    }
+}
+
+/// The end-of-run summary: cycles, missed deadlines, clamps, faults, latency percentiles.
+fn summary_text(s: &RunSummary) -> String {
+    let us = |ns: u64| ns as f64 / 1e3;
+    let l = &s.stats.latency;
+    let c = &s.counters;
+    let end = match s.end {
+        LoopEnd::Completed => "completed, ramped home".to_string(),
+        LoopEnd::Stopped(StopReason::Requested) => "stopped on request, ramped home".to_string(),
+        LoopEnd::Stopped(StopReason::Immediate) => "stopped at once (second request)".to_string(),
+        LoopEnd::Stopped(StopReason::PersistentIkFault) => {
+            "stopped: IK kept failing, ramped home".to_string()
+        }
+        LoopEnd::Stopped(StopReason::DriveFault) => "stopped: drive fault, ramped home".to_string(),
+    };
+    format!(
+        "platform: {end}\n\
+         cycles {}, missed deadlines {}, clamps {}, IK faults {}, TX queue full {}, bus off {}, samples dropped {}\n\
+         wake-up latency: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs\n\
+         {}\n",
+        c.cycles,
+        c.missed_deadlines,
+        c.clamps,
+        c.ik_faults,
+        c.queue_full,
+        c.bus_off,
+        c.samples_dropped,
+        us(l.quantile_ns(0.5)),
+        us(l.quantile_ns(0.99)),
+        us(l.quantile_ns(0.999)),
+        us(l.max_ns()),
+        s.stats.compute_line()
+    )
+}
+
+pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
+    let cfg = load_config(args.config.as_deref())?;
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        return Err(Failure::input(format!(
+            "--duration must be greater than 0 s, got {}",
+            args.duration
+        )));
+    }
+    let period_ns = match args.interval_us {
+        Some(0) => return Err(Failure::input("--interval-us must be at least 1")),
+        Some(us) => us * 1_000,
+        None => cfg.rt.period_ns(),
+    };
+    let settings = RtSettings {
+        cpu: args.cpu.or(cfg.rt.cpu),
+        priority: args.prio.unwrap_or(cfg.rt.priority),
+        require_rt: cfg.rt.require_rt,
+    };
+    let profile = checked_profile(&cfg, args.profile.as_deref(), Some(args.duration))?;
+    let _dma = DmaLatencyGuard::request_zero()
+        .map_err(|e| eprintln!("warning: {e}; C-states are not held off"))
+        .ok();
+    let summary = run_loop(
+        &cfg,
+        profile,
+        settings,
+        period_ns,
+        args.histogram.unwrap_or(10_000),
+    )?;
+    println!(
+        "{}",
+        summary
+            .stats
+            .cyclictest_line(std::process::id(), settings.priority, period_ns / 1_000)
+    );
+    if args.histogram.is_some() {
+        print!("{}", summary.stats.cyclictest_histogram());
+    }
+    println!("{}", summary.stats.compute_line());
+    let c = summary.counters;
+    println!(
+        "cycles {}, missed deadlines {}, clamps {}, IK faults {}",
+        c.cycles, c.missed_deadlines, c.clamps, c.ik_faults
+    );
+    Ok(())
+}
