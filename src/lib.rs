@@ -4,9 +4,12 @@
 //! The library is a functional core (kinematics, config) wrapped by a thin shell (the CLI);
 //! see ARCHITECTURE in the README for the module map.
 
+pub mod can;
 pub mod cli;
 pub mod config;
+pub mod estimator;
 pub mod kinematics;
 pub mod motion;
 pub mod rt;
 pub mod table;
+pub mod vision;

@@ -16,9 +16,13 @@ pub use error::ConfigError;
 pub use facts::DerivedFacts;
 pub use platform::ActuatorLimits;
 
+use crate::can::CanConfig;
+use crate::can::busload::BusLoad;
+use crate::estimator::EstimatorConfig;
 use crate::kinematics::Platform;
 use crate::motion::MotionConfig;
 use crate::rt::config::RtConfig;
+use crate::vision::config::VisionConfig;
 
 /// The embedded default: the desktop rotary-servo platform, fully simulated.
 pub const DEFAULT_TOML: &str = include_str!("../../firmware_cfg/default.toml");
@@ -35,6 +39,11 @@ pub struct FirmwareConfig {
     pub limits: ActuatorLimits,
     pub rt: RtConfig,
     pub motion: MotionConfig,
+    pub can: CanConfig,
+    /// Worst-case CAN bus load of the configured traffic at `rt.rate_hz`.
+    pub bus_load: BusLoad,
+    pub vision: VisionConfig,
+    pub estimator: EstimatorConfig,
 }
 
 /// The file as written, before validation.
@@ -47,6 +56,12 @@ struct RawFile {
     rt: RtConfig,
     #[serde(default)]
     motion: MotionConfig,
+    #[serde(default)]
+    can: CanConfig,
+    #[serde(default)]
+    vision: VisionConfig,
+    #[serde(default)]
+    estimator: EstimatorConfig,
 }
 
 impl FirmwareConfig {
@@ -85,6 +100,20 @@ impl FirmwareConfig {
         raw.rt
             .validate()
             .map_err(|(p, r)| at(&format!("rt.{p}"), r))?;
+        raw.motion
+            .validate()
+            .map_err(|(p, r)| at(&format!("motion.{p}"), r))?;
+        raw.can
+            .validate()
+            .map_err(|(p, r)| at(&format!("can.{p}"), r))?;
+        let bus_load = crate::can::busload::compute(&raw.can, raw.rt.rate_hz)
+            .map_err(|e| at("can", e.to_string()))?;
+        raw.vision
+            .validate()
+            .map_err(|(p, r)| at(&format!("vision.{p}"), r))?;
+        raw.estimator
+            .validate()
+            .map_err(|(p, r)| at(&format!("estimator.{p}"), r))?;
         Ok(FirmwareConfig {
             source: source.to_string(),
             name: raw
@@ -96,6 +125,10 @@ impl FirmwareConfig {
             limits,
             rt: raw.rt,
             motion: raw.motion,
+            can: raw.can,
+            bus_load,
+            vision: raw.vision,
+            estimator: raw.estimator,
         })
     }
 }

@@ -1,0 +1,402 @@
+//! The `[can]` configuration section: backend (`sim`, `slcan:PATH`,
+//! `socketcan:IFACE`, also parsed from a `--can` CLI string), bitrate, the profile
+//! (`canopen-csp` with node ids, scaling, heartbeat and PDO timing, or `raw` with frame
+//! ids and scaling) and the optional candump log. Defaults give the embedded default:
+//! sim backend, canopen-csp, nodes 1..6, 1 Mbit/s. `validate` names the offending key
+//! path relative to the section.
+
+use serde::{Deserialize, Deserializer};
+use std::fmt;
+use std::path::PathBuf;
+use std::str::FromStr;
+use thiserror::Error;
+
+/// Where the frames go.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Backend {
+    /// In-process bus with six simulated CiA 402 drives.
+    Sim,
+    /// Lawicel ASCII adapter on a serial device or pty.
+    Slcan { path: PathBuf },
+    /// Linux SocketCAN interface (e.g. `can0`).
+    SocketCan { iface: String },
+}
+
+/// A `--can` string that is not one of the three forms.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("invalid CAN backend {given:?}: {reason} (expected sim, slcan:PATH or socketcan:IFACE)")]
+pub struct BackendParseError {
+    pub given: String,
+    pub reason: &'static str,
+}
+
+impl FromStr for Backend {
+    type Err = BackendParseError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let err = |reason| BackendParseError {
+            given: s.to_string(),
+            reason,
+        };
+        let (kind, arg) = match s.split_once(':') {
+            Some((k, a)) => (k, Some(a)),
+            None => (s, None),
+        };
+        match (kind, arg) {
+            ("sim", None) => Ok(Backend::Sim),
+            ("sim", Some(_)) => Err(err("sim takes no argument")),
+            ("slcan", Some(p)) if !p.is_empty() => Ok(Backend::Slcan {
+                path: PathBuf::from(p),
+            }),
+            ("socketcan", Some(i)) if !i.is_empty() && i.len() < 16 && !i.contains('/') => {
+                Ok(Backend::SocketCan {
+                    iface: i.to_string(),
+                })
+            }
+            ("slcan", _) => Err(err("slcan needs a device path")),
+            ("socketcan", _) => Err(err("socketcan needs an interface name of 1..15 characters")),
+            _ => Err(err("unknown backend kind")),
+        }
+    }
+}
+
+impl fmt::Display for Backend {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Backend::Sim => write!(f, "sim"),
+            Backend::Slcan { path } => write!(f, "slcan:{}", path.display()),
+            Backend::SocketCan { iface } => write!(f, "socketcan:{iface}"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Backend {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// Which traffic the platform sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum ProfileKind {
+    #[serde(rename = "canopen-csp")]
+    CanopenCsp,
+    #[serde(rename = "raw")]
+    Raw,
+}
+
+/// The `[can]` section.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CanConfig {
+    pub backend: Backend,
+    pub bitrate_bps: u32,
+    pub profile: ProfileKind,
+    /// candump-format log of every frame sent and received, when set.
+    pub candump_log: Option<PathBuf>,
+    pub canopen_csp: CspConfig,
+    pub raw: RawConfig,
+}
+
+impl Default for CanConfig {
+    fn default() -> Self {
+        Self {
+            backend: Backend::Sim,
+            bitrate_bps: 1_000_000,
+            profile: ProfileKind::CanopenCsp,
+            candump_log: None,
+            canopen_csp: CspConfig::default(),
+            raw: RawConfig::default(),
+        }
+    }
+}
+
+/// `[can.canopen_csp]`: six CiA 402 drives in cyclic synchronous position mode.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CspConfig {
+    /// Node id of the drive of actuator i (1..=127, distinct).
+    pub node_ids: [u8; 6],
+    /// Drive position counts per actuator unit (m for prismatic, rad for rotary).
+    pub counts_per_unit: [f64; 6],
+    /// Counts added after scaling (drive position of actuator zero).
+    pub offset_counts: [i32; 6],
+    /// The master's own node id, used for its heartbeat that the drives consume.
+    pub master_node_id: u8,
+    /// Heartbeat period produced by each drive (0x1017) and by the master.
+    pub producer_heartbeat_ms: u16,
+    /// Heartbeat timeout: drives consume the master's (0x1016), the master the drives'.
+    pub consumer_heartbeat_ms: u16,
+    /// TPDO1 (statusword + position) every N SYNCs (transmission type N), staggered.
+    pub tpdo_every_n_sync: u8,
+    pub boot_timeout_s: f64,
+    pub sdo_timeout_s: f64,
+    /// Consecutive cycles whose frames could not all be queued before a fault.
+    pub max_tx_fail_cycles: u32,
+}
+
+impl Default for CspConfig {
+    fn default() -> Self {
+        Self {
+            node_ids: [1, 2, 3, 4, 5, 6],
+            counts_per_unit: [1.0e6; 6],
+            offset_counts: [0; 6],
+            master_node_id: 127,
+            producer_heartbeat_ms: 100,
+            consumer_heartbeat_ms: 300,
+            tpdo_every_n_sync: 20,
+            boot_timeout_s: 5.0,
+            sdo_timeout_s: 0.1,
+            max_tx_fail_cycles: 3,
+        }
+    }
+}
+
+/// `[can.raw]`: six int16 setpoints in two classic frames.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawConfig {
+    /// Id of the frame carrying actuators 0..4 and of the one carrying 4..6.
+    pub frame_ids: [u32; 2],
+    pub extended_ids: bool,
+    /// int16 counts per actuator unit; values beyond ±32767 saturate (counted).
+    pub counts_per_unit: [f64; 6],
+}
+
+impl Default for RawConfig {
+    fn default() -> Self {
+        Self {
+            frame_ids: [0x100, 0x101],
+            extended_ids: false,
+            counts_per_unit: [1.0e6; 6],
+        }
+    }
+}
+
+/// Bitrates an slcan adapter can be set to with `S0`..`S8`.
+pub const SLCAN_BITRATES: [u32; 9] = [
+    10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000,
+];
+
+impl CanConfig {
+    /// Checks values serde cannot; the error is (key path in the section, reason).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let e = |k: &str, r: String| Err((k.to_string(), r));
+        if !(10_000..=1_000_000).contains(&self.bitrate_bps) {
+            return e(
+                "bitrate_bps",
+                format!(
+                    "{} is outside 10000..=1000000 (classic CAN)",
+                    self.bitrate_bps
+                ),
+            );
+        }
+        if matches!(self.backend, Backend::Slcan { .. })
+            && !SLCAN_BITRATES.contains(&self.bitrate_bps)
+        {
+            return e(
+                "bitrate_bps",
+                format!(
+                    "{} is not an slcan bitrate (one of {SLCAN_BITRATES:?})",
+                    self.bitrate_bps
+                ),
+            );
+        }
+        if let Some(p) = &self.candump_log
+            && p.as_os_str().is_empty()
+        {
+            return e("candump_log", "empty path".into());
+        }
+        let c = &self.canopen_csp;
+        for (i, &id) in c.node_ids.iter().enumerate() {
+            if !(1..=127).contains(&id) {
+                return e(
+                    &format!("canopen_csp.node_ids[{i}]"),
+                    format!("node id {id} is outside 1..=127"),
+                );
+            }
+            if c.node_ids[..i].contains(&id) {
+                return e(
+                    &format!("canopen_csp.node_ids[{i}]"),
+                    format!("node id {id} is used twice"),
+                );
+            }
+        }
+        if !(1..=127).contains(&c.master_node_id) || c.node_ids.contains(&c.master_node_id) {
+            return e(
+                "canopen_csp.master_node_id",
+                format!(
+                    "{} must be in 1..=127 and not a drive's id",
+                    c.master_node_id
+                ),
+            );
+        }
+        check_scale("canopen_csp.counts_per_unit", &c.counts_per_unit)?;
+        if c.producer_heartbeat_ms == 0 {
+            return e("canopen_csp.producer_heartbeat_ms", "must be > 0".into());
+        }
+        if c.consumer_heartbeat_ms <= c.producer_heartbeat_ms {
+            return e(
+                "canopen_csp.consumer_heartbeat_ms",
+                format!(
+                    "{} must exceed producer_heartbeat_ms {}",
+                    c.consumer_heartbeat_ms, c.producer_heartbeat_ms
+                ),
+            );
+        }
+        if !(1..=240).contains(&c.tpdo_every_n_sync) {
+            return e(
+                "canopen_csp.tpdo_every_n_sync",
+                format!(
+                    "{} is outside 1..=240 (CiA 301 transmission type)",
+                    c.tpdo_every_n_sync
+                ),
+            );
+        }
+        for (k, v) in [
+            ("canopen_csp.boot_timeout_s", c.boot_timeout_s),
+            ("canopen_csp.sdo_timeout_s", c.sdo_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 600.0) {
+                return e(k, format!("{v} must be in (0, 600] s"));
+            }
+        }
+        if c.max_tx_fail_cycles == 0 {
+            return e("canopen_csp.max_tx_fail_cycles", "must be ≥ 1".into());
+        }
+        let r = &self.raw;
+        let max = if r.extended_ids { 0x1FFF_FFFF } else { 0x7FF };
+        for (i, &id) in r.frame_ids.iter().enumerate() {
+            if id > max {
+                return e(
+                    &format!("raw.frame_ids[{i}]"),
+                    format!("0x{id:X} exceeds 0x{max:X}"),
+                );
+            }
+        }
+        if r.frame_ids[0] == r.frame_ids[1] {
+            return e("raw.frame_ids[1]", "both frames use the same id".into());
+        }
+        check_scale("raw.counts_per_unit", &r.counts_per_unit)
+    }
+}
+
+fn check_scale(key: &str, s: &[f64; 6]) -> Result<(), (String, String)> {
+    for (i, v) in s.iter().enumerate() {
+        if !v.is_finite() || *v == 0.0 {
+            return Err((
+                format!("{key}[{i}]"),
+                format!("{v} must be finite and non-zero"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_sim_csp_nodes_1_to_6_at_1mbit_and_valid() {
+        let c = CanConfig::default();
+        assert_eq!(c.backend, Backend::Sim);
+        assert_eq!(c.profile, ProfileKind::CanopenCsp);
+        assert_eq!(c.canopen_csp.node_ids, [1, 2, 3, 4, 5, 6]);
+        assert_eq!(c.bitrate_bps, 1_000_000);
+        assert_eq!(c.validate(), Ok(()));
+        let empty: CanConfig = toml::from_str("").unwrap();
+        assert_eq!(empty, c);
+    }
+
+    #[test]
+    fn backend_strings_parse_and_print() {
+        assert_eq!("sim".parse(), Ok(Backend::Sim));
+        assert_eq!(
+            "slcan:/dev/pts/3".parse(),
+            Ok(Backend::Slcan {
+                path: "/dev/pts/3".into()
+            })
+        );
+        assert_eq!(
+            "socketcan:can0".parse(),
+            Ok(Backend::SocketCan {
+                iface: "can0".into()
+            })
+        );
+        for bad in [
+            "",
+            "slcan",
+            "slcan:",
+            "socketcan:",
+            "socketcan:a/b",
+            "sim:x",
+            "vcan:can0",
+        ] {
+            let e = bad.parse::<Backend>().unwrap_err();
+            assert_eq!(e.given, bad);
+        }
+        assert_eq!(
+            Backend::Slcan {
+                path: "/dev/ttyACM0".into()
+            }
+            .to_string(),
+            "slcan:/dev/ttyACM0"
+        );
+    }
+
+    #[test]
+    fn parses_toml_and_rejects_unknown_keys() {
+        let c: CanConfig = toml::from_str(
+            "backend = \"slcan:/dev/ttyACM0\"\nbitrate_bps = 500000\nprofile = \"raw\"\n[raw]\nframe_ids = [0x10, 0x11]\n",
+        )
+        .unwrap();
+        assert_eq!(c.profile, ProfileKind::Raw);
+        assert_eq!(c.raw.frame_ids, [0x10, 0x11]);
+        assert!(toml::from_str::<CanConfig>("bitrate = 5").is_err());
+        assert!(toml::from_str::<CanConfig>("[canopen_csp]\nnode_id = [1]").is_err());
+        let e = toml::from_str::<CanConfig>("backend = \"serial\"").unwrap_err();
+        assert!(e.to_string().contains("invalid CAN backend"), "{e}");
+    }
+
+    #[test]
+    fn validate_names_key_paths() {
+        let mut c = CanConfig::default();
+        c.canopen_csp.node_ids[3] = 2;
+        assert_eq!(c.validate().unwrap_err().0, "canopen_csp.node_ids[3]");
+        let mut c = CanConfig::default();
+        c.canopen_csp.node_ids[0] = 0;
+        assert_eq!(c.validate().unwrap_err().0, "canopen_csp.node_ids[0]");
+        let mut c = CanConfig::default();
+        c.canopen_csp.counts_per_unit[5] = f64::NAN;
+        assert_eq!(
+            c.validate().unwrap_err().0,
+            "canopen_csp.counts_per_unit[5]"
+        );
+        let mut c = CanConfig {
+            backend: "slcan:/x".parse().unwrap(),
+            bitrate_bps: 333_000,
+            ..Default::default()
+        };
+        assert_eq!(c.validate().unwrap_err().0, "bitrate_bps");
+        c.bitrate_bps = 800_000;
+        assert_eq!(c.validate(), Ok(()));
+        let mut c = CanConfig::default();
+        c.canopen_csp.master_node_id = 3;
+        assert_eq!(c.validate().unwrap_err().0, "canopen_csp.master_node_id");
+        let mut c = CanConfig::default();
+        c.canopen_csp.consumer_heartbeat_ms = 50;
+        assert_eq!(
+            c.validate().unwrap_err().0,
+            "canopen_csp.consumer_heartbeat_ms"
+        );
+        let mut c = CanConfig::default();
+        c.raw.frame_ids = [0x800, 0x1];
+        assert_eq!(c.validate().unwrap_err().0, "raw.frame_ids[0]");
+        c.raw.extended_ids = true;
+        assert_eq!(c.validate(), Ok(()));
+        let mut c = CanConfig::default();
+        c.canopen_csp.tpdo_every_n_sync = 0;
+        assert_eq!(c.validate().unwrap_err().0, "canopen_csp.tpdo_every_n_sync");
+    }
+}

@@ -1,0 +1,742 @@
+//! A simulated CiA 402 servo drive, pure: `on_frame` and `tick` take the time in ns and
+//! append the frames the drive sends. It has an object dictionary with the objects the
+//! csp master configures and an expedited SDO server (with the standard abort codes),
+//! NMT, a heartbeat producer and consumer, PDO mapping with synchronous RPDO latching
+//! (one cycle of latency) and TPDO every Nth SYNC with SYNC-counter start values, the
+//! CiA 402 power state machine, a first-order actuator with a velocity limit, a
+//! following-error fault, and injectable faults (EMCY, heartbeat stop, stall).
+
+use crate::can::canopen::{self, NmtCommand, NmtState, cob};
+use crate::can::cia402::{self, State, obj};
+use crate::can::frame::Frame;
+
+/// Physical behaviour of the simulated actuator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveParams {
+    /// First-order time constant of the position response.
+    pub tau_s: f64,
+    /// Velocity limit in counts/s.
+    pub max_velocity: f64,
+    /// |demand − actual| above this (counts) is a following-error fault.
+    pub following_error_window: f64,
+    /// Position at power-on, counts.
+    pub initial_position: i32,
+}
+
+impl Default for DriveParams {
+    fn default() -> Self {
+        Self {
+            tau_s: 0.003,
+            max_velocity: 2.0e6,
+            following_error_window: 50_000.0,
+            initial_position: 0,
+        }
+    }
+}
+
+/// Faults a test can inject.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InjectedFault {
+    /// Send this EMCY code and enter Fault.
+    Emcy(u16),
+    /// Stop producing heartbeats (as if the drive lost power or its CAN link).
+    StopHeartbeat,
+    /// The actuator stops moving, so the following error grows until it faults.
+    Stall,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Entry {
+    index: u16,
+    sub: u8,
+    size: u8,
+    writable: bool,
+    value: u32,
+}
+
+const fn e(index: u16, sub: u8, size: u8, writable: bool, value: u32) -> Entry {
+    Entry {
+        index,
+        sub,
+        size,
+        writable,
+        value,
+    }
+}
+
+/// The simulated drive.
+#[derive(Debug, Clone)]
+pub struct SimDrive {
+    node: u8,
+    params: DriveParams,
+    od: Vec<Entry>,
+    nmt: NmtState,
+    state: State,
+    last_cw: u16,
+    position: f64,
+    demand: f64,
+    pending_rpdo: Option<[u8; 8]>,
+    tpdo_armed: bool,
+    syncs_since_tpdo: u32,
+    last_step_ns: Option<u64>,
+    last_hb_ns: u64,
+    boot_pending: bool,
+    master_hb_ns: Option<u64>,
+    heartbeat_stopped: bool,
+    stalled: bool,
+    following_error: bool,
+    /// RPDOs rejected for their length (also reported by EMCY 0x8210).
+    pub rpdo_length_errors: u64,
+}
+
+impl SimDrive {
+    pub fn new(node: u8, params: DriveParams) -> Self {
+        let mut d = Self {
+            node,
+            params,
+            od: Vec::new(),
+            nmt: NmtState::BootUp,
+            state: State::SwitchOnDisabled,
+            last_cw: 0,
+            position: f64::from(params.initial_position),
+            demand: f64::from(params.initial_position),
+            pending_rpdo: None,
+            tpdo_armed: false,
+            syncs_since_tpdo: 0,
+            last_step_ns: None,
+            last_hb_ns: 0,
+            boot_pending: true,
+            master_hb_ns: None,
+            heartbeat_stopped: false,
+            stalled: false,
+            following_error: false,
+            rpdo_length_errors: 0,
+        };
+        d.reset_od();
+        d
+    }
+
+    fn reset_od(&mut self) {
+        let n = u32::from(self.node);
+        self.od = vec![
+            e(0x1000, 0, 4, false, 0x0002_0192),
+            e(0x1006, 0, 4, true, 0),
+            e(0x1016, 0, 1, false, 1),
+            e(0x1016, 1, 4, true, 0),
+            e(0x1017, 0, 2, true, 0),
+            e(0x1019, 0, 1, true, 0),
+            e(0x1400, 1, 4, true, 0x8000_0200 + n),
+            e(0x1400, 2, 1, true, 0xFF),
+            e(0x1600, 0, 1, true, 0),
+            e(0x1600, 1, 4, true, 0),
+            e(0x1600, 2, 4, true, 0),
+            e(0x1800, 1, 4, true, 0x8000_0180 + n),
+            e(0x1800, 2, 1, true, 0xFF),
+            e(0x1800, 6, 1, true, 0),
+            e(0x1A00, 0, 1, true, 0),
+            e(0x1A00, 1, 4, true, 0),
+            e(0x1A00, 2, 4, true, 0),
+            e(obj::CONTROLWORD, 0, 2, true, 0),
+            e(obj::STATUSWORD, 0, 2, false, 0),
+            e(obj::MODES_OF_OPERATION, 0, 1, true, 0),
+            e(obj::MODES_DISPLAY, 0, 1, false, 0),
+            e(obj::POSITION_ACTUAL, 0, 4, false, 0),
+            e(
+                obj::TARGET_POSITION,
+                0,
+                4,
+                true,
+                self.position.round() as i32 as u32,
+            ),
+            e(obj::INTERPOLATION_PERIOD, 1, 1, true, 1),
+            e(obj::INTERPOLATION_PERIOD, 2, 1, true, (-3i8) as u8 as u32),
+        ];
+    }
+
+    pub fn node(&self) -> u8 {
+        self.node
+    }
+    pub fn state(&self) -> State {
+        self.state
+    }
+    pub fn nmt(&self) -> NmtState {
+        self.nmt
+    }
+    /// Actual position, counts.
+    pub fn position(&self) -> f64 {
+        self.position
+    }
+    /// Position demand currently followed (the latched target), counts.
+    pub fn demand(&self) -> f64 {
+        self.demand
+    }
+
+    /// Reads an OD value (None when the object does not exist).
+    pub fn read(&self, index: u16, sub: u8) -> Option<u32> {
+        self.od
+            .iter()
+            .find(|x| x.index == index && x.sub == sub)
+            .map(|x| x.value)
+    }
+
+    fn set(&mut self, index: u16, sub: u8, value: u32) {
+        if let Some(x) = self
+            .od
+            .iter_mut()
+            .find(|x| x.index == index && x.sub == sub)
+        {
+            x.value = value;
+        }
+    }
+
+    fn statusword(&self) -> u16 {
+        let mut sw = self.state.statusword_bits() | 0x0200; // bit 9 remote
+        if self.state == State::OperationEnabled {
+            sw |= cia402::SW_TARGET_FOLLOWED;
+        }
+        if self.following_error {
+            sw |= cia402::SW_FOLLOWING_ERROR;
+        }
+        sw
+    }
+
+    fn refresh_ro(&mut self) {
+        let sw = u32::from(self.statusword());
+        self.set(obj::STATUSWORD, 0, sw);
+        self.set(obj::POSITION_ACTUAL, 0, self.position.round() as i32 as u32);
+        let mode = self.read(obj::MODES_OF_OPERATION, 0).unwrap_or(0);
+        self.set(obj::MODES_DISPLAY, 0, mode);
+    }
+
+    pub fn inject(&mut self, fault: InjectedFault, now_ns: u64, out: &mut Vec<Frame>) {
+        match fault {
+            InjectedFault::Emcy(code) => self.fault(code, now_ns, out),
+            InjectedFault::StopHeartbeat => self.heartbeat_stopped = true,
+            InjectedFault::Stall => self.stalled = true,
+        }
+    }
+
+    fn fault(&mut self, code: u16, _now_ns: u64, out: &mut Vec<Frame>) {
+        let register = if code & 0xFF00 == 0x8100 { 0x11 } else { 0x01 };
+        out.push(
+            canopen::Emcy {
+                node: self.node,
+                code,
+                register,
+                vendor: [0; 5],
+            }
+            .frame(),
+        );
+        self.state = State::Fault;
+        self.demand = self.position;
+        self.refresh_ro();
+    }
+
+    fn apply_controlword(&mut self, cw: u16, out: &mut Vec<Frame>) {
+        let before = self.state;
+        self.state = cia402::drive_transition(self.state, cw, self.last_cw);
+        self.last_cw = cw;
+        if before == State::Fault && self.state != State::Fault {
+            self.following_error = false;
+            self.stalled = false;
+            out.push(
+                canopen::Emcy {
+                    node: self.node,
+                    code: 0x0000,
+                    register: 0,
+                    vendor: [0; 5],
+                }
+                .frame(),
+            );
+        }
+        if self.state == State::OperationEnabled && before != State::OperationEnabled {
+            // CSP starts from the target the master set; following error is checked from here
+            self.demand = f64::from(self.read(obj::TARGET_POSITION, 0).unwrap_or(0) as i32);
+        }
+        self.refresh_ro();
+    }
+
+    /// Advances the actuator to `now_ns`.
+    fn advance(&mut self, now_ns: u64) {
+        let last = self.last_step_ns.replace(now_ns).unwrap_or(now_ns);
+        let dt = now_ns.saturating_sub(last) as f64 * 1e-9;
+        if dt <= 0.0 || self.stalled || self.state != State::OperationEnabled {
+            return;
+        }
+        let err = self.demand - self.position;
+        let step = err * (1.0 - (-dt / self.params.tau_s).exp());
+        let max = self.params.max_velocity * dt;
+        self.position += step.clamp(-max, max);
+    }
+
+    /// Handles one frame from the bus at `now_ns`.
+    pub fn on_frame(&mut self, f: &Frame, now_ns: u64, out: &mut Vec<Frame>) {
+        self.advance(now_ns);
+        if f.extended() || f.rtr() {
+            return;
+        }
+        let id = f.raw_id() as u16;
+        let d = f.bytes();
+        let node = u16::from(self.node);
+        if id == cob::NMT {
+            if d.len() == 2 && (d[1] == 0 || d[1] == self.node) {
+                self.on_nmt(d[0], out);
+            }
+        } else if id == cob::SYNC && self.nmt == NmtState::Operational {
+            self.on_sync(d.first().copied(), now_ns, out);
+        } else if id == cob::SDO_RX + node && self.nmt != NmtState::Stopped {
+            if let Some(r) = self.on_sdo(d, out) {
+                out.push(r);
+            }
+        } else if self.nmt == NmtState::Operational
+            && self
+                .read(0x1400, 1)
+                .is_some_and(|c| c & 0x8000_0000 == 0 && c & 0x7FF == u32::from(id))
+        {
+            self.on_rpdo(d, out);
+        } else if id & 0x780 == cob::HEARTBEAT {
+            let consumer = self.read(0x1016, 1).unwrap_or(0);
+            if consumer != 0 && u32::from(id & 0x7F) == (consumer >> 16) & 0x7F {
+                self.master_hb_ns = Some(now_ns);
+            }
+        }
+    }
+
+    fn on_nmt(&mut self, cmd: u8, out: &mut Vec<Frame>) {
+        match NmtCommand::from_byte(cmd) {
+            Some(NmtCommand::Start) => self.nmt = NmtState::Operational,
+            Some(NmtCommand::Stop) => self.nmt = NmtState::Stopped,
+            Some(NmtCommand::EnterPreOperational) => self.nmt = NmtState::PreOperational,
+            Some(NmtCommand::ResetNode | NmtCommand::ResetCommunication) => {
+                let (hb_stopped, cw, state) = (self.heartbeat_stopped, self.last_cw, self.state);
+                self.reset_od();
+                self.last_cw = cw;
+                self.state = state;
+                self.heartbeat_stopped = hb_stopped;
+                self.master_hb_ns = None;
+                self.tpdo_armed = false;
+                self.pending_rpdo = None;
+                self.refresh_ro();
+                if !self.heartbeat_stopped {
+                    out.push(canopen::heartbeat(self.node, NmtState::BootUp));
+                }
+                self.boot_pending = false;
+                self.nmt = NmtState::PreOperational;
+            }
+            None => {}
+        }
+    }
+
+    fn mapping(&self, base: u16) -> [(u16, u8, u8); 2] {
+        let mut m = [(0u16, 0u8, 0u8); 2];
+        let n = self.read(base, 0).unwrap_or(0).min(2) as usize;
+        for (i, slot) in m.iter_mut().enumerate().take(n) {
+            let v = self.read(base, 1 + i as u8).unwrap_or(0);
+            *slot = ((v >> 16) as u16, (v >> 8) as u8, v as u8);
+        }
+        m
+    }
+
+    fn on_rpdo(&mut self, d: &[u8], out: &mut Vec<Frame>) {
+        let need: usize = self
+            .mapping(0x1600)
+            .iter()
+            .map(|&(_, _, bits)| usize::from(bits) / 8)
+            .sum();
+        if need == 0 {
+            return;
+        }
+        if d.len() < need {
+            self.rpdo_length_errors += 1;
+            out.push(
+                canopen::Emcy {
+                    node: self.node,
+                    code: 0x8210,
+                    register: 0x11,
+                    vendor: [0; 5],
+                }
+                .frame(),
+            );
+            return;
+        }
+        let mut buf = [0u8; 8];
+        buf[..d.len()].copy_from_slice(d);
+        if self.read(0x1400, 2).unwrap_or(0xFF) <= 240 {
+            self.pending_rpdo = Some(buf);
+        } else {
+            self.apply_rpdo(buf, out);
+        }
+    }
+
+    fn apply_rpdo(&mut self, buf: [u8; 8], out: &mut Vec<Frame>) {
+        let mut at = 0usize;
+        for (index, sub, bits) in self.mapping(0x1600) {
+            let n = usize::from(bits) / 8;
+            if n == 0 {
+                continue;
+            }
+            let mut v = [0u8; 4];
+            v[..n].copy_from_slice(&buf[at..at + n]);
+            at += n;
+            let value = u32::from_le_bytes(v);
+            if index == obj::CONTROLWORD {
+                self.set(index, sub, value);
+                self.apply_controlword(value as u16, out);
+            } else {
+                self.set(index, sub, value);
+            }
+        }
+    }
+
+    fn on_sync(&mut self, counter: Option<u8>, now_ns: u64, out: &mut Vec<Frame>) {
+        if let Some(buf) = self.pending_rpdo.take() {
+            self.apply_rpdo(buf, out);
+        }
+        match self.state {
+            State::OperationEnabled => {
+                self.demand = f64::from(self.read(obj::TARGET_POSITION, 0).unwrap_or(0) as i32);
+                if (self.demand - self.position).abs() > self.params.following_error_window {
+                    self.following_error = true;
+                    self.fault(0x8611, now_ns, out);
+                }
+            }
+            _ => self.demand = self.position,
+        }
+        self.refresh_ro();
+        let cob_id = self.read(0x1800, 1).unwrap_or(0x8000_0000);
+        let ttype = self.read(0x1800, 2).unwrap_or(0xFF);
+        if cob_id & 0x8000_0000 != 0 || !(1..=240).contains(&ttype) {
+            return;
+        }
+        let start = self.read(0x1800, 6).unwrap_or(0) as u8;
+        let fire = match counter {
+            Some(c) if start != 0 && !self.tpdo_armed => {
+                // CiA 301 SYNC start value: the first TPDO goes on the SYNC whose counter equals it
+                self.tpdo_armed = c == start;
+                self.tpdo_armed
+            }
+            _ => {
+                self.syncs_since_tpdo += 1;
+                self.syncs_since_tpdo >= ttype
+            }
+        };
+        if fire {
+            self.syncs_since_tpdo = 0;
+            let mut data = [0u8; 8];
+            let mut at = 0;
+            for (index, sub, bits) in self.mapping(0x1A00) {
+                let n = usize::from(bits) / 8;
+                if n == 0 {
+                    continue;
+                }
+                let v = self.read(index, sub).unwrap_or(0).to_le_bytes();
+                data[at..at + n].copy_from_slice(&v[..n]);
+                at += n;
+            }
+            out.push(Frame::std((cob_id & 0x7FF) as u16, &data[..at]));
+        }
+    }
+
+    fn on_sdo(&mut self, d: &[u8], out: &mut Vec<Frame>) -> Option<Frame> {
+        if d.len() != 8 {
+            return None;
+        }
+        let index = u16::from_le_bytes([d[1], d[2]]);
+        let sub = d[3];
+        let node = self.node;
+        let abort = |code| Some(canopen::sdo_abort(node, index, sub, code));
+        let resp = |data: [u8; 8]| Some(Frame::std(cob::SDO_TX + u16::from(node), &data));
+        let cs = d[0];
+        let Some(entry) = self
+            .od
+            .iter()
+            .find(|x| x.index == index && x.sub == sub)
+            .copied()
+        else {
+            let exists = self.od.iter().any(|x| x.index == index);
+            return abort(if exists { 0x0609_0011 } else { 0x0602_0000 });
+        };
+        let [ilo, ihi] = index.to_le_bytes();
+        match cs >> 5 {
+            2 => {
+                // upload request
+                self.refresh_ro();
+                let v = entry.value.to_le_bytes();
+                let cs = 0x43 | ((4 - entry.size) << 2);
+                resp([cs, ilo, ihi, sub, v[0], v[1], v[2], v[3]])
+            }
+            1 => {
+                // download request
+                if cs & 0x02 == 0 {
+                    return abort(0x0504_0001); // segmented: not supported by this drive
+                }
+                let size = if cs & 0x01 != 0 {
+                    4 - ((cs >> 2) & 3)
+                } else {
+                    entry.size
+                };
+                if !entry.writable {
+                    return abort(0x0601_0002);
+                }
+                if size != entry.size {
+                    return abort(if size > entry.size {
+                        0x0607_0012
+                    } else {
+                        0x0607_0013
+                    });
+                }
+                let mut v = [0u8; 4];
+                v[..size as usize].copy_from_slice(&d[4..4 + size as usize]);
+                let value = u32::from_le_bytes(v);
+                if let Some(code) = self.check_write(index, sub, value) {
+                    return abort(code);
+                }
+                self.set(index, sub, value);
+                if index == obj::CONTROLWORD {
+                    self.apply_controlword(value as u16, out);
+                }
+                resp([0x60, ilo, ihi, sub, 0, 0, 0, 0])
+            }
+            _ => abort(0x0504_0001),
+        }
+    }
+
+    /// Value checks the standard puts on writes; Some(abort code) rejects.
+    fn check_write(&self, index: u16, sub: u8, value: u32) -> Option<u32> {
+        let pdo_valid = |comm: u16| self.read(comm, 1).is_some_and(|c| c & 0x8000_0000 == 0);
+        match (index, sub) {
+            (obj::MODES_OF_OPERATION, 0) if value != u32::from(obj::MODE_CSP) => Some(0x0609_0030),
+            (0x1600 | 0x1A00, _) if pdo_valid(index - 0x200) => Some(0x0800_0022),
+            (0x1600 | 0x1A00, 0) if value > 2 => Some(0x0604_0042),
+            (0x1600, 1..=2) if value != 0 && ![0x6040_0010, 0x607A_0020].contains(&value) => {
+                Some(0x0604_0041)
+            }
+            (0x1A00, 1..=2) if value != 0 && ![0x6041_0010, 0x6064_0020].contains(&value) => {
+                Some(0x0604_0041)
+            }
+            (0x1800, 2) | (0x1400, 2) if value > 240 && value < 0xFE => Some(0x0609_0030),
+            _ => None,
+        }
+    }
+
+    /// Time-driven behaviour: boot-up at power-on, heartbeat producer and consumer.
+    pub fn tick(&mut self, now_ns: u64, out: &mut Vec<Frame>) {
+        self.advance(now_ns);
+        if self.boot_pending {
+            self.boot_pending = false;
+            self.nmt = NmtState::PreOperational;
+            self.last_hb_ns = now_ns;
+            if !self.heartbeat_stopped {
+                out.push(canopen::heartbeat(self.node, NmtState::BootUp));
+            }
+        }
+        let period_ns = u64::from(self.read(0x1017, 0).unwrap_or(0)) * 1_000_000;
+        if period_ns > 0 && now_ns.saturating_sub(self.last_hb_ns) >= period_ns {
+            self.last_hb_ns = now_ns;
+            if !self.heartbeat_stopped {
+                out.push(canopen::heartbeat(self.node, self.nmt));
+            }
+        }
+        let consumer = self.read(0x1016, 1).unwrap_or(0);
+        let timeout_ns = u64::from(consumer & 0xFFFF) * 1_000_000;
+        if let Some(seen) = self.master_hb_ns
+            && timeout_ns > 0
+            && now_ns.saturating_sub(seen) > timeout_ns
+        {
+            self.master_hb_ns = None;
+            if self.state != State::Fault {
+                self.fault(0x8130, now_ns, out);
+            }
+        }
+    }
+}
+
+/// Several simulated drives on one bus.
+#[derive(Debug, Clone)]
+pub struct SimNetwork {
+    pub drives: Vec<SimDrive>,
+}
+
+impl SimNetwork {
+    pub fn new(node_ids: &[u8], params: DriveParams) -> Self {
+        Self {
+            drives: node_ids.iter().map(|&n| SimDrive::new(n, params)).collect(),
+        }
+    }
+
+    /// Delivers a frame from the master to every drive.
+    pub fn deliver(&mut self, f: &Frame, now_ns: u64, out: &mut Vec<Frame>) {
+        for d in &mut self.drives {
+            d.on_frame(f, now_ns, out);
+        }
+    }
+
+    pub fn tick(&mut self, now_ns: u64, out: &mut Vec<Frame>) {
+        for d in &mut self.drives {
+            d.tick(now_ns, out);
+        }
+    }
+
+    pub fn drive_mut(&mut self, node: u8) -> Option<&mut SimDrive> {
+        self.drives.iter_mut().find(|d| d.node() == node)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can::canopen::{SdoClient, SdoDone, SdoError};
+
+    const MS: u64 = 1_000_000;
+
+    fn sdo(d: &mut SimDrive, c: &mut SdoClient, req: Frame, t: u64) -> Result<SdoDone, SdoError> {
+        let mut out = Vec::new();
+        d.on_frame(&req, t, &mut out);
+        out.iter()
+            .find_map(|f| c.on_frame(f))
+            .unwrap_or_else(|| Err(c.poll(u64::MAX).unwrap()))
+    }
+
+    fn booted(node: u8) -> SimDrive {
+        let mut d = SimDrive::new(node, DriveParams::default());
+        let mut out = Vec::new();
+        d.tick(0, &mut out);
+        assert_eq!(out, vec![canopen::heartbeat(node, NmtState::BootUp)]);
+        d
+    }
+
+    #[test]
+    fn sdo_server_answers_and_aborts_with_standard_codes() {
+        let mut d = booted(3);
+        let mut c = SdoClient::new(3, 10 * MS);
+        let r = c.download(0x6060, 0, 8, 1, 0).unwrap();
+        assert_eq!(sdo(&mut d, &mut c, r, 0), Ok(SdoDone::Downloaded));
+        let r = c.download(0x6060, 0, 1, 1, 0).unwrap();
+        assert!(matches!(
+            sdo(&mut d, &mut c, r, 0),
+            Err(SdoError::Abort {
+                code: 0x0609_0030,
+                ..
+            })
+        ));
+        let r = c.download(0x6041, 0, 1, 2, 0).unwrap();
+        assert!(matches!(
+            sdo(&mut d, &mut c, r, 0),
+            Err(SdoError::Abort {
+                code: 0x0601_0002,
+                ..
+            })
+        ));
+        let r = c.download(0x2000, 0, 1, 2, 0).unwrap();
+        assert!(matches!(
+            sdo(&mut d, &mut c, r, 0),
+            Err(SdoError::Abort {
+                code: 0x0602_0000,
+                ..
+            })
+        ));
+        let r = c.download(0x1800, 9, 1, 1, 0).unwrap();
+        assert!(matches!(
+            sdo(&mut d, &mut c, r, 0),
+            Err(SdoError::Abort {
+                code: 0x0609_0011,
+                ..
+            })
+        ));
+        let r = c.download(0x1017, 0, 1, 4, 0).unwrap();
+        assert!(matches!(
+            sdo(&mut d, &mut c, r, 0),
+            Err(SdoError::Abort {
+                code: 0x0607_0012,
+                ..
+            })
+        ));
+        // mapping while the PDO is valid is refused
+        let r = c.download(0x1400, 1, 0x203, 4, 0).unwrap();
+        assert_eq!(sdo(&mut d, &mut c, r, 0), Ok(SdoDone::Downloaded));
+        let r = c.download(0x1600, 0, 0, 1, 0).unwrap();
+        assert!(matches!(
+            sdo(&mut d, &mut c, r, 0),
+            Err(SdoError::Abort {
+                code: 0x0800_0022,
+                ..
+            })
+        ));
+        let r = c.upload(0x1000, 0, 0).unwrap();
+        assert_eq!(
+            sdo(&mut d, &mut c, r, 0),
+            Ok(SdoDone::Uploaded {
+                value: 0x0002_0192,
+                size: 4
+            })
+        );
+        let r = c.upload(0x6041, 0, 0).unwrap();
+        assert_eq!(
+            sdo(&mut d, &mut c, r, 0),
+            Ok(SdoDone::Uploaded {
+                value: 0x0240,
+                size: 2
+            })
+        );
+    }
+
+    #[test]
+    fn heartbeat_producer_and_consumer_timeout() {
+        let mut d = booted(2);
+        let mut c = SdoClient::new(2, 10 * MS);
+        let r = c.download(0x1017, 0, 100, 2, 0).unwrap();
+        sdo(&mut d, &mut c, r, 0).unwrap();
+        let r = c.download(0x1016, 1, (127 << 16) | 300, 4, 0).unwrap();
+        sdo(&mut d, &mut c, r, 0).unwrap();
+        let mut out = Vec::new();
+        d.tick(99 * MS, &mut out);
+        assert!(out.is_empty());
+        d.tick(100 * MS, &mut out);
+        assert_eq!(out, vec![canopen::heartbeat(2, NmtState::PreOperational)]);
+        out.clear();
+        d.on_frame(
+            &canopen::heartbeat(127, NmtState::Operational),
+            150 * MS,
+            &mut out,
+        );
+        d.tick(450 * MS, &mut out);
+        assert!(out.iter().all(|f| f.raw_id() == 0x702));
+        out.clear();
+        d.tick(451 * MS, &mut out);
+        assert_eq!(
+            canopen::classify(&out[0]),
+            Ok(canopen::Received::Emcy(canopen::Emcy {
+                node: 2,
+                code: 0x8130,
+                register: 0x11,
+                vendor: [0; 5]
+            }))
+        );
+        assert_eq!(d.state(), State::Fault);
+        d.inject(InjectedFault::StopHeartbeat, 451 * MS, &mut out);
+        out.clear();
+        d.tick(2000 * MS, &mut out);
+        assert!(out.is_empty());
+    }
+
+    #[test]
+    fn reset_communication_sends_boot_up_and_restores_comm_objects() {
+        let mut d = booted(5);
+        let mut c = SdoClient::new(5, 10 * MS);
+        let r = c.download(0x1017, 0, 100, 2, 0).unwrap();
+        sdo(&mut d, &mut c, r, 0).unwrap();
+        let mut out = Vec::new();
+        d.on_frame(
+            &canopen::nmt(NmtCommand::ResetCommunication, 0),
+            MS,
+            &mut out,
+        );
+        assert_eq!(out, vec![canopen::heartbeat(5, NmtState::BootUp)]);
+        assert_eq!(d.read(0x1017, 0), Some(0));
+        out.clear();
+        d.on_frame(&canopen::nmt(NmtCommand::Start, 4), MS, &mut out);
+        assert_eq!(d.nmt(), NmtState::PreOperational);
+        d.on_frame(&canopen::nmt(NmtCommand::Start, 5), MS, &mut out);
+        assert_eq!(d.nmt(), NmtState::Operational);
+    }
+}

@@ -1,0 +1,503 @@
+//! The batch fit: offset + harmonic series with one frequency shared by all axes, by variable
+//! projection with Gauss–Newton on ω and Huber IRLS, on the actual uneven sample times.
+//!
+//! Owns the numerics of one refit over the window and the Fisher-information covariance of
+//! its parameters. For a fixed ω each axis' offset and cos/sin coefficients are linear and
+//! solved exactly; the ω step uses the variable-projection (Schur complement) Gauss–Newton
+//! step summed over axes, each axis weighted by 1/σ². Works in `FitData`, scratch allocated
+//! once by the estimator, so a refit does not allocate.
+
+use super::linalg::{Cholesky, MAX_M, Mat, Vector};
+use super::window::SampleWindow;
+use serde::Serialize;
+use std::f64::consts::TAU;
+
+/// Most harmonic terms (fundamental included).
+pub(super) const MAX_TERMS: usize = (MAX_M - 1) / 2;
+/// Smallest noise standard deviation assumed (1 nm / 1 nrad): keeps weights finite on
+/// noiseless input.
+pub(super) const SIGMA_FLOOR: f64 = 1e-9;
+/// Gauss–Newton stops when the ω step is below this fraction of its standard error.
+const STEP_TOLERANCE: f64 = 1e-3;
+/// Accepted step (in standard errors) at the iteration limit.
+const LAST_STEP_TOLERANCE: f64 = 0.1;
+/// IRLS stops when no Huber weight changes by more than this.
+const WEIGHT_TOLERANCE: f64 = 5e-2;
+/// MAD → standard deviation for Gaussian data.
+const MAD_TO_SIGMA: f64 = 1.482_602_218_505_602;
+
+/// Why a refit produced no model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitFailure {
+    /// Fewer valid samples (or less span) than the model has parameters.
+    TooFewSamples,
+    /// The periodogram found no peak in the band.
+    NoPeak,
+    /// The normal equations were not positive definite.
+    Singular,
+    /// The frequency iteration did not converge within `max_iterations`.
+    NotConverged,
+    /// The fitted frequency left the configured band.
+    OutOfBand,
+}
+
+/// Scratch arrays for one refit, sized at construction.
+#[derive(Debug, Clone)]
+pub(super) struct FitData {
+    pub(super) n: usize,
+    pub(super) t_ref_ns: u64,
+    pub(super) t: Vec<f64>,
+    pub(super) mask: Vec<u8>,
+    pub(super) y: [Vec<f64>; 6],
+    pub(super) w: [Vec<f64>; 6],
+    pub(super) r: [Vec<f64>; 6],
+    pub(super) basis: Vec<[f64; 2 * MAX_TERMS]>,
+    pub(super) tmp: Vec<f64>,
+    pub(super) valid_count: [usize; 6],
+}
+
+impl FitData {
+    pub(super) fn new(capacity: usize) -> Self {
+        let v = || vec![0.0; capacity];
+        FitData {
+            n: 0,
+            t_ref_ns: 0,
+            t: v(),
+            mask: vec![0; capacity],
+            y: [v(), v(), v(), v(), v(), v()],
+            w: [v(), v(), v(), v(), v(), v()],
+            r: [v(), v(), v(), v(), v(), v()],
+            basis: vec![[0.0; 2 * MAX_TERMS]; capacity],
+            tmp: v(),
+            valid_count: [0; 6],
+        }
+    }
+
+    /// Copy the window in, with times in seconds relative to the middle of its span.
+    pub(super) fn load(&mut self, win: &SampleWindow) {
+        self.n = win.len().min(self.t.len());
+        self.valid_count = [0; 6];
+        let (Some(t0), Some(t1)) = (win.oldest_t(), win.newest_t()) else {
+            return;
+        };
+        self.t_ref_ns = t0 + (t1 - t0) / 2;
+        for i in 0..self.n {
+            let (t_ns, y, valid) = win.get(i);
+            self.t[i] = rel_s(t_ns, self.t_ref_ns);
+            self.mask[i] = valid;
+            for a in 0..6 {
+                self.y[a][i] = y[a];
+                if valid & (1 << a) != 0 {
+                    self.valid_count[a] += 1;
+                }
+            }
+        }
+    }
+
+    pub(super) fn span_s(&self) -> f64 {
+        if self.n < 2 {
+            0.0
+        } else {
+            self.t[self.n - 1] - self.t[0]
+        }
+    }
+
+    fn fill_basis(&mut self, omega: f64, terms: usize) {
+        for i in 0..self.n {
+            let (s1, c1) = (omega * self.t[i]).sin_cos();
+            let b = &mut self.basis[i];
+            b[0] = c1;
+            b[1] = s1;
+            for h in 1..terms {
+                let (c, s) = (b[2 * h - 2], b[2 * h - 1]);
+                b[2 * h] = c * c1 - s * s1;
+                b[2 * h + 1] = s * c1 + c * s1;
+            }
+        }
+    }
+}
+
+/// Seconds from `t_ref_ns` to `t_ns` (negative before).
+pub(super) fn rel_s(t_ns: u64, t_ref_ns: u64) -> f64 {
+    if t_ns >= t_ref_ns {
+        (t_ns - t_ref_ns) as f64 * 1e-9
+    } else {
+        -((t_ref_ns - t_ns) as f64 * 1e-9)
+    }
+}
+
+/// Parameters of a refit.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct FitParams {
+    pub(super) terms: usize,
+    pub(super) huber_k: f64,
+    pub(super) max_iterations: usize,
+    pub(super) omega_band: (f64, f64),
+}
+
+/// One axis of a batch fit. Coefficients are `[c, p1, q1, p2, q2, …]` of
+/// `y = c + Σ_h p_h cos(h ω t) + q_h sin(h ω t)`, t in s from `BatchFit::t_ref_ns`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct AxisFit {
+    pub(super) observed: bool,
+    pub(super) n: usize,
+    pub(super) coef: Vector,
+    /// Covariance of `coef`, the frequency's uncertainty included.
+    pub(super) cov: Mat,
+    /// `cov(coef, ω) = −u · var(ω)`.
+    pub(super) u: Vector,
+    /// Weighted residual standard deviation.
+    pub(super) sigma: f64,
+    /// Noise standard deviation from successive residual differences (white part).
+    pub(super) sigma_white: f64,
+    /// This axis' own Fisher information on ω (rad/s)⁻².
+    pub(super) omega_info: f64,
+    /// Von Neumann ratio of the residuals: mean square over half the mean square successive
+    /// difference; ≈ 1 for white residuals, large when a slow misfit dominates.
+    pub(super) von_neumann: f64,
+}
+
+impl AxisFit {
+    const EMPTY: AxisFit = AxisFit {
+        observed: false,
+        n: 0,
+        coef: [0.0; MAX_M],
+        cov: [[0.0; MAX_M]; MAX_M],
+        u: [0.0; MAX_M],
+        sigma: 0.0,
+        sigma_white: 0.0,
+        omega_info: 0.0,
+        von_neumann: 0.0,
+    };
+}
+
+/// The result of one refit.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct BatchFit {
+    pub(super) t_ref_ns: u64,
+    pub(super) omega: f64,
+    pub(super) omega_var: f64,
+    pub(super) terms: usize,
+    pub(super) iterations: usize,
+    pub(super) axes: [AxisFit; 6],
+}
+
+impl BatchFit {
+    pub(super) fn m(&self) -> usize {
+        1 + 2 * self.terms
+    }
+}
+
+/// Median of `v` (reorders it). `v` must not be empty.
+fn median(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+fn robust_sigma(d: &mut FitData, a: usize) -> f64 {
+    let mut k = 0;
+    for i in 0..d.n {
+        if d.mask[i] & (1 << a) != 0 {
+            d.tmp[k] = d.r[a][i].abs();
+            k += 1;
+        }
+    }
+    if k == 0 {
+        return SIGMA_FLOOR;
+    }
+    (MAD_TO_SIGMA * median(&mut d.tmp[..k])).max(SIGMA_FLOOR)
+}
+
+/// (robust white-noise σ from successive residual differences, von Neumann ratio).
+fn whiteness(d: &mut FitData, a: usize) -> (f64, f64) {
+    let mut k = 0;
+    let mut prev: Option<f64> = None;
+    let (mut sum_r2, mut sum_d2, mut nr) = (0.0, 0.0, 0usize);
+    for i in 0..d.n {
+        if d.mask[i] & (1 << a) != 0 {
+            let r = d.r[a][i];
+            sum_r2 += r * r;
+            nr += 1;
+            if let Some(p) = prev {
+                d.tmp[k] = (r - p).abs();
+                sum_d2 += (r - p) * (r - p);
+                k += 1;
+            }
+            prev = Some(r);
+        }
+    }
+    if k == 0 {
+        return (SIGMA_FLOOR, 1.0);
+    }
+    let sigma =
+        (MAD_TO_SIGMA * median(&mut d.tmp[..k]) / std::f64::consts::SQRT_2).max(SIGMA_FLOOR);
+    let floor = SIGMA_FLOOR * SIGMA_FLOOR;
+    let ratio = (sum_r2 / nr as f64 + floor) / (0.5 * sum_d2 / k as f64 + floor);
+    (sigma, ratio)
+}
+
+/// Huber weights from the residuals of a previous fit evaluated on the current samples.
+fn prior_weights(d: &mut FitData, f: &BatchFit, k: f64, active: &[bool; 6]) {
+    let shift = rel_s(d.t_ref_ns, f.t_ref_ns);
+    for i in 0..d.n {
+        let (s1, c1) = (f.omega * (d.t[i] + shift)).sin_cos();
+        for a in (0..6).filter(|&a| active[a] && f.axes[a].observed) {
+            if d.mask[i] & (1 << a) == 0 {
+                continue;
+            }
+            let c = &f.axes[a].coef;
+            let (mut ch, mut sh) = (c1, s1);
+            let mut yhat = c[0];
+            for h in 0..f.terms {
+                yhat += c[1 + 2 * h] * ch + c[2 + 2 * h] * sh;
+                let nc = ch * c1 - sh * s1;
+                sh = sh * c1 + ch * s1;
+                ch = nc;
+            }
+            let r = (d.y[a][i] - yhat).abs();
+            let lim = k * f.axes[a].sigma.max(SIGMA_FLOOR);
+            d.w[a][i] = if r > lim { lim / r } else { 1.0 };
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+struct AxisWork {
+    chol: Cholesky,
+    coef: Vector,
+    u: Vector,
+    s_raw: f64,
+    gr: f64,
+}
+
+/// Fit starting at `omega0` (rad/s). A `prior` fit (warm start) sets the Huber scale and the
+/// initial Huber weights from its residuals on the new window, so the IRLS starts converged;
+/// without it the scale comes from the residual MAD after the first solve.
+pub(super) fn fit(
+    d: &mut FitData,
+    omega0: f64,
+    p: &FitParams,
+    prior: Option<&BatchFit>,
+) -> Result<BatchFit, FitFailure> {
+    let m = 1 + 2 * p.terms;
+    let n = d.n;
+    let span = d.span_s();
+    let active: [bool; 6] = std::array::from_fn(|a| d.valid_count[a] >= m + 3);
+    if span <= 0.0 || !active.contains(&true) {
+        return Err(FitFailure::TooFewSamples);
+    }
+    for a in 0..6 {
+        for i in 0..n {
+            d.w[a][i] = f64::from((d.mask[i] >> a) & 1);
+        }
+    }
+    let mut sigma = prior.map(|f| f.axes.map(|a| a.sigma.max(SIGMA_FLOOR)));
+    if let Some(f) = prior {
+        prior_weights(d, f, p.huber_k, &active);
+    }
+    let max_step = 0.25 * TAU / span;
+    let mut omega = omega0;
+    let mut work: [Option<AxisWork>; 6] = [None; 6];
+    let mut converged = false;
+    let mut iterations = 0usize;
+    while iterations < p.max_iterations {
+        iterations += 1;
+        d.fill_basis(omega, p.terms);
+        for a in (0..6).filter(|&a| active[a]) {
+            work[a] = Some(solve_axis(d, a, m, p.terms)?);
+        }
+        let sig = match sigma {
+            Some(s) => s,
+            None => {
+                let s: [f64; 6] = std::array::from_fn(|a| {
+                    if active[a] {
+                        robust_sigma(d, a)
+                    } else {
+                        SIGMA_FLOOR
+                    }
+                });
+                sigma = Some(s);
+                s
+            }
+        };
+        let (mut info, mut num) = (0.0, 0.0);
+        for a in 0..6 {
+            if let Some(wk) = &work[a] {
+                let s2 = sig[a] * sig[a];
+                info += wk.s_raw / s2;
+                num += wk.gr / s2;
+            }
+        }
+        if !(info > 0.0 && info.is_finite()) {
+            return Err(FitFailure::Singular);
+        }
+        let step = num / info;
+        let mut weight_change: f64 = 0.0;
+        for a in (0..6).filter(|&a| active[a]) {
+            let c = p.huber_k * sig[a];
+            for i in 0..n {
+                if d.mask[i] & (1 << a) != 0 {
+                    let r = d.r[a][i].abs();
+                    let w = if r > c { c / r } else { 1.0 };
+                    weight_change = weight_change.max((w - d.w[a][i]).abs());
+                    d.w[a][i] = w;
+                }
+            }
+        }
+        let z = step.abs() * info.sqrt();
+        // On the last iteration a step below a tenth of a standard error is accepted even if
+        // the IRLS weights still move (they can cycle on strongly non-sinusoidal residuals).
+        if z < STEP_TOLERANCE && weight_change < WEIGHT_TOLERANCE
+            || iterations == p.max_iterations && z < LAST_STEP_TOLERANCE
+        {
+            converged = true;
+            break;
+        }
+        omega += step.clamp(-max_step, max_step);
+        if !(omega > 0.0) {
+            return Err(FitFailure::OutOfBand);
+        }
+    }
+    if !converged {
+        return Err(FitFailure::NotConverged);
+    }
+    if omega < p.omega_band.0 || omega > p.omega_band.1 {
+        return Err(FitFailure::OutOfBand);
+    }
+    // Final noise levels and covariance at the converged point (weights from the last solve).
+    let mut axes = [AxisFit::EMPTY; 6];
+    let mut info = 0.0;
+    for a in 0..6 {
+        let Some(wk) = &work[a] else { continue };
+        let (mut swr, mut sw) = (0.0, 0.0);
+        for i in 0..n {
+            let w = d.w[a][i];
+            swr += w * d.r[a][i] * d.r[a][i];
+            sw += w;
+        }
+        let dof = (sw - m as f64).max(1.0);
+        let s = (swr / dof).sqrt().max(SIGMA_FLOOR);
+        let ax = &mut axes[a];
+        ax.observed = true;
+        ax.n = d.valid_count[a];
+        ax.coef = wk.coef;
+        ax.u = wk.u;
+        ax.sigma = s;
+        (ax.sigma_white, ax.von_neumann) = whiteness(d, a);
+        ax.omega_info = wk.s_raw / (s * s);
+        info += ax.omega_info;
+    }
+    if !(info > 0.0) {
+        return Err(FitFailure::Singular);
+    }
+    let omega_var = 1.0 / info;
+    for a in 0..6 {
+        let Some(wk) = &work[a] else { continue };
+        let ax = &mut axes[a];
+        let inv = wk.chol.inverse();
+        let s2 = ax.sigma * ax.sigma;
+        for i in 0..m {
+            for j in 0..m {
+                ax.cov[i][j] = s2 * inv[i][j] + ax.u[i] * ax.u[j] * omega_var;
+            }
+        }
+    }
+    Ok(BatchFit {
+        t_ref_ns: d.t_ref_ns,
+        omega,
+        omega_var,
+        terms: p.terms,
+        iterations,
+        axes,
+    })
+}
+
+/// Linear solve of one axis at the current basis, then its residuals and its variable
+/// projection terms for the ω step (all unscaled by σ).
+fn solve_axis(d: &mut FitData, a: usize, m: usize, terms: usize) -> Result<AxisWork, FitFailure> {
+    // Monomorphised per system size so the inner loops have fixed bounds.
+    match m {
+        3 => solve_axis_m::<3>(d, a, terms),
+        5 => solve_axis_m::<5>(d, a, terms),
+        7 => solve_axis_m::<7>(d, a, terms),
+        9 => solve_axis_m::<9>(d, a, terms),
+        _ => solve_axis_m::<MAX_M>(d, a, terms),
+    }
+}
+
+fn solve_axis_m<const M: usize>(
+    d: &mut FitData,
+    a: usize,
+    terms: usize,
+) -> Result<AxisWork, FitFailure> {
+    let n = d.n;
+    let mut acc = [[0.0; M]; M];
+    let mut rhs = [0.0; M];
+    let mut b = [0.0; M];
+    b[0] = 1.0;
+    let (w, y, basis) = (&d.w[a][..n], &d.y[a][..n], &d.basis[..n]);
+    for i in 0..n {
+        let wi = w[i];
+        if wi == 0.0 {
+            continue;
+        }
+        b[1..].copy_from_slice(&basis[i][..M - 1]);
+        let yi = y[i];
+        for r in 0..M {
+            let wb = wi * b[r];
+            rhs[r] += wb * yi;
+            for c in 0..=r {
+                acc[r][c] += wb * b[c];
+            }
+        }
+    }
+    let mut mat: Mat = [[0.0; MAX_M]; MAX_M];
+    for r in 0..M {
+        mat[r][..M].copy_from_slice(&acc[r]);
+    }
+    let mut rhs_full: Vector = [0.0; MAX_M];
+    rhs_full[..M].copy_from_slice(&rhs);
+    let chol = Cholesky::new(&mat, M).ok_or(FitFailure::Singular)?;
+    let coef = chol.solve(&rhs_full);
+    let mut v = [0.0; M];
+    let (mut gg, mut gr) = (0.0, 0.0);
+    let (t, mask, r_out) = (&d.t[..n], &d.mask[..n], &mut d.r[a][..n]);
+    let bit = 1u8 << a;
+    for i in 0..n {
+        b[1..].copy_from_slice(&basis[i][..M - 1]);
+        let mut yhat = coef[0];
+        let mut dphase = 0.0;
+        for h in 0..terms {
+            let (c, s) = (b[1 + 2 * h], b[2 + 2 * h]);
+            let (pc, qc) = (coef[1 + 2 * h], coef[2 + 2 * h]);
+            yhat += pc * c + qc * s;
+            dphase += (h + 1) as f64 * (qc * c - pc * s);
+        }
+        let r = y[i] - yhat;
+        r_out[i] = if mask[i] & bit != 0 { r } else { 0.0 };
+        let wi = w[i];
+        if wi == 0.0 {
+            continue;
+        }
+        let g = t[i] * dphase;
+        let wg = wi * g;
+        for k in 0..M {
+            v[k] += wg * b[k];
+        }
+        gg += wg * g;
+        gr += wg * r;
+    }
+    let mut v_full: Vector = [0.0; MAX_M];
+    v_full[..M].copy_from_slice(&v);
+    let u = chol.solve(&v_full);
+    let s_raw = gg - (0..M).map(|k| v[k] * u[k]).sum::<f64>();
+    Ok(AxisWork {
+        chol,
+        coef,
+        u,
+        s_raw,
+        gr,
+    })
+}

@@ -1,0 +1,880 @@
+//! The phase estimator: fits the rhythmic motion of the marker, tracks its phase and predicts
+//! its next extrema (the low-velocity moments) with their uncertainty.
+//!
+//! Owns: the sliding window ([`window`]), the cold-start periodogram ([`periodogram`]), the
+//! joint variable-projection fit with Huber IRLS ([`fit`]), the phase tracker ([`tracker`]),
+//! the motion model and extremum prediction ([`model`]), the output snapshot ([`estimate`]),
+//! the Cramér–Rao bounds ([`crb`]) and the seeded Monte-Carlo benchmarks ([`montecarlo`]).
+//! Pure and deterministic: time is a parameter (`u64` ns CLOCK_MONOTONIC at the interface,
+//! `f64` seconds from a reference inside the window for numerics), and after
+//! [`Estimator::new`] nothing allocates. May not touch: I/O, clocks, the platform's commanded
+//! trajectory (on hardware the tissue motion is unknown).
+//!
+//! Life of an estimator: [`Estimator::push`] every observation (cheap: window + tracker
+//! update), [`Estimator::update`] whenever a fresh snapshot is wanted (refits every
+//! `refit_period_s`; a refit warm-starts from the previous frequency and only runs the
+//! periodogram when there is no locked model).
+
+// The numeric kernels index several parallel arrays with one counter, as the formulas are
+// written; iterator chains would hide them. `!(x > 0.0)` is deliberate: it also rejects NaN.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod config;
+pub mod crb;
+pub mod estimate;
+mod fit;
+mod linalg;
+mod model;
+pub mod montecarlo;
+mod periodogram;
+mod tracker;
+mod window;
+
+pub use config::{DominantMethod, EstimatorConfig, LockConfig, MAX_EXTREMA, TrackingMode};
+pub use estimate::{AxisEstimate, Estimate, EstimateReport, LockState, ModelSource};
+pub use fit::FitFailure;
+pub use model::{Extremum, ExtremumKind};
+
+use crate::vision::{AXIS_NAMES, Observation};
+use fit::{BatchFit, FitData, FitParams};
+use linalg::MAX_M;
+use model::{MotionModel, PhaseModel, channel_coefs};
+use nalgebra::{Matrix3, SymmetricEigen};
+use periodogram::PeriodogramScratch;
+use std::f64::consts::{PI, TAU};
+use thiserror::Error;
+use tracker::{Tracker, TrackerShape};
+use window::SampleWindow;
+
+/// A harmonic enters the model only when its amplitude exceeds this many standard errors
+/// (a pure sine passes a spurious harmonic with probability e^{-8} ≈ 3·10⁻⁴ per axis).
+const HARMONIC_SNR: f64 = 4.0;
+
+/// A configuration key that failed validation.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("estimator.{key}: {reason}")]
+pub struct ConfigError {
+    pub key: String,
+    pub reason: String,
+}
+
+/// An observation the estimator refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+pub enum PushError {
+    #[error("observation at {t_ns} ns is not after the previous one at {last_ns} ns")]
+    NotIncreasing { t_ns: u64, last_ns: u64 },
+    #[error("axis `{axis}` is marked valid but is not finite")]
+    NotFinite { axis: &'static str },
+}
+
+/// What the last successful refit established about the dominant channel.
+#[derive(Debug, Clone, Copy)]
+struct Channel {
+    weights: [f64; 6],
+    axis: usize,
+    mask: u8,
+    amplitude: f64,
+    amplitude_std: f64,
+    sigma: f64,
+}
+
+/// The estimator. See the module documentation for its life cycle.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    cfg: EstimatorConfig,
+    window: SampleWindow,
+    data: FitData,
+    pgram: PeriodogramScratch,
+    fit: Option<BatchFit>,
+    batch: Option<MotionModel>,
+    channel: Option<Channel>,
+    tracker: Option<Tracker>,
+    use_tracker: bool,
+    batch_nis: f64,
+    last_t_ns: Option<u64>,
+    last_seen_ns: Option<u64>,
+    next_refit_ns: u64,
+    estimate: Estimate,
+}
+
+fn wrap_pi(x: f64) -> f64 {
+    let r = (x + PI).rem_euclid(TAU) - PI;
+    if r <= -PI { r + TAU } else { r }
+}
+
+/// Quadratic form `jᵀ C j` on the (p1, q1) block of a coefficient covariance.
+fn pq_form(c: &[[f64; MAX_M]; MAX_M], j: [f64; 2]) -> f64 {
+    let v = j[0] * j[0] * c[1][1] + 2.0 * j[0] * j[1] * c[1][2] + j[1] * j[1] * c[2][2];
+    v.max(0.0)
+}
+
+/// (amplitude, phase) of `p cos + q sin = α sin(· + φ)` and their gradients w.r.t. (p, q).
+fn polar(p: f64, q: f64) -> (f64, f64, [f64; 2], [f64; 2]) {
+    let a = p.hypot(q);
+    if a == 0.0 {
+        return (0.0, 0.0, [0.0; 2], [0.0; 2]);
+    }
+    (a, p.atan2(q), [p / a, q / a], [q / (a * a), -p / (a * a)])
+}
+
+impl Estimator {
+    /// Validate the configuration and allocate every buffer.
+    pub fn new(cfg: EstimatorConfig) -> Result<Self, ConfigError> {
+        cfg.validate()
+            .map_err(|(key, reason)| ConfigError { key, reason })?;
+        let cap = cfg.capacity();
+        Ok(Estimator {
+            window: SampleWindow::new(cap),
+            data: FitData::new(cap),
+            pgram: PeriodogramScratch::new(cap),
+            cfg,
+            fit: None,
+            batch: None,
+            channel: None,
+            tracker: None,
+            use_tracker: false,
+            batch_nis: 1.0,
+            last_t_ns: None,
+            last_seen_ns: None,
+            next_refit_ns: 0,
+            estimate: Estimate::EMPTY,
+        })
+    }
+
+    pub fn config(&self) -> &EstimatorConfig {
+        &self.cfg
+    }
+
+    /// The last snapshot.
+    pub fn estimate(&self) -> &Estimate {
+        &self.estimate
+    }
+
+    /// Add one observation: stored in the window and, once a model exists, fed to the tracker.
+    /// Times must strictly increase; valid axes must be finite.
+    pub fn push(&mut self, obs: &Observation) -> Result<(), PushError> {
+        if let Some(last) = self.last_t_ns
+            && obs.t_ns <= last
+        {
+            return Err(PushError::NotIncreasing {
+                t_ns: obs.t_ns,
+                last_ns: last,
+            });
+        }
+        let valid = obs.valid & crate::vision::ALL_AXES_VALID;
+        let mut pose = [0.0; 6];
+        for a in 0..6 {
+            if valid & (1 << a) != 0 {
+                if !obs.pose[a].is_finite() {
+                    return Err(PushError::NotFinite {
+                        axis: AXIS_NAMES[a],
+                    });
+                }
+                pose[a] = obs.pose[a];
+            }
+        }
+        let dt = self.last_t_ns.map_or(0.0, |l| (obs.t_ns - l) as f64 * 1e-9);
+        self.last_t_ns = Some(obs.t_ns);
+        self.window.push(obs.t_ns, pose, valid);
+        match self.channel {
+            None => {
+                if valid != 0 {
+                    self.last_seen_ns = Some(obs.t_ns);
+                }
+            }
+            Some(ch) if valid & ch.mask == ch.mask => {
+                self.last_seen_ns = Some(obs.t_ns);
+                let y: f64 = (0..6).map(|a| ch.weights[a] * pose[a]).sum();
+                if let Some(tr) = self.tracker.as_mut() {
+                    tr.update(obs.t_ns, y);
+                }
+                if let (Some(b), Some(f)) = (&self.batch, &self.fit) {
+                    let z = (y - b.channel_value(obs.t_ns)) / ch.sigma;
+                    let alpha = 1.0 - (-dt * f.omega / TAU).exp();
+                    self.batch_nis += alpha * (z * z - self.batch_nis);
+                }
+            }
+            Some(_) => {}
+        }
+        Ok(())
+    }
+
+    /// Bring the estimate up to `now_ns`: slide the window, refit when due, recompute the
+    /// outputs and the lock state.
+    pub fn update(&mut self, now_ns: u64) -> &Estimate {
+        self.window
+            .evict_before(now_ns.saturating_sub(self.cfg.window_ns()));
+        if now_ns >= self.next_refit_ns {
+            return self.refit_now(now_ns);
+        }
+        self.build(now_ns);
+        &self.estimate
+    }
+
+    /// Refit now regardless of the refit period (warm when locked), then rebuild the outputs.
+    pub fn refit_now(&mut self, now_ns: u64) -> &Estimate {
+        self.window
+            .evict_before(now_ns.saturating_sub(self.cfg.window_ns()));
+        self.refit();
+        self.next_refit_ns = now_ns.saturating_add((self.cfg.refit_period_s * 1e9) as u64);
+        self.build(now_ns);
+        &self.estimate
+    }
+
+    fn params(&self) -> FitParams {
+        FitParams {
+            terms: 1 + self.cfg.harmonics,
+            huber_k: self.cfg.huber_k,
+            max_iterations: self.cfg.max_iterations,
+            omega_band: (TAU * self.cfg.band_hz[0], TAU * self.cfg.band_hz[1]),
+        }
+    }
+
+    fn refit(&mut self) {
+        self.estimate.refits += 1;
+        self.data.load(&self.window);
+        let p = self.params();
+        let warm = match (&self.fit, self.estimate.state) {
+            (Some(f), LockState::Locked) => fit::fit(&mut self.data, f.omega, &p, Some(f)).ok(),
+            _ => None,
+        };
+        let result = match warm {
+            Some(f) => Ok(f),
+            None => {
+                self.estimate.cold_refits += 1;
+                let m = 1 + 2 * p.terms;
+                let axes: [bool; 6] = std::array::from_fn(|a| self.data.valid_count[a] >= m + 3);
+                match periodogram::peak(
+                    &self.data,
+                    &mut self.pgram,
+                    axes,
+                    self.cfg.band_hz,
+                    self.cfg.periodogram_oversampling,
+                ) {
+                    Some((w0, _)) => fit::fit(&mut self.data, w0, &p, None),
+                    None => Err(FitFailure::NoPeak),
+                }
+            }
+        };
+        match result {
+            Ok(f) => self.install(f),
+            Err(e) => {
+                self.estimate.fit_failures += 1;
+                self.estimate.last_fit_failure = Some(e);
+                self.fit = None;
+                self.batch = None;
+                self.tracker = None;
+            }
+        }
+    }
+
+    fn choose_channel(&self, f: &BatchFit) -> [f64; 6] {
+        let largest = || {
+            let mut best = (f64::NEG_INFINITY, 0);
+            for a in 0..6 {
+                if f.axes[a].observed {
+                    let amp = f.axes[a].coef[1].hypot(f.axes[a].coef[2]);
+                    if amp > best.0 {
+                        best = (amp, a);
+                    }
+                }
+            }
+            let mut w = [0.0; 6];
+            w[best.1] = 1.0;
+            w
+        };
+        if self.cfg.dominant == DominantMethod::LargestAmplitude
+            || !(0..3).any(|a| f.axes[a].observed)
+        {
+            return largest();
+        }
+        let mut m = Matrix3::zeros();
+        for h in 0..f.terms {
+            for k in [1 + 2 * h, 2 + 2 * h] {
+                let v =
+                    nalgebra::Vector3::new(f.axes[0].coef[k], f.axes[1].coef[k], f.axes[2].coef[k]);
+                m += v * v.transpose();
+            }
+        }
+        let eig = SymmetricEigen::new(m);
+        let i = eig.eigenvalues.imax();
+        let v = eig.eigenvectors.column(i);
+        let big = (0..3)
+            .max_by(|&a, &b| v[a].abs().total_cmp(&v[b].abs()))
+            .unwrap_or(0);
+        let sign = if v[big] < 0.0 { -1.0 } else { 1.0 };
+        let mut w = [0.0; 6];
+        for a in 0..3 {
+            let c = sign * v[a];
+            w[a] = if c.abs() < 1e-9 || !f.axes[a].observed {
+                0.0
+            } else {
+                c
+            };
+        }
+        let norm = w.iter().map(|c| c * c).sum::<f64>().sqrt();
+        if !(norm > 0.0) {
+            return largest();
+        }
+        w.map(|c| c / norm)
+    }
+
+    fn install(&mut self, f: BatchFit) {
+        let w = self.choose_channel(&f);
+        let m = f.m();
+        // Harmonics not significantly different from zero only add noise to the shape (and
+        // to the extremum phases): leave them out of the model.
+        let coefs: [[f64; MAX_M]; 6] = std::array::from_fn(|a| {
+            let ax = &f.axes[a];
+            let mut c = ax.coef;
+            for h in 1..f.terms {
+                let (i, j) = (1 + 2 * h, 2 + 2 * h);
+                let var = 0.5 * (ax.cov[i][i] + ax.cov[j][j]);
+                if c[i] * c[i] + c[j] * c[j] < HARMONIC_SNR * HARMONIC_SNR * var {
+                    c[i] = 0.0;
+                    c[j] = 0.0;
+                }
+            }
+            c
+        });
+        let cc = channel_coefs(&coefs, &w);
+        // Channel covariance: Σ w_a² (cov_a − u_a u_aᵀ var ω) + U Uᵀ var ω; cov(Θ_c, ω) = −U var ω.
+        let mut cov = [[0.0; MAX_M]; MAX_M];
+        let mut u = [0.0; MAX_M];
+        for a in 0..6 {
+            let ax = &f.axes[a];
+            if w[a] == 0.0 || !ax.observed {
+                continue;
+            }
+            for i in 0..m {
+                u[i] += w[a] * ax.u[i];
+                for j in 0..m {
+                    cov[i][j] += w[a] * w[a] * (ax.cov[i][j] - ax.u[i] * ax.u[j] * f.omega_var);
+                }
+            }
+        }
+        for i in 0..m {
+            for j in 0..m {
+                cov[i][j] += u[i] * u[j] * f.omega_var;
+            }
+        }
+        let (amp, phi_c, ja, jp) = polar(cc[1], cc[2]);
+        let psi_var = pq_form(&cov, jp);
+        let psi_omega = -(jp[0] * u[1] + jp[1] * u[2]) * f.omega_var;
+        let phase = PhaseModel {
+            t0_ns: f.t_ref_ns,
+            psi0: phi_c,
+            omega: f.omega,
+            omega_mean: f.omega,
+            tau_c: 0.0,
+            sigma_omega2: 0.0,
+            cov: [[psi_var, psi_omega], [psi_omega, f.omega_var]],
+        };
+        let batch = MotionModel::new(f.terms, coefs, phi_c, w, phase);
+        let sq = |g: &dyn Fn(usize) -> f64| {
+            (0..6)
+                .map(|a| w[a] * w[a] * g(a) * g(a))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let sigma = sq(&|a| f.axes[a].sigma);
+        let white = sq(&|a| f.axes[a].sigma_white);
+        let mask = (0..6)
+            .filter(|&a| w[a] != 0.0)
+            .fold(0u8, |mk, a| mk | (1 << a));
+        let axis = (0..6)
+            .max_by(|&a, &b| w[a].abs().total_cmp(&w[b].abs()))
+            .unwrap_or(0);
+        let channel = Channel {
+            weights: w,
+            axis,
+            mask,
+            amplitude: amp,
+            amplitude_std: pq_form(&cov, ja).sqrt(),
+            sigma,
+        };
+        // Von Neumann ratio of the channel (weights² average of the axes').
+        let wsum: f64 = (0..6)
+            .filter(|&a| f.axes[a].observed)
+            .map(|a| w[a] * w[a])
+            .sum();
+        let ratio = if wsum > 0.0 {
+            (0..6)
+                .filter(|&a| f.axes[a].observed)
+                .map(|a| w[a] * w[a] * f.axes[a].von_neumann)
+                .sum::<f64>()
+                / wsum
+        } else {
+            1.0
+        };
+        self.estimate.whiteness_ratio = ratio;
+        self.use_tracker = match self.cfg.tracking {
+            TrackingMode::Off => false,
+            TrackingMode::Always => true,
+            TrackingMode::Auto => ratio > self.cfg.whiteness_ratio,
+        };
+        let shape = TrackerShape {
+            terms: f.terms,
+            coef: cc,
+            phi_c,
+            omega_mean: f.omega,
+            noise: white,
+            amplitude: amp,
+            variability: self.cfg.cycle_variability,
+        };
+        let same_channel = self.channel.is_some_and(|c| c.weights == w);
+        let keep = self.estimate.state == LockState::Locked && same_channel;
+        match self.tracker.as_mut() {
+            Some(tr) if keep && !tr.diverged() => tr.rebase(shape),
+            _ => {
+                let t_last = self.window.newest_t().unwrap_or(f.t_ref_ns);
+                let dt = fit::rel_s(t_last, f.t_ref_ns);
+                let c01 = psi_omega + dt * f.omega_var;
+                self.tracker = Some(Tracker::new(
+                    shape,
+                    t_last,
+                    phase.psi(dt),
+                    f.omega,
+                    [[phase.psi_var(dt), c01], [c01, f.omega_var]],
+                    cov[0][0],
+                    if amp > 0.0 {
+                        (channel.amplitude_std / amp).powi(2)
+                    } else {
+                        1.0
+                    },
+                ));
+            }
+        }
+        self.batch_nis = 1.0;
+        self.channel = Some(channel);
+        self.batch = Some(batch);
+        self.fit = Some(f);
+        self.estimate.last_fit_failure = None;
+        self.estimate.last_fit_iterations = f.iterations;
+    }
+
+    fn build(&mut self, now: u64) {
+        let e = &mut self.estimate;
+        e.t_ns = now;
+        e.samples = self.window.len();
+        e.span_s = match (self.window.oldest_t(), self.window.newest_t()) {
+            (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+            _ => 0.0,
+        };
+        e.window_overwritten = self.window.overwritten();
+        let (Some(f), Some(batch), Some(ch)) = (&self.fit, &self.batch, &self.channel) else {
+            e.source = ModelSource::None;
+            e.model = None;
+            e.extrema_len = 0;
+            e.axes = [AxisEstimate::EMPTY; 6];
+            e.frequency_hz = 0.0;
+            e.frequency_std_hz = 0.0;
+            e.normalized_residual = 0.0;
+            e.state = if e.state == LockState::Acquiring {
+                LockState::Acquiring
+            } else {
+                LockState::Lost
+            };
+            return;
+        };
+        let tracked = self.tracker.filter(|t| self.use_tracker && !t.diverged());
+        let (model, omega, omega_std, nis) = match tracked {
+            Some(tr) => {
+                let mut m = *batch;
+                m.phase = tr.phase_model();
+                (m.offset_shift, m.scale) = tr.offset_scale();
+                (m, m.phase.omega, tr.omega_std(), tr.nis())
+            }
+            None => (*batch, f.omega, f.omega_var.sqrt(), self.batch_nis),
+        };
+        e.source = if tracked.is_some() {
+            ModelSource::Tracker
+        } else {
+            ModelSource::Batch
+        };
+        e.model = Some(model);
+        e.frequency_hz = omega / TAU;
+        e.frequency_std_hz = omega_std / TAU;
+        e.dominant_axis = ch.axis;
+        e.dominant_weights = ch.weights;
+        e.normalized_residual = nis.max(0.0).sqrt();
+        let dt_now = fit::rel_s(now, model.phase.t0_ns);
+        let psi_now = model.phase.psi(dt_now);
+        let dt_ref = fit::rel_s(now, f.t_ref_ns);
+        for a in 0..6 {
+            let ax = &f.axes[a];
+            if !ax.observed {
+                e.axes[a] = AxisEstimate::EMPTY;
+                continue;
+            }
+            let (amp, phi, ja, jp) = polar(ax.coef[1], ax.coef[2]);
+            let phase_var_ref = pq_form(&ax.cov, jp);
+            let phase_var = if tracked.is_some() {
+                model.phase.psi_var(dt_now)
+                    + if ch.weights[a] == 1.0 {
+                        0.0
+                    } else {
+                        phase_var_ref
+                    }
+            } else {
+                let c_po = -(jp[0] * ax.u[1] + jp[1] * ax.u[2]) * f.omega_var;
+                phase_var_ref + dt_ref * dt_ref * f.omega_var + 2.0 * dt_ref * c_po
+            };
+            e.axes[a] = AxisEstimate {
+                observed: true,
+                amplitude: model.scale * amp,
+                amplitude_std: model.scale * pq_form(&ax.cov, ja).sqrt(),
+                frequency_hz: omega / TAU,
+                frequency_std_hz: if ax.omega_info > 0.0 {
+                    1.0 / (ax.omega_info.sqrt() * TAU)
+                } else {
+                    f64::INFINITY
+                },
+                phase_rad: wrap_pi(psi_now - model.phi_c + phi),
+                phase_std_rad: phase_var.max(0.0).sqrt(),
+                offset: ax.coef[0] + model.offset_shift * ch.weights[a],
+                offset_std: ax.cov[0][0].max(0.0).sqrt(),
+                residual_rms: ax.sigma,
+                noise_std: ax.sigma_white,
+            };
+        }
+        e.extrema_len = model.next_extrema(
+            now,
+            self.cfg.extrema_count,
+            self.cfg.extremum_tolerance_m,
+            &mut e.extrema,
+        );
+        let lock = &self.cfg.lock;
+        let missing = self
+            .last_seen_ns
+            .is_none_or(|t| now.saturating_sub(t) as f64 * 1e-9 > self.cfg.missing_timeout_s);
+        let period = TAU / omega;
+        let good = !missing
+            && e.span_s >= lock.min_cycles * period
+            && ch.amplitude >= lock.min_amplitude_snr * ch.amplitude_std
+            && f.omega_var.sqrt() <= lock.max_relative_frequency_std * f.omega
+            && e.normalized_residual <= lock.max_normalized_residual
+            && e.extrema_len > 0;
+        e.state = if good {
+            LockState::Locked
+        } else if e.state == LockState::Acquiring {
+            LockState::Acquiring
+        } else {
+            LockState::Lost
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::montecarlo::{
+        BreathingScenario, Camera, StationaryScenario, run_breathing, run_stationary,
+    };
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    const T0: f64 = 1000.0;
+    const Z_ONLY: u8 = 0b100;
+
+    fn ns(t: f64) -> u64 {
+        (t * 1e9).round() as u64
+    }
+
+    fn camera(noise: f64, axes: u8) -> Camera {
+        Camera {
+            noise,
+            axes,
+            ..Camera::REFERENCE
+        }
+    }
+
+    fn observe(
+        cam: Camera,
+        seed: u64,
+        dur: f64,
+        truth: &dyn Fn(f64) -> [f64; 6],
+    ) -> Vec<Observation> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut v = Vec::new();
+        cam.observe(&mut rng, T0, dur, truth, &mut v);
+        v
+    }
+
+    fn run(cfg: EstimatorConfig, obs: &[Observation]) -> (Estimator, Estimate) {
+        let mut e = Estimator::new(cfg).unwrap();
+        for o in obs {
+            e.push(o).unwrap();
+        }
+        let now = obs.last().unwrap().t_ns;
+        let est = *e.update(now);
+        (e, est)
+    }
+
+    #[test]
+    fn recovers_a_noiseless_multi_axis_signal_exactly() {
+        let w = TAU * 0.3;
+        let truth = |t: f64| {
+            let th = w * (t - T0);
+            [
+                0.01 + 0.02 * (th + 0.4).sin(),
+                -0.005 + 0.008 * (th - 1.0).sin() + 0.002 * (2.0 * th + 0.3).sin(),
+                0.0,
+                0.0,
+                0.05 * (th + 2.0).sin(),
+                0.0,
+            ]
+        };
+        let obs = observe(camera(0.0, 0b01_0011), 1, 40.0, &truth);
+        let (_, e) = run(EstimatorConfig::default(), &obs);
+        assert_eq!(e.state, LockState::Locked);
+        assert!((e.frequency_hz - 0.3).abs() < 1e-9, "{}", e.frequency_hz);
+        let t = e.t_ns as f64 * 1e-9;
+        let th = w * (t - T0);
+        let x = &e.axes[0];
+        assert!((x.amplitude - 0.02).abs() < 1e-9 && (x.offset - 0.01).abs() < 1e-9);
+        assert!(wrap_pi(x.phase_rad - (th + 0.4)).abs() < 1e-7);
+        assert!((e.axes[1].amplitude - 0.008).abs() < 1e-9);
+        assert!((e.axes[4].amplitude - 0.05).abs() < 1e-9);
+        assert!(!e.axes[2].observed && !e.axes[3].observed);
+        // The dominant axis is pitch (0.05 rad > 0.02 m, raw units); prediction is exact.
+        assert_eq!(e.dominant_axis, 4);
+        for dt in [0.0, 0.7, 3.1] {
+            let p = e.predict(ns(t + dt)).unwrap();
+            let q = truth(t + dt);
+            for a in [0, 1, 4] {
+                assert!((p[a] - q[a]).abs() < 1e-8, "axis {a}: {} vs {}", p[a], q[a]);
+            }
+        }
+        // Extrema of pitch: θ + 2 = π/2 + mπ.
+        for x in e.extrema() {
+            let ph = w * (x.t_ns as f64 * 1e-9 - T0) + 2.0;
+            assert!(wrap_pi(ph - FRAC_PI_2_SIGNED(x.kind)).abs() < 1e-6, "{x:?}");
+            assert!(x.window_ns[0] < x.t_ns && x.t_ns < x.window_ns[1]);
+        }
+        assert_eq!(e.extrema().len(), 4);
+    }
+
+    #[allow(non_snake_case)]
+    fn FRAC_PI_2_SIGNED(k: ExtremumKind) -> f64 {
+        if k == ExtremumKind::Max {
+            std::f64::consts::FRAC_PI_2
+        } else {
+            -std::f64::consts::FRAC_PI_2
+        }
+    }
+
+    #[test]
+    fn frequency_and_extremum_errors_are_near_the_crb() {
+        // Small but fixed-seed: 16 trials of the reference case on one axis.
+        let s = StationaryScenario {
+            camera: camera(0.001, Z_ONLY),
+            ..StationaryScenario::REFERENCE
+        };
+        let r = run_stationary(&s, &EstimatorConfig::default(), 16, 7).unwrap();
+        assert_eq!(r.locked_trials, 16);
+        assert!((r.frequency_crb_std_hz - 1.8e-5).abs() < 0.2e-5, "{r:?}");
+        assert!(r.frequency_ratio < 1.4 && r.frequency_ratio > 0.6, "{r:?}");
+        assert!(r.extremum_ratio < 1.4 && r.extremum_ratio > 0.6, "{r:?}");
+        // The reported standard errors are the Fisher ones: close to the bound.
+        assert!(
+            (r.frequency_reported_std_hz / r.frequency_crb_std_hz - 1.0).abs() < 0.15,
+            "{r:?}"
+        );
+        assert!(
+            (r.extremum_reported_std_s / r.extremum_crb_std_s - 1.0).abs() < 0.25,
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn outliers_are_downweighted() {
+        let w = TAU * 0.25;
+        let truth = |t: f64| [0.0, 0.0, 0.02 * (w * t).sin(), 0.0, 0.0, 0.0];
+        let mut obs = observe(camera(0.001, Z_ONLY), 3, 60.0, &truth);
+        let clean = run(EstimatorConfig::default(), &obs).1;
+        for (i, o) in obs.iter_mut().enumerate() {
+            if i % 17 == 0 {
+                o.pose[2] += if i % 34 == 0 { 0.03 } else { -0.05 };
+            }
+        }
+        let (_, e) = run(EstimatorConfig::default(), &obs);
+        assert_eq!(e.state, LockState::Locked);
+        let err = (e.frequency_hz - 0.25).abs();
+        assert!(
+            err < 4.0 * clean.frequency_std_hz,
+            "{err} vs {}",
+            clean.frequency_std_hz
+        );
+        assert!(
+            (e.axes[2].amplitude - 0.02).abs() < 4e-4,
+            "{}",
+            e.axes[2].amplitude
+        );
+        // A plain least-squares fit (huge Huber threshold) is visibly worse on amplitude noise.
+        let ls = EstimatorConfig {
+            huber_k: 100.0,
+            ..EstimatorConfig::default()
+        };
+        let (_, l) = run(ls, &obs);
+        assert!(l.axes[2].residual_rms > 2.0 * e.axes[2].residual_rms);
+    }
+
+    #[test]
+    fn zero_amplitude_axis_and_similar_axes() {
+        let w = TAU * 0.2;
+        let truth = |t: f64| {
+            [
+                0.020 * (w * t).sin(),
+                0.022 * (w * t + 1.0).sin(),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ]
+        };
+        let obs = observe(camera(0.001, 0b111), 5, 60.0, &truth);
+        let (_, e) = run(EstimatorConfig::default(), &obs);
+        assert_eq!(e.state, LockState::Locked);
+        assert_eq!(e.dominant_axis, 1);
+        let z = &e.axes[2];
+        assert!(z.observed && z.amplitude < 4.0 * z.amplitude_std, "{z:?}");
+        assert!(z.frequency_std_hz > 100.0 * e.frequency_std_hz);
+        // Two informative axes: the joint frequency is better than either alone.
+        assert!(e.frequency_std_hz < e.axes[0].frequency_std_hz);
+        assert!(e.frequency_std_hz < e.axes[1].frequency_std_hz);
+        assert!((e.frequency_hz - 0.2).abs() < 4.0 * e.frequency_std_hz);
+        // Principal direction: the dominant channel lies in the x–y plane, mostly along y.
+        let cfg = EstimatorConfig {
+            dominant: DominantMethod::PrincipalDirection,
+            ..EstimatorConfig::default()
+        };
+        let (_, p) = run(cfg, &obs);
+        let d = p.dominant_weights;
+        assert!(d[2].abs() < 0.05 && d[0] > 0.3 && d[1] > 0.6, "{d:?}");
+        assert!(((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) - 1.0).abs() < 1e-9);
+        assert_eq!(p.state, LockState::Locked);
+    }
+
+    #[test]
+    fn marker_loss_is_lost_and_recovers() {
+        let w = TAU * 0.25;
+        let truth = |t: f64| [0.0, 0.0, 0.02 * (w * t).sin(), 0.0, 0.0, 0.0];
+        let obs = observe(camera(0.001, Z_ONLY), 9, 40.0, &truth);
+        let (mut est, e) = run(EstimatorConfig::default(), &obs);
+        assert_eq!(e.state, LockState::Locked);
+        let t_end = obs.last().unwrap().t_ns;
+        // Frames keep arriving but without the marker.
+        for k in 1..=15u64 {
+            let t = t_end + k * 66_666_667;
+            est.push(&Observation {
+                seq: 0,
+                t_ns: t,
+                pose: [0.0; 6],
+                valid: 0,
+                quality: 0.0,
+            })
+            .unwrap();
+            est.update(t);
+        }
+        assert_eq!(est.estimate().state, LockState::Lost);
+        // The marker comes back.
+        let back = observe(camera(0.001, Z_ONLY), 10, 5.0, &|t| truth(t + 42.0));
+        let mut last = 0;
+        for o in back {
+            let o = Observation {
+                t_ns: o.t_ns + ns(42.0),
+                ..o
+            };
+            est.push(&o).unwrap();
+            last = o.t_ns;
+        }
+        assert_eq!(est.update(last).state, LockState::Locked);
+    }
+
+    #[test]
+    fn acquiring_until_enough_cycles() {
+        let w = TAU * 0.25;
+        let obs = observe(camera(0.001, Z_ONLY), 11, 6.0, &|t| {
+            [0.0, 0.0, 0.02 * (w * t).sin(), 0.0, 0.0, 0.0]
+        });
+        let (_, e) = run(
+            EstimatorConfig {
+                lock: LockConfig {
+                    min_cycles: 3.0,
+                    ..LockConfig::default()
+                },
+                ..EstimatorConfig::default()
+            },
+            &obs,
+        );
+        assert_eq!(e.state, LockState::Acquiring);
+        assert!(e.predict(0).is_some());
+        let mut empty = Estimator::new(EstimatorConfig::default()).unwrap();
+        let e = empty.update(ns(T0));
+        assert_eq!(
+            (e.state, e.source, e.extrema().len()),
+            (LockState::Acquiring, ModelSource::None, 0)
+        );
+        assert!(e.predict(ns(T0)).is_none());
+    }
+
+    #[test]
+    fn rejects_bad_observations_and_config() {
+        let mut e = Estimator::new(EstimatorConfig::default()).unwrap();
+        let o = Observation {
+            seq: 0,
+            t_ns: 10,
+            pose: [0.0; 6],
+            valid: 0x3f,
+            quality: 1.0,
+        };
+        e.push(&o).unwrap();
+        assert_eq!(
+            e.push(&o),
+            Err(PushError::NotIncreasing {
+                t_ns: 10,
+                last_ns: 10
+            })
+        );
+        let mut bad = Observation { t_ns: 20, ..o };
+        bad.pose[1] = f64::NAN;
+        assert_eq!(e.push(&bad), Err(PushError::NotFinite { axis: "y" }));
+        // An invalid axis may hold anything.
+        bad.valid = 0b11_1101;
+        assert!(e.push(&bad).is_ok());
+        let err = Estimator::new(EstimatorConfig {
+            window_s: 0.0,
+            ..EstimatorConfig::default()
+        })
+        .unwrap_err();
+        assert_eq!(err.key, "window_s");
+        assert!(err.to_string().starts_with("estimator.window_s:"));
+    }
+
+    #[test]
+    fn tracker_follows_quasi_periodic_breathing_better_than_a_fixed_fit() {
+        let s = BreathingScenario {
+            camera: camera(0.001, Z_ONLY),
+            duration_s: 60.0,
+            predict_every_s: 1.5,
+            ..BreathingScenario::REFERENCE
+        };
+        let r = run_breathing(&s, &EstimatorConfig::default(), 1, 3).unwrap();
+        assert!(r.locked_fraction > 0.9, "{r:?}");
+        assert!(r.tracker_fraction > 0.9, "{r:?}");
+        assert!(r.improvement > 1.5, "{r:?}");
+    }
+
+    #[test]
+    fn stationary_motion_stays_on_the_batch_fit() {
+        let w = TAU * 0.25;
+        let obs = observe(camera(0.001, Z_ONLY), 12, 60.0, &|t| {
+            [0.0, 0.0, 0.02 * (w * t).sin(), 0.0, 0.0, 0.0]
+        });
+        let (_, e) = run(EstimatorConfig::default(), &obs);
+        assert_eq!(e.source, ModelSource::Batch);
+        assert!(e.whiteness_ratio < 1.15, "{}", e.whiteness_ratio);
+        assert!(e.normalized_residual < 1.5);
+    }
+}

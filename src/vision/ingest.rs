@@ -1,0 +1,392 @@
+//! The vision ingest thread: the imperative shell around the datagram codec and validator.
+//!
+//! Owns the UDP socket. For every datagram it reads the arrival time from an injected clock,
+//! decodes, validates and pushes a [`Received`] into the producer half of a fixed-capacity
+//! `ringbuf` SPSC ring whose consumer half belongs to the estimator thread. A full ring is
+//! counted, never waited on. The thread stops within one poll interval of [`IngestHandle::stop`]
+//! (socket read timeout + an `AtomicBool`), and its counters are published lock-free through
+//! [`SharedCounters`]. The per-datagram decision lives in [`IngestCore`], which is pure.
+
+use super::Received;
+use super::config::VisionConfig;
+use super::datagram::decode;
+use super::validate::{DropCounters, DropReason, Validator};
+use ringbuf::traits::{Producer, Split};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
+use std::io::ErrorKind;
+use std::net::{IpAddr, SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+use thiserror::Error;
+
+/// Receive buffer size: larger than a datagram so an oversized one is seen as `WrongSize`.
+const RECV_BUF: usize = 128;
+
+/// Why the ingest thread could not start or stopped badly.
+#[derive(Debug, Error)]
+pub enum IngestError {
+    #[error("vision.{key}: {reason}")]
+    Config { key: String, reason: String },
+    #[error("cannot bind UDP {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot set the read timeout on UDP {addr}: {source}")]
+    Socket {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot spawn the vision ingest thread: {0}")]
+    Spawn(std::io::Error),
+    #[error("the vision ingest thread panicked")]
+    Panicked,
+}
+
+/// The pure per-datagram path: decode, validate, count.
+#[derive(Debug, Clone)]
+pub struct IngestCore {
+    validator: Validator,
+}
+
+impl IngestCore {
+    pub fn new(validator: Validator) -> Self {
+        IngestCore { validator }
+    }
+
+    /// Handle one datagram from `src` that arrived at `arrival_ns`; `None` when dropped (the
+    /// reason is counted).
+    pub fn handle(&mut self, bytes: &[u8], src: IpAddr, arrival_ns: u64) -> Option<Received> {
+        self.validator.counters_mut().received += 1;
+        let obs = match decode(bytes) {
+            Ok(o) => o,
+            Err(e) => {
+                self.validator
+                    .counters_mut()
+                    .count(&DropReason::Datagram(e));
+                return None;
+            }
+        };
+        let obs = self
+            .validator
+            .accept(obs, src.to_canonical(), arrival_ns)
+            .ok()?;
+        Some(Received { obs, arrival_ns })
+    }
+
+    /// Push into the ring, counting acceptance or overflow. Never blocks.
+    pub fn deliver<P: Producer<Item = Received>>(&mut self, prod: &mut P, r: Received) {
+        let c = self.validator.counters_mut();
+        if prod.try_push(r).is_ok() {
+            c.accepted += 1;
+        } else {
+            c.ring_full += 1;
+        }
+    }
+
+    pub fn counters(&self) -> &DropCounters {
+        self.validator.counters()
+    }
+
+    fn count_socket_error(&mut self) {
+        self.validator.counters_mut().socket_errors += 1;
+    }
+}
+
+/// Counters published by the ingest thread and read by anyone, lock-free (relaxed atomics;
+/// each field is individually up to date, the set is not a consistent snapshot).
+#[derive(Debug, Default)]
+pub struct SharedCounters {
+    received: AtomicU64,
+    accepted: AtomicU64,
+    wrong_size: AtomicU64,
+    bad_magic: AtomicU64,
+    bad_version: AtomicU64,
+    reserved_bits: AtomicU64,
+    not_finite: AtomicU64,
+    bad_quality: AtomicU64,
+    source_not_allowed: AtomicU64,
+    future: AtomicU64,
+    too_old: AtomicU64,
+    duplicate: AtomicU64,
+    out_of_order: AtomicU64,
+    sender_restarts: AtomicU64,
+    ring_full: AtomicU64,
+    socket_errors: AtomicU64,
+}
+
+impl SharedCounters {
+    /// Store the owner's counters.
+    pub fn publish(&self, c: &DropCounters) {
+        let r = Ordering::Relaxed;
+        self.received.store(c.received, r);
+        self.accepted.store(c.accepted, r);
+        self.wrong_size.store(c.wrong_size, r);
+        self.bad_magic.store(c.bad_magic, r);
+        self.bad_version.store(c.bad_version, r);
+        self.reserved_bits.store(c.reserved_bits, r);
+        self.not_finite.store(c.not_finite, r);
+        self.bad_quality.store(c.bad_quality, r);
+        self.source_not_allowed.store(c.source_not_allowed, r);
+        self.future.store(c.future, r);
+        self.too_old.store(c.too_old, r);
+        self.duplicate.store(c.duplicate, r);
+        self.out_of_order.store(c.out_of_order, r);
+        self.sender_restarts.store(c.sender_restarts, r);
+        self.ring_full.store(c.ring_full, r);
+        self.socket_errors.store(c.socket_errors, r);
+    }
+
+    /// Read the published counters.
+    pub fn load(&self) -> DropCounters {
+        let r = Ordering::Relaxed;
+        DropCounters {
+            received: self.received.load(r),
+            accepted: self.accepted.load(r),
+            wrong_size: self.wrong_size.load(r),
+            bad_magic: self.bad_magic.load(r),
+            bad_version: self.bad_version.load(r),
+            reserved_bits: self.reserved_bits.load(r),
+            not_finite: self.not_finite.load(r),
+            bad_quality: self.bad_quality.load(r),
+            source_not_allowed: self.source_not_allowed.load(r),
+            future: self.future.load(r),
+            too_old: self.too_old.load(r),
+            duplicate: self.duplicate.load(r),
+            out_of_order: self.out_of_order.load(r),
+            sender_restarts: self.sender_restarts.load(r),
+            ring_full: self.ring_full.load(r),
+            socket_errors: self.socket_errors.load(r),
+        }
+    }
+}
+
+/// CLOCK_MONOTONIC in nanoseconds: the clock the ingest shell passes in on the real box.
+pub fn monotonic_now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC is always available on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// A running ingest thread.
+#[derive(Debug)]
+pub struct IngestHandle {
+    stop: Arc<AtomicBool>,
+    counters: Arc<SharedCounters>,
+    thread: Option<JoinHandle<()>>,
+    local_addr: SocketAddr,
+}
+
+impl IngestHandle {
+    /// The bound address (useful with port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// The counters, lock-free.
+    pub fn counters(&self) -> DropCounters {
+        self.counters.load()
+    }
+
+    /// A shareable handle on the counters, for a monitor thread.
+    pub fn shared_counters(&self) -> Arc<SharedCounters> {
+        Arc::clone(&self.counters)
+    }
+
+    /// Ask the thread to stop, wait for it (at most about one poll interval) and return the
+    /// final counters.
+    pub fn stop(mut self) -> Result<DropCounters, IngestError> {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.join().map_err(|_| IngestError::Panicked)?;
+        }
+        Ok(self.counters.load())
+    }
+}
+
+impl Drop for IngestHandle {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            // A panicked thread has nothing left to clean up.
+            let _ = t.join();
+        }
+    }
+}
+
+/// Bind the socket and start the ingest thread. `max_age_ns` is the estimator window;
+/// `clock` returns CLOCK_MONOTONIC ns (e.g. [`monotonic_now_ns`]) or a simulated clock.
+/// Returns the handle and the consumer half of the ring.
+pub fn spawn<C>(
+    cfg: &VisionConfig,
+    max_age_ns: u64,
+    mut clock: C,
+) -> Result<(IngestHandle, HeapCons<Received>), IngestError>
+where
+    C: FnMut() -> u64 + Send + 'static,
+{
+    let validator = Validator::new(cfg, max_age_ns)
+        .map_err(|(key, reason)| IngestError::Config { key, reason })?;
+    let addr = cfg
+        .listen_addr()
+        .map_err(|(key, reason)| IngestError::Config { key, reason })?;
+    let socket = UdpSocket::bind(addr).map_err(|source| IngestError::Bind { addr, source })?;
+    let local_addr = socket
+        .local_addr()
+        .map_err(|source| IngestError::Socket { addr, source })?;
+    socket
+        .set_read_timeout(Some(Duration::from_millis(cfg.poll_interval_ms)))
+        .map_err(|source| IngestError::Socket { addr, source })?;
+    let (mut prod, cons): (HeapProd<Received>, HeapCons<Received>) =
+        HeapRb::<Received>::new(cfg.ring_capacity).split();
+    let stop = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(SharedCounters::default());
+    let (stop_t, counters_t) = (Arc::clone(&stop), Arc::clone(&counters));
+    let poll = Duration::from_millis(cfg.poll_interval_ms);
+    let thread = std::thread::Builder::new()
+        .name("vision-ingest".into())
+        .spawn(move || {
+            let mut core = IngestCore::new(validator);
+            let mut buf = [0u8; RECV_BUF];
+            while !stop_t.load(Ordering::Relaxed) {
+                match socket.recv_from(&mut buf) {
+                    Ok((n, src)) => {
+                        let now = clock();
+                        if let Some(r) = core.handle(&buf[..n], src.ip(), now) {
+                            core.deliver(&mut prod, r);
+                        }
+                    }
+                    Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                    Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                    Err(_) => {
+                        core.count_socket_error();
+                        std::thread::sleep(poll);
+                    }
+                }
+                counters_t.publish(core.counters());
+            }
+            counters_t.publish(core.counters());
+        })
+        .map_err(IngestError::Spawn)?;
+    Ok((
+        IngestHandle {
+            stop,
+            counters,
+            thread: Some(thread),
+            local_addr,
+        },
+        cons,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::Observation;
+    use crate::vision::datagram::encode;
+    use ringbuf::traits::Consumer;
+    use std::net::Ipv4Addr;
+
+    const LOCAL: IpAddr = IpAddr::V4(Ipv4Addr::LOCALHOST);
+
+    fn obs(seq: u64, t_ns: u64) -> Observation {
+        Observation {
+            seq,
+            t_ns,
+            pose: [0.01, 0.0, 0.0, 0.0, 0.0, 0.0],
+            valid: 0x3f,
+            quality: 1.0,
+        }
+    }
+
+    fn core() -> IngestCore {
+        IngestCore::new(Validator::new(&VisionConfig::default(), 60_000_000_000).unwrap())
+    }
+
+    #[test]
+    fn core_counts_decode_errors_and_ring_overflow() {
+        let mut c = core();
+        assert!(c.handle(&[0u8; 10], LOCAL, 1_000).is_none());
+        let (mut prod, mut cons) = HeapRb::<Received>::new(2).split();
+        for k in 0..3 {
+            let r = c
+                .handle(&encode(&obs(k, 100 + k)), LOCAL, 1_000)
+                .expect("valid");
+            assert_eq!(r.arrival_ns, 1_000);
+            assert_eq!(r.latency_ns(), 900 - k);
+            c.deliver(&mut prod, r);
+        }
+        let n = c.counters();
+        assert_eq!(
+            (n.received, n.wrong_size, n.accepted, n.ring_full),
+            (4, 1, 2, 1)
+        );
+        assert_eq!(cons.try_pop().map(|r| r.obs.seq), Some(0));
+    }
+
+    #[test]
+    fn ipv4_mapped_sources_match_the_allow_list() {
+        let mut c = core();
+        let mapped: IpAddr = "::ffff:127.0.0.1".parse().unwrap();
+        assert!(c.handle(&encode(&obs(1, 100)), mapped, 1_000).is_some());
+    }
+
+    #[test]
+    fn thread_receives_over_loopback_and_stops() {
+        let cfg = VisionConfig {
+            listen: "127.0.0.1:0".into(),
+            poll_interval_ms: 10,
+            ..VisionConfig::default()
+        };
+        let (h, mut cons) = spawn(&cfg, 60_000_000_000, monotonic_now_ns).unwrap();
+        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let t0 = monotonic_now_ns();
+        for k in 0..5u64 {
+            tx.send_to(&encode(&obs(k, t0 + k)), h.local_addr())
+                .unwrap();
+        }
+        tx.send_to(b"junk", h.local_addr()).unwrap();
+        let mut got = Vec::new();
+        let deadline = monotonic_now_ns() + 2_000_000_000;
+        while got.len() < 5 && monotonic_now_ns() < deadline {
+            match cons.try_pop() {
+                Some(r) => got.push(r),
+                None => std::thread::sleep(Duration::from_millis(1)),
+            }
+        }
+        assert_eq!(
+            got.iter().map(|r| r.obs.seq).collect::<Vec<_>>(),
+            vec![0, 1, 2, 3, 4]
+        );
+        assert!(got.iter().all(|r| r.arrival_ns >= r.obs.t_ns));
+        while h.counters().wrong_size == 0 && monotonic_now_ns() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let final_counts = h.stop().unwrap();
+        assert_eq!(final_counts.accepted, 5);
+        assert_eq!(final_counts.wrong_size, 1);
+    }
+
+    #[test]
+    fn bad_config_names_the_key() {
+        let cfg = VisionConfig {
+            listen: "bad".into(),
+            ..VisionConfig::default()
+        };
+        let Err(e) = spawn(&cfg, 1, monotonic_now_ns) else {
+            panic!("bad listen address accepted")
+        };
+        assert!(e.to_string().starts_with("vision.listen:"), "{e}");
+    }
+}
