@@ -15,6 +15,7 @@ pub mod cia402;
 pub mod config;
 pub mod cycle;
 pub mod frame;
+pub mod link;
 pub mod master;
 pub mod raw;
 pub mod sim;

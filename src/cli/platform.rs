@@ -4,6 +4,8 @@
 use std::path::PathBuf;
 
 use super::{Failure, load_config};
+use crate::can::Backend;
+use crate::can::link::{CanLink, LinkReport};
 use crate::config::FirmwareConfig;
 use crate::motion::{Profile, Ramped};
 use crate::rt::clock::{MonotonicClock, s_to_ns};
@@ -12,7 +14,6 @@ use crate::rt::periodic::{LoopCounters, LoopEnd, StopSignal};
 use crate::rt::runner::{PlatformRun, RunSummary};
 use crate::rt::setup::{DmaLatencyGuard, RtSettings};
 use crate::rt::signals::install_stop_handlers;
-use crate::rt::sink::MemorySink;
 
 /// How far ahead an endless profile is checked against the platform before it starts.
 const CHECK_HORIZON_S: f64 = 300.0;
@@ -33,6 +34,9 @@ pub struct PlatformArgs {
     /// Refuse to start without SCHED_FIFO and mlockall.
     #[arg(long)]
     require_rt: bool,
+    /// CAN backend: socketcan:IFACE, slcan:PATH or sim (default: can.backend).
+    #[arg(long, value_name = "BACKEND")]
+    can: Option<Backend>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -58,6 +62,9 @@ pub struct LatencyArgs {
     /// Motion profile (default: motion.profile).
     #[arg(long)]
     profile: Option<String>,
+    /// CAN backend: socketcan:IFACE, slcan:PATH or sim (default: can.backend).
+    #[arg(long, value_name = "BACKEND")]
+    can: Option<Backend>,
 }
 
 /// The profile `name` (or the configured one), checked against the platform's workspace
@@ -80,13 +87,21 @@ fn checked_profile(
     Ok(profile)
 }
 
+/// What a platform run produced: the loop's summary and the CAN link's report.
+struct PlatformOutcome {
+    run: RunSummary,
+    can: LinkReport,
+    can_name: String,
+}
+
 fn run_loop(
     cfg: &FirmwareConfig,
     profile: Ramped,
+    can: Option<&Backend>,
     settings: RtSettings,
     period_ns: u64,
     max_latency_us: usize,
-) -> Result<RunSummary, Failure> {
+) -> Result<PlatformOutcome, Failure> {
     let timing = ControllerTiming {
         period_s: period_ns as f64 * 1e-9,
         stop_ramp_s: cfg.rt.stop_ramp_s,
@@ -99,6 +114,15 @@ fn run_loop(
     .map_err(|e| Failure::input(format!("home pose: {e}")))?;
     let stop: &'static StopSignal = install_stop_handlers()
         .map_err(|e| Failure::system(format!("cannot install signal handlers: {e}")))?;
+    let mut can_cfg = cfg.can.clone();
+    if let Some(backend) = can {
+        can_cfg.backend = backend.clone();
+    }
+    let (sink, link) = CanLink::start(&can_cfg, period_ns, move |fault| {
+        eprintln!("{}", fault.line);
+        stop.drive_fault();
+    })
+    .map_err(Failure::system)?;
     let counters = LoopCounters::default();
     let run = PlatformRun {
         clock: &MonotonicClock,
@@ -109,10 +133,14 @@ fn run_loop(
         counters: &counters,
         max_latency_us,
     };
-    run.run(controller, MemorySink::default(), |line| {
-        eprintln!("{line}")
+    let result = run.run(controller, sink, |line| eprintln!("{line}"));
+    let can_name = link.name.clone();
+    let can = link.finish();
+    Ok(PlatformOutcome {
+        run: result.map_err(Failure::system)?,
+        can,
+        can_name,
     })
-    .map_err(Failure::system)
 }
 
 fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings {
@@ -126,15 +154,18 @@ fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings {
 pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     let cfg = load_config(args.config.as_deref())?;
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
-    let summary = run_loop(
+    let settings = rt_settings(&cfg, args.require_rt);
+    let outcome = run_loop(
         &cfg,
         profile,
-        rt_settings(&cfg, args.require_rt),
+        args.can.as_ref(),
+        settings,
         cfg.rt.period_ns(),
         10_000,
     )?;
-    print!("{}", summary_text(&summary));
-    match summary.end {
+    print!("{}", summary_text(&outcome.run));
+    println!("{}", can_text(&outcome));
+    match outcome.run.end {
         LoopEnd::Completed | LoopEnd::Stopped(StopReason::Requested | StopReason::Immediate) => {
             Ok(())
         }
@@ -142,6 +173,29 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
             "platform stopped on a fault: {reason:?}"
         ))),
     }
+}
+
+/// The CAN link's counters and the faults it raised.
+fn can_text(o: &PlatformOutcome) -> String {
+    let c = &o.can.stats;
+    let mut s = format!(
+        "CAN {}: tx {} frames, queue full {}, tx errors {}, bus off {}, rx {} frames, malformed {}, bus errors {}",
+        o.can_name,
+        c.tx_frames,
+        c.tx_queue_full,
+        c.tx_errors,
+        c.bus_off,
+        c.rx_frames,
+        c.rx_malformed,
+        c.bus_errors
+    );
+    if let Some((lines, dropped)) = o.can.candump {
+        s.push_str(&format!("; candump {lines} lines, {dropped} dropped"));
+    }
+    for f in &o.can.faults {
+        s.push_str(&format!("\n{f}"));
+    }
+    s
 }
 
 /// The end-of-run summary: cycles, missed deadlines, clamps, faults, latency percentiles.
@@ -200,13 +254,16 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
     let _dma = DmaLatencyGuard::request_zero()
         .map_err(|e| eprintln!("warning: {e}; C-states are not held off"))
         .ok();
-    let summary = run_loop(
+    let max_us = args.histogram.unwrap_or(10_000);
+    let outcome = run_loop(
         &cfg,
         profile,
+        args.can.as_ref(),
         settings,
         period_ns,
-        args.histogram.unwrap_or(10_000),
+        max_us,
     )?;
+    let summary = &outcome.run;
     println!(
         "{}",
         summary
@@ -222,5 +279,6 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         "cycles {}, missed deadlines {}, clamps {}, IK faults {}",
         c.cycles, c.missed_deadlines, c.clamps, c.ik_faults
     );
+    println!("{}", can_text(&outcome));
     Ok(())
 }

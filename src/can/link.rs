@@ -1,0 +1,230 @@
+//! A running CAN link for the platform loop: opens the configured backend, boots the drives
+//! (canopen-csp), starts the monitor thread and the candump writer, and hands the RT loop a
+//! [`CanSink`] that encodes and queues each cycle's frames without blocking.
+//!
+//! This is the shell between `can` and the RT loop (`crate::rt::sink`); everything else in
+//! this module stays free of the rest of the crate.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use thiserror::Error;
+
+use super::bus::{self, BusEvent, BusStatsSnapshot, CanRx, CanTx, OpenError, TxError};
+use super::candump::{CandumpWriter, TappedTx, epoch_offset_ns};
+use super::config::{CanConfig, ProfileKind};
+use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
+use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
+use super::raw::RawEncoder;
+use crate::kinematics::Actuators;
+use crate::rt::sink::{SetpointSink, SinkError};
+
+/// Entries each candump tap can hold before it drops (about 2 s of 1 kHz traffic).
+const CANDUMP_TAP_CAPACITY: usize = 16_384;
+/// How long the monitor waits for a frame before polling heartbeat deadlines.
+const MONITOR_POLL: Duration = Duration::from_millis(2);
+
+#[derive(Debug, Error)]
+pub enum LinkError {
+    #[error(transparent)]
+    Open(#[from] OpenError),
+    #[error("CANopen boot failed: {0}")]
+    Boot(#[from] BootError),
+    #[error("candump log {path}: {source}")]
+    Candump {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("CAN monitor thread could not start: {0}")]
+    Thread(std::io::Error),
+}
+
+enum Encoder {
+    Csp(CspCycle),
+    Raw(RawEncoder),
+}
+
+/// The RT loop's end of the link: encode, then queue every frame non-blockingly.
+pub struct CanSink {
+    tx: Box<dyn CanTx>,
+    encoder: Encoder,
+    frames: CycleFrames,
+}
+
+impl SetpointSink for CanSink {
+    fn write(&mut self, _t_ns: u64, setpoints: &Actuators) -> Result<(), SinkError> {
+        let encoded = match &mut self.encoder {
+            Encoder::Csp(c) => c.encode_cycle(setpoints, &mut self.frames),
+            Encoder::Raw(r) => r.encode_cycle(setpoints, &mut self.frames),
+        };
+        // The controller never hands over a non-finite setpoint; if one came, nothing is sent.
+        if encoded.is_err() {
+            return Err(SinkError::QueueFull);
+        }
+        let outcome = match &mut self.encoder {
+            Encoder::Csp(c) => c.send(self.tx.as_mut(), &self.frames),
+            Encoder::Raw(_) => send_cycle(self.tx.as_mut(), &self.frames),
+        };
+        match outcome.first_error {
+            None => Ok(()),
+            Some(TxError::BusOff) => Err(SinkError::BusOff),
+            Some(_) => Err(SinkError::QueueFull),
+        }
+    }
+}
+
+/// The off-RT side of a running link; [`CanLink::finish`] stops it and reports.
+pub struct CanLink {
+    pub name: String,
+    pub fault: Arc<FaultFlag>,
+    stats: Arc<bus::BusStats>,
+    stop: Arc<AtomicBool>,
+    monitor: Option<JoinHandle<Vec<String>>>,
+    candump: Option<CandumpWriter>,
+}
+
+/// What the link saw, for the end-of-run summary.
+#[derive(Debug, Clone)]
+pub struct LinkReport {
+    pub stats: BusStatsSnapshot,
+    /// One line per fault the monitor raised (node, code, meaning).
+    pub faults: Vec<String>,
+    /// candump lines written and entries dropped, when logging.
+    pub candump: Option<(u64, u64)>,
+}
+
+impl CanLink {
+    /// Opens `cfg`'s backend, boots the drives for a `cycle_ns` loop and starts the
+    /// monitor. `on_fault` runs on the monitor thread for each fault (once per fault).
+    pub fn start(
+        cfg: &CanConfig,
+        cycle_ns: u64,
+        on_fault: impl Fn(&FaultReport) + Send + 'static,
+    ) -> Result<(CanSink, CanLink), LinkError> {
+        let clock = bus::monotonic_clock();
+        let opened = bus::open(cfg, clock.clone())?;
+        let (mut tx, mut rx) = (opened.tx, opened.rx);
+        let booted = match cfg.profile {
+            ProfileKind::CanopenCsp => Some(master::boot(
+                &cfg.canopen_csp,
+                cycle_ns,
+                tx.as_mut(),
+                rx.as_mut(),
+                &clock,
+            )?),
+            ProfileKind::Raw => None,
+        };
+        let (candump, mut taps) = match &cfg.candump_log {
+            Some(path) => {
+                let (w, t) = CandumpWriter::spawn(
+                    path,
+                    &opened.name,
+                    2,
+                    CANDUMP_TAP_CAPACITY,
+                    epoch_offset_ns(),
+                )
+                .map_err(|source| LinkError::Candump {
+                    path: path.display().to_string(),
+                    source,
+                })?;
+                (Some(w), t)
+            }
+            None => (None, Vec::new()),
+        };
+        let rx_tap = taps.pop();
+        if let Some(tap) = taps.pop() {
+            tx = Box::new(TappedTx {
+                inner: tx,
+                tap,
+                clock: clock.clone(),
+            });
+        }
+        let fault = Arc::new(FaultFlag::default());
+        let encoder = match &booted {
+            Some(b) => Encoder::Csp(CspCycle::new(&cfg.canopen_csp, cycle_ns, b, fault.clone())),
+            None => Encoder::Raw(RawEncoder::new(&cfg.raw)),
+        };
+        let monitor = booted.map(|_| Monitor::new(&cfg.canopen_csp, fault.clone(), clock()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let handle = {
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("can-monitor".into())
+                .spawn(move || watch(rx, rx_tap, monitor, &stop, &clock, on_fault))
+                .map_err(LinkError::Thread)?
+        };
+        let sink = CanSink {
+            tx,
+            encoder,
+            frames: CycleFrames::default(),
+        };
+        Ok((
+            sink,
+            CanLink {
+                name: opened.name,
+                fault,
+                stats: opened.stats,
+                stop,
+                monitor: Some(handle),
+                candump,
+            },
+        ))
+    }
+
+    /// Stops the monitor and the candump writer (the sink must be dropped first, so that
+    /// every frame it queued is in the log) and reports.
+    pub fn finish(mut self) -> LinkReport {
+        self.stop.store(true, Ordering::Release);
+        let faults = self.monitor.take().map_or_else(Vec::new, |h| {
+            h.join()
+                .unwrap_or_else(|_| vec!["CAN monitor thread panicked".to_string()])
+        });
+        let candump = self.candump.take().map(|w| {
+            let dropped = w.dropped();
+            (w.finish().unwrap_or(0), dropped)
+        });
+        LinkReport {
+            stats: self.stats.snapshot(),
+            faults,
+            candump,
+        }
+    }
+}
+
+/// The monitor thread: receives every frame (which also drives the sim bus), logs it,
+/// and watches heartbeats, EMCY and statuswords.
+fn watch(
+    mut rx: Box<dyn CanRx>,
+    mut tap: Option<super::candump::CandumpTap>,
+    mut monitor: Option<Monitor>,
+    stop: &AtomicBool,
+    clock: &bus::Clock,
+    on_fault: impl Fn(&FaultReport),
+) -> Vec<String> {
+    let mut lines = Vec::new();
+    let mut report = |r: Option<FaultReport>| {
+        if let Some(r) = r {
+            on_fault(&r);
+            lines.push(r.line);
+        }
+    };
+    while !stop.load(Ordering::Acquire) {
+        match rx.recv(MONITOR_POLL) {
+            Ok(Some(event)) => {
+                if let (Some(tap), BusEvent::Frame { t_ns, frame }) = (tap.as_mut(), &event) {
+                    tap.record(*t_ns, frame);
+                }
+                report(monitor.as_mut().and_then(|m| m.on_event(&event)));
+            }
+            Ok(None) => {}
+            Err(e) => {
+                lines.push(format!("CAN receive failed: {e}"));
+                break;
+            }
+        }
+        report(monitor.as_mut().and_then(|m| m.poll(clock())));
+    }
+    lines
+}
