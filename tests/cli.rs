@@ -47,6 +47,9 @@ fn check_config_json_has_the_documented_fields() {
             .is_some()
     );
     assert!(v["workspace"]["x_m"][1].as_f64().unwrap() > 0.02);
+    let load = v["can_bus_load"]["percent"].as_f64().unwrap();
+    assert!(load > 50.0 && load <= 80.0, "{load}");
+    assert_eq!(v["can_bus_load"]["cycle_hz"], 1000.0);
 
     let o = intersync(
         &[

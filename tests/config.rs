@@ -280,3 +280,24 @@ fn rt_section() {
         "unknown field",
     );
 }
+
+#[test]
+fn can_bus_load_over_80_percent_is_rejected_with_the_numbers() {
+    // 1050 Hz: the mean load (794 bits a cycle) is 83%, though the busiest cycle still fits.
+    let err = error_of(&edit(DEFAULT, "rt", "rate_hz", Some("1050.0")));
+    assert_eq!(err.path(), Some("can"), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("exceeds 80%"), "{msg}");
+    assert!(
+        msg.contains("frames and") && msg.contains("bits per cycle") && msg.contains("1050 Hz"),
+        "{msg}"
+    );
+    // 1500 Hz: the busiest cycle (870 bits) does not fit in 666 bit times at all.
+    let err = error_of(&edit(DEFAULT, "rt", "rate_hz", Some("1500.0")));
+    assert!(
+        err.to_string().contains("peak cycle needs 870 bit times"),
+        "{err}"
+    );
+    let ok = FirmwareConfig::embedded_default().unwrap();
+    assert!(ok.bus_load.percent > 50.0 && ok.bus_load.percent <= 80.0);
+}

@@ -22,6 +22,18 @@ pub struct DerivedFacts {
     pub stroke_m: Option<[f64; 2]>,
     pub actuator_limits: ActuatorLimitFacts,
     pub workspace: Workspace,
+    pub can_bus_load: BusLoadFacts,
+}
+
+/// Worst-case CAN bus load of the configured traffic (bit stuffing included).
+#[derive(Debug, Serialize)]
+pub struct BusLoadFacts {
+    pub percent: f64,
+    pub frames_per_cycle: u32,
+    pub bits_per_cycle: f64,
+    pub peak_bits_per_cycle: u32,
+    pub bitrate_bps: u32,
+    pub cycle_hz: f64,
 }
 
 /// Actuator range and rate limits, in the actuator's unit (`unit`).
@@ -62,6 +74,14 @@ impl DerivedFacts {
                 max_acceleration_per_s2: cfg.limits.max_acceleration_per_s2,
             },
             workspace: p.workspace(),
+            can_bus_load: BusLoadFacts {
+                percent: cfg.bus_load.percent,
+                frames_per_cycle: cfg.bus_load.peak_frames_per_cycle,
+                bits_per_cycle: cfg.bus_load.mean_bits_per_cycle,
+                peak_bits_per_cycle: cfg.bus_load.peak_bits_per_cycle,
+                bitrate_bps: cfg.bus_load.bitrate_bps,
+                cycle_hz: cfg.bus_load.cycle_hz,
+            },
         }
     }
 }
@@ -114,6 +134,17 @@ impl DerivedFacts {
         for (name, [lo, hi]) in names.iter().zip(self.workspace.as_array()) {
             let _ = writeln!(s, "workspace {name}: [{lo:.4}, {hi:.4}]");
         }
+        let b = &self.can_bus_load;
+        let _ = writeln!(
+            s,
+            "CAN bus load: {:.1}% of {} bit/s at {} Hz ({} frames, {:.0} bits per cycle on average, {} at peak)",
+            b.percent,
+            b.bitrate_bps,
+            b.cycle_hz,
+            b.frames_per_cycle,
+            b.bits_per_cycle,
+            b.peak_bits_per_cycle
+        );
         s
     }
 }
