@@ -5,10 +5,10 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use intersync::config::FirmwareConfig;
-use intersync::kinematics::Pose;
-use intersync::rt::clock::SimClock;
+use intersync::motion::Profile;
+use intersync::rt::clock::{Clock, MonotonicClock, SimClock, s_to_ns};
 use intersync::rt::controller::{ControllerTiming, PlatformController};
-use intersync::rt::periodic::{LoopCounters, LoopEnd, PeriodicLoop, StopSignal};
+use intersync::rt::periodic::{CounterSnapshot, LoopCounters, LoopEnd, PeriodicLoop, StopSignal};
 use intersync::rt::sink::MemorySink;
 use intersync::rt::stats::CycleSample;
 use ringbuf::HeapRb;
@@ -54,50 +54,70 @@ static GLOBAL: Counting = Counting;
 
 const CYCLES: u64 = 100_000;
 
-#[test]
-fn the_loop_does_not_allocate_in_100k_cycles() {
+/// Runs the real loop (a shipped motion profile, IK, limits, sink, statistics) on `clock`
+/// and returns how it ended, its counters and the allocations made on this thread.
+fn run_counting<C: Clock>(
+    clock: &C,
+    period_ns: u64,
+    profile: &str,
+    duration_s: f64,
+) -> (LoopEnd, CounterSnapshot, u64) {
     let cfg = FirmwareConfig::embedded_default().unwrap();
     let timing = ControllerTiming {
-        period_s: 1e-3,
-        stop_ramp_s: 0.5,
+        period_s: period_ns as f64 * 1e-9,
+        stop_ramp_s: 0.01,
         ik_fault_timeout_s: 0.05,
     };
-    let motion = |t: f64| {
-        let w = 2.0 * std::f64::consts::PI * 0.2 * t;
-        Pose {
-            x: 0.02 * w.sin(),
-            y: 0.01 * w.cos(),
-            z: 0.005 * w.sin(),
-            yaw: 0.1 * w.sin(),
-            ..Pose::ZERO
-        }
-    };
-    let mut controller = PlatformController::new(cfg.platform, cfg.limits, timing, motion).unwrap();
+    let motion = cfg.motion.build(Some(profile), Some(duration_s)).unwrap();
+    let mut controller =
+        PlatformController::new(cfg.platform, cfg.limits, timing, |t| motion.pose_at(t)).unwrap();
     let (mut producer, _consumer) = HeapRb::<CycleSample>::new(1_000).split();
-    let clock = SimClock::starting_at(0);
     let counters = LoopCounters::default();
     let stop = StopSignal::default();
     let mut sink = MemorySink::default();
     let mut periodic = PeriodicLoop {
-        clock: &clock,
+        clock,
         sink: &mut sink,
         samples: &mut producer,
         counters: &counters,
         stop: &stop,
-        period_ns: 1_000_000,
+        period_ns,
     };
 
     WATCHED.with(|w| w.set(true));
     let before = allocations();
-    let end = periodic.run(&mut controller, Some(CYCLES * 1_000_000));
+    let end = periodic.run(&mut controller, Some(s_to_ns(duration_s)));
     let allocated = allocations() - before;
     WATCHED.with(|w| w.set(false));
+    (end, counters.snapshot(), allocated)
+}
 
+#[test]
+fn the_loop_does_not_allocate_in_100k_cycles() {
+    for profile in ["x", "6d", "breathing-heartbeat"] {
+        let (end, c, allocated) = run_counting(
+            &SimClock::starting_at(0),
+            1_000_000,
+            profile,
+            CYCLES as f64 * 1e-3,
+        );
+        assert_eq!(end, LoopEnd::Completed, "{profile}");
+        assert!(c.cycles >= CYCLES, "{profile}: {}", c.cycles);
+        // The ring overflowed (nobody drained it): dropping samples must not allocate either.
+        assert!(c.samples_dropped > 0);
+        assert_eq!(
+            allocated, 0,
+            "{profile}: allocations on the RT loop's thread"
+        );
+    }
+}
+
+#[test]
+fn the_loop_on_the_monotonic_clock_does_not_allocate() {
+    // A 10 µs period makes most deadlines overrun: the sleep and skip paths both run.
+    let (end, c, allocated) = run_counting(&MonotonicClock, 10_000, "x", 0.5);
     assert_eq!(end, LoopEnd::Completed);
-    let c = counters.snapshot();
-    assert!(c.cycles >= CYCLES, "{}", c.cycles);
-    // The ring overflowed (nobody drained it): dropping samples must not allocate either.
-    assert!(c.samples_dropped > 0);
+    assert!(c.cycles > 1_000 && c.missed_deadlines > 0, "{c:?}");
     assert_eq!(allocated, 0, "allocations on the RT loop's thread");
 }
 
@@ -110,43 +130,4 @@ fn the_counter_sees_allocations() {
     WATCHED.with(|w| w.set(false));
     assert_eq!(v.len(), 3);
     assert!(after > before);
-}
-
-#[test]
-fn the_loop_on_the_monotonic_clock_does_not_allocate() {
-    // A 10 µs period makes most deadlines overrun: the sleep and skip paths both run.
-    let cfg = FirmwareConfig::embedded_default().unwrap();
-    let timing = ControllerTiming {
-        period_s: 1e-5,
-        stop_ramp_s: 0.01,
-        ik_fault_timeout_s: 0.05,
-    };
-    let mut controller = PlatformController::new(cfg.platform, cfg.limits, timing, |t: f64| Pose {
-        z: 0.001 * t,
-        ..Pose::ZERO
-    })
-    .unwrap();
-    let (mut producer, _consumer) = HeapRb::<CycleSample>::new(1_000).split();
-    let clock = intersync::rt::clock::MonotonicClock;
-    let counters = LoopCounters::default();
-    let stop = StopSignal::default();
-    let mut sink = MemorySink::default();
-    let mut periodic = PeriodicLoop {
-        clock: &clock,
-        sink: &mut sink,
-        samples: &mut producer,
-        counters: &counters,
-        stop: &stop,
-        period_ns: 10_000,
-    };
-
-    WATCHED.with(|w| w.set(true));
-    let before = allocations();
-    let end = periodic.run(&mut controller, Some(500_000_000));
-    let allocated = allocations() - before;
-    WATCHED.with(|w| w.set(false));
-
-    assert_eq!(end, LoopEnd::Completed);
-    assert!(counters.snapshot().cycles > 1_000);
-    assert_eq!(allocated, 0, "allocations on the RT loop's thread");
 }
