@@ -11,5 +11,6 @@ pub mod estimator;
 pub mod kinematics;
 pub mod motion;
 pub mod rt;
+pub mod sim;
 pub mod table;
 pub mod vision;

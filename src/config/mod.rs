@@ -22,6 +22,7 @@ use crate::estimator::EstimatorConfig;
 use crate::kinematics::Platform;
 use crate::motion::MotionConfig;
 use crate::rt::config::RtConfig;
+use crate::sim::camera::CameraConfig;
 use crate::vision::config::VisionConfig;
 
 /// The embedded default: the desktop rotary-servo platform, fully simulated.
@@ -44,6 +45,7 @@ pub struct FirmwareConfig {
     pub bus_load: BusLoad,
     pub vision: VisionConfig,
     pub estimator: EstimatorConfig,
+    pub camera: CameraConfig,
 }
 
 /// The file as written, before validation.
@@ -62,6 +64,8 @@ struct RawFile {
     vision: VisionConfig,
     #[serde(default)]
     estimator: EstimatorConfig,
+    #[serde(default)]
+    camera: CameraConfig,
 }
 
 impl FirmwareConfig {
@@ -97,23 +101,17 @@ impl FirmwareConfig {
             .limits
             .validate(&platform.actuator)
             .map_err(|(p, r)| at(&format!("limits.{p}"), r))?;
-        raw.rt
-            .validate()
-            .map_err(|(p, r)| at(&format!("rt.{p}"), r))?;
-        raw.motion
-            .validate()
-            .map_err(|(p, r)| at(&format!("motion.{p}"), r))?;
-        raw.can
-            .validate()
-            .map_err(|(p, r)| at(&format!("can.{p}"), r))?;
+        let section = |name: &str, checked: Result<(), (String, String)>| {
+            checked.map_err(|(p, r)| at(&format!("{name}.{p}"), r))
+        };
+        section("rt", raw.rt.validate())?;
+        section("motion", raw.motion.validate())?;
+        section("can", raw.can.validate())?;
         let bus_load = crate::can::busload::compute(&raw.can, raw.rt.rate_hz)
             .map_err(|e| at("can", e.to_string()))?;
-        raw.vision
-            .validate()
-            .map_err(|(p, r)| at(&format!("vision.{p}"), r))?;
-        raw.estimator
-            .validate()
-            .map_err(|(p, r)| at(&format!("estimator.{p}"), r))?;
+        section("vision", raw.vision.validate())?;
+        section("estimator", raw.estimator.validate())?;
+        section("camera", raw.camera.validate())?;
         Ok(FirmwareConfig {
             source: source.to_string(),
             name: raw
@@ -129,6 +127,7 @@ impl FirmwareConfig {
             bus_load,
             vision: raw.vision,
             estimator: raw.estimator,
+            camera: raw.camera,
         })
     }
 }

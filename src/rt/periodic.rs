@@ -19,6 +19,8 @@ use crate::kinematics::Pose;
 /// Counters the RT thread publishes every cycle and anyone may read at any time.
 #[derive(Debug, Default)]
 pub struct LoopCounters {
+    /// CLOCK time of the loop's first deadline, t = 0 of the motion profile (0 until set).
+    pub start_ns: AtomicU64,
     pub cycles: AtomicU64,
     pub missed_deadlines: AtomicU64,
     pub ik_faults: AtomicU64,
@@ -119,6 +121,7 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
         duration_ns: Option<u64>,
     ) -> LoopEnd {
         let start_ns = self.clock.now_ns() + self.period_ns;
+        self.counters.start_ns.store(start_ns, Ordering::Release);
         let mut deadline = start_ns;
         let mut duration_elapsed = false;
         loop {

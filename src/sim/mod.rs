@@ -1,0 +1,6 @@
+//! Simulated parts that stand in for hardware on the embedded default: the stereo camera
+//! that watches the platform marker. (The simulated CAN drives live in `can::sim_drive`, the
+//! simulated arm in `dvrk`.) Each is a pure, time-parameterised model with a thin thread
+//! around it, speaking the same protocol as the real part.
+
+pub mod camera;
