@@ -75,7 +75,7 @@ impl CameraConfig {
                 format!("must be in [0, 1), got {}", self.drop_fraction),
             );
         }
-        if !(self.jitter_s * 3.0 < 0.5 / self.fps) {
+        if self.jitter_s * 3.0 >= 0.5 / self.fps {
             return bad(
                 "jitter_s",
                 format!(
