@@ -3,6 +3,7 @@
 //! Exit status: 0 on success, 2 for bad input (config, CSV, unreachable pose), 1 when the
 //! machine itself fails (I/O, privileges).
 
+mod estimate;
 mod kinematics;
 mod platform;
 
@@ -39,6 +40,8 @@ enum Command {
     Fk(kinematics::KinematicsArgs),
     /// Drive the platform alone: the RT loop with a motion profile, no vision or arm.
     Platform(platform::PlatformArgs),
+    /// Estimate motion, phase and upcoming extrema from a CSV of observations; one JSON object.
+    Estimate(estimate::EstimateArgs),
     /// Measurements of the running system.
     #[command(subcommand)]
     Bench(Bench),
@@ -48,6 +51,8 @@ enum Command {
 enum Bench {
     /// The real RT loop's wake-up latency and compute time, in cyclictest's format.
     Latency(platform::LatencyArgs),
+    /// Estimator accuracy vs the Cramér–Rao bound and end-to-end latency on loopback.
+    Estimator(estimate::EstimatorBenchArgs),
 }
 
 /// A command's failure: what to print and which exit status to return.
@@ -92,6 +97,8 @@ pub fn main() -> ExitCode {
         Command::Fk(args) => kinematics::fk(&args),
         Command::Platform(args) => platform::platform(&args),
         Command::Bench(Bench::Latency(args)) => platform::latency(&args),
+        Command::Estimate(args) => estimate::estimate(&args),
+        Command::Bench(Bench::Estimator(args)) => estimate::bench(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -170,6 +170,8 @@ impl Estimate {
             frequency_hz: self.frequency_hz,
             frequency_std_hz: self.frequency_std_hz,
             normalized_residual: self.normalized_residual,
+            samples: self.samples,
+            span_s: self.span_s,
             axes: AxesReport {
                 x: axis(0),
                 y: axis(1),
@@ -243,6 +245,9 @@ pub struct EstimateReport {
     pub frequency_hz: f64,
     pub frequency_std_hz: f64,
     pub normalized_residual: f64,
+    /// Samples in the window and their span, s.
+    pub samples: usize,
+    pub span_s: f64,
     pub axes: AxesReport,
     pub extrema: Vec<ExtremumReport>,
 }

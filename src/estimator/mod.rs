@@ -4,8 +4,10 @@
 //! Owns: the sliding window ([`window`]), the cold-start periodogram ([`periodogram`]), the
 //! joint variable-projection fit with Huber IRLS ([`fit`]), the phase tracker ([`tracker`]),
 //! the motion model and extremum prediction ([`model`]), the output snapshot ([`estimate`]),
-//! the Cramér–Rao bounds ([`crb`]) and the seeded Monte-Carlo benchmarks ([`montecarlo`]).
-//! Pure and deterministic: time is a parameter (`u64` ns CLOCK_MONOTONIC at the interface,
+//! the Cramér–Rao bounds ([`crb`]) and the seeded Monte-Carlo benchmarks ([`montecarlo`]);
+//! and, as its imperative shell, the estimator thread ([`service`]) that drains the ingest ring
+//! and publishes each snapshot through a seqlock ([`seqlock`]) to real-time readers.
+//! Everything but `service` is pure and deterministic: time is a parameter (`u64` ns CLOCK_MONOTONIC at the interface,
 //! `f64` seconds from a reference inside the window for numerics), and after
 //! [`Estimator::new`] nothing allocates. May not touch: I/O, clocks, the platform's commanded
 //! trajectory (on hardware the tissue motion is unknown).
@@ -27,6 +29,8 @@ mod linalg;
 mod model;
 pub mod montecarlo;
 mod periodogram;
+pub mod seqlock;
+pub mod service;
 mod tracker;
 mod window;
 

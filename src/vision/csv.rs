@@ -1,7 +1,7 @@
 //! Offline observation input: a CSV file `t,x,y,z,roll,pitch,yaw`.
 //!
 //! Owns the offline format used by `intersync estimate --input`. `t` is the capture time in
-//! seconds (non-negative, strictly increasing), the pose columns are metres and radians, and
+//! seconds (non-negative, strictly increasing, also once rounded to ns), the pose columns are metres and radians, and
 //! an empty field means the axis was not observed (its validity bit is cleared). The header
 //! line is required. Every error names the line (1-based) and the reason. Blank lines are
 //! skipped; no other leniency.
@@ -67,7 +67,7 @@ pub fn parse_csv(text: &str) -> Result<Vec<Observation>, CsvError> {
         });
     }
     let mut out = Vec::new();
-    let mut previous: Option<f64> = None;
+    let mut previous: Option<(f64, u64)> = None;
     for (i, raw) in lines {
         let line = i + 1;
         if raw.trim().is_empty() {
@@ -85,8 +85,10 @@ pub fn parse_csv(text: &str) -> Result<Vec<Observation>, CsvError> {
         if t < 0.0 || t_ns >= u64::MAX as f64 {
             return Err(CsvError::BadTime { line, t });
         }
-        if let Some(p) = previous
-            && t <= p
+        // Compared after rounding to the nanosecond stamps the estimator works on.
+        let t_ns = t_ns.round() as u64;
+        if let Some((p, p_ns)) = previous
+            && t_ns <= p_ns
         {
             return Err(CsvError::TimeNotIncreasing {
                 line,
@@ -94,7 +96,7 @@ pub fn parse_csv(text: &str) -> Result<Vec<Observation>, CsvError> {
                 previous: p,
             });
         }
-        previous = Some(t);
+        previous = Some((t, t_ns));
         let mut pose = [0.0; 6];
         let mut valid = 0u8;
         for (a, text) in cols[1..].iter().enumerate() {
@@ -105,7 +107,7 @@ pub fn parse_csv(text: &str) -> Result<Vec<Observation>, CsvError> {
         }
         out.push(Observation {
             seq: out.len() as u64,
-            t_ns: t_ns.round() as u64,
+            t_ns,
             pose,
             valid,
             quality: 1.0,
@@ -220,6 +222,15 @@ mod tests {
             "{e}"
         );
         let e = parse_csv(&format!("{H}1,1,2,3,4,5,6\n0.5,1,2,3,4,5,6\n")).unwrap_err();
+        assert!(
+            matches!(e, CsvError::TimeNotIncreasing { line: 3, .. }),
+            "{e}"
+        );
+        // Distinct in the text, equal as nanosecond stamps.
+        let e = parse_csv(&format!(
+            "{H}1.0000000001,1,2,3,4,5,6\n1.0000000002,1,2,3,4,5,6\n"
+        ))
+        .unwrap_err();
         assert!(
             matches!(e, CsvError::TimeNotIncreasing { line: 3, .. }),
             "{e}"

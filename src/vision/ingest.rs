@@ -17,7 +17,7 @@ use std::io::ErrorKind;
 use std::net::{IpAddr, SocketAddr, UdpSocket};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::thread::JoinHandle;
+use std::thread::{JoinHandle, Thread};
 use std::time::Duration;
 use thiserror::Error;
 
@@ -226,12 +226,14 @@ impl Drop for IngestHandle {
 }
 
 /// Bind the socket and start the ingest thread. `max_age_ns` is the estimator window;
-/// `clock` returns CLOCK_MONOTONIC ns (e.g. [`monotonic_now_ns`]) or a simulated clock.
-/// Returns the handle and the consumer half of the ring.
+/// `clock` returns CLOCK_MONOTONIC ns (e.g. [`monotonic_now_ns`]) or a simulated clock;
+/// `wake`, when given, is unparked after every observation pushed into the ring (the consumer
+/// thread parks while the ring is empty). Returns the handle and the consumer half of the ring.
 pub fn spawn<C>(
     cfg: &VisionConfig,
     max_age_ns: u64,
     mut clock: C,
+    wake: Option<Thread>,
 ) -> Result<(IngestHandle, HeapCons<Received>), IngestError>
 where
     C: FnMut() -> u64 + Send + 'static,
@@ -265,6 +267,9 @@ where
                         let now = clock();
                         if let Some(r) = core.handle(&buf[..n], src.ip(), now) {
                             core.deliver(&mut prod, r);
+                            if let Some(t) = &wake {
+                                t.unpark();
+                            }
                         }
                     }
                     Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
@@ -349,7 +354,7 @@ mod tests {
             poll_interval_ms: 10,
             ..VisionConfig::default()
         };
-        let (h, mut cons) = spawn(&cfg, 60_000_000_000, monotonic_now_ns).unwrap();
+        let (h, mut cons) = spawn(&cfg, 60_000_000_000, monotonic_now_ns, None).unwrap();
         let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
         let t0 = monotonic_now_ns();
         for k in 0..5u64 {
@@ -384,7 +389,7 @@ mod tests {
             listen: "bad".into(),
             ..VisionConfig::default()
         };
-        let Err(e) = spawn(&cfg, 1, monotonic_now_ns) else {
+        let Err(e) = spawn(&cfg, 1, monotonic_now_ns, None) else {
             panic!("bad listen address accepted")
         };
         assert!(e.to_string().starts_with("vision.listen:"), "{e}");

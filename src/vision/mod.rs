@@ -3,14 +3,16 @@
 //!
 //! Owns: the [`Observation`] type that crosses the SPSC ring to the estimator, the wire
 //! format ([`datagram`]), validation with per-reason drop counters ([`validate`]), the CSV
-//! reader ([`csv`]), the configuration section ([`config`]) and the imperative shell
-//! ([`ingest`]) that owns the socket. Everything except `ingest` is pure: time is a parameter.
+//! reader ([`csv`]), the configuration section ([`config`]), the imperative shell
+//! ([`ingest`]) that owns the socket, and a synthetic UDP sender ([`sender`]) for loopback
+//! tests. Everything except `ingest` and `sender` is pure: time is a parameter.
 //! May not touch: the estimator's internals, the platform's commanded trajectory.
 
 pub mod config;
 pub mod csv;
 pub mod datagram;
 pub mod ingest;
+pub mod sender;
 pub mod validate;
 
 use serde::{Deserialize, Serialize};

@@ -1,0 +1,323 @@
+//! `intersync estimate` and `intersync bench estimator`: the phase estimator offline on a CSV
+//! of observations, and its accuracy (Monte Carlo against the Cramér–Rao bound) and
+//! end-to-end latency (real UDP datagrams on loopback through ingest, ring, estimator thread
+//! and published snapshot).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use super::{Failure, load_config};
+use crate::estimator::montecarlo::{BenchReport, run_reference};
+use crate::estimator::service::{EstimatorService, LatencyQuantiles, ServiceSummary};
+use crate::estimator::{Estimator, EstimatorConfig, LockState};
+use crate::vision::csv::{CsvError, read_csv_file};
+use crate::vision::ingest::monotonic_now_ns;
+use crate::vision::sender::{SineStream, send_sine};
+
+/// Loopback stream of the latency bench: 200 datagrams/s of a 1 Hz, 25 mm sine on z with
+/// 1 mm noise on every axis (the estimator locks after two cycles).
+const E2E_STREAM: SineStream = SineStream {
+    rate_hz: 200.0,
+    duration_s: 0.0,
+    frequency_hz: 1.0,
+    amplitude: 0.025,
+    noise: 0.001,
+    axis: 2,
+    seed: 1,
+};
+/// The latency target at p99, ns.
+const E2E_TARGET_P99_NS: u64 = 1_000_000;
+/// Longest accepted `--e2e-seconds`.
+const E2E_MAX_S: f64 = 600.0;
+/// Time left after the last datagram for the estimator thread to publish it.
+const E2E_DRAIN: Duration = Duration::from_millis(50);
+
+#[derive(Debug, clap::Args)]
+pub struct EstimateArgs {
+    /// Observations: CSV `t,x,y,z,roll,pitch,yaw` (t in s; an empty field = axis not observed).
+    #[arg(long)]
+    input: PathBuf,
+    /// Firmware config whose `estimator` section is used (default: the embedded default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Estimate at this time, s: only rows with t ≤ T are used (default: the last row's t).
+    #[arg(long, value_name = "T")]
+    at: Option<f64>,
+    /// Number of upcoming extrema to predict (overrides estimator.extrema_count).
+    #[arg(long, value_name = "K")]
+    extrema: Option<usize>,
+    /// Sliding window length, s (overrides estimator.window_s).
+    #[arg(long, value_name = "S")]
+    window: Option<f64>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EstimatorBenchArgs {
+    /// Monte Carlo trials of the stationary case (the breathing case runs trials / 50).
+    #[arg(long, default_value_t = 1000)]
+    trials: u32,
+    /// Seed of the Monte Carlo trials.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Seconds of loopback datagrams for the end-to-end latency (0 skips it).
+    #[arg(long, default_value_t = 5.0)]
+    e2e_seconds: f64,
+}
+
+pub fn estimate(args: &EstimateArgs) -> Result<(), Failure> {
+    let cfg = load_config(args.config.as_deref())?;
+    let mut est_cfg = cfg.estimator.clone();
+    if let Some(k) = args.extrema {
+        est_cfg.extrema_count = k;
+    }
+    if let Some(w) = args.window {
+        est_cfg.window_s = w;
+    }
+    if let Some(t) = args.at
+        && !(t.is_finite() && t >= 0.0)
+    {
+        return Err(Failure::input(format!(
+            "--at must be a finite time ≥ 0 s, got {t}"
+        )));
+    }
+    let mut est = Estimator::new(est_cfg).map_err(Failure::input)?;
+    let rows = read_csv_file(&args.input).map_err(|e| match e {
+        CsvError::Io { .. } => Failure::system(&e),
+        _ => Failure::input(format!("{}: {e}", args.input.display())),
+    })?;
+    let Some(last) = rows.last() else {
+        return Err(Failure::input(format!(
+            "{}: no observations after the header",
+            args.input.display()
+        )));
+    };
+    let at_ns = match args.at {
+        Some(t) => (t * 1e9).round() as u64,
+        None => last.t_ns,
+    };
+    let mut used = 0usize;
+    for obs in rows.iter().take_while(|o| o.t_ns <= at_ns) {
+        // The CSV reader already guarantees increasing stamps and finite values.
+        est.push(obs).map_err(|e| {
+            Failure::input(format!(
+                "{}: row {}: {e}",
+                args.input.display(),
+                obs.seq + 1
+            ))
+        })?;
+        used += 1;
+    }
+    if used == 0 {
+        return Err(Failure::input(format!(
+            "{}: no observation at or before --at {} s (the first is at {} s)",
+            args.input.display(),
+            at_ns as f64 * 1e-9,
+            rows[0].t_ns as f64 * 1e-9
+        )));
+    }
+    let report = est.update(at_ns).report();
+    let text = serde_json::to_string(&report).map_err(Failure::system)?;
+    println!("{text}");
+    Ok(())
+}
+
+pub fn bench(args: &EstimatorBenchArgs) -> Result<(), Failure> {
+    if args.trials == 0 {
+        return Err(Failure::input("--trials must be at least 1"));
+    }
+    if !(args.e2e_seconds.is_finite() && (0.0..=E2E_MAX_S).contains(&args.e2e_seconds)) {
+        return Err(Failure::input(format!(
+            "--e2e-seconds must be within [0, {E2E_MAX_S}], got {}",
+            args.e2e_seconds
+        )));
+    }
+    let report = run_reference(args.trials, args.seed).map_err(Failure::input)?;
+    print!("{}", accuracy_text(&report));
+    if args.e2e_seconds > 0.0 {
+        let cfg = load_config(None)?;
+        let stream = SineStream {
+            duration_s: args.e2e_seconds,
+            ..E2E_STREAM
+        };
+        let summary = loopback(&cfg.vision, &cfg.estimator, &stream)?;
+        print!("{}", latency_text(&stream, &summary));
+    }
+    Ok(())
+}
+
+/// The paper's figures (Patel, Krishnan et al.): period error and phase (timing) error.
+const PAPER_PERIOD_ERROR: f64 = 0.03;
+const PAPER_PHASE_ERROR_S: f64 = 0.22;
+
+fn accuracy_text(r: &BenchReport) -> String {
+    let s = &r.stationary;
+    let sc = &s.scenario;
+    let cam = &sc.camera;
+    let mut out = format!(
+        "estimator accuracy, Monte Carlo, seed {}\n\
+         \n\
+         (a) stationary sine: A = {} mm on {}, f = {} Hz, noise σ = {} mm on all axes, {} fps, \
+         ±{} ms jitter, {} % frames dropped, {} s of data; {} trials, {} locked\n\
+         \n\
+         {:<22} {:>12} {:>12} {:>10} {:>12}\n",
+        s.seed,
+        sc.amplitude * 1e3,
+        crate::vision::AXIS_NAMES[sc.axis],
+        sc.frequency_hz,
+        cam.noise * 1e3,
+        cam.fps,
+        cam.jitter_s * 1e3,
+        cam.drop_fraction * 100.0,
+        sc.duration_s,
+        s.trials,
+        s.locked_trials,
+        "quantity",
+        "RMSE",
+        "√CRB",
+        "RMSE/√CRB",
+        "reported σ",
+    );
+    out += &format!(
+        "{:<22} {:>12.3e} {:>12.3e} {:>10.2} {:>12.3e}\n",
+        "frequency (Hz)",
+        s.frequency_rmse_hz,
+        s.frequency_crb_std_hz,
+        s.frequency_ratio,
+        s.frequency_reported_std_hz
+    );
+    out += &format!(
+        "{:<22} {:>12.4} {:>12.4} {:>10.2} {:>12.4}\n",
+        "next extremum (s)",
+        s.extremum_rmse_s,
+        s.extremum_crb_std_s,
+        s.extremum_ratio,
+        s.extremum_reported_std_s
+    );
+    let rel = s.frequency_rmse_hz / sc.frequency_hz;
+    out += &format!(
+        "\nvs the paper: period error {:.3} % (paper {} %, {:.0}× lower), \
+         extremum timing error {:.4} s (paper {} s, {:.0}× lower)\n",
+        rel * 100.0,
+        PAPER_PERIOD_ERROR * 100.0,
+        PAPER_PERIOD_ERROR / rel,
+        s.extremum_rmse_s,
+        PAPER_PHASE_ERROR_S,
+        PAPER_PHASE_ERROR_S / s.extremum_rmse_s
+    );
+    if let Some(b) = r.breathing.first() {
+        let bs = &b.scenario;
+        out += &format!(
+            "\n(b) Lujan breathing z0 − b·cos^{}(πt/τ − φ): τ = {} s, b = {} mm, same camera, \
+             {} s warm-up then {} s of predictions about every {} s; next-extremum timing error \
+             of the estimator vs a plain sine fit over the fixed {} s window\n\
+             \n\
+             {:<12} {:>6} {:>11} {:>7} {:>8} {:>17} {:>7} {:>17} {:>12} {:>15}\n",
+            2 * bs.n,
+            bs.period_s,
+            bs.depth * 1e3,
+            bs.warmup_s,
+            bs.duration_s,
+            bs.predict_every_s,
+            r.config.window_s,
+            "variability",
+            "trials",
+            "predictions",
+            "locked",
+            "tracker",
+            "estimator RMSE s",
+            "z RMS",
+            "sine-fit RMSE s",
+            "improvement",
+            "vs paper 0.22 s",
+        );
+    }
+    for b in &r.breathing {
+        out += &format!(
+            "{:<12} {:>6} {:>11} {:>6.1}% {:>7.1}% {:>17.4} {:>7.2} {:>17.4} {:>11.1}× {:>14.1}×\n",
+            format!("{:.1} %", b.scenario.variability * 100.0),
+            b.trials,
+            b.predictions,
+            b.locked_fraction * 100.0,
+            b.tracker_fraction * 100.0,
+            b.tracker_rmse_s,
+            b.tracker_z_rms,
+            b.baseline_rmse_s,
+            b.improvement,
+            PAPER_PHASE_ERROR_S / b.tracker_rmse_s,
+        );
+    }
+    out
+}
+
+/// Run the service on an ephemeral loopback port and send `stream` to it from this thread.
+fn loopback(
+    vision: &crate::vision::config::VisionConfig,
+    estimator: &EstimatorConfig,
+    stream: &SineStream,
+) -> Result<ServiceSummary, Failure> {
+    let vision = crate::vision::config::VisionConfig {
+        listen: "127.0.0.1:0".into(),
+        allow_sources: vec!["127.0.0.1".into()],
+        ..vision.clone()
+    };
+    let estimator = EstimatorConfig {
+        max_rate_hz: estimator.max_rate_hz.max(stream.rate_hz * 1.25),
+        ..estimator.clone()
+    };
+    let log = (stream.rate_hz * stream.duration_s).ceil() as usize + 16;
+    let svc = EstimatorService::spawn(&vision, &estimator, monotonic_now_ns, log)
+        .map_err(|e| Failure::system(format!("estimator service: {e}")))?;
+    let addr = svc
+        .local_addr()
+        .ok_or_else(|| Failure::system("estimator service: no ingest socket"))?;
+    send_sine(stream, addr, monotonic_now_ns)
+        .map_err(|e| Failure::system(format!("loopback sender: {e}")))?;
+    std::thread::sleep(E2E_DRAIN);
+    svc.stop()
+        .map_err(|e| Failure::system(format!("estimator service: {e}")))
+}
+
+fn latency_text(stream: &SineStream, s: &ServiceSummary) -> String {
+    let us = |ns: u64| ns as f64 * 1e-3;
+    let state = match s.last.estimate.state {
+        LockState::Acquiring => "acquiring",
+        LockState::Locked => "locked",
+        LockState::Lost => "lost",
+    };
+    let mut out = format!(
+        "\nend-to-end latency on loopback: {} datagrams/s for {} s ({} Hz sine on {}), \
+         UDP 127.0.0.1 → ingest → ring → estimator thread → published snapshot\n\
+         datagrams received {}, accepted {}, dropped {}; updates with data {}; final state {}, \
+         {:.4} Hz\n",
+        stream.rate_hz,
+        stream.duration_s,
+        stream.frequency_hz,
+        crate::vision::AXIS_NAMES[stream.axis],
+        s.ingest.received,
+        s.ingest.accepted,
+        s.ingest.dropped(),
+        s.latency.len() as u64 + s.latency_dropped,
+        state,
+        s.last.estimate.frequency_hz,
+    );
+    match LatencyQuantiles::of(&s.latency) {
+        Some(q) => {
+            out += &format!(
+                "publication − arrival at the socket: p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs \
+                 over {} updates; target p99 ≤ {:.0} µs: {}\n",
+                us(q.p50_ns),
+                us(q.p99_ns),
+                us(q.max_ns),
+                q.count,
+                us(E2E_TARGET_P99_NS),
+                if q.p99_ns <= E2E_TARGET_P99_NS {
+                    "met"
+                } else {
+                    "NOT met"
+                }
+            );
+        }
+        None => out += "publication − arrival at the socket: no update received data\n",
+    }
+    out
+}
