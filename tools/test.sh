@@ -1,5 +1,35 @@
 #!/usr/bin/env bash
 # The test command: unit, property, integration and CLI tests, plus one pass of every bench.
+#
+# The CAN interop test (tests/can_interop.rs) runs the python-can/canopen drive emulator
+# in tools/hil/, so this script first makes (once) a venv with the pinned packages at
+# target/hil-venv and passes its interpreter on as INTERSYNC_HIL_PYTHON. Arguments go to
+# `cargo test --all-targets`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+HIL_REQUIREMENTS="python-can==4.6.1 canopen==2.4.1 pyserial==3.5"
+venv="${CARGO_TARGET_DIR:-target}/hil-venv"
+stamp="$venv/.intersync-requirements"
+
+if [[ ! -x "$venv/bin/python" || "$(cat "$stamp" 2>/dev/null)" != "$HIL_REQUIREMENTS" ]]; then
+  echo "tools/test.sh: setting up $venv ($HIL_REQUIREMENTS)" >&2
+  rm -rf "$venv"
+  mkdir -p "$(dirname "$venv")"
+  if ! python3 -m venv "$venv"; then
+    rm -rf "$venv"
+    echo "tools/test.sh: \`python3 -m venv\` failed; install python3-venv (Debian) and retry" >&2
+    exit 1
+  fi
+  # shellcheck disable=SC2086 # the requirement list is split on purpose
+  if ! "$venv/bin/python" -m pip install --quiet --disable-pip-version-check $HIL_REQUIREMENTS; then
+    rm -rf "$venv"
+    echo "tools/test.sh: pip install $HIL_REQUIREMENTS failed" >&2
+    exit 1
+  fi
+  echo "$HIL_REQUIREMENTS" >"$stamp"
+fi
+
+INTERSYNC_HIL_PYTHON="$(cd "$venv" && pwd)/bin/python"
+export INTERSYNC_HIL_PYTHON
 exec cargo test --all-targets "$@"

@@ -1,9 +1,10 @@
 //! The `[can]` configuration section: backend (`sim`, `slcan:PATH`,
 //! `socketcan:IFACE`, also parsed from a `--can` CLI string), bitrate, the profile
 //! (`canopen-csp` with node ids, scaling, heartbeat and PDO timing, or `raw` with frame
-//! ids and scaling) and the optional candump log. Defaults give the embedded default:
-//! sim backend, canopen-csp, nodes 1..6, 1 Mbit/s. `validate` names the offending key
-//! path relative to the section.
+//! ids and scaling), the optional candump log and, for the sim backend, faults to inject
+//! into the simulated drives (`[can.sim]`). Defaults give the embedded default: sim
+//! backend, canopen-csp, nodes 1..6, 1 Mbit/s, no injected faults. `validate` names the
+//! offending key path relative to the section.
 
 use serde::{Deserialize, Deserializer};
 use std::fmt;
@@ -96,6 +97,8 @@ pub struct CanConfig {
     pub candump_log: Option<PathBuf>,
     pub canopen_csp: CspConfig,
     pub raw: RawConfig,
+    /// `[can.sim]`: fault injection into the simulated drives (sim backend only).
+    pub sim: SimConfig,
 }
 
 impl Default for CanConfig {
@@ -107,6 +110,7 @@ impl Default for CanConfig {
             candump_log: None,
             canopen_csp: CspConfig::default(),
             raw: RawConfig::default(),
+            sim: SimConfig::default(),
         }
     }
 }
@@ -171,6 +175,58 @@ impl Default for RawConfig {
             counts_per_unit: [1.0e6; 6],
         }
     }
+}
+
+/// `[can.sim]`: what the simulated bus does besides behaving.
+///
+/// ```toml
+/// [can.sim]
+/// inject = [
+///     { node = 3, at_s = 0.5, fault = "emcy", code = 0x2310 },
+///     { node = 5, at_s = 1.0, fault = "heartbeat-stop" },
+///     { node = 2, at_s = 1.0, fault = "stall" },
+///     { at_s = 0.5, fault = "bus-stall", for_s = 0.2 },
+/// ]
+/// ```
+///
+/// `at_s` counts from the first SYNC, i.e. from the start of the platform loop. `emcy`
+/// sends that EMCY code (default 0x1000, generic error) and puts the drive into Fault;
+/// `heartbeat-stop` silences the drive's heartbeat (the master's consumer times out);
+/// `stall` freezes the actuator, so its following error grows until the drive faults
+/// with EMCY 0x8611; `bus-stall` (no `node`) stops the bus carrying frames for `for_s`
+/// seconds (default: for good), so the transmit queue fills up.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    pub inject: Vec<SimInjection>,
+}
+
+/// One fault to inject, see [`SimConfig`].
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimInjection {
+    /// The drive's node id (drive faults only).
+    #[serde(default)]
+    pub node: Option<u8>,
+    /// Seconds after the first SYNC.
+    pub at_s: f64,
+    pub fault: SimFault,
+    /// EMCY error code (`emcy` only).
+    #[serde(default)]
+    pub code: Option<u16>,
+    /// How long the bus stays stalled (`bus-stall` only; default: to the end).
+    #[serde(default)]
+    pub for_s: Option<f64>,
+}
+
+/// The kinds of injected fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SimFault {
+    Emcy,
+    HeartbeatStop,
+    Stall,
+    BusStall,
 }
 
 /// Bitrates an slcan adapter can be set to with `S0`..`S8`.
@@ -277,7 +333,61 @@ impl CanConfig {
         if r.frame_ids[0] == r.frame_ids[1] {
             return e("raw.frame_ids[1]", "both frames use the same id".into());
         }
-        check_scale("raw.counts_per_unit", &r.counts_per_unit)
+        check_scale("raw.counts_per_unit", &r.counts_per_unit)?;
+        self.validate_sim()
+    }
+
+    fn validate_sim(&self) -> Result<(), (String, String)> {
+        for (i, inj) in self.sim.inject.iter().enumerate() {
+            let key = |k: &str| format!("sim.inject[{i}].{k}");
+            if !(inj.at_s.is_finite() && inj.at_s >= 0.0) {
+                return Err((
+                    key("at_s"),
+                    format!("{} must be a finite number ≥ 0", inj.at_s),
+                ));
+            }
+            let drive_fault = inj.fault != SimFault::BusStall;
+            match inj.node {
+                None if drive_fault => {
+                    return Err((
+                        key("node"),
+                        "a drive fault needs the drive's node id".into(),
+                    ));
+                }
+                Some(n) if !drive_fault => {
+                    return Err((
+                        key("node"),
+                        format!("bus-stall is not a drive fault (node {n})"),
+                    ));
+                }
+                Some(n) if !self.canopen_csp.node_ids.contains(&n) => {
+                    return Err((
+                        key("node"),
+                        format!(
+                            "{n} is not one of canopen_csp.node_ids {:?}",
+                            self.canopen_csp.node_ids
+                        ),
+                    ));
+                }
+                _ => {}
+            }
+            if inj.code.is_some() && inj.fault != SimFault::Emcy {
+                return Err((key("code"), "only an emcy fault takes a code".into()));
+            }
+            if inj.code == Some(0) {
+                return Err((key("code"), "0x0000 means error reset, not a fault".into()));
+            }
+            match inj.for_s {
+                Some(_) if drive_fault => {
+                    return Err((key("for_s"), "only a bus-stall takes for_s".into()));
+                }
+                Some(d) if !(d.is_finite() && d > 0.0) => {
+                    return Err((key("for_s"), format!("{d} must be a finite number > 0")));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
     }
 }
 
@@ -398,5 +508,68 @@ mod tests {
         let mut c = CanConfig::default();
         c.canopen_csp.tpdo_every_n_sync = 0;
         assert_eq!(c.validate().unwrap_err().0, "canopen_csp.tpdo_every_n_sync");
+    }
+
+    #[test]
+    fn sim_injections_parse_and_validate() {
+        let c: CanConfig = toml::from_str(
+            "[sim]\ninject = [{ node = 3, at_s = 0.5, fault = \"emcy\", code = 0x2310 },\n  { at_s = 1, fault = \"bus-stall\", for_s = 0.2 },\n  { node = 1, at_s = 0, fault = \"heartbeat-stop\" }, { node = 2, at_s = 2, fault = \"stall\" }]\n",
+        )
+        .unwrap();
+        assert_eq!(
+            c.sim.inject[0],
+            SimInjection {
+                node: Some(3),
+                at_s: 0.5,
+                fault: SimFault::Emcy,
+                code: Some(0x2310),
+                for_s: None
+            }
+        );
+        assert_eq!(c.sim.inject[1].fault, SimFault::BusStall);
+        assert_eq!(c.validate(), Ok(()));
+        assert!(
+            toml::from_str::<CanConfig>("[sim]\ninject = [{ at_s = 1, fault = \"melt\" }]")
+                .is_err()
+        );
+        assert!(
+            toml::from_str::<CanConfig>("[sim]\ninject = [{ at = 1, fault = \"stall\" }]").is_err()
+        );
+        let bad = |toml: &str| {
+            let c: CanConfig = toml::from_str(toml).unwrap();
+            c.validate().unwrap_err().0
+        };
+        assert_eq!(
+            bad("[sim]\ninject = [{ at_s = 1, fault = \"emcy\" }]"),
+            "sim.inject[0].node"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ node = 9, at_s = 1, fault = \"emcy\" }]"),
+            "sim.inject[0].node"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"bus-stall\" }]"),
+            "sim.inject[0].node"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ node = 1, at_s = -1, fault = \"stall\" }]"),
+            "sim.inject[0].at_s"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"stall\", code = 5 }]"),
+            "sim.inject[0].code"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"emcy\", code = 0 }]"),
+            "sim.inject[0].code"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ at_s = 1, fault = \"bus-stall\", for_s = 0 }]"),
+            "sim.inject[0].for_s"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"stall\", for_s = 1 }]"),
+            "sim.inject[0].for_s"
+        );
     }
 }

@@ -16,7 +16,7 @@ use super::bus::{self, BusEvent, BusStatsSnapshot, CanRx, CanTx, OpenError, TxEr
 use super::candump::{CandumpWriter, TappedTx, epoch_offset_ns};
 use super::config::{CanConfig, ProfileKind};
 use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
-use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
+use super::master::{self, BootError, CspCycle, FaultFlag, FaultKind, FaultReport, Monitor};
 use super::raw::RawEncoder;
 use crate::kinematics::Actuators;
 use crate::rt::sink::{SetpointSink, SinkError};
@@ -150,9 +150,13 @@ impl CanLink {
         let stop = Arc::new(AtomicBool::new(false));
         let handle = {
             let stop = stop.clone();
+            let watched = Watched {
+                fault: fault.clone(),
+                max_tx_fail_cycles: cfg.canopen_csp.max_tx_fail_cycles,
+            };
             std::thread::Builder::new()
                 .name("can-monitor".into())
-                .spawn(move || watch(rx, rx_tap, monitor, &stop, &clock, on_fault))
+                .spawn(move || watch(rx, rx_tap, monitor, watched, &stop, &clock, on_fault))
                 .map_err(LinkError::Thread)?
         };
         let sink = CanSink {
@@ -193,19 +197,53 @@ impl CanLink {
     }
 }
 
+/// The fault flag as the RT send path raises it (`CspCycle::send`), for the monitor.
+struct Watched {
+    fault: Arc<FaultFlag>,
+    max_tx_fail_cycles: u32,
+}
+
+impl Watched {
+    /// The report for a fault the RT side latched (the monitor reports its own).
+    fn rt_fault(&self) -> Option<FaultReport> {
+        let kind = self.fault.get()?;
+        let n = self.max_tx_fail_cycles;
+        let what = match kind {
+            FaultKind::TxFailed => format!(
+                "{n} consecutive cycles could not queue their frames (transmit queue full or closed)"
+            ),
+            FaultKind::BusOff => {
+                format!("controller is bus-off ({n} consecutive cycles refused by the bus)")
+            }
+            _ => return None,
+        };
+        Some(FaultReport {
+            kind,
+            node: None,
+            code: None,
+            line: format!("CAN fault: {what}; quick stop to every drive"),
+        })
+    }
+}
+
 /// The monitor thread: receives every frame (which also drives the sim bus), logs it,
-/// and watches heartbeats, EMCY and statuswords.
+/// and watches heartbeats, EMCY and statuswords, and the faults the RT send path
+/// latches (a persistently full transmit queue, bus-off), so that every fault stops the
+/// platform loop through `on_fault`.
 fn watch(
     mut rx: Box<dyn CanRx>,
     mut tap: Option<super::candump::CandumpTap>,
     mut monitor: Option<Monitor>,
+    watched: Watched,
     stop: &AtomicBool,
     clock: &bus::Clock,
     on_fault: impl Fn(&FaultReport),
 ) -> Vec<String> {
     let mut lines = Vec::new();
+    let reported = std::cell::Cell::new(false);
     let mut report = |r: Option<FaultReport>| {
         if let Some(r) = r {
+            reported.set(true);
             on_fault(&r);
             lines.push(r.line);
         }
@@ -225,6 +263,11 @@ fn watch(
             }
         }
         report(monitor.as_mut().and_then(|m| m.poll(clock())));
+        if !reported.get() && watched.fault.is_set() {
+            // the flag is latched, so nothing else can report: this runs once
+            reported.set(true);
+            report(watched.rt_fault());
+        }
     }
     lines
 }

@@ -591,6 +591,9 @@ impl CycleEncoder for CspCycle {
     }
 }
 
+/// CiA 301 error code for a heartbeat (or life guard) error.
+pub const HEARTBEAT_LOST_CODE: u16 = 0x8130;
+
 /// A fault seen by the monitor, with the line to log.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FaultReport {
@@ -726,7 +729,8 @@ impl Monitor {
         }
     }
 
-    /// Checks heartbeat deadlines at `now_ns`.
+    /// Checks heartbeat deadlines at `now_ns`. A loss is reported with the CiA 301 error
+    /// code a heartbeat consumer uses for it, 0x8130.
     pub fn poll(&mut self, now_ns: u64) -> Option<FaultReport> {
         let i = self
             .last_hb_ns
@@ -737,10 +741,11 @@ impl Monitor {
         self.trip(
             FaultKind::HeartbeatLost,
             Some(self.nodes[i]),
-            None,
+            Some(u32::from(HEARTBEAT_LOST_CODE)),
             format!(
-                "no heartbeat for {ms} ms (timeout {} ms)",
-                self.hb_timeout_ns / 1_000_000
+                "no heartbeat for {ms} ms (timeout {} ms): 0x{HEARTBEAT_LOST_CODE:04X} ({})",
+                self.hb_timeout_ns / 1_000_000,
+                emcy_meaning(HEARTBEAT_LOST_CODE)
             ),
         )
     }

@@ -1,13 +1,16 @@
 //! The in-process simulated bus (the embedded default backend): the RT side pushes
 //! frames into a lock-free SPSC ring; the receive side, on the monitor thread, drains
 //! the ring into six `SimDrive`s at the injected clock's time, ticks them (heartbeats,
-//! actuator motion) and returns what they send. Tests reach the drives through
-//! `SimRx::network_mut` to inject faults, and can force bus-off.
+//! actuator motion) and returns what they send. Faults configured under `[can.sim]`
+//! (`SimInjection`: EMCY, heartbeat stop, stall, bus stall) are injected at their time
+//! after the first SYNC; tests can also reach the drives through `SimRx::network_mut`,
+//! and can force bus-off.
 
 use crate::can::bus::{Bus, BusError, BusEvent, BusStats, CanRx, CanTx, Clock, RxError, TxError};
-use crate::can::config::CspConfig;
+use crate::can::canopen::cob;
+use crate::can::config::{CspConfig, SimFault, SimInjection};
 use crate::can::frame::Frame;
-use crate::can::sim_drive::{DriveParams, SimNetwork};
+use crate::can::sim_drive::{DriveParams, InjectedFault, SimNetwork};
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::collections::VecDeque;
@@ -45,9 +48,63 @@ pub struct SimRx {
     stats: Arc<BusStats>,
     queue: VecDeque<BusEvent>,
     scratch: Vec<Frame>,
+    /// Faults still to inject, earliest first.
+    inject: VecDeque<SimInjection>,
+    first_sync_ns: Option<u64>,
+    /// The bus carries nothing before this time (an injected bus stall).
+    stalled_until_ns: Option<u64>,
 }
 
+/// EMCY code of an `emcy` injection without one: generic error.
+const DEFAULT_INJECTED_EMCY: u16 = 0x1000;
+
 impl SimRx {
+    /// Faults to inject at their `at_s` after the first SYNC (replaces any pending).
+    pub fn set_injections(&mut self, inject: &[SimInjection]) {
+        let mut v = inject.to_vec();
+        v.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        self.inject = v.into();
+    }
+
+    fn inject_due(&mut self, now: u64) {
+        let Some(t0) = self.first_sync_ns else {
+            return;
+        };
+        while let Some(next) = self.inject.front() {
+            let at = t0.saturating_add((next.at_s * 1e9) as u64);
+            if at > now {
+                return;
+            }
+            let inj = self.inject.pop_front().expect("front exists");
+            let fault = match inj.fault {
+                SimFault::BusStall => {
+                    self.stalled_until_ns = Some(
+                        inj.for_s
+                            .map_or(u64::MAX, |d| now.saturating_add((d * 1e9) as u64)),
+                    );
+                    continue;
+                }
+                SimFault::Emcy => InjectedFault::Emcy(inj.code.unwrap_or(DEFAULT_INJECTED_EMCY)),
+                SimFault::HeartbeatStop => InjectedFault::StopHeartbeat,
+                SimFault::Stall => InjectedFault::Stall,
+            };
+            if let Some(d) = inj.node.and_then(|n| self.net.drive_mut(n)) {
+                d.inject(fault, now, &mut self.scratch);
+            }
+        }
+    }
+
+    fn bus_stalled(&mut self, now: u64) -> bool {
+        match self.stalled_until_ns {
+            Some(until) if now < until => true,
+            Some(_) => {
+                self.stalled_until_ns = None;
+                false
+            }
+            None => false,
+        }
+    }
+
     pub fn network_mut(&mut self) -> &mut SimNetwork {
         &mut self.net
     }
@@ -70,10 +127,20 @@ impl SimRx {
     pub fn pump(&mut self) {
         let now = (self.clock)();
         self.scratch.clear();
-        while let Some(f) = self.cons.try_pop() {
-            self.net.deliver(&f, now, &mut self.scratch);
+        self.inject_due(now);
+        if !self.bus_stalled(now) {
+            while let Some(f) = self.cons.try_pop() {
+                if self.first_sync_ns.is_none()
+                    && !f.extended()
+                    && f.raw_id() == u32::from(cob::SYNC)
+                {
+                    self.first_sync_ns = Some(now);
+                }
+                self.net.deliver(&f, now, &mut self.scratch);
+            }
+            self.inject_due(now);
+            self.net.tick(now, &mut self.scratch);
         }
-        self.net.tick(now, &mut self.scratch);
         for frame in self.scratch.drain(..) {
             self.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
             self.queue.push_back(BusEvent::Frame { t_ns: now, frame });
@@ -119,13 +186,17 @@ pub fn open_parts(
         stats: stats.clone(),
         queue: VecDeque::new(),
         scratch: Vec::new(),
+        inject: VecDeque::new(),
+        first_sync_ns: None,
+        stalled_until_ns: None,
     };
     (tx, rx, stats)
 }
 
-/// The simulated bus as a generic `Bus`.
-pub fn open(cfg: &CspConfig, clock: Clock) -> Bus {
-    let (tx, rx, stats) = open_parts(cfg, DriveParams::default(), clock);
+/// The simulated bus as a generic `Bus`, with `inject`'s faults scheduled.
+pub fn open(cfg: &CspConfig, inject: &[SimInjection], clock: Clock) -> Bus {
+    let (tx, mut rx, stats) = open_parts(cfg, DriveParams::default(), clock);
+    rx.set_injections(inject);
     Bus {
         tx: Box::new(tx),
         rx: Box::new(rx),
@@ -184,5 +255,70 @@ mod tests {
             (s.tx_bus_off, s.tx_queue_full, s.tx_frames),
             (1, 1, 1 + TX_RING as u64)
         );
+    }
+
+    #[test]
+    fn configured_faults_fire_after_the_first_sync() {
+        const MS: u64 = 1_000_000;
+        let t = Arc::new(AtomicU64::new(0));
+        let tc = t.clone();
+        let (mut tx, mut rx, stats) = open_parts(
+            &CspConfig::default(),
+            DriveParams::default(),
+            Arc::new(move || tc.load(Ordering::Relaxed)),
+        );
+        let inj = |node, at_s, fault, code, for_s| SimInjection {
+            node,
+            at_s,
+            fault,
+            code,
+            for_s,
+        };
+        rx.set_injections(&[
+            inj(None, 1.0, SimFault::BusStall, None, Some(0.2)),
+            inj(Some(3), 0.5, SimFault::Emcy, Some(0x2310), None),
+        ]);
+        let drain = |rx: &mut SimRx| {
+            let mut v = Vec::new();
+            while let Some(BusEvent::Frame { frame, .. }) = rx.recv(Duration::ZERO).unwrap() {
+                v.push(frame);
+            }
+            v
+        };
+        assert_eq!(drain(&mut rx).len(), 6, "boot-ups");
+        t.store(600 * MS, Ordering::Relaxed);
+        assert!(
+            drain(&mut rx).is_empty(),
+            "nothing fires before the first SYNC"
+        );
+        tx.try_send(&canopen::sync(Some(1))).unwrap();
+        assert!(drain(&mut rx).is_empty(), "the drives are pre-operational");
+        t.store(1_099 * MS, Ordering::Relaxed);
+        assert!(drain(&mut rx).is_empty(), "0.499 s after the first SYNC");
+        t.store(1_100 * MS, Ordering::Relaxed);
+        let emcy = canopen::Emcy {
+            node: 3,
+            code: 0x2310,
+            register: 0x01,
+            vendor: [0; 5],
+        }
+        .frame();
+        assert_eq!(drain(&mut rx), vec![emcy]);
+        t.store(1_600 * MS, Ordering::Relaxed);
+        drain(&mut rx);
+        for _ in 0..TX_RING {
+            tx.try_send(&canopen::sync(None)).unwrap();
+        }
+        t.store(1_700 * MS, Ordering::Relaxed);
+        drain(&mut rx);
+        assert_eq!(
+            tx.try_send(&Frame::EMPTY),
+            Err(TxError::QueueFull),
+            "stalled bus"
+        );
+        t.store(1_801 * MS, Ordering::Relaxed);
+        drain(&mut rx);
+        tx.try_send(&Frame::EMPTY).unwrap();
+        assert_eq!(stats.snapshot().tx_queue_full, 1);
     }
 }

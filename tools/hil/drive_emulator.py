@@ -8,8 +8,10 @@ prints `PTY <path>` with intersync's end (use `--can slcan:<path>`).
 LocalNode does not consume SYNC nor send TPDOs, so this script subscribes to SYNC
 (0x080) and the RPDO1 ids, latches RPDOs on the next SYNC (CSP), sends TPDO1
 (statusword + position actual) every Nth SYNC per 0x1800:02 / :06 and the SYNC counter,
-and implements the CiA 402 power state machine on controlword writes. It records SYNC
-arrival times and every RPDO (time, controlword, target) to --out as JSON.
+and implements the CiA 402 power state machine on controlword writes. It records to
+--out as JSON: SYNC arrival times and counters, every RPDO (time, controlword, target),
+per node the NMT commands, the SDO writes it accepted ([index, sub, value]) and the SDO
+reads it answered ([index, sub]), and each drive's final NMT and CiA 402 state.
 """
 import argparse
 import json
@@ -105,6 +107,7 @@ class Drive:
         return STATE_BITS[self.state] | 0x0200 | (0x1000 if self.state == "OE" else 0)
 
     def on_read(self, index, subindex, od):
+        self.rec["sdo_reads"].setdefault(str(self.id), []).append([index, subindex])
         if index == 0x6041:
             return self.statusword()
         if index == 0x6064:
@@ -121,6 +124,7 @@ class Drive:
             self.apply_cw(value)
         if index == 0x607A:
             self.target = struct.unpack("<i", data)[0]
+        self.rec["sdo"].setdefault(str(self.id), []).append([index, subindex, value])
 
     def apply_cw(self, cw):
         before = self.state
@@ -131,6 +135,8 @@ class Drive:
 
     def on_nmt(self, can_id, data, timestamp):
         cmd, node = data[0], data[1]
+        if node in (0, self.id):
+            self.rec["nmt"].setdefault(str(self.id), []).append(cmd)
         if node not in (0, self.id) or cmd not in (0x81, 0x82):
             return
         # reset: restore communication objects, announce boot-up, enter pre-operational
@@ -201,7 +207,7 @@ def main():
     stop = threading.Event()
     threading.Thread(target=relay, args=(ma, mb, stop), daemon=True).start()
 
-    rec = {"sync": [], "sync_counter": [], "rpdo": {}, "nodes": []}
+    rec = {"sync": [], "sync_counter": [], "rpdo": {}, "nodes": [], "nmt": {}, "sdo": {}, "sdo_reads": {}, "final": {}}
     bus = can.Bus(interface="slcan", channel=os.ttyname(sa), sleep_after_open=0)
     network = canopen.Network(bus)
     network.notifier = can.Notifier(bus, network.listeners, 0.05)
@@ -229,6 +235,7 @@ def main():
     for d in drives:
         d.node.nmt.stop_heartbeat()
     network.notifier.stop(1.0)
+    rec["final"] = {str(d.id): [d.node.nmt.state, d.state] for d in drives}
     bus.shutdown()
     stop.set()
     with open(args.out, "w") as f:
