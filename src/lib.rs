@@ -7,10 +7,13 @@
 pub mod can;
 pub mod cli;
 pub mod config;
+pub mod dvrk;
 pub mod estimator;
 pub mod kinematics;
 pub mod motion;
 pub mod rt;
 pub mod sim;
+pub mod sync;
 pub mod table;
+pub mod tasks;
 pub mod vision;

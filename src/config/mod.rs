@@ -18,11 +18,14 @@ pub use platform::ActuatorLimits;
 
 use crate::can::CanConfig;
 use crate::can::busload::BusLoad;
+use crate::dvrk::DvrkConfig;
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::Platform;
 use crate::motion::MotionConfig;
 use crate::rt::config::RtConfig;
 use crate::sim::camera::CameraConfig;
+use crate::sync::SyncConfig;
+use crate::tasks::TasksConfig;
 use crate::vision::config::VisionConfig;
 
 /// The embedded default: the desktop rotary-servo platform, fully simulated.
@@ -46,6 +49,9 @@ pub struct FirmwareConfig {
     pub vision: VisionConfig,
     pub estimator: EstimatorConfig,
     pub camera: CameraConfig,
+    pub dvrk: DvrkConfig,
+    pub sync: SyncConfig,
+    pub tasks: TasksConfig,
 }
 
 /// The file as written, before validation.
@@ -66,6 +72,12 @@ struct RawFile {
     estimator: EstimatorConfig,
     #[serde(default)]
     camera: CameraConfig,
+    #[serde(default)]
+    dvrk: DvrkConfig,
+    #[serde(default)]
+    sync: SyncConfig,
+    #[serde(default)]
+    tasks: TasksConfig,
 }
 
 impl FirmwareConfig {
@@ -112,6 +124,9 @@ impl FirmwareConfig {
         section("vision", raw.vision.validate())?;
         section("estimator", raw.estimator.validate())?;
         section("camera", raw.camera.validate())?;
+        section("dvrk", raw.dvrk.validate())?;
+        section("sync", raw.sync.validate())?;
+        section("tasks", raw.tasks.validate())?;
         Ok(FirmwareConfig {
             source: source.to_string(),
             name: raw
@@ -128,6 +143,9 @@ impl FirmwareConfig {
             vision: raw.vision,
             estimator: raw.estimator,
             camera: raw.camera,
+            dvrk: raw.dvrk,
+            sync: raw.sync,
+            tasks: raw.tasks,
         })
     }
 }

@@ -1,0 +1,369 @@
+//! The `[dvrk]` configuration section: where the streamer and the controller talk, the
+//! command and link timeouts, and the `[dvrk.sim]` simulated arm (on in the embedded default).
+//!
+//! Owns the keys, their defaults and their validation (key path relative to the section and
+//! the reason). Addresses are parsed here once so the shells can rely on them.
+
+use super::codec::MAX_ARM_NAME;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+
+/// dVRK link configuration. Every key has a default; unknown keys are an error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DvrkConfig {
+    /// Arm name as the dVRK console knows it (the simulated arm reports it as `MovingFrame`).
+    pub arm: String,
+    /// UDP address the client binds, `host:port`: the streamer configuration's `ip`/`port`.
+    pub listen: String,
+    /// The streamer's address. Only datagrams from its IP are accepted; commands go to the
+    /// port the streamer last sent from, or to this port before anything arrived. Port 0:
+    /// learn it (the real streamer sends from an ephemeral port). The simulated arm binds it.
+    pub streamer: String,
+    /// A tracked command not complete this long after it was sent fails with a timeout.
+    pub command_timeout_s: f64,
+    /// No datagram from the streamer for this long: the link is down.
+    pub link_timeout_s: f64,
+    /// Receive-thread wake-up period when nothing arrives (stop flag, timeouts).
+    pub poll_interval_ms: u64,
+    /// Capacity of the SPSC ring of completions between the receive and release threads.
+    pub completion_capacity: usize,
+    pub sim: SimArmConfig,
+}
+
+impl Default for DvrkConfig {
+    fn default() -> Self {
+        DvrkConfig {
+            arm: "PSM1".to_string(),
+            listen: "127.0.0.1:48060".to_string(),
+            streamer: "127.0.0.1:0".to_string(),
+            command_timeout_s: 10.0,
+            link_timeout_s: 0.5,
+            poll_interval_ms: 5,
+            completion_capacity: 64,
+            sim: SimArmConfig::default(),
+        }
+    }
+}
+
+/// What the simulated arm does at the start or after `fault_after_s`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SimFault {
+    /// Normal operation (also: recover from any fault when injected).
+    None,
+    /// Go to the FAULT state.
+    Fault,
+    /// Lose homing (IsHomed false).
+    Unhome,
+    /// Power off (DISABLED).
+    Disable,
+    /// Stop answering: send nothing and ignore commands.
+    Silence,
+}
+
+/// Distribution of the delay between a move command's arrival and the start of its motion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "distribution", rename_all = "snake_case", deny_unknown_fields)]
+pub enum LatencyConfig {
+    Fixed {
+        latency_s: f64,
+    },
+    Uniform {
+        min_s: f64,
+        max_s: f64,
+    },
+    /// exp(N(ln median, sigma²)), clipped at `max_s`.
+    Lognormal {
+        median_s: f64,
+        sigma: f64,
+        max_s: f64,
+    },
+}
+
+impl LatencyConfig {
+    /// Check the parameters; (key relative to `latency`, reason).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let in_range = |key: &str, v: f64, hi: f64| {
+            if (0.0..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err((key.to_string(), format!("{v} is outside [0, {hi}]")))
+            }
+        };
+        match *self {
+            LatencyConfig::Fixed { latency_s } => in_range("latency_s", latency_s, 60.0),
+            LatencyConfig::Uniform { min_s, max_s } => {
+                in_range("min_s", min_s, 60.0)?;
+                in_range("max_s", max_s, 60.0)?;
+                if max_s < min_s {
+                    return Err(("max_s".into(), format!("{max_s} is below min_s {min_s}")));
+                }
+                Ok(())
+            }
+            LatencyConfig::Lognormal {
+                median_s,
+                sigma,
+                max_s,
+            } => {
+                in_range("max_s", max_s, 60.0)?;
+                if !(median_s > 0.0 && median_s <= max_s) {
+                    return Err((
+                        "median_s".into(),
+                        format!("{median_s} must be in (0, max_s = {max_s}]"),
+                    ));
+                }
+                in_range("sigma", sigma, 5.0)
+            }
+        }
+    }
+}
+
+/// The simulated arm: a Cartesian trapezoidal-profile model behind the streamer protocol.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimArmConfig {
+    /// Start the simulated arm with the client (the embedded default: no dVRK attached).
+    pub enabled: bool,
+    /// Seed of the latency draws.
+    pub seed: u64,
+    /// Periodic `measured_cp`, `operating_state`, `jaw/measured_js` rate (the streamer's
+    /// `Period` is 1 / rate).
+    pub rate_hz: f64,
+    pub max_velocity_m_per_s: f64,
+    pub max_acceleration_m_per_s2: f64,
+    pub max_angular_velocity_rad_per_s: f64,
+    pub max_angular_acceleration_rad_per_s2: f64,
+    pub jaw_max_velocity_rad_per_s: f64,
+    pub jaw_max_acceleration_rad_per_s2: f64,
+    /// First-order lag of `servo_cp` tracking.
+    pub servo_time_constant_s: f64,
+    /// Pose at start (identity rotation), m.
+    pub initial_translation_m: [f64; 3],
+    pub initial_jaw_rad: f64,
+    /// Delay before `move_cp` / `jaw/move_jp` start moving. The default, uniform over
+    /// [0.05, 0.626] s, spreads execution times over 0.576 s, the variation the paper reports.
+    pub latency: LatencyConfig,
+    /// Fault injected `fault_after_s` after start (`none`: never).
+    pub fault: SimFault,
+    pub fault_after_s: f64,
+}
+
+impl Default for SimArmConfig {
+    fn default() -> Self {
+        SimArmConfig {
+            enabled: true,
+            seed: 1,
+            rate_hz: 100.0,
+            max_velocity_m_per_s: 0.05,
+            max_acceleration_m_per_s2: 0.25,
+            max_angular_velocity_rad_per_s: 1.0,
+            max_angular_acceleration_rad_per_s2: 5.0,
+            jaw_max_velocity_rad_per_s: 2.0,
+            jaw_max_acceleration_rad_per_s2: 10.0,
+            servo_time_constant_s: 0.02,
+            initial_translation_m: [0.0, 0.0, -0.12],
+            initial_jaw_rad: 0.0,
+            latency: LatencyConfig::Uniform {
+                min_s: 0.05,
+                max_s: 0.626,
+            },
+            fault: SimFault::None,
+            fault_after_s: 0.0,
+        }
+    }
+}
+
+fn positive(key: &str, v: f64, max: f64) -> Result<(), (String, String)> {
+    if v > 0.0 && v <= max {
+        Ok(())
+    } else {
+        Err((key.to_string(), format!("{v} is outside (0, {max}]")))
+    }
+}
+
+impl SimArmConfig {
+    /// Check every key; (key path relative to `sim`, reason).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        positive("rate_hz", self.rate_hz, 1000.0)?;
+        positive("max_velocity_m_per_s", self.max_velocity_m_per_s, 10.0)?;
+        positive(
+            "max_acceleration_m_per_s2",
+            self.max_acceleration_m_per_s2,
+            1000.0,
+        )?;
+        positive(
+            "max_angular_velocity_rad_per_s",
+            self.max_angular_velocity_rad_per_s,
+            100.0,
+        )?;
+        positive(
+            "max_angular_acceleration_rad_per_s2",
+            self.max_angular_acceleration_rad_per_s2,
+            10_000.0,
+        )?;
+        positive(
+            "jaw_max_velocity_rad_per_s",
+            self.jaw_max_velocity_rad_per_s,
+            100.0,
+        )?;
+        positive(
+            "jaw_max_acceleration_rad_per_s2",
+            self.jaw_max_acceleration_rad_per_s2,
+            10_000.0,
+        )?;
+        positive("servo_time_constant_s", self.servo_time_constant_s, 10.0)?;
+        for (i, v) in self.initial_translation_m.iter().enumerate() {
+            if v.is_nan() || v.abs() > 2.0 {
+                return Err((
+                    format!("initial_translation_m[{i}]"),
+                    format!("{v} is outside [-2, 2] m"),
+                ));
+            }
+        }
+        if !self.initial_jaw_rad.is_finite() {
+            return Err(("initial_jaw_rad".into(), "is not finite".into()));
+        }
+        self.latency
+            .validate()
+            .map_err(|(k, r)| (format!("latency.{k}"), r))?;
+        if !(0.0..=86_400.0).contains(&self.fault_after_s) {
+            return Err((
+                "fault_after_s".into(),
+                format!("{} is outside [0, 86400]", self.fault_after_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl DvrkConfig {
+    /// Check every key; on failure return (key path relative to the section, reason).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let arm_ok = !self.arm.is_empty()
+            && self.arm.len() <= MAX_ARM_NAME
+            && self
+                .arm
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if !arm_ok {
+            return Err((
+                "arm".into(),
+                format!(
+                    "`{}` must be 1..={MAX_ARM_NAME} characters of [A-Za-z0-9_-]",
+                    self.arm
+                ),
+            ));
+        }
+        self.listen_addr()?;
+        if self.streamer_addr()?.ip().is_unspecified() {
+            return Err((
+                "streamer".into(),
+                format!("`{}`: give the streamer host's IP address", self.streamer),
+            ));
+        }
+        positive("command_timeout_s", self.command_timeout_s, 3600.0)?;
+        positive("link_timeout_s", self.link_timeout_s, 60.0)?;
+        if self.poll_interval_ms == 0 || self.poll_interval_ms > 1000 {
+            return Err((
+                "poll_interval_ms".into(),
+                format!("{} is outside 1..=1000", self.poll_interval_ms),
+            ));
+        }
+        if self.link_timeout_s * 1000.0 < self.poll_interval_ms as f64 {
+            return Err((
+                "link_timeout_s".into(),
+                format!(
+                    "{} s is shorter than poll_interval_ms ({} ms)",
+                    self.link_timeout_s, self.poll_interval_ms
+                ),
+            ));
+        }
+        if !(2..=65_536).contains(&self.completion_capacity) {
+            return Err((
+                "completion_capacity".into(),
+                format!("{} is outside 2..=65536", self.completion_capacity),
+            ));
+        }
+        self.sim
+            .validate()
+            .map_err(|(k, r)| (format!("sim.{k}"), r))
+    }
+
+    /// The parsed client address.
+    pub fn listen_addr(&self) -> Result<SocketAddr, (String, String)> {
+        parse_addr("listen", &self.listen)
+    }
+
+    /// The parsed streamer address (port 0: learn it).
+    pub fn streamer_addr(&self) -> Result<SocketAddr, (String, String)> {
+        parse_addr("streamer", &self.streamer)
+    }
+}
+
+fn parse_addr(key: &str, s: &str) -> Result<SocketAddr, (String, String)> {
+    s.parse().map_err(|e| {
+        (
+            key.to_string(),
+            format!("`{s}` is not an address `host:port`: {e}"),
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_simulated() {
+        let c = DvrkConfig::default();
+        assert_eq!(c.validate(), Ok(()));
+        assert!(c.sim.enabled);
+        assert_eq!(c.listen_addr().unwrap().port(), 48060);
+    }
+
+    #[test]
+    fn toml_section_with_unknown_keys_is_rejected() {
+        let c: DvrkConfig = toml::from_str(
+            "arm = \"PSM2\"\n[sim]\nseed = 7\n[sim.latency]\ndistribution = \"fixed\"\nlatency_s = 0.2\n",
+        )
+        .unwrap();
+        assert_eq!(c.arm, "PSM2");
+        assert_eq!(c.sim.seed, 7);
+        assert_eq!(c.sim.latency, LatencyConfig::Fixed { latency_s: 0.2 });
+        assert_eq!(c.command_timeout_s, 10.0);
+        let e = toml::from_str::<DvrkConfig>("timeout = 1.0").unwrap_err();
+        assert!(e.to_string().contains("timeout"), "{e}");
+        let e = toml::from_str::<DvrkConfig>(
+            "[sim.latency]\ndistribution = \"fixed\"\nlatency_s = 0.2\nmax_s = 1.0\n",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("max_s"), "{e}");
+    }
+
+    #[test]
+    fn validation_names_the_key() {
+        let mut c = DvrkConfig {
+            streamer: "dvrk-pc".into(),
+            ..DvrkConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().0, "streamer");
+        c.streamer = "10.0.0.2:0".into();
+        c.sim.latency = LatencyConfig::Uniform {
+            min_s: 0.5,
+            max_s: 0.1,
+        };
+        assert_eq!(c.validate().unwrap_err().0, "sim.latency.max_s");
+        c.sim = SimArmConfig {
+            max_velocity_m_per_s: f64::NAN,
+            ..SimArmConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().0, "sim.max_velocity_m_per_s");
+        c.sim = SimArmConfig::default();
+        c.arm = "PSM 1".into();
+        assert_eq!(c.validate().unwrap_err().0, "arm");
+        c.arm = "PSM1".into();
+        c.link_timeout_s = 0.001;
+        assert_eq!(c.validate().unwrap_err().0, "link_timeout_s");
+    }
+}

@@ -1,0 +1,225 @@
+//! The `[sync]` configuration section: the synchronisation mode, the extrema used, the release
+//! thread's polling, full-mode servo streaming and the execution-time model.
+//!
+//! Owns the keys, their units, their defaults and their validation, which returns the key path
+//! relative to the section and the reason.
+
+use serde::{Deserialize, Serialize};
+
+/// Buckets of each execution-time histogram (one per move-length bin, plus the jaw).
+pub const LATENCY_BUCKETS: usize = 1024;
+/// Most move-length bins.
+pub const MAX_LENGTH_BINS: usize = 32;
+
+/// The paper's three synchronisation modes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Each target is sent as is as soon as the previous command completes.
+    None,
+    /// Each target is offset by the motion predicted at its completion, and tracked with
+    /// `servo_cp` corrections while the arm moves and acts.
+    Full,
+    /// Each move completes at a predicted extremum; the action happens inside its
+    /// low-velocity window.
+    #[default]
+    Intermittent,
+}
+
+/// Which extrema of the dominant channel intermittent mode lands on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ExtremaUsed {
+    #[default]
+    Both,
+    Min,
+    Max,
+}
+
+/// The execution-time model (`L̂`): per move-length bin, a histogram of measured
+/// command-to-completion durations, read at `quantile`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LatencyConfig {
+    /// Quantile of the observed durations used as the predicted execution time, in (0, 1).
+    pub quantile: f64,
+    /// Histogram bucket width, s; the histograms span `resolution_s × 1024`.
+    pub resolution_s: f64,
+    /// Width of a move-length bin, m; the last bin takes every longer move.
+    pub length_bin_m: f64,
+    /// Number of move-length bins, 1..=32.
+    pub length_bins: usize,
+    /// A bin is used once it holds this many durations; before that the prior applies.
+    pub min_samples: u32,
+    /// When a bin holds this many durations its counts are halved (older runs fade).
+    pub memory: u32,
+    /// Prior execution time of a move, s.
+    pub initial_move_s: f64,
+    /// Prior execution time of a jaw command, s.
+    pub initial_jaw_s: f64,
+}
+
+impl Default for LatencyConfig {
+    fn default() -> Self {
+        LatencyConfig {
+            quantile: 0.5,
+            resolution_s: 0.002,
+            length_bin_m: 0.005,
+            length_bins: 8,
+            min_samples: 3,
+            memory: 200,
+            initial_move_s: 0.5,
+            initial_jaw_s: 0.2,
+        }
+    }
+}
+
+/// The `[sync]` section. Every key has a default; unknown keys are an error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SyncConfig {
+    pub mode: Mode,
+    /// Extrema intermittent mode may land on.
+    pub extrema: ExtremaUsed,
+    /// Longest sleep of the release thread between looks at its inputs, s.
+    pub poll_period_s: f64,
+    /// An estimate older than this is treated as not locked, s.
+    pub max_estimate_age_s: f64,
+    /// Full mode: rate of the `servo_cp` corrections, Hz.
+    pub servo_rate_hz: f64,
+    /// Full mode: each correction aims at the motion predicted this far ahead, s (the arm's
+    /// servo delay).
+    pub servo_lookahead_s: f64,
+    /// Capacity of the release thread's input and event rings.
+    pub queue_capacity: usize,
+    pub latency: LatencyConfig,
+}
+
+impl Default for SyncConfig {
+    fn default() -> Self {
+        SyncConfig {
+            mode: Mode::Intermittent,
+            extrema: ExtremaUsed::Both,
+            poll_period_s: 0.001,
+            max_estimate_age_s: 2.0,
+            servo_rate_hz: 100.0,
+            servo_lookahead_s: 0.02,
+            queue_capacity: 256,
+            latency: LatencyConfig::default(),
+        }
+    }
+}
+
+fn within(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), (String, String)> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err((key.to_string(), format!("{v} is outside [{lo}, {hi}]")))
+    }
+}
+
+fn count_within(key: &str, v: u64, lo: u64, hi: u64) -> Result<(), (String, String)> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err((key.to_string(), format!("{v} is outside [{lo}, {hi}]")))
+    }
+}
+
+impl LatencyConfig {
+    /// Check every key; on failure return (key path relative to `[sync]`, reason).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if !(self.quantile.is_finite() && self.quantile > 0.0 && self.quantile < 1.0) {
+            return Err((
+                "latency.quantile".into(),
+                format!("{} must lie strictly between 0 and 1", self.quantile),
+            ));
+        }
+        within("latency.resolution_s", self.resolution_s, 1e-5, 0.1)?;
+        within("latency.length_bin_m", self.length_bin_m, 1e-4, 1.0)?;
+        count_within(
+            "latency.length_bins",
+            self.length_bins as u64,
+            1,
+            MAX_LENGTH_BINS as u64,
+        )?;
+        count_within(
+            "latency.min_samples",
+            u64::from(self.min_samples),
+            1,
+            10_000,
+        )?;
+        count_within("latency.memory", u64::from(self.memory), 2, 1_000_000)?;
+        if self.memory < self.min_samples.saturating_mul(2) {
+            return Err((
+                "latency.memory".into(),
+                format!(
+                    "{} must be at least twice latency.min_samples ({})",
+                    self.memory, self.min_samples
+                ),
+            ));
+        }
+        let span = self.resolution_s * LATENCY_BUCKETS as f64;
+        within("latency.initial_move_s", self.initial_move_s, 0.0, span)?;
+        within("latency.initial_jaw_s", self.initial_jaw_s, 0.0, span)?;
+        Ok(())
+    }
+}
+
+impl SyncConfig {
+    /// Check every key; on failure return (key path relative to `[sync]`, reason).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        within("poll_period_s", self.poll_period_s, 1e-5, 0.1)?;
+        within("max_estimate_age_s", self.max_estimate_age_s, 0.001, 3600.0)?;
+        within("servo_rate_hz", self.servo_rate_hz, 1.0, 2000.0)?;
+        within("servo_lookahead_s", self.servo_lookahead_s, 0.0, 1.0)?;
+        count_within("queue_capacity", self.queue_capacity as u64, 4, 1 << 20)?;
+        self.latency.validate()
+    }
+
+    /// Period of the servo corrections, ns.
+    pub fn servo_period_ns(&self) -> u64 {
+        (1e9 / self.servo_rate_hz).round().max(1.0) as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_keys_are_named() {
+        assert_eq!(SyncConfig::default().validate(), Ok(()));
+        let bad = SyncConfig {
+            latency: LatencyConfig {
+                quantile: 1.0,
+                ..LatencyConfig::default()
+            },
+            ..SyncConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "latency.quantile");
+        let bad = SyncConfig {
+            servo_rate_hz: f64::NAN,
+            ..SyncConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "servo_rate_hz");
+        let bad = SyncConfig {
+            latency: LatencyConfig {
+                memory: 4,
+                min_samples: 3,
+                ..LatencyConfig::default()
+            },
+            ..SyncConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "latency.memory");
+    }
+
+    #[test]
+    fn parses_toml_and_rejects_unknown_keys() {
+        let c: SyncConfig = toml::from_str("mode = \"full\"\n[latency]\nquantile = 0.9\n").unwrap();
+        assert_eq!(c.mode, Mode::Full);
+        assert_eq!(c.latency.quantile, 0.9);
+        assert!(toml::from_str::<SyncConfig>("mod = \"full\"").is_err());
+        assert!(toml::from_str::<SyncConfig>("mode = \"sometimes\"").is_err());
+    }
+}

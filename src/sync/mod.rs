@@ -1,0 +1,28 @@
+//! Synchronising the arm with the rhythmic motion: the paper's three modes (none, full,
+//! intermittent), the release scheduler, its execution-time model, and the real-time release
+//! thread.
+//!
+//! Owns: the `[sync]` configuration ([`config`]), the arm command port the scheduler drives
+//! ([`arm`]), what it reads from an estimate ([`forecast`]), the execution-time model `L̂`
+//! ([`latency`]), the pure decision core ([`scheduler`]), the thread shell ([`thread`]) and the
+//! lateness bench ([`bench`]). May not touch: the CRTK link itself (it sits behind
+//! [`ArmPort`]), the estimator's internals (it reads `Estimate` snapshots), the platform loop.
+
+pub mod arm;
+pub mod bench;
+pub mod config;
+pub mod forecast;
+pub mod latency;
+pub mod scheduler;
+pub mod step;
+pub mod thread;
+
+pub use arm::{ArmCommand, ArmPort, ArmSendError, Completion};
+pub use config::{ExtremaUsed, LatencyConfig, Mode, SyncConfig};
+pub use forecast::{MotionForecast, SineForecast};
+pub use latency::LatencyModel;
+pub use scheduler::{
+    Decision, DeferReason, LoadError, Scheduler, SyncConfigError, SyncCounters, SyncEvent,
+};
+pub use step::Step;
+pub use thread::{Inbox, LatenessSummary, ReleaseInputs, ReleaseLoop, ReleaseReport};

@@ -1,0 +1,836 @@
+//! The release scheduler's pure core: given the active step, the latest motion forecast, the
+//! arm's readiness and the time, decide what to send and when. Time is a parameter; nothing
+//! here reads a clock, blocks or allocates after [`Scheduler::new`].
+//!
+//! One step is active at a time. A decision is two-phase: [`Scheduler::poll`] says what is
+//! due ([`Decision`]), the shell sends it, and [`Scheduler::sent`] commits it (or
+//! [`Scheduler::send_failed`] drops it and the next poll re-plans). Every poll re-plans from
+//! the forecast it is given, so each new estimate moves the planned release.
+//!
+//! Intermittent mode, for a tissue step with target g: for each upcoming extremum s (in time
+//! order, of the configured kinds, with window [w0, w1]) the goal is u = g − C[s] (see
+//! [`forecast`](super::forecast)), L̂ the learned execution time of a move of |u − last goal|,
+//! the release time s − L̂, and the slack w1 − s − L̂_jaw (the time the move may arrive late
+//! and still leave the jaw action inside the window). The first extremum whose release is
+//! still ahead, or behind by no more than its slack, is chosen; a release found behind by more
+//! than its slack is deferred to the next extremum, never sent. After the move completes, the
+//! jaw command is sent at max(now, w0) if it is predicted to finish by w1; otherwise the step
+//! goes back to planning and the move is redone at a later extremum. Nothing synchronised is
+//! sent unless the forecast is locked and fresh, and nothing at all unless the arm is ready.
+
+use super::arm::{ArmCommand, Completion};
+use super::config::{ExtremaUsed, Mode, SyncConfig};
+use super::forecast::MotionForecast;
+use super::latency::LatencyModel;
+use super::step::Step;
+use crate::estimator::{Extremum, ExtremumKind, MAX_EXTREMA};
+use thiserror::Error;
+
+/// A `[sync]` key that failed validation.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("sync.{key}: {reason}")]
+pub struct SyncConfigError {
+    pub key: String,
+    pub reason: String,
+}
+
+/// Why a step was refused by [`Scheduler::load`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+pub enum LoadError {
+    #[error("a step is already active")]
+    Busy,
+    #[error("the step holds a value that is not finite")]
+    NotFinite,
+}
+
+/// What the shell should do now.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Decision {
+    /// Send `cmd` now. It was due at `due_ns` (≤ now); `timed` marks a release planned for a
+    /// moment (its lateness is measured), as opposed to one sent as soon as possible.
+    Send {
+        cmd: ArmCommand,
+        due_ns: u64,
+        timed: bool,
+    },
+    /// Nothing is due before this time; poll again then, or when an input arrives.
+    WaitUntil(u64),
+    /// Nothing is planned: waiting for a step, a completion, a lock or the arm.
+    Wait,
+}
+
+/// Why a planned release, or a step, was held back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeferReason {
+    /// The release would have been later than the window's slack.
+    Late,
+    /// The forecast was missing or not locked.
+    NotLocked,
+    /// The forecast was older than `max_estimate_age_s`.
+    StaleEstimate,
+    /// The arm was not ready.
+    ArmNotReady,
+    /// The move completed too late for the jaw action to finish inside the window.
+    ActionMissedWindow,
+    /// The window is shorter than the jaw action after the extremum.
+    WindowTooShort,
+}
+
+impl DeferReason {
+    pub const ALL: [DeferReason; 6] = [
+        DeferReason::Late,
+        DeferReason::NotLocked,
+        DeferReason::StaleEstimate,
+        DeferReason::ArmNotReady,
+        DeferReason::ActionMissedWindow,
+        DeferReason::WindowTooShort,
+    ];
+
+    fn index(self) -> usize {
+        self as usize
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            DeferReason::Late => "late",
+            DeferReason::NotLocked => "not_locked",
+            DeferReason::StaleEstimate => "stale_estimate",
+            DeferReason::ArmNotReady => "arm_not_ready",
+            DeferReason::ActionMissedWindow => "action_missed_window",
+            DeferReason::WindowTooShort => "window_too_short",
+        }
+    }
+}
+
+/// What happened, for telemetry and for whoever drives the task (`step` counts the steps
+/// loaded, from 0).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SyncEvent {
+    Sent {
+        step: u64,
+        cmd: ArmCommand,
+        due_ns: u64,
+        sent_ns: u64,
+        /// The extremum an intermittent move or action aims at.
+        extremum_ns: Option<u64>,
+    },
+    Completed {
+        step: u64,
+        completion: Completion,
+        /// The latency bin the duration was learned into.
+        bin: usize,
+    },
+    Deferred {
+        step: u64,
+        reason: DeferReason,
+        extremum_ns: Option<u64>,
+        t_ns: u64,
+    },
+    StepDone {
+        step: u64,
+        t_ns: u64,
+    },
+}
+
+/// Counts of everything the scheduler did and refused.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SyncCounters {
+    /// Moves of tissue steps sent.
+    pub releases: u64,
+    /// Jaw actions of tissue steps sent.
+    pub actions: u64,
+    /// Commands of unsynchronised steps sent.
+    pub unsynchronised: u64,
+    /// Full mode `servo_cp` corrections sent, and ticks skipped (not locked, arm not ready,
+    /// or fallen behind).
+    pub servo_sent: u64,
+    pub servo_skipped: u64,
+    pub completions: u64,
+    /// Completions that matched no command in flight, or ended before they started.
+    pub unmatched_completions: u64,
+    pub send_failures: u64,
+    /// Extrema passed over because the step became ready too late to reach them.
+    pub skipped_unreachable: u64,
+    pub steps_done: u64,
+    deferrals: [u64; 6],
+}
+
+impl SyncCounters {
+    pub fn deferrals(&self, reason: DeferReason) -> u64 {
+        self.deferrals[reason.index()]
+    }
+
+    pub fn total_deferrals(&self) -> u64 {
+        self.deferrals.iter().sum()
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Nothing of the step is in flight.
+    Ready,
+    Moving {
+        id: u64,
+        bin: usize,
+        window: Option<Extremum>,
+    },
+    /// The move is done; the jaw action is next.
+    ActionReady {
+        window: Option<Extremum>,
+        since_ns: u64,
+    },
+    Acting {
+        id: u64,
+        bin: usize,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Active {
+    step: Step,
+    /// The resolved goal: the tissue target, the fixed goal, or last goal + offset.
+    goal: [f64; 3],
+    phase: Phase,
+    /// When the step last became ready to release.
+    ready_ns: u64,
+    /// Intermittent: extrema at or before this time are no longer candidates.
+    not_before_ns: u64,
+    /// Intermittent: the last release planned under a usable forecast.
+    planned: Option<(Extremum, u64)>,
+    /// Full mode: next servo tick.
+    servo_next_ns: Option<u64>,
+    /// Reasons already counted for an as-soon-as-possible release of this step.
+    blocked: u8,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum PendingKind {
+    Move {
+        bin: usize,
+        goal: [f64; 3],
+        window: Option<Extremum>,
+    },
+    Jaw {
+        bin: usize,
+        window: Option<Extremum>,
+    },
+    Servo {
+        goal: [f64; 3],
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pending {
+    cmd: ArmCommand,
+    due_ns: u64,
+    kind: PendingKind,
+}
+
+/// The release scheduler. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct Scheduler {
+    mode: Mode,
+    extrema_used: ExtremaUsed,
+    max_age_ns: u64,
+    servo_period_ns: u64,
+    lookahead_ns: u64,
+    latency: LatencyModel,
+    last_goal: [f64; 3],
+    next_id: u64,
+    step_index: u64,
+    active: Option<Active>,
+    pending: Option<Pending>,
+    counters: SyncCounters,
+}
+
+fn s_to_ns(s: f64) -> u64 {
+    (s * 1e9).round().clamp(0.0, u64::MAX as f64) as u64
+}
+
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+fn extremum_ns(w: &Option<Extremum>) -> Option<u64> {
+    w.map(|e| e.t_ns)
+}
+
+impl Scheduler {
+    /// A scheduler whose arm starts with its tool at `start_goal` (m, base frame).
+    pub fn new(cfg: &SyncConfig, start_goal: [f64; 3]) -> Result<Scheduler, SyncConfigError> {
+        cfg.validate()
+            .map_err(|(key, reason)| SyncConfigError { key, reason })?;
+        if !start_goal.iter().all(|v| v.is_finite()) {
+            return Err(SyncConfigError {
+                key: "start_goal".into(),
+                reason: format!("{start_goal:?} is not finite"),
+            });
+        }
+        Ok(Scheduler {
+            mode: cfg.mode,
+            extrema_used: cfg.extrema,
+            max_age_ns: s_to_ns(cfg.max_estimate_age_s),
+            servo_period_ns: cfg.servo_period_ns(),
+            lookahead_ns: s_to_ns(cfg.servo_lookahead_s),
+            latency: LatencyModel::new(&cfg.latency),
+            last_goal: start_goal,
+            next_id: 1,
+            step_index: 0,
+            active: None,
+            pending: None,
+            counters: SyncCounters::default(),
+        })
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn counters(&self) -> &SyncCounters {
+        &self.counters
+    }
+
+    pub fn latency(&self) -> &LatencyModel {
+        &self.latency
+    }
+
+    /// The goal of the last move or correction sent (the start goal before any).
+    pub fn last_goal(&self) -> [f64; 3] {
+        self.last_goal
+    }
+
+    /// Whether no step is active (the next one may be loaded).
+    pub fn is_idle(&self) -> bool {
+        self.active.is_none()
+    }
+
+    /// Index of the active step, or of the next one when idle.
+    pub fn step_index(&self) -> u64 {
+        self.step_index
+    }
+
+    /// Makes `step` the active step; it becomes ready to release at `now_ns`.
+    pub fn load(&mut self, step: Step, now_ns: u64) -> Result<(), LoadError> {
+        if self.active.is_some() {
+            return Err(LoadError::Busy);
+        }
+        let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+        let goal = match step {
+            Step::Tissue { target, jaw_rad } => {
+                if !finite(&target) || !jaw_rad.is_none_or(f64::is_finite) {
+                    return Err(LoadError::NotFinite);
+                }
+                target
+            }
+            Step::Fixed { goal } if finite(&goal) => goal,
+            Step::Offset { delta } if finite(&delta) => add(&self.last_goal, &delta),
+            Step::Jaw { angle_rad } if angle_rad.is_finite() => self.last_goal,
+            _ => return Err(LoadError::NotFinite),
+        };
+        self.active = Some(Active {
+            step,
+            goal,
+            phase: Phase::Ready,
+            ready_ns: now_ns,
+            not_before_ns: 0,
+            planned: None,
+            servo_next_ns: None,
+            blocked: 0,
+        });
+        self.pending = None;
+        Ok(())
+    }
+
+    fn take_id(&mut self) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        id
+    }
+
+    fn usable<'f, F: MotionForecast>(
+        &self,
+        forecast: Option<&'f F>,
+        now_ns: u64,
+    ) -> Result<&'f F, DeferReason> {
+        let f = forecast.ok_or(DeferReason::NotLocked)?;
+        if !f.is_locked() {
+            Err(DeferReason::NotLocked)
+        } else if now_ns.saturating_sub(f.made_ns()) > self.max_age_ns {
+            Err(DeferReason::StaleEstimate)
+        } else {
+            Ok(f)
+        }
+    }
+
+    fn defer(
+        &mut self,
+        reason: DeferReason,
+        extremum: Option<&Extremum>,
+        now_ns: u64,
+        events: &mut impl FnMut(SyncEvent),
+    ) {
+        self.counters.deferrals[reason.index()] += 1;
+        let step = self.step_index;
+        if let (Some(a), Some(e)) = (self.active.as_mut(), extremum) {
+            a.not_before_ns = a.not_before_ns.max(e.t_ns.max(e.window_ns[1]));
+            a.planned = None;
+        }
+        events(SyncEvent::Deferred {
+            step,
+            reason,
+            extremum_ns: extremum.map(|e| e.t_ns),
+            t_ns: now_ns,
+        });
+    }
+
+    /// Counts an as-soon-as-possible step held back for `reason`, once per step and reason.
+    fn block(&mut self, reason: DeferReason, now_ns: u64, events: &mut impl FnMut(SyncEvent)) {
+        let bit = 1u8 << reason.index();
+        if let Some(a) = self.active.as_mut()
+            && a.blocked & bit == 0
+        {
+            a.blocked |= bit;
+            self.defer(reason, None, now_ns, events);
+        }
+    }
+
+    fn send(&mut self, cmd: ArmCommand, due_ns: u64, timed: bool, kind: PendingKind) -> Decision {
+        self.pending = Some(Pending { cmd, due_ns, kind });
+        Decision::Send { cmd, due_ns, timed }
+    }
+
+    /// Decides what is due at `now_ns`. Call it whenever an input arrives and at the time the
+    /// previous decision named.
+    pub fn poll<F: MotionForecast>(
+        &mut self,
+        now_ns: u64,
+        forecast: Option<&F>,
+        arm_ready: bool,
+        events: &mut impl FnMut(SyncEvent),
+    ) -> Decision {
+        self.pending = None;
+        let Some(a) = self.active else {
+            return Decision::Wait;
+        };
+        let tissue_jaw = match a.step {
+            Step::Tissue { jaw_rad, .. } => Some(jaw_rad),
+            _ => None,
+        };
+        match a.phase {
+            Phase::Ready => match (a.step, self.mode) {
+                (Step::Tissue { .. }, Mode::Intermittent) => {
+                    self.plan_intermittent(now_ns, forecast, arm_ready, events)
+                }
+                (Step::Tissue { .. }, Mode::Full) => {
+                    let f = match self.usable(forecast, now_ns) {
+                        Ok(f) => f,
+                        Err(reason) => {
+                            self.block(reason, now_ns, events);
+                            return Decision::Wait;
+                        }
+                    };
+                    if !arm_ready {
+                        self.block(DeferReason::ArmNotReady, now_ns, events);
+                        return Decision::Wait;
+                    }
+                    // u = g − C[now + L̂], with L̂ taken for the length of the corrected move.
+                    let mut goal = a.goal;
+                    for _ in 0..2 {
+                        let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
+                        let tau = now_ns.saturating_add(self.latency.predict_ns(bin));
+                        let Some(d) = f.displacement(tau) else {
+                            return Decision::Wait;
+                        };
+                        goal = add(&a.goal, &d);
+                    }
+                    let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
+                    let id = self.take_id();
+                    self.send(
+                        ArmCommand::MoveCp { goal, id },
+                        now_ns,
+                        false,
+                        PendingKind::Move {
+                            bin,
+                            goal,
+                            window: None,
+                        },
+                    )
+                }
+                (Step::Jaw { angle_rad }, _) => {
+                    if !arm_ready {
+                        self.block(DeferReason::ArmNotReady, now_ns, events);
+                        return Decision::Wait;
+                    }
+                    let id = self.take_id();
+                    let bin = self.latency.jaw_bin();
+                    self.send(
+                        ArmCommand::Jaw { angle_rad, id },
+                        now_ns,
+                        false,
+                        PendingKind::Jaw { bin, window: None },
+                    )
+                }
+                _ => {
+                    if !arm_ready {
+                        self.block(DeferReason::ArmNotReady, now_ns, events);
+                        return Decision::Wait;
+                    }
+                    let goal = a.goal;
+                    let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
+                    let id = self.take_id();
+                    self.send(
+                        ArmCommand::MoveCp { goal, id },
+                        now_ns,
+                        false,
+                        PendingKind::Move {
+                            bin,
+                            goal,
+                            window: None,
+                        },
+                    )
+                }
+            },
+            Phase::ActionReady { window, since_ns } => {
+                let angle_rad = match tissue_jaw {
+                    Some(Some(angle)) => angle,
+                    _ => return Decision::Wait,
+                };
+                let bin = self.latency.jaw_bin();
+                match (self.mode, window) {
+                    (Mode::Intermittent, Some(w)) => {
+                        if let Err(reason) = self.usable(forecast, now_ns) {
+                            self.back_to_planning(reason, &w, now_ns, events);
+                            return Decision::Wait;
+                        }
+                        let due = now_ns.max(w.window_ns[0]);
+                        if due.saturating_add(self.latency.predict_ns(bin)) > w.window_ns[1] {
+                            self.back_to_planning(
+                                DeferReason::ActionMissedWindow,
+                                &w,
+                                now_ns,
+                                events,
+                            );
+                            return Decision::Wait;
+                        }
+                        if due > now_ns {
+                            return Decision::WaitUntil(due);
+                        }
+                        if !arm_ready {
+                            return Decision::Wait;
+                        }
+                        let id = self.take_id();
+                        let timed = w.window_ns[0] > since_ns;
+                        self.send(
+                            ArmCommand::Jaw { angle_rad, id },
+                            if timed { w.window_ns[0] } else { since_ns },
+                            timed,
+                            PendingKind::Jaw { bin, window },
+                        )
+                    }
+                    _ => {
+                        if !arm_ready {
+                            self.block(DeferReason::ArmNotReady, now_ns, events);
+                            return self.servo(now_ns, forecast, arm_ready);
+                        }
+                        let id = self.take_id();
+                        self.send(
+                            ArmCommand::Jaw { angle_rad, id },
+                            now_ns,
+                            false,
+                            PendingKind::Jaw { bin, window },
+                        )
+                    }
+                }
+            }
+            Phase::Moving { .. } | Phase::Acting { .. } => self.servo(now_ns, forecast, arm_ready),
+        }
+    }
+
+    /// Full mode: the next `servo_cp` correction of the active tissue step, if due.
+    fn servo<F: MotionForecast>(
+        &mut self,
+        now_ns: u64,
+        forecast: Option<&F>,
+        arm_ready: bool,
+    ) -> Decision {
+        let Some(a) = self.active else {
+            return Decision::Wait;
+        };
+        let Some(next) = a.servo_next_ns else {
+            return Decision::Wait;
+        };
+        if now_ns < next {
+            return Decision::WaitUntil(next);
+        }
+        let goal = match self.usable(forecast, now_ns) {
+            Ok(f) if arm_ready => f
+                .displacement(now_ns.saturating_add(self.lookahead_ns))
+                .map(|d| add(&a.goal, &d)),
+            _ => None,
+        };
+        match goal {
+            Some(goal) => {
+                let id = self.take_id();
+                self.send(
+                    ArmCommand::ServoCp { goal, id },
+                    next,
+                    true,
+                    PendingKind::Servo { goal },
+                )
+            }
+            None => {
+                self.counters.servo_skipped += 1;
+                let following = self.next_tick(next, now_ns);
+                if let Some(a) = self.active.as_mut() {
+                    a.servo_next_ns = Some(following);
+                }
+                Decision::WaitUntil(following)
+            }
+        }
+    }
+
+    /// The first tick after `now_ns` on the grid of `due_ns`; ticks passed over are skipped.
+    fn next_tick(&mut self, due_ns: u64, now_ns: u64) -> u64 {
+        let p = self.servo_period_ns;
+        let next = due_ns.saturating_add(p);
+        if next > now_ns {
+            return next;
+        }
+        let behind = (now_ns - next) / p + 1;
+        self.counters.servo_skipped += behind;
+        next.saturating_add(behind.saturating_mul(p))
+    }
+
+    fn back_to_planning(
+        &mut self,
+        reason: DeferReason,
+        window: &Extremum,
+        now_ns: u64,
+        events: &mut impl FnMut(SyncEvent),
+    ) {
+        if let Some(a) = self.active.as_mut() {
+            a.phase = Phase::Ready;
+            a.ready_ns = now_ns;
+        }
+        self.defer(reason, Some(window), now_ns, events);
+    }
+
+    fn plan_intermittent<F: MotionForecast>(
+        &mut self,
+        now_ns: u64,
+        forecast: Option<&F>,
+        arm_ready: bool,
+        events: &mut impl FnMut(SyncEvent),
+    ) -> Decision {
+        // Every pass either returns or moves `not_before` past one extremum.
+        for _ in 0..=MAX_EXTREMA {
+            let Some(a) = self.active else {
+                return Decision::Wait;
+            };
+            let f = match self.usable(forecast, now_ns) {
+                Ok(f) => f,
+                Err(reason) => {
+                    if let Some((e, release)) = a.planned
+                        && now_ns >= release
+                    {
+                        self.defer(reason, Some(&e), now_ns, events);
+                    }
+                    return Decision::Wait;
+                }
+            };
+            let jaw = matches!(
+                a.step,
+                Step::Tissue {
+                    jaw_rad: Some(_),
+                    ..
+                }
+            );
+            let action_ns = if jaw {
+                self.latency.predict_ns(self.latency.jaw_bin())
+            } else {
+                0
+            };
+            let Some(e) = f.extrema().iter().copied().find(|e| {
+                e.t_ns > a.not_before_ns
+                    && match self.extrema_used {
+                        ExtremaUsed::Both => true,
+                        ExtremaUsed::Min => e.kind == ExtremumKind::Min,
+                        ExtremaUsed::Max => e.kind == ExtremumKind::Max,
+                    }
+            }) else {
+                // No extremum ahead in this forecast: wait for the next one.
+                return Decision::Wait;
+            };
+            if e.t_ns.saturating_add(action_ns) > e.window_ns[1] {
+                self.defer(DeferReason::WindowTooShort, Some(&e), now_ns, events);
+                continue;
+            }
+            let Some(d) = f.displacement(e.t_ns) else {
+                return Decision::Wait;
+            };
+            let goal = add(&a.goal, &d);
+            let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
+            let release = e.t_ns.saturating_sub(self.latency.predict_ns(bin));
+            let slack = e.window_ns[1] - e.t_ns - action_ns;
+            if let Some(act) = self.active.as_mut() {
+                act.planned = Some((e, release));
+            }
+            if release > now_ns {
+                return Decision::WaitUntil(release);
+            }
+            if now_ns - release > slack {
+                if release.saturating_add(slack) < a.ready_ns {
+                    // Out of reach from the moment the step became ready: not a late release.
+                    self.counters.skipped_unreachable += 1;
+                    if let Some(act) = self.active.as_mut() {
+                        act.not_before_ns = e.t_ns.max(e.window_ns[1]);
+                        act.planned = None;
+                    }
+                } else {
+                    self.defer(DeferReason::Late, Some(&e), now_ns, events);
+                }
+                continue;
+            }
+            if !arm_ready {
+                self.defer(DeferReason::ArmNotReady, Some(&e), now_ns, events);
+                continue;
+            }
+            let id = self.take_id();
+            return self.send(
+                ArmCommand::MoveCp { goal, id },
+                release,
+                true,
+                PendingKind::Move {
+                    bin,
+                    goal,
+                    window: Some(e),
+                },
+            );
+        }
+        Decision::Wait
+    }
+
+    /// Commits the command of the last [`Decision::Send`]; it left at `sent_ns`.
+    pub fn sent(&mut self, sent_ns: u64, events: &mut impl FnMut(SyncEvent)) {
+        let Some(p) = self.pending.take() else {
+            return;
+        };
+        let step = self.step_index;
+        let mode = self.mode;
+        let period = self.servo_period_ns;
+        let Some(mut a) = self.active else {
+            return;
+        };
+        let mut window = None;
+        match p.kind {
+            PendingKind::Move {
+                bin,
+                goal,
+                window: w,
+            } => {
+                let id = p.cmd.id().unwrap_or(0);
+                a.phase = Phase::Moving { id, bin, window: w };
+                a.planned = None;
+                self.last_goal = goal;
+                if a.step.is_synchronised() {
+                    self.counters.releases += 1;
+                    if mode == Mode::Full {
+                        a.servo_next_ns = Some(sent_ns.saturating_add(period));
+                    }
+                } else {
+                    self.counters.unsynchronised += 1;
+                }
+                window = w;
+            }
+            PendingKind::Jaw { bin, window: w } => {
+                let id = p.cmd.id().unwrap_or(0);
+                a.phase = Phase::Acting { id, bin };
+                if a.step.is_synchronised() {
+                    self.counters.actions += 1;
+                } else {
+                    self.counters.unsynchronised += 1;
+                }
+                window = w;
+            }
+            PendingKind::Servo { goal } => {
+                self.last_goal = goal;
+                self.counters.servo_sent += 1;
+                let next = self.next_tick(p.due_ns, sent_ns);
+                a.servo_next_ns = Some(next);
+            }
+        }
+        self.active = Some(a);
+        events(SyncEvent::Sent {
+            step,
+            cmd: p.cmd,
+            due_ns: p.due_ns,
+            sent_ns,
+            extremum_ns: extremum_ns(&window),
+        });
+    }
+
+    /// Drops the command of the last [`Decision::Send`]: the port refused it.
+    pub fn send_failed(&mut self) {
+        if self.pending.take().is_some() {
+            self.counters.send_failures += 1;
+        }
+    }
+
+    /// Learns from and acts on the arm's report that command `c.id` is done.
+    pub fn on_completion(
+        &mut self,
+        c: &Completion,
+        now_ns: u64,
+        events: &mut impl FnMut(SyncEvent),
+    ) {
+        let Some(mut a) = self.active else {
+            self.counters.unmatched_completions += 1;
+            return;
+        };
+        let (bin, window) = match a.phase {
+            Phase::Moving { id, bin, window } if id == c.id => (bin, window),
+            Phase::Acting { id, bin } if id == c.id => (bin, None),
+            _ => {
+                self.counters.unmatched_completions += 1;
+                return;
+            }
+        };
+        if c.done_ns < c.sent_ns {
+            self.counters.unmatched_completions += 1;
+            return;
+        }
+        self.counters.completions += 1;
+        self.latency.record(bin, c.done_ns - c.sent_ns);
+        let step = self.step_index;
+        events(SyncEvent::Completed {
+            step,
+            completion: *c,
+            bin,
+        });
+        let acts_next = matches!(a.phase, Phase::Moving { .. })
+            && matches!(
+                a.step,
+                Step::Tissue {
+                    jaw_rad: Some(_),
+                    ..
+                }
+            );
+        if acts_next {
+            a.phase = Phase::ActionReady {
+                window,
+                since_ns: now_ns,
+            };
+            self.active = Some(a);
+        } else {
+            self.active = None;
+            self.pending = None;
+            self.counters.steps_done += 1;
+            self.step_index += 1;
+            events(SyncEvent::StepDone { step, t_ns: now_ns });
+        }
+    }
+}

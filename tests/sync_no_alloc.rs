@@ -1,0 +1,206 @@
+//! Proof that the release thread does not allocate: a counting global allocator watches the
+//! thread running the release loop on real `Estimate` snapshots, in all three modes, through
+//! cutting trials with completions, servo streaming and deferrals.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use intersync::estimator::{Estimate, Estimator, EstimatorConfig, LockState};
+use intersync::rt::clock::{Clock, SimClock};
+use intersync::sync::{
+    ArmCommand, ArmPort, ArmSendError, Completion, Mode, ReleaseInputs, ReleaseLoop, Scheduler,
+    Step, SyncConfig, SyncEvent,
+};
+use intersync::tasks::{CuttingConfig, cutting_steps};
+use intersync::vision::Observation;
+use ringbuf::HeapRb;
+use ringbuf::traits::{Consumer, Observer, Producer, Split};
+
+struct Counting;
+
+thread_local! {
+    static WATCHED: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn count_if_watched() {
+    if WATCHED.try_with(Cell::get).unwrap_or(false) {
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+    }
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count_if_watched();
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count_if_watched();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const MS: u64 = 1_000_000;
+const S: u64 = 1_000 * MS;
+
+/// The arm: remembers only the last command (no allocation).
+struct FixedArm {
+    clock: Arc<SimClock>,
+    last: Option<(ArmCommand, u64)>,
+    sent: u64,
+}
+
+impl ArmPort for FixedArm {
+    fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
+        self.last = Some((*cmd, self.clock.now_ns()));
+        self.sent += 1;
+        Ok(())
+    }
+}
+
+fn noise(i: u64) -> f64 {
+    let x = i
+        .wrapping_mul(6_364_136_223_846_793_005)
+        .wrapping_add(1_442_695_040_888_963_407);
+    ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 6e-4
+}
+
+/// Estimator snapshots every 100 ms from 40 s to 40 s + `span_s` of a 0.25 Hz, 10 mm motion.
+fn snapshots(span_s: u64) -> Vec<Estimate> {
+    let mut est = Estimator::new(EstimatorConfig::default()).unwrap();
+    let w = std::f64::consts::TAU * 0.25;
+    let mut out = Vec::new();
+    let frame = S / 15;
+    let mut i = 0u64;
+    loop {
+        let t_ns = S + i * frame;
+        let t = t_ns as f64 * 1e-9;
+        let obs = Observation {
+            seq: i,
+            t_ns,
+            pose: [
+                0.01 * (w * t).sin() + noise(i),
+                noise(i + 7),
+                -0.1 + noise(i + 13),
+                0.0,
+                0.0,
+                0.0,
+            ],
+            valid: 0b111,
+            quality: 1.0,
+        };
+        est.push(&obs).unwrap();
+        if t_ns >= 40 * S && i.is_multiple_of(2) {
+            out.push(*est.update(t_ns));
+        }
+        if t_ns > (40 + span_s) * S {
+            return out;
+        }
+        i += 1;
+    }
+}
+
+#[test]
+fn the_release_loop_does_not_allocate() {
+    let handle = std::thread::spawn(|| {
+        let snaps = snapshots(40);
+        assert!(snaps.iter().all(|e| e.state == LockState::Locked));
+        let steps = cutting_steps(&CuttingConfig::default());
+        let mut results = Vec::with_capacity(3);
+        for mode in [Mode::Intermittent, Mode::Full, Mode::None] {
+            let cfg = SyncConfig {
+                mode,
+                ..SyncConfig::default()
+            };
+            let clock = Arc::new(SimClock::starting_at(snaps[0].t_ns));
+            let (mut f_tx, f_rx) = HeapRb::<Estimate>::new(4).split();
+            let (mut c_tx, c_rx) = HeapRb::<Completion>::new(16).split();
+            let (mut s_tx, s_rx) = HeapRb::<Step>::new(64).split();
+            let (e_tx, mut e_rx) = HeapRb::<SyncEvent>::new(256).split();
+            let inputs = ReleaseInputs {
+                forecasts: f_rx,
+                completions: c_rx,
+                steps: s_rx,
+                arm_ready: Arc::new(AtomicBool::new(true)),
+                stop: Arc::new(AtomicBool::new(false)),
+            };
+            let arm = FixedArm {
+                clock: Arc::clone(&clock),
+                last: None,
+                sent: 0,
+            };
+            let sched = Scheduler::new(&cfg, [0.0, -0.025, -0.1]).unwrap();
+            let mut lp = ReleaseLoop::new(sched, inputs, arm, e_tx, cfg.poll_period_s);
+            let end = snaps[snaps.len() - 1].t_ns;
+            let (mut next_snap, mut next_step, mut seen) = (0, 0, 0);
+            let mut pending: Option<Completion> = None;
+            let mut cycles = 0u64;
+
+            WATCHED.with(|w| w.set(true));
+            while clock.now_ns() < end {
+                let now = clock.now_ns();
+                while next_snap < snaps.len() && snaps[next_snap].t_ns <= now {
+                    let _ = f_tx.try_push(snaps[next_snap]);
+                    next_snap += 1;
+                }
+                while s_tx.vacant_len() > 0 {
+                    let _ = s_tx.try_push(steps[next_step % steps.len()]);
+                    next_step += 1;
+                }
+                lp.cycle(clock.as_ref());
+                cycles += 1;
+                if lp.port().sent != seen {
+                    seen = lp.port().sent;
+                    if let Some((cmd, t)) = lp.port().last {
+                        let dur = match cmd {
+                            ArmCommand::MoveCp { .. } => Some(350 * MS),
+                            ArmCommand::Jaw { .. } => Some(80 * MS),
+                            _ => None,
+                        };
+                        if let (Some(dur), Some(id)) = (dur, cmd.id()) {
+                            pending = Some(Completion {
+                                id,
+                                sent_ns: t,
+                                done_ns: t + dur,
+                            });
+                        }
+                    }
+                }
+                if let Some(c) = pending
+                    && clock.now_ns() >= c.done_ns
+                {
+                    let _ = c_tx.try_push(c);
+                    pending = None;
+                }
+                while e_rx.try_pop().is_some() {}
+            }
+            let report = lp.run(clock.as_ref(), Some(clock.now_ns()));
+            WATCHED.with(|w| w.set(false));
+            results.push((mode, report, cycles));
+        }
+        (ALLOCATIONS.with(Cell::get), results)
+    });
+    let (allocations, results) = handle.join().unwrap();
+    assert_eq!(allocations, 0, "{results:?}");
+    for (mode, report, cycles) in &results {
+        let c = &report.counters;
+        assert!(*cycles > 10_000, "{mode:?}: {cycles}");
+        assert!(c.completions > 10, "{mode:?}: {c:?}");
+        match mode {
+            Mode::Intermittent => assert!(c.releases >= 8 && c.actions >= 5, "{c:?}"),
+            Mode::Full => assert!(c.servo_sent > 1_000, "{c:?}"),
+            Mode::None => assert!(c.releases >= 20, "{c:?}"),
+        }
+    }
+}

@@ -1,0 +1,495 @@
+//! The release scheduler on simulated time: release instants, deferrals, the learned execution
+//! time, the lock and arm-ready gates, and the three modes.
+
+use intersync::estimator::ExtremumKind;
+use intersync::sync::{
+    ArmCommand, Completion, Decision, DeferReason, LatencyConfig, Mode, MotionForecast, Scheduler,
+    SineForecast, Step, SyncConfig, SyncEvent,
+};
+
+const S: u64 = 1_000_000_000;
+const MS: u64 = 1_000_000;
+const TARGET: [f64; 3] = [0.0, 0.01, -0.1];
+
+/// 10 mm at 0.25 Hz on x, phase 0 at t = 0: maxima at 1 s, 5 s, …, minima at 3 s, 7 s, ….
+fn sine(now: u64) -> SineForecast {
+    SineForecast::new(now, 0, 0.01, 0.25, 0.0, 0, 0.001, 6)
+}
+
+fn cfg(mode: Mode) -> SyncConfig {
+    SyncConfig {
+        mode,
+        ..SyncConfig::default()
+    }
+}
+
+fn sched(mode: Mode) -> Scheduler {
+    Scheduler::new(&cfg(mode), TARGET).unwrap()
+}
+
+fn poll(s: &mut Scheduler, now: u64, f: &SineForecast, ready: bool) -> (Decision, Vec<SyncEvent>) {
+    let mut ev = Vec::new();
+    let d = s.poll(now, Some(f), ready, &mut |e| ev.push(e));
+    (d, ev)
+}
+
+fn send_now(s: &mut Scheduler, now: u64, f: &SineForecast) -> (ArmCommand, u64) {
+    match poll(s, now, f, true).0 {
+        Decision::Send { cmd, due_ns, .. } => {
+            s.sent(now, &mut |_| {});
+            (cmd, due_ns)
+        }
+        d => panic!("expected a send at {now}, got {d:?}"),
+    }
+}
+
+fn complete(s: &mut Scheduler, id: u64, sent: u64, done: u64) -> Vec<SyncEvent> {
+    let mut ev = Vec::new();
+    s.on_completion(
+        &Completion {
+            id,
+            sent_ns: sent,
+            done_ns: done,
+        },
+        done,
+        &mut |e| ev.push(e),
+    );
+    ev
+}
+
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+#[test]
+fn intermittent_release_is_exactly_the_extremum_minus_the_predicted_execution_time() {
+    let mut s = sched(Mode::Intermittent);
+    let t = 100 * MS;
+    let f = sine(t);
+    s.load(
+        Step::Tissue {
+            target: TARGET,
+            jaw_rad: None,
+        },
+        t,
+    )
+    .unwrap();
+    let e = f.extrema()[0];
+    assert_eq!((e.t_ns, e.kind), (S, ExtremumKind::Max));
+    // Prior L̂ = 0.5 s: release at 1 s − 0.5 s.
+    let l_hat = s.latency().predict_ns(0);
+    assert_eq!(l_hat, 500 * MS);
+    assert_eq!(poll(&mut s, t, &f, true).0, Decision::WaitUntil(S - l_hat));
+    // Just before: still waiting; at the instant: the move, to u = g − C[s] = g + d(s).
+    assert_eq!(
+        poll(&mut s, S - l_hat - 1, &f, true).0,
+        Decision::WaitUntil(S - l_hat)
+    );
+    let goal = add(TARGET, f.displacement(S).unwrap());
+    match poll(&mut s, S - l_hat, &f, true).0 {
+        Decision::Send {
+            cmd: ArmCommand::MoveCp { goal: g, .. },
+            due_ns,
+            timed,
+        } => {
+            assert_eq!(due_ns, S - l_hat);
+            assert!(timed);
+            assert_eq!(g, goal);
+            assert!((g[0] - 0.01).abs() < 1e-12);
+        }
+        d => panic!("{d:?}"),
+    }
+    let mut ev = Vec::new();
+    s.sent(S - l_hat, &mut |e| ev.push(e));
+    assert!(matches!(
+        ev[0],
+        SyncEvent::Sent {
+            extremum_ns: Some(S),
+            ..
+        }
+    ));
+    assert_eq!(s.counters().releases, 1);
+}
+
+#[test]
+fn a_release_later_than_the_slack_is_deferred_to_the_next_extremum() {
+    let mut s = sched(Mode::Intermittent);
+    let f = sine(0);
+    s.load(
+        Step::Tissue {
+            target: TARGET,
+            jaw_rad: None,
+        },
+        0,
+    )
+    .unwrap();
+    let e = f.extrema()[0];
+    let release = e.t_ns - 500 * MS;
+    assert_eq!(poll(&mut s, 0, &f, true).0, Decision::WaitUntil(release));
+    let slack = e.window_ns[1] - e.t_ns;
+    // Late by exactly the slack: still sent (it arrives at the window's end).
+    let mut late_ok = s.clone();
+    assert!(matches!(
+        poll(&mut late_ok, release + slack, &f, true).0,
+        Decision::Send { due_ns, .. } if due_ns == release
+    ));
+    // One nanosecond more: deferred, and the next extremum (the minimum at 3 s) is planned.
+    let (d, ev) = poll(&mut s, release + slack + 1, &f, true);
+    assert_eq!(d, Decision::WaitUntil(3 * S - 500 * MS));
+    assert_eq!(
+        ev,
+        vec![SyncEvent::Deferred {
+            step: 0,
+            reason: DeferReason::Late,
+            extremum_ns: Some(S),
+            t_ns: release + slack + 1,
+        }]
+    );
+    assert_eq!(s.counters().deferrals(DeferReason::Late), 1);
+    // A later estimate that still lists the first extremum never brings it back.
+    assert_eq!(
+        poll(&mut s, release + slack + 2, &f, true).0,
+        Decision::WaitUntil(3 * S - 500 * MS)
+    );
+    // An extremum out of reach when the step is loaded is skipped, not counted as late.
+    let mut s2 = sched(Mode::Intermittent);
+    s2.load(
+        Step::Tissue {
+            target: TARGET,
+            jaw_rad: None,
+        },
+        900 * MS,
+    )
+    .unwrap();
+    assert_eq!(
+        poll(&mut s2, 900 * MS, &sine(900 * MS), true).0,
+        Decision::WaitUntil(3 * S - 500 * MS)
+    );
+    assert_eq!(s2.counters().skipped_unreachable, 1);
+    assert_eq!(s2.counters().total_deferrals(), 0);
+}
+
+#[test]
+fn execution_time_is_learned_per_length_bin_at_the_configured_quantile() {
+    let c = SyncConfig {
+        mode: Mode::None,
+        latency: LatencyConfig {
+            quantile: 0.9,
+            memory: 100_000,
+            ..LatencyConfig::default()
+        },
+        ..SyncConfig::default()
+    };
+    let mut s = Scheduler::new(&c, [0.0; 3]).unwrap();
+    let f = sine(0);
+    let mut now = 0;
+    // Short hops (2 mm, bin 0) take 200..=399 ms; long ones (22 mm, bin 4) 600..=999 ms.
+    for i in 0..2000u64 {
+        let (delta, dur) = if i % 2 == 0 {
+            ([0.002, 0.0, 0.0], 200 * MS + (i * 7919 % 200) * MS)
+        } else {
+            ([0.0, 0.022, 0.0], 600 * MS + (i * 104_729 % 400) * MS)
+        };
+        s.load(Step::Offset { delta }, now).unwrap();
+        let (cmd, _) = send_now(&mut s, now, &f);
+        complete(&mut s, cmd.id().unwrap(), now, now + dur);
+        now += dur;
+    }
+    let lat = s.latency();
+    assert_eq!(lat.move_bin(0.002), 0);
+    assert_eq!(lat.move_bin(0.022), 4);
+    assert_eq!(lat.samples(0), 1000);
+    assert_eq!(lat.samples(4), 1000);
+    // True 0.9 quantiles: 200 + 0.9·200 = 380 ms and 600 + 0.9·400 = 960 ms (within a bucket).
+    let q0 = lat.predict_ns(0) as f64 / MS as f64;
+    let q4 = lat.predict_ns(4) as f64 / MS as f64;
+    assert!((q0 - 380.0).abs() <= 3.0, "{q0}");
+    assert!((q4 - 960.0).abs() <= 3.0, "{q4}");
+    // Untouched bins keep the prior.
+    assert_eq!(lat.predict_ns(2), 500 * MS);
+}
+
+#[test]
+fn nothing_is_released_unless_locked_fresh_and_the_arm_is_ready() {
+    let step = Step::Tissue {
+        target: TARGET,
+        jaw_rad: None,
+    };
+    let mut s = sched(Mode::Intermittent);
+    s.load(step, 0).unwrap();
+    let mut unlocked = sine(0);
+    unlocked.locked = false;
+    assert_eq!(poll(&mut s, 0, &unlocked, true).0, Decision::Wait);
+    let mut ev = Vec::new();
+    assert_eq!(
+        s.poll::<SineForecast>(0, None, true, &mut |e| ev.push(e)),
+        Decision::Wait
+    );
+    // Planned under lock, then the lock is lost when the release is due: deferred, not sent.
+    assert_eq!(
+        poll(&mut s, 0, &sine(0), true).0,
+        Decision::WaitUntil(500 * MS)
+    );
+    let (d, ev) = poll(&mut s, 500 * MS, &unlocked, true);
+    assert_eq!(d, Decision::Wait);
+    assert!(matches!(
+        ev[..],
+        [SyncEvent::Deferred {
+            reason: DeferReason::NotLocked,
+            extremum_ns: Some(S),
+            ..
+        }]
+    ));
+    // A stale estimate (older than 2 s) counts as not locked.
+    assert_eq!(
+        poll(&mut s, 1_900 * MS, &sine(0), true).0,
+        Decision::WaitUntil(2_500 * MS)
+    );
+    let (d, ev) = poll(&mut s, 2_500 * MS, &sine(0), true);
+    assert_eq!(d, Decision::Wait);
+    assert!(matches!(
+        ev[..],
+        [SyncEvent::Deferred {
+            reason: DeferReason::StaleEstimate,
+            ..
+        }]
+    ));
+    // Arm not ready at the release: deferred to the next extremum.
+    let f = sine(4 * S);
+    let (d, ev) = poll(&mut s, 4_500 * MS, &f, false);
+    assert_eq!(d, Decision::WaitUntil(6_500 * MS));
+    assert!(matches!(
+        ev[..],
+        [SyncEvent::Deferred {
+            reason: DeferReason::ArmNotReady,
+            extremum_ns: Some(t),
+            ..
+        }] if t == 5 * S
+    ));
+    assert_eq!(s.counters().releases, 0);
+    // Unsynchronised steps need only the arm.
+    let mut n = sched(Mode::Intermittent);
+    n.load(Step::Jaw { angle_rad: 0.5 }, 0).unwrap();
+    assert_eq!(poll(&mut n, 0, &unlocked, false).0, Decision::Wait);
+    assert!(matches!(
+        poll(&mut n, 1, &unlocked, true).0,
+        Decision::Send {
+            cmd: ArmCommand::Jaw { angle_rad: 0.5, .. },
+            ..
+        }
+    ));
+    assert_eq!(n.counters().deferrals(DeferReason::ArmNotReady), 1);
+}
+
+#[test]
+fn the_action_happens_inside_the_window_or_the_move_is_redone() {
+    let slow_jaw = SyncConfig {
+        latency: LatencyConfig {
+            initial_jaw_s: 0.3,
+            ..LatencyConfig::default()
+        },
+        ..SyncConfig::default()
+    };
+    let mut s = Scheduler::new(&slow_jaw, TARGET).unwrap();
+    let f = sine(0);
+    let step = Step::Tissue {
+        target: TARGET,
+        jaw_rad: Some(0.0),
+    };
+    s.load(step, 0).unwrap();
+    let e = f.extrema()[0];
+    // The slack must leave room for the jaw (here a prior of 0.3 s) after the extremum.
+    let (d, ev) = poll(&mut s, 0, &f, true);
+    // Half-window = acos(0.9)/(π/2) ≈ 287 ms < 300 ms: every extremum is too short.
+    assert!(e.window_ns[1] - e.t_ns < 300 * MS);
+    assert_eq!(d, Decision::Wait);
+    assert!(ev.iter().all(|e| matches!(
+        e,
+        SyncEvent::Deferred {
+            reason: DeferReason::WindowTooShort,
+            ..
+        }
+    )));
+    // A wider window (δ = 2 mm): half-window ≈ 410 ms, opening at ≈ 590 ms.
+    let f = SineForecast::new(0, 0, 0.01, 0.25, 0.0, 0, 0.002, 6);
+    let mut s = sched(Mode::Intermittent);
+    s.load(step, 0).unwrap();
+    let e = f.extrema()[0];
+    let (cmd, _) = send_now(&mut s, 500 * MS, &f);
+    // Arrives before the window opens: the jaw waits for it.
+    assert!(e.window_ns[0] > 550 * MS);
+    complete(&mut s, cmd.id().unwrap(), 500 * MS, 550 * MS);
+    assert_eq!(
+        poll(&mut s, 550 * MS, &f, true).0,
+        Decision::WaitUntil(e.window_ns[0])
+    );
+    match poll(&mut s, e.window_ns[0], &f, true).0 {
+        Decision::Send {
+            cmd: ArmCommand::Jaw { angle_rad, .. },
+            due_ns,
+            timed,
+        } => {
+            assert_eq!((angle_rad, due_ns, timed), (0.0, e.window_ns[0], true));
+        }
+        d => panic!("{d:?}"),
+    }
+    // A move that lands too late for the jaw goes back to planning at the next extremum.
+    let mut s = sched(Mode::Intermittent);
+    s.load(step, 0).unwrap();
+    let (cmd, _) = send_now(&mut s, 500 * MS, &f);
+    let late = e.window_ns[1] - 150 * MS;
+    complete(&mut s, cmd.id().unwrap(), 500 * MS, late);
+    let (d, ev) = poll(&mut s, late, &f, true);
+    assert_eq!(d, Decision::Wait);
+    assert!(matches!(
+        ev[..],
+        [SyncEvent::Deferred {
+            reason: DeferReason::ActionMissedWindow,
+            ..
+        }]
+    ));
+    // One duration is below min_samples: the prior still holds, the redo goes at 3 s − 0.5 s.
+    assert_eq!(
+        poll(&mut s, late + 1, &f, true).0,
+        Decision::WaitUntil(2_500 * MS)
+    );
+    assert_eq!(s.latency().samples(s.latency().move_bin(0.01)), 1);
+}
+
+#[test]
+fn full_mode_offsets_by_the_predicted_motion_and_streams_servo_corrections() {
+    let mut s = sched(Mode::Full);
+    let f = sine(0);
+    let t = 200 * MS;
+    s.load(
+        Step::Tissue {
+            target: TARGET,
+            jaw_rad: Some(0.0),
+        },
+        t,
+    )
+    .unwrap();
+    let (cmd, due) = send_now(&mut s, t, &f);
+    assert_eq!(due, t);
+    // u = g − C[τ] with τ = now + L̂ (prior 0.5 s) = 0.7 s.
+    let want = add(TARGET, f.displacement(t + 500 * MS).unwrap());
+    let ArmCommand::MoveCp { goal, id } = cmd else {
+        panic!("{cmd:?}")
+    };
+    assert_eq!(goal, want);
+    // Corrections every 10 ms, aimed 20 ms ahead.
+    assert_eq!(
+        poll(&mut s, t + MS, &f, true).0,
+        Decision::WaitUntil(t + 10 * MS)
+    );
+    let mut ticks = 0;
+    let mut now = t + 10 * MS;
+    while now < t + 400 * MS {
+        match poll(&mut s, now, &f, true).0 {
+            Decision::Send {
+                cmd: ArmCommand::ServoCp { goal, .. },
+                due_ns,
+                timed,
+            } => {
+                assert_eq!(due_ns, now);
+                assert!(timed);
+                assert_eq!(goal, add(TARGET, f.displacement(now + 20 * MS).unwrap()));
+                s.sent(now, &mut |_| {});
+                ticks += 1;
+            }
+            d => panic!("{d:?}"),
+        }
+        now += 10 * MS;
+    }
+    assert_eq!(ticks, 39);
+    // Move done: the jaw goes at once, and the streaming goes on during the action.
+    complete(&mut s, id, t, now);
+    let (jaw, _) = send_now(&mut s, now, &f);
+    assert!(matches!(jaw, ArmCommand::Jaw { .. }));
+    assert!(matches!(
+        poll(&mut s, now + 1, &f, true).0,
+        Decision::Send { cmd: ArmCommand::ServoCp { .. }, due_ns, .. } if due_ns == now
+    ));
+    s.sent(now + 1, &mut |_| {});
+    assert_eq!(
+        poll(&mut s, now + 2, &f, true).0,
+        Decision::WaitUntil(now + 10 * MS)
+    );
+    // Lock lost: ticks are skipped, nothing is sent.
+    let mut unlocked = f;
+    unlocked.locked = false;
+    assert_eq!(
+        poll(&mut s, now + 10 * MS, &unlocked, true).0,
+        Decision::WaitUntil(now + 20 * MS)
+    );
+    assert_eq!(s.counters().servo_skipped, 1);
+    // Action done: the step ends and the streaming with it.
+    let ev = complete(&mut s, jaw.id().unwrap(), now, now + 50 * MS);
+    assert!(matches!(
+        ev[..],
+        [
+            SyncEvent::Completed { .. },
+            SyncEvent::StepDone { step: 0, .. }
+        ]
+    ));
+    assert_eq!(poll(&mut s, now + 60 * MS, &f, true).0, Decision::Wait);
+    assert_eq!(s.counters().servo_sent, 40);
+}
+
+#[test]
+fn none_mode_sends_targets_as_they_are_back_to_back() {
+    let mut s = sched(Mode::None);
+    let mut unlocked = sine(0);
+    unlocked.locked = false;
+    let targets = [[0.0, 0.0, -0.1], [0.0, 0.0025, -0.1], [0.0, 0.005, -0.1]];
+    let mut now = 0;
+    for (i, &target) in targets.iter().enumerate() {
+        s.load(
+            Step::Tissue {
+                target,
+                jaw_rad: None,
+            },
+            now,
+        )
+        .unwrap();
+        // Motion and lock are ignored: sent at once, unchanged.
+        let cmd = match poll(&mut s, now, &unlocked, true).0 {
+            Decision::Send { cmd, due_ns, timed } => {
+                assert_eq!((due_ns, timed), (now, false));
+                cmd
+            }
+            d => panic!("{d:?}"),
+        };
+        s.sent(now, &mut |_| {});
+        assert!(matches!(cmd, ArmCommand::MoveCp { goal, .. } if goal == target));
+        let ev = complete(&mut s, cmd.id().unwrap(), now, now + 300 * MS);
+        assert!(matches!(ev[1], SyncEvent::StepDone { step, .. } if step == i as u64));
+        now += 300 * MS;
+        assert!(s.is_idle());
+    }
+    assert_eq!(s.counters().releases, 3);
+    assert_eq!(s.counters().completions, 3);
+    // Bad inputs are refused, not acted on.
+    assert!(
+        s.load(
+            Step::Fixed {
+                goal: [f64::NAN, 0.0, 0.0]
+            },
+            now
+        )
+        .is_err()
+    );
+    let ev = complete(&mut s, 999, 0, 1);
+    assert!(ev.is_empty());
+    assert_eq!(s.counters().unmatched_completions, 1);
+    s.load(
+        Step::Offset {
+            delta: [0.0, 0.0, 0.02],
+        },
+        now,
+    )
+    .unwrap();
+    assert!(s.load(Step::Jaw { angle_rad: 0.0 }, now).is_err());
+    let (cmd, _) = send_now(&mut s, now, &unlocked);
+    assert!(matches!(cmd, ArmCommand::MoveCp { goal, .. } if (goal[2] + 0.08).abs() < 1e-12));
+}
