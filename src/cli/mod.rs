@@ -6,6 +6,7 @@
 mod estimate;
 mod kinematics;
 mod platform;
+mod run;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,6 +39,8 @@ enum Command {
     Ik(kinematics::KinematicsArgs),
     /// Forward kinematics: CSV `t,a1..a6` in, CSV `t,x,y,z,roll,pitch,yaw` out.
     Fk(kinematics::KinematicsArgs),
+    /// The main job: platform, camera, estimator, scheduler and arm; one cutting trial.
+    Run(run::RunArgs),
     /// Drive the platform alone: the RT loop with a motion profile, no vision or arm.
     Platform(platform::PlatformArgs),
     /// Estimate motion, phase and upcoming extrema from a CSV of observations; one JSON object.
@@ -95,6 +98,7 @@ pub fn main() -> ExitCode {
         Command::CheckConfig { file, json } => check_config(&file, json),
         Command::Ik(args) => kinematics::ik(&args),
         Command::Fk(args) => kinematics::fk(&args),
+        Command::Run(args) => run::run(&args),
         Command::Platform(args) => platform::platform(&args),
         Command::Bench(Bench::Latency(args)) => platform::latency(&args),
         Command::Estimate(args) => estimate::estimate(&args),

@@ -69,7 +69,7 @@ pub struct LatencyArgs {
 
 /// The profile `name` (or the configured one), checked against the platform's workspace
 /// and velocity limits over its whole run (or [`CHECK_HORIZON_S`] when it never ends).
-fn checked_profile(
+pub(super) fn checked_profile(
     cfg: &FirmwareConfig,
     name: Option<&str>,
     duration_s: Option<f64>,
@@ -88,19 +88,23 @@ fn checked_profile(
 }
 
 /// What a platform run produced: the loop's summary and the CAN link's report.
-struct PlatformOutcome {
-    run: RunSummary,
-    can: LinkReport,
-    can_name: String,
+pub(super) struct PlatformOutcome {
+    pub run: RunSummary,
+    pub can: LinkReport,
+    pub can_name: String,
 }
 
-fn run_loop(
+/// Runs the platform loop with its CAN link until the profile ends or a stop request (a
+/// signal, or `StopSignal::request` on [`PROCESS_STOP`] from another thread) ramps it home.
+/// `counters` are published as it runs (its `start_ns` is the profile's t = 0).
+pub(super) fn run_loop(
     cfg: &FirmwareConfig,
     profile: Ramped,
     can: Option<&Backend>,
     settings: RtSettings,
     period_ns: u64,
     max_latency_us: usize,
+    counters: &LoopCounters,
 ) -> Result<PlatformOutcome, Failure> {
     let timing = ControllerTiming {
         period_s: period_ns as f64 * 1e-9,
@@ -123,14 +127,13 @@ fn run_loop(
         stop.drive_fault();
     })
     .map_err(Failure::system)?;
-    let counters = LoopCounters::default();
     let run = PlatformRun {
         clock: &MonotonicClock,
         settings,
         period_ns,
         duration_ns,
         stop,
-        counters: &counters,
+        counters,
         max_latency_us,
     };
     let result = run.run(controller, sink, |line| eprintln!("{line}"));
@@ -143,7 +146,7 @@ fn run_loop(
     })
 }
 
-fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings {
+pub(super) fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings {
     RtSettings {
         cpu: cfg.rt.cpu,
         priority: cfg.rt.priority,
@@ -162,6 +165,7 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
         settings,
         cfg.rt.period_ns(),
         10_000,
+        &LoopCounters::default(),
     )?;
     print!("{}", summary_text(&outcome.run));
     println!("{}", can_text(&outcome));
@@ -176,7 +180,7 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
 }
 
 /// The CAN link's counters and the faults it raised.
-fn can_text(o: &PlatformOutcome) -> String {
+pub(super) fn can_text(o: &PlatformOutcome) -> String {
     let c = &o.can.stats;
     let mut s = format!(
         "CAN {}: tx {} frames, queue full {}, tx errors {}, bus off {}, rx {} frames, malformed {}, bus errors {}",
@@ -199,7 +203,7 @@ fn can_text(o: &PlatformOutcome) -> String {
 }
 
 /// The end-of-run summary: cycles, missed deadlines, clamps, faults, latency percentiles.
-fn summary_text(s: &RunSummary) -> String {
+pub(super) fn summary_text(s: &RunSummary) -> String {
     let us = |ns: u64| ns as f64 / 1e3;
     let l = &s.stats.latency;
     let c = &s.counters;
@@ -262,6 +266,7 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         settings,
         period_ns,
         max_us,
+        &LoopCounters::default(),
     )?;
     let summary = &outcome.run;
     println!(

@@ -322,6 +322,12 @@ impl ArmClient {
         self.completions.try_pop()
     }
 
+    /// Hands the completion stream to another owner (the release loop's inbox, which runs on
+    /// the same thread as the sends); afterwards [`ArmClient::try_completion`] finds nothing.
+    pub fn take_completions(&mut self) -> HeapCons<CompletionEvent> {
+        std::mem::replace(&mut self.completions, HeapRb::new(1).split().1)
+    }
+
     /// The latest arm state (default, i.e. never received, if the read lost every race).
     pub fn state(&self) -> ArmState {
         self.state.read().unwrap_or_default()

@@ -144,6 +144,9 @@ pub struct SimArmConfig {
     /// Delay before `move_cp` / `jaw/move_jp` start moving. The default, uniform over
     /// [0.05, 0.626] s, spreads execution times over 0.576 s, the variation the paper reports.
     pub latency: LatencyConfig,
+    /// Delay before a `jaw/move_jp` starts: the jaw is driven locally by the arm's
+    /// controller, so it is short (default uniform over [0.02, 0.06] s).
+    pub jaw_latency: LatencyConfig,
     /// Fault injected `fault_after_s` after start (`none`: never).
     pub fault: SimFault,
     pub fault_after_s: f64,
@@ -167,6 +170,10 @@ impl Default for SimArmConfig {
             latency: LatencyConfig::Uniform {
                 min_s: 0.05,
                 max_s: 0.626,
+            },
+            jaw_latency: LatencyConfig::Uniform {
+                min_s: 0.02,
+                max_s: 0.06,
             },
             fault: SimFault::None,
             fault_after_s: 0.0,
@@ -227,6 +234,9 @@ impl SimArmConfig {
         self.latency
             .validate()
             .map_err(|(k, r)| (format!("latency.{k}"), r))?;
+        self.jaw_latency
+            .validate()
+            .map_err(|(k, r)| (format!("jaw_latency.{k}"), r))?;
         if !(0.0..=86_400.0).contains(&self.fault_after_s) {
             return Err((
                 "fault_after_s".into(),

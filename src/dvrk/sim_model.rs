@@ -285,6 +285,7 @@ pub struct SimArmModel {
     jaw_acceleration: f64,
     servo_tau_s: f64,
     latency: LatencySampler,
+    jaw_latency: LatencySampler,
     t_ns: u64,
     pose: Pose,
     jaw: f64,
@@ -316,6 +317,7 @@ impl SimArmModel {
             jaw_acceleration: cfg.jaw_max_acceleration_rad_per_s2,
             servo_tau_s: cfg.servo_time_constant_s,
             latency: LatencySampler::new(cfg.latency, cfg.seed),
+            jaw_latency: LatencySampler::new(cfg.jaw_latency, cfg.seed.wrapping_add(1)),
             t_ns: t0_ns,
             pose: Pose::from_frame(&Frame::from_translation(cfg.initial_translation_m)),
             jaw: cfg.initial_jaw_rad,
@@ -520,7 +522,11 @@ impl SimArmModel {
                 if self.queued.is_some() {
                     self.counters.superseded += 1;
                 }
-                let due = t_ns.saturating_add(self.latency.sample_ns());
+                let delay = match cmd {
+                    Command::JawMoveJp(_) => self.jaw_latency.sample_ns(),
+                    _ => self.latency.sample_ns(),
+                };
+                let due = t_ns.saturating_add(delay);
                 self.queued = Some((cmd, due));
                 false
             }

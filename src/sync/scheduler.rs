@@ -72,7 +72,7 @@ pub enum DeferReason {
     ArmNotReady,
     /// The move completed too late for the jaw action to finish inside the window.
     ActionMissedWindow,
-    /// The window is shorter than the jaw action after the extremum.
+    /// The whole window is shorter than the jaw action.
     WindowTooShort,
 }
 
@@ -665,7 +665,8 @@ impl Scheduler {
                 // No extremum ahead in this forecast: wait for the next one.
                 return Decision::Wait;
             };
-            if e.t_ns.saturating_add(action_ns) > e.window_ns[1] {
+            // The action may start as early as the window opens (see `ActionReady`).
+            if e.window_ns[0].saturating_add(action_ns) > e.window_ns[1] {
                 self.defer(DeferReason::WindowTooShort, Some(&e), now_ns, events);
                 continue;
             }

@@ -23,6 +23,8 @@ pub struct CuttingConfig {
     pub increment_m: f64,
     pub jaw_open_rad: f64,
     pub jaw_closed_rad: f64,
+    /// A cut this far (m) from the line means the scissors left the gauze: the trial fails.
+    pub disengage_m: f64,
 }
 
 impl Default for CuttingConfig {
@@ -34,6 +36,7 @@ impl Default for CuttingConfig {
             increment_m: 0.0025,
             jaw_open_rad: 0.6,
             jaw_closed_rad: 0.0,
+            disengage_m: 0.01,
         }
     }
 }
@@ -138,6 +141,7 @@ impl CuttingConfig {
                 "more than 10000 increments".into(),
             ));
         }
+        within("cutting.disengage_m", self.disengage_m, 1e-4, 1.0)?;
         jaw("cutting", self.jaw_open_rad, self.jaw_closed_rad)
     }
 }

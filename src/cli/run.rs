@@ -1,0 +1,398 @@
+//! `intersync run`: the main job. Starts the platform loop (CAN drives), the camera, the
+//! estimator, the dVRK link and the release scheduler, performs one cutting trial in real
+//! time, and reports each cut's error against the simulated truth.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ringbuf::HeapRb;
+use ringbuf::traits::{Consumer, Producer, Split};
+use serde::Serialize;
+
+use super::platform::{can_text, checked_profile, rt_settings, run_loop, summary_text};
+use super::{Failure, load_config};
+use crate::can::Backend;
+use crate::config::FirmwareConfig;
+use crate::dvrk::{self, CommandFailure};
+use crate::estimator::LockState;
+use crate::estimator::service::EstimatorService;
+use crate::motion::Profile;
+use crate::rt::clock::{Clock, MonotonicClock, ns_to_s};
+use crate::rt::periodic::LoopCounters;
+use crate::rt::setup::RtSettings;
+use crate::rt::signals::PROCESS_STOP;
+use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox};
+use crate::session::scoring::CutLine;
+use crate::sim::camera;
+use crate::sync::{ArmCommand, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step, SyncEvent};
+use crate::tasks::cutting_steps;
+
+/// How often the driver looks at events, the arm's health and the clock.
+const DRIVER_PERIOD: Duration = Duration::from_millis(5);
+/// How long the loop may take to boot the drives and start.
+const PLATFORM_START_TIMEOUT: Duration = Duration::from_secs(15);
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Firmware config (default: the embedded default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Synchronisation mode (default: sync.mode).
+    #[arg(long, value_parser = parse_mode)]
+    mode: Option<Mode>,
+    /// Write the summary as JSON to PATH.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// CAN backend: socketcan:IFACE, slcan:PATH or sim (default: can.backend).
+    #[arg(long, value_name = "BACKEND")]
+    can: Option<Backend>,
+    /// Give up on the trial after this many seconds.
+    #[arg(long, default_value_t = 85.0)]
+    time_limit: f64,
+    /// Refuse to start without SCHED_FIFO and mlockall.
+    #[arg(long)]
+    require_rt: bool,
+}
+
+fn parse_mode(s: &str) -> Result<Mode, String> {
+    match s {
+        "none" => Ok(Mode::None),
+        "full" => Ok(Mode::Full),
+        "intermittent" => Ok(Mode::Intermittent),
+        _ => Err(format!("`{s}` is not a mode: none, full or intermittent")),
+    }
+}
+
+/// Release lateness in ms.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct LatenessMs {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// One cut: when it happened and how far the tip was from the line.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Cut {
+    pub increment: usize,
+    pub t_s: f64,
+    pub error_mm: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub mode: Mode,
+    pub finished: bool,
+    /// Why the trial ended before its last cut, if it did.
+    pub stopped: Option<String>,
+    pub increments: usize,
+    pub planned_increments: usize,
+    pub cuts: Vec<Cut>,
+    pub max_error_mm: Option<f64>,
+    pub mean_error_mm: Option<f64>,
+    pub duration_s: f64,
+    pub releases: u64,
+    pub deferred: u64,
+    pub release_lateness_ms: LatenessMs,
+}
+
+pub fn run(args: &RunArgs) -> Result<(), Failure> {
+    let mut cfg = load_config(args.config.as_deref())?;
+    if let Some(mode) = args.mode {
+        cfg.sync.mode = mode;
+    }
+    if !(args.time_limit.is_finite() && args.time_limit > 0.0) {
+        return Err(Failure::input(format!(
+            "--time-limit must be greater than 0 s, got {}",
+            args.time_limit
+        )));
+    }
+    let profile = checked_profile(&cfg, None, None)?;
+    let truth = cfg.motion.build(None, None).map_err(Failure::input)?;
+    let counters = LoopCounters::default();
+    let settings = rt_settings(&cfg, args.require_rt);
+    let summary = std::thread::scope(|scope| {
+        let platform = scope.spawn(|| {
+            run_loop(
+                &cfg,
+                profile,
+                args.can.as_ref(),
+                settings,
+                cfg.rt.period_ns(),
+                10_000,
+                &counters,
+            )
+        });
+        let started = Instant::now();
+        while counters.start_ns.load(Ordering::Acquire) == 0
+            && !platform.is_finished()
+            && started.elapsed() < PLATFORM_START_TIMEOUT
+        {
+            std::thread::sleep(DRIVER_PERIOD);
+        }
+        let start_ns = counters.start_ns.load(Ordering::Acquire);
+        let trial = if start_ns == 0 {
+            Err(Failure::system("the platform loop did not start"))
+        } else {
+            cutting_trial(&cfg, args, &truth, start_ns)
+        };
+        PROCESS_STOP.request();
+        let outcome = platform
+            .join()
+            .map_err(|_| Failure::system("the platform thread panicked"))??;
+        eprint!("{}", summary_text(&outcome.run));
+        eprintln!("{}", can_text(&outcome));
+        trial
+    })?;
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&summary).map_err(Failure::system)?;
+        std::fs::write(path, text + "\n")
+            .map_err(|e| Failure::system(format!("{}: {e}", path.display())))?;
+    }
+    print!("{}", summary_lines(&summary));
+    Ok(())
+}
+
+fn summary_lines(s: &RunSummary) -> String {
+    let mm = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2} mm"));
+    let mut out = format!(
+        "run: mode {:?}, {} in {:.1} s: {}/{} increments, max error {}, mean error {}\n",
+        s.mode,
+        if s.finished {
+            "finished"
+        } else {
+            "not finished"
+        },
+        s.duration_s,
+        s.increments,
+        s.planned_increments,
+        mm(s.max_error_mm),
+        mm(s.mean_error_mm)
+    );
+    if let Some(why) = &s.stopped {
+        out.push_str(&format!("run: stopped: {why}\n"));
+    }
+    let l = s.release_lateness_ms;
+    out.push_str(&format!(
+        "run: {} releases, {} deferred; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
+        s.releases, s.deferred, l.p50, l.p99, l.max
+    ));
+    out
+}
+
+/// One cutting trial on a running platform whose profile's t = 0 is `start_ns`.
+fn cutting_trial(
+    cfg: &FirmwareConfig,
+    args: &RunArgs,
+    truth: &crate::motion::Ramped,
+    start_ns: u64,
+) -> Result<RunSummary, Failure> {
+    let now = || MonotonicClock.now_ns();
+    let pose_at = |t_ns: u64| truth.pose_at(ns_to_s(t_ns.saturating_sub(start_ns)));
+    let service = EstimatorService::spawn(&cfg.vision, &cfg.estimator, now, 10_000)
+        .map_err(Failure::system)?;
+    let ingest = service
+        .local_addr()
+        .ok_or_else(|| Failure::system("the ingest socket is not bound"))?;
+    let camera = cfg
+        .camera
+        .simulated
+        .then(|| {
+            let truth = cfg.motion.build(None, None).map_err(Failure::input)?;
+            camera::spawn(
+                &cfg.camera,
+                MonotonicClock,
+                start_ns,
+                ingest,
+                move |t: u64| truth.pose_at(ns_to_s(t.saturating_sub(start_ns))),
+            )
+            .map_err(|e| Failure::system(format!("simulated camera: {e}")))
+        })
+        .transpose()?;
+    let dvrk::DvrkLink {
+        mut client,
+        sim: sim_arm,
+    } = dvrk::start(&cfg.dvrk, now).map_err(Failure::system)?;
+    let ready = client
+        .wait_ready(5_000_000_000, now)
+        .map_err(Failure::system)?;
+    let link_timeout_ns = (cfg.dvrk.link_timeout_s * 1e9) as u64;
+    let arm_state = client.state_reader();
+
+    let steps = cutting_steps(&cfg.tasks.cutting);
+    let closed = cfg.tasks.cutting.jaw_closed_rad;
+    let planned = steps
+        .iter()
+        .filter(|s| {
+            matches!(
+                s,
+                Step::Tissue {
+                    jaw_rad: Some(_),
+                    ..
+                }
+            )
+        })
+        .count();
+    let (mut step_tx, step_rx) = HeapRb::<Step>::new(steps.len().max(1)).split();
+    let (event_tx, mut events) =
+        HeapRb::<SyncEvent>::new(cfg.sync.queue_capacity.max(4096)).split();
+    let (failure_tx, mut failures) = HeapRb::<CommandFailure>::new(16).split();
+    let arm_ready = Arc::new(AtomicBool::new(true));
+    let stop = Arc::new(AtomicBool::new(false));
+    let scheduler = Scheduler::new(&cfg.sync, ready.pose.translation).map_err(Failure::input)?;
+    let inputs = ReleaseInputs {
+        forecasts: EstimateInbox {
+            reader: service.reader(),
+            seen: 0,
+        },
+        completions: CompletionInbox {
+            events: client.take_completions(),
+            failures: failure_tx,
+            failures_dropped: 0,
+        },
+        steps: step_rx,
+        arm_ready: arm_ready.clone(),
+        stop: stop.clone(),
+    };
+    let port = DvrkPort {
+        client,
+        rotation: ready.pose.rotation,
+    };
+    let release_rt = RtSettings {
+        cpu: cfg.rt.cpu,
+        priority: (cfg.rt.priority - 1).max(1),
+        require_rt: args.require_rt || cfg.rt.require_rt,
+    };
+    let release = ReleaseLoop::new(scheduler, inputs, port, event_tx, cfg.sync.poll_period_s)
+        .spawn(Arc::new(MonotonicClock), Some(release_rt), None)
+        .map_err(|e| Failure::system(format!("cannot start the release thread: {e}")))?;
+    for step in steps.iter().copied() {
+        let _ = step_tx.try_push(step);
+    }
+
+    let line = CutLine {
+        start: cfg.tasks.cutting.start_m,
+        direction: cfg
+            .tasks
+            .cutting
+            .unit_direction()
+            .unwrap_or([0.0, 1.0, 0.0]),
+        length_m: cfg.tasks.cutting.length_m,
+    };
+    let began = Instant::now();
+    let mut cut_ids = Vec::with_capacity(planned);
+    let mut cuts = Vec::with_capacity(planned);
+    let mut stopped: Option<String> = None;
+    let mut next_status = began;
+    let last_step = steps.len() as u64 - 1;
+    let mut finished = false;
+    while stopped.is_none() && !finished {
+        std::thread::sleep(DRIVER_PERIOD);
+        let t = now();
+        if let Some(state) = arm_state.read() {
+            arm_ready.store(
+                dvrk::link::health(&state, t, link_timeout_ns).is_ok(),
+                Ordering::Release,
+            );
+        }
+        if let Some(f) = failures.try_pop() {
+            stopped = Some(format!("arm: {}", f.cause));
+        }
+        while let Some(event) = events.try_pop() {
+            match event {
+                SyncEvent::Sent {
+                    cmd: ArmCommand::Jaw { angle_rad, id },
+                    ..
+                } if angle_rad == closed => cut_ids.push(id),
+                SyncEvent::Completed { completion, .. } if cut_ids.contains(&completion.id) => {
+                    let Some(state) = arm_state.read() else {
+                        continue;
+                    };
+                    let error = line.deviation(&state.pose.translation, &pose_at(state.pose_ns));
+                    let cut = Cut {
+                        increment: cuts.len() + 1,
+                        t_s: ns_to_s(state.pose_ns.saturating_sub(start_ns)),
+                        error_mm: error * 1e3,
+                    };
+                    println!(
+                        "increment {:2}: error {:.2} mm at t = {:.2} s",
+                        cut.increment, cut.error_mm, cut.t_s
+                    );
+                    cuts.push(cut);
+                    if error > cfg.tasks.cutting.disengage_m {
+                        stopped = Some(format!(
+                            "increment {}: the scissors left the gauze ({:.1} mm from the line, limit {:.1} mm)",
+                            cut.increment,
+                            cut.error_mm,
+                            cfg.tasks.cutting.disengage_m * 1e3
+                        ));
+                    }
+                }
+                SyncEvent::StepDone { step, .. } if step == last_step => {
+                    finished = stopped.is_none()
+                }
+                _ => {}
+            }
+        }
+        let elapsed = began.elapsed().as_secs_f64();
+        if elapsed > args.time_limit {
+            stopped = Some(format!("time limit of {} s reached", args.time_limit));
+        }
+        if PROCESS_STOP.has_drive_fault() {
+            stopped = Some("the platform stopped on a drive fault (see the CAN fault line)".into());
+        } else if PROCESS_STOP.level() > 0 {
+            stopped = Some("stop requested".into());
+        }
+        if Instant::now() >= next_status {
+            let lock = service
+                .reader()
+                .latest()
+                .map_or(LockState::Acquiring, |p| p.estimate.state);
+            eprint!(
+                "\rrun: {elapsed:5.1} s, estimator {lock:?}, {}/{planned} increments   ",
+                cuts.len()
+            );
+            let _ = std::io::stderr().flush();
+            next_status += Duration::from_secs(1);
+        }
+    }
+    eprintln!();
+    stop.store(true, Ordering::Release);
+    let (report, _) = release
+        .join()
+        .map_err(|_| Failure::system("the release thread panicked"))?
+        .map_err(Failure::system)?;
+    if let Some(cam) = camera {
+        cam.stop()
+            .map_err(|e| Failure::system(format!("simulated camera: {e}")))?;
+    }
+    service.stop().map_err(Failure::system)?;
+    if let Some(arm) = sim_arm {
+        arm.stop().map_err(Failure::system)?;
+    }
+
+    let errors: Vec<f64> = cuts.iter().map(|c| c.error_mm).collect();
+    let ms = |ns: u64| ns as f64 * 1e-6;
+    Ok(RunSummary {
+        mode: cfg.sync.mode,
+        finished: finished && cuts.len() == planned,
+        stopped,
+        increments: cuts.len(),
+        planned_increments: planned,
+        max_error_mm: errors.iter().copied().reduce(f64::max),
+        mean_error_mm: (!errors.is_empty())
+            .then(|| errors.iter().sum::<f64>() / errors.len() as f64),
+        cuts,
+        duration_s: began.elapsed().as_secs_f64(),
+        releases: report.counters.releases,
+        deferred: report.counters.total_deferrals(),
+        release_lateness_ms: LatenessMs {
+            p50: ms(report.lateness.p50_ns),
+            p99: ms(report.lateness.p99_ns),
+            max: ms(report.lateness.max_ns),
+        },
+    })
+}
