@@ -184,7 +184,8 @@ fn lost_heartbeat_stops_the_platform_with_quick_stop() {
     let r = platform_with(
         "fault-heartbeat",
         "[{ node = 5, at_s = 0.5, fault = \"heartbeat-stop\" }]",
-        |_| {},
+        // The box's timeout (the embedded default is more lenient for shared machines).
+        |t| set(t, "can.canopen_csp.consumer_heartbeat_ms", 300.into()),
     );
     let err = r.run.stderr.clone();
     let line = err

@@ -24,6 +24,9 @@ fn config(latency_s: f64) -> DvrkConfig {
         command_timeout_s: 5.0,
         sim: SimArmConfig {
             latency: LatencyConfig::Fixed { latency_s },
+            jaw_latency: LatencyConfig::Fixed { latency_s },
+            jaw_max_velocity_rad_per_s: 2.0,
+            jaw_max_acceleration_rad_per_s2: 10.0,
             ..SimArmConfig::default()
         },
         ..DvrkConfig::default()

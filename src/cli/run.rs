@@ -341,7 +341,9 @@ fn cutting_trial(
         if elapsed > args.time_limit {
             stopped = Some(format!("time limit of {} s reached", args.time_limit));
         }
-        if PROCESS_STOP.has_drive_fault() {
+        if release.is_finished() {
+            stopped = Some("the release thread ended early".into());
+        } else if PROCESS_STOP.has_drive_fault() {
             stopped = Some("the platform stopped on a drive fault (see the CAN fault line)".into());
         } else if PROCESS_STOP.level() > 0 {
             stopped = Some("stop requested".into());

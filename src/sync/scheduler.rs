@@ -10,8 +10,8 @@
 //! Intermittent mode, for a tissue step with target g: for each upcoming extremum s (in time
 //! order, of the configured kinds, with window [w0, w1]) the goal is u = g − C[s] (see
 //! [`forecast`](super::forecast)), L̂ the learned execution time of a move of |u − last goal|,
-//! the release time s − L̂, and the slack w1 − s − L̂_jaw (the time the move may arrive late
-//! and still leave the jaw action inside the window). The first extremum whose release is
+//! the arrival a = min(s, w1 − L̂_jaw), the release time a − L̂, and the slack w1 − L̂_jaw − a
+//! (the time the move may arrive late and still leave the jaw action inside the window). The first extremum whose release is
 //! still ahead, or behind by no more than its slack, is chosen; a release found behind by more
 //! than its slack is deferred to the next extremum, never sent. After the move completes, the
 //! jaw command is sent at max(now, w0) if it is predicted to finish by w1; otherwise the step
@@ -24,6 +24,7 @@ use super::forecast::MotionForecast;
 use super::latency::LatencyModel;
 use super::step::Step;
 use crate::estimator::{Extremum, ExtremumKind, MAX_EXTREMA};
+use crate::rt::clock::s_to_ns;
 use thiserror::Error;
 
 /// A `[sync]` key that failed validation.
@@ -241,10 +242,9 @@ pub struct Scheduler {
     active: Option<Active>,
     pending: Option<Pending>,
     counters: SyncCounters,
-}
-
-fn s_to_ns(s: f64) -> u64 {
-    (s * 1e9).round().clamp(0.0, u64::MAX as f64) as u64
+    /// Times of the latest and the previous [`Scheduler::poll`].
+    latest_poll_ns: u64,
+    previous_poll_ns: u64,
 }
 
 fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
@@ -283,6 +283,8 @@ impl Scheduler {
             active: None,
             pending: None,
             counters: SyncCounters::default(),
+            latest_poll_ns: 0,
+            previous_poll_ns: 0,
         })
     }
 
@@ -398,6 +400,9 @@ impl Scheduler {
         }
     }
 
+    /// `timed`: the thread had the chance to sleep until `due_ns` (it lay ahead at the
+    /// previous poll), so its lateness measures the release timing. A release that
+    /// re-planning moved into the past is sent at once and not counted as late.
     fn send(&mut self, cmd: ArmCommand, due_ns: u64, timed: bool, kind: PendingKind) -> Decision {
         self.pending = Some(Pending { cmd, due_ns, kind });
         Decision::Send { cmd, due_ns, timed }
@@ -413,6 +418,7 @@ impl Scheduler {
         events: &mut impl FnMut(SyncEvent),
     ) -> Decision {
         self.pending = None;
+        self.previous_poll_ns = std::mem::replace(&mut self.latest_poll_ns, now_ns);
         let Some(a) = self.active else {
             return Decision::Wait;
         };
@@ -675,8 +681,13 @@ impl Scheduler {
             };
             let goal = add(&a.goal, &d);
             let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
-            let release = e.t_ns.saturating_sub(self.latency.predict_ns(bin));
-            let slack = e.window_ns[1] - e.t_ns - action_ns;
+            // Arrive at the extremum, or earlier when the action would not finish inside the
+            // window from there; the move may be late by the slack and still act in time.
+            let arrival = e.t_ns.min(e.window_ns[1].saturating_sub(action_ns));
+            let release = arrival.saturating_sub(self.latency.predict_ns(bin));
+            let slack = e.window_ns[1]
+                .saturating_sub(action_ns)
+                .saturating_sub(arrival);
             if let Some(act) = self.active.as_mut() {
                 act.planned = Some((e, release));
             }
@@ -704,7 +715,7 @@ impl Scheduler {
             return self.send(
                 ArmCommand::MoveCp { goal, id },
                 release,
-                true,
+                release > self.previous_poll_ns,
                 PendingKind::Move {
                     bin,
                     goal,

@@ -1,0 +1,101 @@
+//! `intersync run` end to end on a short config: the platform on the sim CAN bus, the
+//! simulated camera sending real datagrams, the estimator, the release scheduler and the
+//! simulated arm over loopback UDP, for a two-cut trial.
+
+use std::process::Command;
+
+/// The embedded default with a faster, shorter trial: 20 mm at 0.25 Hz, a 12 s estimator
+/// window, two 5 mm cuts, ephemeral ports so tests can run side by side.
+fn short_config(dir: &std::path::Path) -> std::path::PathBuf {
+    let base = include_str!("../firmware_cfg/default.toml")
+        .replace("profile = \"x\"", "profile = \"quick\"")
+        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.3")
+        .replace("length_m = 0.05 ", "length_m = 0.01 ")
+        .replace(
+            "[estimator]\n",
+            "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
+        );
+    let extra = r#"
+[motion.profiles.quick.sine]
+x = { amplitude_m = 0.02, frequency_hz = 0.25 }
+
+[vision]
+listen = "127.0.0.1:0"
+
+[dvrk]
+listen = "127.0.0.1:0"
+"#;
+    let path = dir.join("short.toml");
+    std::fs::write(&path, format!("{base}{extra}")).unwrap();
+    path
+}
+
+fn temp_dir(tag: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("intersync-run-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn a_short_intermittent_trial_finishes_with_small_errors() {
+    let dir = temp_dir("intermittent");
+    let cfg = short_config(&dir);
+    let json = dir.join("summary.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+            "--time-limit",
+            "60",
+        ])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("increment  1: error "), "{stdout}");
+    assert!(
+        stdout.contains("run: mode Intermittent, finished in "),
+        "{stdout}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["mode"], "intermittent");
+    assert_eq!(v["finished"], true, "{v}");
+    assert_eq!(v["increments"], 2);
+    let max = v["max_error_mm"].as_f64().unwrap();
+    let mean = v["mean_error_mm"].as_f64().unwrap();
+    // Cutting at the extrema of a 20 mm motion: a few mm at worst, never the amplitude.
+    assert!(max < 6.0 && mean <= max, "max {max} mm, mean {mean} mm");
+    assert!(v["releases"].as_u64().unwrap() >= 3, "{v}");
+    assert!(v["deferred"].as_u64().is_some());
+    assert!(v["duration_s"].as_f64().unwrap() > 1.0);
+    let lateness = &v["release_lateness_ms"];
+    for key in ["p50", "p99", "max"] {
+        assert!(lateness[key].as_f64().unwrap() >= 0.0, "{key}");
+    }
+    // The platform ran on the simulated drives and ramped home when the trial ended.
+    assert!(
+        stderr.contains("platform: stopped on request, ramped home"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("CAN sim0: tx "), "{stderr}");
+}
+
+#[test]
+fn a_bad_mode_is_refused() {
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args(["run", "--mode", "sideways"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr)
+            .contains("`sideways` is not a mode: none, full or intermittent")
+    );
+}
