@@ -283,26 +283,33 @@ fn nothing_is_released_unless_locked_fresh_and_the_arm_is_ready() {
 
 #[test]
 fn the_action_happens_inside_the_window_or_the_move_is_redone() {
-    let slow_jaw = SyncConfig {
+    let jaw_config = |initial_jaw_s| SyncConfig {
         latency: LatencyConfig {
-            initial_jaw_s: 0.3,
+            initial_jaw_s,
             ..LatencyConfig::default()
         },
         ..SyncConfig::default()
     };
-    let mut s = Scheduler::new(&slow_jaw, TARGET).unwrap();
     let f = sine(0);
     let step = Step::Tissue {
         target: TARGET,
         jaw_rad: Some(0.0),
     };
-    s.load(step, 0).unwrap();
     let e = f.extrema()[0];
-    // The slack must leave room for the jaw (here a prior of 0.3 s) after the extremum.
-    let (d, ev) = poll(&mut s, 0, &f, true);
-    // Half-window = acos(0.9)/(π/2) ≈ 287 ms < 300 ms: every extremum is too short.
+    // Half-window = acos(0.9)/(π/2) ≈ 287 ms, so the whole window is ≈ 574 ms.
     assert!(e.window_ns[1] - e.t_ns < 300 * MS);
+    // A 0.3 s jaw does not fit after the extremum but fits in the window: the move is timed
+    // to arrive 0.3 s before the window closes (the prior move time is 0.5 s).
+    let mut s = Scheduler::new(&jaw_config(0.3), TARGET).unwrap();
+    s.load(step, 0).unwrap();
+    let (d, _) = poll(&mut s, 0, &f, true);
+    assert_eq!(d, Decision::WaitUntil(e.window_ns[1] - 300 * MS - 500 * MS));
+    // A 0.7 s jaw is longer than the whole window: every extremum is too short.
+    let mut s = Scheduler::new(&jaw_config(0.7), TARGET).unwrap();
+    s.load(step, 0).unwrap();
+    let (d, ev) = poll(&mut s, 0, &f, true);
     assert_eq!(d, Decision::Wait);
+    assert!(!ev.is_empty());
     assert!(ev.iter().all(|e| matches!(
         e,
         SyncEvent::Deferred {
