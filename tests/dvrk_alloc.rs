@@ -1,36 +1,10 @@
 //! The release thread's calls into the client allocate nothing: a counting global allocator
 //! around many sends, completion polls and state reads against the simulated arm.
 
+mod alloc_counter;
+
 use intersync::dvrk::{self, DvrkConfig, LatencyConfig, SimArmConfig};
 use intersync::rt::clock::{Clock, MonotonicClock};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: defers to the system allocator; only counts (thread-locally) on the way.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static ALLOCATOR: Counting = Counting;
 
 fn now() -> u64 {
     MonotonicClock.now_ns()
@@ -51,7 +25,7 @@ fn the_send_path_does_not_allocate() {
     let start = link.client.wait_ready(2_000_000_000, now).unwrap();
     let mut goal = start.pose;
     let mut sent = 0;
-    COUNTING.with(|c| c.set(true));
+    alloc_counter::watch();
     for k in 0..2_000 {
         goal.translation[0] = start.pose.translation[0] + 1e-6 * f64::from(k % 10);
         let t = now();
@@ -66,7 +40,7 @@ fn the_send_path_does_not_allocate() {
         let _ = link.client.state();
         let _ = link.client.health(t);
     }
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(ALLOCATIONS.with(Cell::get), 0);
+    alloc_counter::unwatch();
+    assert_eq!(alloc_counter::allocations(), 0);
     assert!(sent > 1_000, "{sent} commands sent");
 }

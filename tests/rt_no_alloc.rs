@@ -1,8 +1,7 @@
 //! Proof that the RT loop's cycle does not allocate: a counting global allocator watches
 //! the loop thread through 10⁵ cycles of profile → IK → limits → sink → statistics.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod alloc_counter;
 
 use intersync::config::FirmwareConfig;
 use intersync::motion::Profile;
@@ -13,44 +12,6 @@ use intersync::rt::sink::MemorySink;
 use intersync::rt::stats::CycleSample;
 use ringbuf::HeapRb;
 use ringbuf::traits::Split;
-
-struct Counting;
-
-thread_local! {
-    /// Whether this thread's allocations are being counted, and how many there were.
-    static WATCHED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count_if_watched() {
-    if WATCHED.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-    }
-}
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(Cell::get)
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count_if_watched();
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count_if_watched();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 const CYCLES: u64 = 100_000;
 
@@ -84,11 +45,9 @@ fn run_counting<C: Clock>(
         period_ns,
     };
 
-    WATCHED.with(|w| w.set(true));
-    let before = allocations();
-    let end = periodic.run(&mut controller, Some(s_to_ns(duration_s)));
-    let allocated = allocations() - before;
-    WATCHED.with(|w| w.set(false));
+    let (end, allocated) = alloc_counter::allocations_during(|| {
+        periodic.run(&mut controller, Some(s_to_ns(duration_s)))
+    });
     (end, counters.snapshot(), allocated)
 }
 
@@ -119,15 +78,4 @@ fn the_loop_on_the_monotonic_clock_does_not_allocate() {
     assert_eq!(end, LoopEnd::Completed);
     assert!(c.cycles > 1_000 && c.missed_deadlines > 0, "{c:?}");
     assert_eq!(allocated, 0, "allocations on the RT loop's thread");
-}
-
-#[test]
-fn the_counter_sees_allocations() {
-    WATCHED.with(|w| w.set(true));
-    let before = allocations();
-    let v: Vec<u64> = std::hint::black_box(vec![1, 2, 3]);
-    let after = allocations();
-    WATCHED.with(|w| w.set(false));
-    assert_eq!(v.len(), 3);
-    assert!(after > before);
 }

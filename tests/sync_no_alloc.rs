@@ -2,8 +2,8 @@
 //! thread running the release loop on real `Estimate` snapshots, in all three modes, through
 //! cutting trials with completions, servo streaming and deferrals.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod alloc_counter;
+
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -17,39 +17,6 @@ use intersync::tasks::{CuttingConfig, cutting_steps};
 use intersync::vision::Observation;
 use ringbuf::HeapRb;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
-
-struct Counting;
-
-thread_local! {
-    static WATCHED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count_if_watched() {
-    if WATCHED.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count_if_watched();
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count_if_watched();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 const MS: u64 = 1_000_000;
 const S: u64 = 1_000 * MS;
@@ -147,7 +114,7 @@ fn the_release_loop_does_not_allocate() {
             let mut pending: Option<Completion> = None;
             let mut cycles = 0u64;
 
-            WATCHED.with(|w| w.set(true));
+            alloc_counter::watch();
             while clock.now_ns() < end {
                 let now = clock.now_ns();
                 while next_snap < snaps.len() && snaps[next_snap].t_ns <= now {
@@ -186,10 +153,10 @@ fn the_release_loop_does_not_allocate() {
                 while e_rx.try_pop().is_some() {}
             }
             let report = lp.run(clock.as_ref(), Some(clock.now_ns()));
-            WATCHED.with(|w| w.set(false));
+            alloc_counter::unwatch();
             results.push((mode, report, cycles));
         }
-        (ALLOCATIONS.with(Cell::get), results)
+        (alloc_counter::allocations(), results)
     });
     let (allocations, results) = handle.join().unwrap();
     assert_eq!(allocations, 0, "{results:?}");
