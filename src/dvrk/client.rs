@@ -267,22 +267,29 @@ impl ArmClient {
         if state.operating.is_busy && matches!(kind, CommandKind::MoveCp | CommandKind::JawMoveJp) {
             self.send_counters.sent_while_busy += 1;
         }
-        self.sent.write(
-            &SentUpdate::Sent(Sent {
-                command_id,
-                kind,
-                sent_ns: now_ns,
-            })
-            .to_words(),
-        );
+        // The receive thread sees only the latest update: an untracked `servo_cp` must not
+        // overwrite the move it is correcting.
+        let tracked = kind.is_tracked();
+        if tracked {
+            self.sent.write(
+                &SentUpdate::Sent(Sent {
+                    command_id,
+                    kind,
+                    sent_ns: now_ns,
+                })
+                .to_words(),
+            );
+        }
         match self.send_socket.send_to(&self.buf[..n], addr) {
             Ok(_) => {
                 self.send_counters.sent += 1;
                 Ok(command_id)
             }
             Err(e) => {
-                self.sent
-                    .write(&SentUpdate::Cancelled { command_id }.to_words());
+                if tracked {
+                    self.sent
+                        .write(&SentUpdate::Cancelled { command_id }.to_words());
+                }
                 self.send_counters.failed += 1;
                 Err(if e.kind() == ErrorKind::WouldBlock {
                     ArmError::SendWouldBlock { kind, addr }

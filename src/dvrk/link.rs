@@ -8,7 +8,8 @@
 //! transition the arm reports after the command was sent: an `IsBusy: true` report must be
 //! seen first, so the idle reports that arrive during the command latency are not mistaken
 //! for the end. `hold` completes at the first idle report after it was sent. `servo_cp` is
-//! never tracked. A new command replaces the one in flight (counted as `superseded`); a
+//! never tracked and leaves the command in flight be (full synchronisation streams it while a
+//! move runs). A new tracked command replaces the one in flight (counted as `superseded`); a
 //! command sent while the arm is still busy with an earlier one may complete when that one
 //! ends (counted as `sent_while_busy` by the client). A FAULT, DISABLED/PAUSED or unhomed
 //! report fails the command in flight, and so does `command_timeout` without completion.
@@ -384,6 +385,10 @@ impl LinkCore {
                 }
             }
             SentUpdate::Sent(sent) => {
+                // A `servo_cp` correction is not tracked and leaves the command in flight be.
+                if !sent.kind.is_tracked() {
+                    return;
+                }
                 // The same update seen twice (a reader racing the writer) changes nothing.
                 if self
                     .tracked
@@ -486,6 +491,11 @@ mod tests {
         assert_eq!((done.command_id, done.kind), (2, CommandKind::Hold));
         core.on_sent(sent(3, CommandKind::ServoCp, 300));
         assert_eq!(core.tracked(), None);
+        // Corrections streamed while a move runs leave the move tracked.
+        core.on_sent(sent(4, CommandKind::MoveCp, 400));
+        core.on_sent(sent(5, CommandKind::ServoCp, 410));
+        assert_eq!(core.tracked().map(|t| t.command_id), Some(4));
+        assert_eq!(core.counters().superseded, 1);
     }
 
     #[test]

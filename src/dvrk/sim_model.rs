@@ -272,9 +272,6 @@ enum Activity {
         to: f64,
         profile: Option<Trapezoid>,
     },
-    Servo {
-        target: Pose,
-    },
 }
 
 /// The simulated arm.
@@ -295,6 +292,8 @@ pub struct SimArmModel {
     answering: bool,
     busy: bool,
     queued: Option<(Command, u64)>,
+    /// The latest `servo_cp` goal, tracked with a first-order lag.
+    servo_target: Option<Pose>,
     activity: Activity,
     scheduled_fault: Option<(SimFault, u64)>,
     counters: ModelCounters,
@@ -327,6 +326,7 @@ impl SimArmModel {
             answering: true,
             busy: false,
             queued: None,
+            servo_target: None,
             activity: Activity::Idle,
             scheduled_fault,
             counters: ModelCounters::default(),
@@ -376,7 +376,7 @@ impl SimArmModel {
             Activity::Jaw {
                 start_ns, profile, ..
             } => Some(start_ns.saturating_add(profile.map_or(0, |p| s_to_ns(p.duration_s())))),
-            Activity::Idle | Activity::Servo { .. } => None,
+            Activity::Idle => None,
         }
     }
 
@@ -433,7 +433,7 @@ impl SimArmModel {
                 self.jaw = to;
                 self.jaw_rate = 0.0;
             }
-            Activity::Idle | Activity::Servo { .. } => {}
+            Activity::Idle => {}
         }
         self.activity = Activity::Idle;
         self.busy = false;
@@ -442,6 +442,7 @@ impl SimArmModel {
     fn start(&mut self, cmd: Command, at: u64) {
         match cmd {
             Command::MoveCp(goal) => {
+                self.servo_target = None;
                 let plan = CartesianMove::plan(self.pose, Pose::from_frame(&goal), &self.limits);
                 self.activity = Activity::Move { start_ns: at, plan };
             }
@@ -482,12 +483,16 @@ impl SimArmModel {
                     self.jaw_rate = (to - from) * p.velocity(t);
                 }
             }
-            Activity::Servo { target } => {
-                let dt = (t_ns - self.t_ns) as f64 / NS_PER_S;
-                let s = 1.0 - (-dt / self.servo_tau_s).exp();
-                self.pose = self.pose.toward(&target, s);
-            }
             Activity::Idle => {}
+        }
+        // servo_cp tracks whenever no move_cp owns the Cartesian pose (also while the jaw moves).
+        if let (Some(target), false) = (
+            self.servo_target,
+            matches!(self.activity, Activity::Move { .. }),
+        ) {
+            let dt = (t_ns - self.t_ns) as f64 / NS_PER_S;
+            let s = 1.0 - (-dt / self.servo_tau_s).exp();
+            self.pose = self.pose.toward(&target, s);
         }
         self.t_ns = t_ns;
     }
@@ -497,6 +502,7 @@ impl SimArmModel {
         if self.queued.take().is_some() {
             self.counters.superseded += 1;
         }
+        self.servo_target = None;
         self.activity = Activity::Idle;
         self.jaw_rate = 0.0;
         std::mem::replace(&mut self.busy, false)
@@ -530,12 +536,11 @@ impl SimArmModel {
                 self.queued = Some((cmd, due));
                 false
             }
+            // A correction: tracked at once unless a move_cp owns the pose, then from its end.
+            // It never cancels a queued or running move or jaw, so their completions stand.
             Command::ServoCp(goal) => {
-                let was_busy = self.stop_motion();
-                self.activity = Activity::Servo {
-                    target: Pose::from_frame(&goal),
-                };
-                was_busy
+                self.servo_target = Some(Pose::from_frame(&goal));
+                false
             }
             Command::Hold => self.stop_motion(),
         };
