@@ -267,3 +267,64 @@ fn a_drive_fault_ramps_home() {
         r.writes.len()
     );
 }
+
+/// A sink that refuses every write in the given cycles with `error`.
+struct Refusing {
+    error: SinkError,
+    cycles: std::ops::Range<usize>,
+    seen: usize,
+}
+
+impl SetpointSink for Refusing {
+    fn write(&mut self, _t_ns: u64, _setpoints: &Actuators) -> Result<(), SinkError> {
+        self.seen += 1;
+        if self.cycles.contains(&(self.seen - 1)) {
+            Err(self.error)
+        } else {
+            Ok(())
+        }
+    }
+}
+
+fn run_refusing(error: SinkError) -> (LoopEnd, intersync::rt::periodic::CounterSnapshot) {
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let mut controller = PlatformController::new(cfg.platform, cfg.limits, TIMING, sine).unwrap();
+    let mut sink = Refusing {
+        error,
+        cycles: 10..13,
+        seen: 0,
+    };
+    let (mut producer, _consumer) = HeapRb::<CycleSample>::new(1_000).split();
+    let (clock, counters, stop) = (
+        SimClock::starting_at(0),
+        LoopCounters::default(),
+        StopSignal::default(),
+    );
+    let end = PeriodicLoop {
+        clock: &clock,
+        sink: &mut sink,
+        samples: &mut producer,
+        counters: &counters,
+        stop: &stop,
+        period_ns: PERIOD_NS,
+    }
+    .run(&mut controller, Some(200 * PERIOD_NS));
+    (end, counters.snapshot())
+}
+
+#[test]
+fn sink_refusals_are_counted_and_bus_off_stops_the_platform() {
+    let (end, c) = run_refusing(SinkError::QueueFull);
+    assert_eq!(
+        (end, c.queue_full, c.rejected, c.bus_off),
+        (LoopEnd::Completed, 3, 0, 0)
+    );
+    let (end, c) = run_refusing(SinkError::Rejected);
+    assert_eq!(
+        (end, c.queue_full, c.rejected, c.bus_off),
+        (LoopEnd::Completed, 0, 3, 0)
+    );
+    let (end, c) = run_refusing(SinkError::BusOff);
+    assert_eq!(end, LoopEnd::Stopped(StopReason::DriveFault));
+    assert!(c.bus_off >= 1);
+}

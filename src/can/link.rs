@@ -61,7 +61,7 @@ impl SetpointSink for CanSink {
         };
         // The controller never hands over a non-finite setpoint; if one came, nothing is sent.
         if encoded.is_err() {
-            return Err(SinkError::QueueFull);
+            return Err(SinkError::Rejected);
         }
         let outcome = match &mut self.encoder {
             Encoder::Csp(c) => c.send(self.tx.as_mut(), &self.frames),

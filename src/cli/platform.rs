@@ -218,7 +218,7 @@ pub(super) fn summary_text(s: &RunSummary) -> String {
     };
     format!(
         "platform: {end}\n\
-         cycles {}, missed deadlines {}, clamps {}, IK faults {}, TX queue full {}, bus off {}, samples dropped {}\n\
+         cycles {}, missed deadlines {}, clamps {}, IK faults {}, TX queue full {}, bus off {}, rejected {}, samples dropped {}\n\
          wake-up latency: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs\n\
          {}\n",
         c.cycles,
@@ -227,6 +227,7 @@ pub(super) fn summary_text(s: &RunSummary) -> String {
         c.ik_faults,
         c.queue_full,
         c.bus_off,
+        c.rejected,
         c.samples_dropped,
         us(l.quantile_ns(0.5)),
         us(l.quantile_ns(0.99)),

@@ -27,6 +27,8 @@ pub struct LoopCounters {
     pub clamps: AtomicU64,
     pub queue_full: AtomicU64,
     pub bus_off: AtomicU64,
+    /// Cycles whose setpoints the sink refused (nothing was sent for them).
+    pub rejected: AtomicU64,
     pub samples_dropped: AtomicU64,
 }
 
@@ -39,6 +41,7 @@ pub struct CounterSnapshot {
     pub clamps: u64,
     pub queue_full: u64,
     pub bus_off: u64,
+    pub rejected: u64,
     pub samples_dropped: u64,
 }
 
@@ -52,6 +55,7 @@ impl LoopCounters {
             clamps: r(&self.clamps),
             queue_full: r(&self.queue_full),
             bus_off: r(&self.bus_off),
+            rejected: r(&self.rejected),
             samples_dropped: r(&self.samples_dropped),
         }
     }
@@ -145,6 +149,9 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
                     Err(SinkError::BusOff) => {
                         self.counters.bus_off.fetch_add(1, Ordering::Relaxed);
                         self.stop.drive_fault();
+                    }
+                    Err(SinkError::Rejected) => {
+                        _ = self.counters.rejected.fetch_add(1, Ordering::Relaxed)
                     }
                 }
             }

@@ -12,6 +12,8 @@ pub enum SinkError {
     QueueFull,
     #[error("bus off")]
     BusOff,
+    #[error("setpoints refused by the encoder (not finite)")]
+    Rejected,
 }
 
 /// Takes one cycle's setpoints without blocking, allocating or locking.
