@@ -197,3 +197,14 @@ fn fk_exits_2_on_non_convergence_and_out_of_range_values() {
         stderr(&o)
     );
 }
+
+#[test]
+fn an_unreadable_input_file_exits_1() {
+    let o = intersync(&["ik", "--input", "/nonexistent/poses.csv"], "");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("/nonexistent/poses.csv: "),
+        "{}",
+        stderr(&o)
+    );
+}

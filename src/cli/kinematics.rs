@@ -23,7 +23,7 @@ const ACTUATOR_HEADER: [&str; 7] = ["t", "a1", "a2", "a3", "a4", "a5", "a6"];
 fn open_input(path: &Option<PathBuf>) -> Result<Box<dyn BufRead>, Failure> {
     Ok(match path {
         Some(p) => Box::new(std::io::BufReader::new(
-            std::fs::File::open(p).map_err(|e| Failure::input(format!("{}: {e}", p.display())))?,
+            std::fs::File::open(p).map_err(|e| Failure::system(format!("{}: {e}", p.display())))?,
         )),
         None => Box::new(std::io::stdin().lock()),
     })
