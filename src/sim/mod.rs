@@ -4,3 +4,4 @@
 //! around it, speaking the same protocol as the real part.
 
 pub mod camera;
+pub mod closed_loop;

@@ -1,0 +1,598 @@
+//! The closed loop on simulated time: one cutting trial, single-threaded and deterministic
+//! for a seed, with the same controller parts as `intersync run` and none of its threads or
+//! sockets.
+//!
+//! Wiring (as in `cli::run`, minus the platform loop and UDP): the truth is the configured
+//! motion profile; a [`CameraModel`] samples it and its observations reach an [`Estimator`]
+//! at their arrival time (capture + latency), which is updated at each arrival and, without
+//! data, every `missing_timeout_s / 4`, as the estimator service does. The arm is a
+//! [`SimArmModel`] whose reports (periodic at `dvrk.sim.rate_hz`, and at every transition, as
+//! the UDP shell sends them) are encoded and fed to the client's own receive core
+//! ([`LinkCore`]), which keeps the arm state and turns busy → idle transitions into
+//! completions. The [`ReleaseLoop`] runs on a [`SimClock`] with an in-process [`ArmPort`]
+//! that forwards each command to the model at the send time (with the client's health check
+//! and id bookkeeping), and its inputs are the latest estimate, the completion stream (through
+//! the same [`CompletionInbox`] as `intersync run`) and `tasks::cutting_steps`.
+//!
+//! Time: the release loop owns the clock. Each [`ReleaseLoop::cycle`] either sends (no time
+//! passes) or sleeps to its next wake (a release or one poll period), exactly as the release
+//! thread's absolute-deadline sleep; the driver then replays everything that happened during
+//! the sleep, camera arrivals, estimator updates and arm transitions, each at its own time,
+//! before the next cycle reads its inputs. Nothing wakes the real release thread early
+//! either, so this is the threaded run's order of events without its scheduling noise.
+//!
+//! Scoring: each closed-jaw command's completion scores the arm tip reported with it against
+//! the cut line at the truth pose of that instant ([`CutLine::deviation`]); a cut farther
+//! than `tasks.cutting.disengage_m` ends the trial unfinished, as in `intersync run`.
+
+use std::cell::{Cell, RefCell};
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use ringbuf::traits::{Consumer, Producer, Split};
+use ringbuf::{HeapProd, HeapRb};
+use thiserror::Error;
+
+use crate::config::FirmwareConfig;
+use crate::dvrk::codec::{encode_jaw_measured_js, encode_measured_cp, encode_operating_state};
+use crate::dvrk::link::{LinkCore, Sent, SentUpdate, health};
+use crate::dvrk::sim_model::Transition;
+use crate::dvrk::{
+    ArmError, Command, CommandFailure, CommandKind, CompletionEvent, EncodeError, Frame,
+    MAX_DATAGRAM, SimArmModel,
+};
+use crate::estimator::{Estimate, Estimator, PushError};
+use crate::motion::{Profile, Ramped};
+use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
+use crate::session::adapters::CompletionInbox;
+use crate::session::scoring::CutLine;
+use crate::sim::camera::CameraModel;
+use crate::sync::{
+    ArmCommand, ArmPort, ArmSendError, Inbox, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step,
+    SyncEvent,
+};
+use crate::tasks::cutting_steps;
+use crate::vision::Observation;
+
+/// Simulated time of the profile's t = 0 (not 0: a zero arrival time means "never" to the
+/// link).
+const START_NS: u64 = 1_000_000_000;
+/// A trial that has not finished after this much simulated time is stopped (the default
+/// `--time-limit` of `intersync run`).
+const TIME_LIMIT_S: f64 = 85.0;
+/// Cycles in a row without simulated time passing before the trial counts as stalled.
+const MAX_CYCLES_WITHOUT_TIME: u32 = 10_000;
+
+/// Why a trial could not be run.
+#[derive(Debug, Error)]
+pub enum SimError {
+    #[error("{key}: {reason}")]
+    Config { key: String, reason: String },
+    #[error("the estimator refused a camera observation: {0}")]
+    Observation(#[from] PushError),
+    #[error("an arm report could not be encoded: {0}")]
+    Encode(#[from] EncodeError),
+    #[error("simulated time stopped advancing at {t_ns} ns")]
+    Stalled { t_ns: u64 },
+}
+
+impl SimError {
+    fn config(key: &str, reason: impl std::fmt::Display) -> SimError {
+        SimError::Config {
+            key: key.to_string(),
+            reason: reason.to_string(),
+        }
+    }
+}
+
+/// Why a trial ended before its last cut.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Stopped {
+    /// Cut `increment` (1-based) was `error_mm` from the line, beyond `disengage_m`.
+    Disengaged { increment: usize, error_mm: f64 },
+    /// The arm failed a command (fault, not homed, not enabled, timeout).
+    ArmFailure(String),
+    /// 85 s of simulated time passed (the default `--time-limit` of `intersync run`).
+    TimeLimit,
+}
+
+/// One trial's outcome.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialResult {
+    pub mode: Mode,
+    /// Every planned cut made and the last step done, without stopping.
+    pub finished: bool,
+    /// Why it ended early, if it did.
+    pub stopped: Option<Stopped>,
+    /// Each cut: simulated time since the profile's start, s, and distance from the line, mm.
+    pub cuts: Vec<(f64, f64)>,
+    pub max_error_mm: Option<f64>,
+    /// Simulated duration of the trial, s.
+    pub time_s: f64,
+}
+
+/// Mixes the trial seed into a configured seed (trial seed 0 keeps the configured one).
+fn mix(config_seed: u64, trial_seed: u64) -> u64 {
+    config_seed ^ trial_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// The simulated arm with the client's receive core listening to it.
+struct SimArm {
+    model: SimArmModel,
+    link: LinkCore,
+    /// Where the reports come from (the streamer's address).
+    src: SocketAddr,
+    arm: String,
+    t0_ns: u64,
+    period_ns: u64,
+    next_report_ns: u64,
+    link_timeout_ns: u64,
+    rotation: [[f64; 3]; 3],
+    next_id: u64,
+    buf: [u8; MAX_DATAGRAM],
+    completions: HeapProd<CompletionEvent>,
+    /// Completed commands since the driver last looked: id, tip reported with the
+    /// completion, and its arrival time.
+    done: Vec<(u64, [f64; 3], u64)>,
+    encode_error: Option<EncodeError>,
+}
+
+impl SimArm {
+    fn feed(&mut self, encoded: Result<usize, EncodeError>, at_ns: u64) {
+        let n = match encoded {
+            Ok(n) => n,
+            Err(e) => {
+                self.encode_error.get_or_insert(e);
+                return;
+            }
+        };
+        // Dropped datagrams are counted by the core, as on the wire.
+        if let crate::dvrk::link::Handled::Accepted(Some(ev)) =
+            self.link.on_datagram(&self.buf[..n], self.src, at_ns)
+        {
+            self.deliver(ev);
+        }
+    }
+
+    fn deliver(&mut self, ev: CompletionEvent) {
+        if let Ok(c) = &ev {
+            let s = self.link.state();
+            self.done
+                .push((c.command_id, s.pose.translation, s.pose_ns));
+        }
+        if self.completions.try_push(ev).is_err() {
+            self.link.count_ring_full();
+        }
+    }
+
+    fn stamp(&self, t_ns: u64) -> f64 {
+        ns_to_s(t_ns.saturating_sub(self.t0_ns))
+    }
+
+    fn report_pose(&mut self, t_ns: u64) {
+        let n = encode_measured_cp(
+            &self.arm,
+            &self.model.measured_cp(),
+            self.stamp(t_ns),
+            &mut self.buf,
+        );
+        self.feed(n, t_ns);
+    }
+
+    fn report_transition(&mut self, tr: &Transition) {
+        if !self.model.is_answering() {
+            return;
+        }
+        self.report_pose(tr.at_ns);
+        let n = encode_operating_state(&tr.state, self.stamp(tr.at_ns), &mut self.buf);
+        self.feed(n, tr.at_ns);
+    }
+
+    fn report_periodic(&mut self, t_ns: u64) {
+        if !self.model.is_answering() {
+            return;
+        }
+        self.report_pose(t_ns);
+        let os = self.model.operating_state();
+        let n = encode_operating_state(&os, self.stamp(t_ns), &mut self.buf);
+        self.feed(n, t_ns);
+        let n = encode_jaw_measured_js(
+            self.model.jaw_rad(),
+            self.model.jaw_velocity_rad_per_s(),
+            self.stamp(t_ns),
+            &mut self.buf,
+        );
+        self.feed(n, t_ns);
+    }
+
+    fn tick(&mut self, t_ns: u64) {
+        if let Some(ev) = self.link.on_tick(t_ns) {
+            self.deliver(ev);
+        }
+    }
+
+    /// Everything the arm did and reported up to `t_ns`, in time order (transitions before
+    /// a periodic report due at the same instant).
+    fn catch_up(&mut self, t_ns: u64) {
+        loop {
+            let transition = self.model.next_transition_ns();
+            let due = transition.map_or(self.next_report_ns, |a| a.min(self.next_report_ns));
+            if due > t_ns {
+                break;
+            }
+            if transition == Some(due) {
+                if let Some(tr) = self.model.advance(due) {
+                    self.report_transition(&tr);
+                }
+            } else {
+                self.model.advance(due);
+                self.report_periodic(due);
+                self.next_report_ns += self.period_ns;
+            }
+            self.tick(due);
+        }
+        while let Some(tr) = self.model.advance(t_ns) {
+            self.report_transition(&tr);
+        }
+        self.tick(t_ns);
+    }
+
+    /// What `ArmClient::send_as` does, with the datagram reaching the arm at once.
+    fn send(&mut self, cmd: &ArmCommand, now_ns: u64) -> Result<(), ArmSendError> {
+        let frame = |goal: [f64; 3]| Frame {
+            rotation: self.rotation,
+            translation: goal,
+        };
+        let (command, id) = match *cmd {
+            ArmCommand::MoveCp { goal, id } => (Command::MoveCp(frame(goal)), id),
+            ArmCommand::ServoCp { goal, id } => (Command::ServoCp(frame(goal)), id),
+            ArmCommand::Jaw { angle_rad, id } => (Command::JawMoveJp(angle_rad), id),
+            ArmCommand::Hold => (Command::Hold, self.next_id),
+        };
+        let kind = command.kind();
+        if kind != CommandKind::Hold
+            && let Err(e) = health(self.link.state(), now_ns, self.link_timeout_ns)
+        {
+            return Err(match e {
+                ArmError::NotConnected | ArmError::LinkTimeout { .. } => ArmSendError::Disconnected,
+                _ => ArmSendError::Rejected,
+            });
+        }
+        self.next_id = self.next_id.max(id.saturating_add(1));
+        if kind.is_tracked() {
+            self.link.on_sent(SentUpdate::Sent(Sent {
+                command_id: id,
+                kind,
+                sent_ns: now_ns,
+            }));
+        }
+        // The driver has caught the model up to `now_ns` before the cycle that sends.
+        // The streamer does not answer a refused command; the model counts the refusal.
+        if let Ok(Some(tr)) = self.model.command(command, now_ns) {
+            self.report_transition(&tr);
+        }
+        Ok(())
+    }
+}
+
+/// The release loop's arm: forwards to the simulated arm at the simulated time.
+struct InProcessPort<'a> {
+    arm: &'a RefCell<SimArm>,
+    clock: &'a SimClock,
+}
+
+impl ArmPort for InProcessPort<'_> {
+    fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
+        self.arm.borrow_mut().send(cmd, self.clock.now_ns())
+    }
+}
+
+/// The latest estimate, each once (the estimator service's seqlock, in-process).
+struct LatestEstimate<'a>(&'a Cell<Option<Estimate>>);
+
+impl Inbox<Estimate> for LatestEstimate<'_> {
+    fn take(&mut self) -> Option<Estimate> {
+        self.0.take()
+    }
+}
+
+/// The camera and the estimator it feeds.
+struct Vision<'a> {
+    camera: CameraModel,
+    start_ns: u64,
+    latency_ns: u64,
+    next_frame: u64,
+    /// The next observation to arrive, and when.
+    pending: (u64, Observation),
+    estimator: Estimator,
+    idle_ns: u64,
+    last_update_ns: u64,
+    latest: &'a Cell<Option<Estimate>>,
+}
+
+impl Vision<'_> {
+    /// The next detected frame's arrival time and observation (the camera thread's draws,
+    /// in its order).
+    fn next_observation(
+        camera: &mut CameraModel,
+        start_ns: u64,
+        latency_ns: u64,
+        next_frame: &mut u64,
+        truth: &impl Fn(u64) -> crate::kinematics::Pose,
+    ) -> (u64, Observation) {
+        loop {
+            let frame = camera.frame(start_ns, *next_frame);
+            *next_frame += 1;
+            if frame.detected {
+                let obs = camera.observe(frame.capture_ns, &truth(frame.capture_ns));
+                return (frame.capture_ns + latency_ns, obs);
+            }
+        }
+    }
+
+    fn update(&mut self, t_ns: u64) {
+        self.latest.set(Some(*self.estimator.update(t_ns)));
+        self.last_update_ns = t_ns;
+    }
+
+    /// Arrivals and updates up to `t_ns`, in time order.
+    fn catch_up(
+        &mut self,
+        t_ns: u64,
+        truth: &impl Fn(u64) -> crate::kinematics::Pose,
+    ) -> Result<(), PushError> {
+        loop {
+            let arrival = self.pending.0;
+            let idle_at = self.last_update_ns.saturating_add(self.idle_ns);
+            if arrival.min(idle_at) > t_ns {
+                return Ok(());
+            }
+            if arrival <= idle_at {
+                self.estimator.push(&self.pending.1)?;
+                self.update(arrival);
+                self.pending = Self::next_observation(
+                    &mut self.camera,
+                    self.start_ns,
+                    self.latency_ns,
+                    &mut self.next_frame,
+                    truth,
+                );
+            } else {
+                self.update(idle_at);
+            }
+        }
+    }
+}
+
+/// Runs one cutting trial of `cfg` in `mode` on simulated time; `seed` is mixed into the
+/// camera's and the simulated arm's seeds (0 keeps the configured ones).
+pub fn run_cutting_trial(
+    cfg: &FirmwareConfig,
+    mode: Mode,
+    seed: u64,
+) -> Result<TrialResult, SimError> {
+    let truth: Ramped = cfg
+        .motion
+        .build(None, None)
+        .map_err(|e| SimError::config("motion", e))?;
+    let pose_at = |t_ns: u64| truth.pose_at(ns_to_s(t_ns.saturating_sub(START_NS)));
+    let clock = SimClock::starting_at(START_NS);
+
+    // The arm and the client's receive core.
+    let mut arm_cfg = cfg.dvrk.sim.clone();
+    arm_cfg.seed = mix(arm_cfg.seed, seed);
+    arm_cfg
+        .validate()
+        .map_err(|(k, r)| SimError::config(&format!("dvrk.sim.{k}"), r))?;
+    let src = cfg
+        .dvrk
+        .streamer_addr()
+        .map_err(|(k, r)| SimError::config(&format!("dvrk.{k}"), r))?;
+    let (completion_tx, completion_rx) =
+        HeapRb::<CompletionEvent>::new(cfg.dvrk.completion_capacity.max(16)).split();
+    let arm = RefCell::new(SimArm {
+        model: SimArmModel::new(&arm_cfg, START_NS),
+        link: LinkCore::new(src.ip(), s_to_ns(cfg.dvrk.command_timeout_s)),
+        src,
+        arm: cfg.dvrk.arm.clone(),
+        t0_ns: START_NS,
+        period_ns: s_to_ns(1.0 / arm_cfg.rate_hz).max(1),
+        next_report_ns: START_NS,
+        link_timeout_ns: s_to_ns(cfg.dvrk.link_timeout_s),
+        rotation: Frame::from_translation([0.0; 3]).rotation,
+        next_id: 1,
+        buf: [0u8; MAX_DATAGRAM],
+        completions: completion_tx,
+        done: Vec::with_capacity(16),
+        encode_error: None,
+    });
+    let ready = {
+        let mut a = arm.borrow_mut();
+        a.catch_up(START_NS);
+        if let Some(e) = a.encode_error.take() {
+            return Err(e.into());
+        }
+        let pose = a.link.state().pose;
+        a.rotation = pose.rotation;
+        pose
+    };
+
+    // The camera and the estimator.
+    let mut camera_cfg = cfg.camera.clone();
+    camera_cfg.seed = mix(camera_cfg.seed, seed);
+    camera_cfg
+        .validate()
+        .map_err(|(k, r)| SimError::config(&format!("camera.{k}"), r))?;
+    let latest = Cell::new(None);
+    let mut camera = CameraModel::new(&camera_cfg);
+    let latency_ns = camera.latency_ns();
+    let mut next_frame = 0;
+    let pending =
+        Vision::next_observation(&mut camera, START_NS, latency_ns, &mut next_frame, &pose_at);
+    let mut vision = Vision {
+        camera,
+        start_ns: START_NS,
+        latency_ns,
+        next_frame,
+        pending,
+        estimator: Estimator::new(cfg.estimator.clone())
+            .map_err(|e| SimError::config("estimator", e))?,
+        idle_ns: s_to_ns(cfg.estimator.missing_timeout_s / 4.0).max(1),
+        last_update_ns: START_NS,
+        latest: &latest,
+    };
+
+    // The release loop.
+    let mut sync = cfg.sync.clone();
+    sync.mode = mode;
+    let steps = cutting_steps(&cfg.tasks.cutting);
+    let closed = cfg.tasks.cutting.jaw_closed_rad;
+    let planned = steps
+        .iter()
+        .filter(|s| {
+            matches!(
+                s,
+                Step::Tissue {
+                    jaw_rad: Some(_),
+                    ..
+                }
+            )
+        })
+        .count();
+    let last_step = steps.len() as u64 - 1;
+    let (mut step_tx, step_rx) = HeapRb::<Step>::new(steps.len().max(1)).split();
+    for step in steps.iter().copied() {
+        let _ = step_tx.try_push(step);
+    }
+    let (event_tx, mut events) = HeapRb::<SyncEvent>::new(sync.queue_capacity.max(4096)).split();
+    let (failure_tx, mut failures) = HeapRb::<CommandFailure>::new(16).split();
+    let arm_ready = Arc::new(AtomicBool::new(true));
+    let scheduler = Scheduler::new(&sync, ready.translation)
+        .map_err(|e| SimError::config(&format!("sync.{}", e.key), &e.reason))?;
+    let inputs = ReleaseInputs {
+        forecasts: LatestEstimate(&latest),
+        completions: CompletionInbox {
+            events: completion_rx,
+            failures: failure_tx,
+            failures_dropped: 0,
+        },
+        steps: step_rx,
+        arm_ready: Arc::clone(&arm_ready),
+        stop: Arc::new(AtomicBool::new(false)),
+    };
+    let port = InProcessPort {
+        arm: &arm,
+        clock: &clock,
+    };
+    let mut release = ReleaseLoop::new(scheduler, inputs, port, event_tx, sync.poll_period_s);
+
+    let line = CutLine {
+        start: cfg.tasks.cutting.start_m,
+        direction: cfg
+            .tasks
+            .cutting
+            .unit_direction()
+            .unwrap_or([0.0, 1.0, 0.0]),
+        length_m: cfg.tasks.cutting.length_m,
+    };
+    let disengage_m = cfg.tasks.cutting.disengage_m;
+    let limit_ns = START_NS.saturating_add(s_to_ns(TIME_LIMIT_S));
+    let mut cut_ids = Vec::with_capacity(planned);
+    let mut cuts = Vec::with_capacity(planned);
+    let mut stopped = None;
+    let mut last_done = false;
+    let mut still = 0u32;
+    while stopped.is_none() && !last_done {
+        let t = clock.now_ns();
+        if t >= limit_ns {
+            stopped = Some(Stopped::TimeLimit);
+            break;
+        }
+        vision.catch_up(t, &pose_at)?;
+        {
+            let mut a = arm.borrow_mut();
+            a.catch_up(t);
+            arm_ready.store(
+                health(a.link.state(), t, a.link_timeout_ns).is_ok(),
+                Ordering::Release,
+            );
+        }
+        score(
+            &arm,
+            &cut_ids,
+            &mut cuts,
+            &mut stopped,
+            &line,
+            disengage_m,
+            &pose_at,
+        );
+        if stopped.is_some() {
+            break;
+        }
+        release.cycle(&clock);
+        while let Some(event) = events.try_pop() {
+            match event {
+                SyncEvent::Sent {
+                    cmd: ArmCommand::Jaw { angle_rad, id },
+                    ..
+                } if angle_rad == closed => cut_ids.push(id),
+                SyncEvent::StepDone { step, .. } if step == last_step => last_done = true,
+                _ => {}
+            }
+        }
+        score(
+            &arm,
+            &cut_ids,
+            &mut cuts,
+            &mut stopped,
+            &line,
+            disengage_m,
+            &pose_at,
+        );
+        if let Some(f) = failures.try_pop() {
+            stopped.get_or_insert(Stopped::ArmFailure(f.cause.to_string()));
+        }
+        if let Some(e) = arm.borrow_mut().encode_error.take() {
+            return Err(e.into());
+        }
+        still = if clock.now_ns() == t { still + 1 } else { 0 };
+        if still > MAX_CYCLES_WITHOUT_TIME {
+            return Err(SimError::Stalled { t_ns: t });
+        }
+    }
+    let max_error_mm = cuts.iter().map(|c| c.1).reduce(f64::max);
+    Ok(TrialResult {
+        mode,
+        finished: last_done && stopped.is_none() && cuts.len() == planned,
+        stopped,
+        cuts,
+        max_error_mm,
+        time_s: ns_to_s(clock.now_ns() - START_NS),
+    })
+}
+
+/// Scores the cuts completed since the last look; a cut off the gauze stops the trial.
+fn score(
+    arm: &RefCell<SimArm>,
+    cut_ids: &[u64],
+    cuts: &mut Vec<(f64, f64)>,
+    stopped: &mut Option<Stopped>,
+    line: &CutLine,
+    disengage_m: f64,
+    pose_at: &impl Fn(u64) -> crate::kinematics::Pose,
+) {
+    for (id, tip, at_ns) in arm.borrow_mut().done.drain(..) {
+        if stopped.is_some() || !cut_ids.contains(&id) {
+            continue;
+        }
+        let error = line.deviation(&tip, &pose_at(at_ns));
+        cuts.push((ns_to_s(at_ns - START_NS), error * 1e3));
+        if error > disengage_m {
+            *stopped = Some(Stopped::Disengaged {
+                increment: cuts.len(),
+                error_mm: error * 1e3,
+            });
+        }
+    }
+}
