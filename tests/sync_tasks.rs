@@ -104,3 +104,12 @@ fn debridement_grasps_lifts_drops_and_retries_within_the_budget() {
     assert!(d.outcome().finished);
     assert!(d.record(0, true).is_err());
 }
+
+#[test]
+fn cut_count_counts_the_tissue_steps_that_close_the_jaw() {
+    let cfg = intersync::tasks::CuttingConfig::default();
+    let steps = intersync::tasks::cutting_steps(&cfg);
+    // 50 mm in 2.5 mm increments: 21 points, the first only approached, then 20 cuts.
+    assert_eq!(intersync::tasks::cut_count(&steps), 20);
+    assert_eq!(intersync::tasks::cut_count(&[]), 0);
+}

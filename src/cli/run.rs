@@ -28,7 +28,7 @@ use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox};
 use crate::session::scoring::CutLine;
 use crate::sim::camera;
 use crate::sync::{ArmCommand, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step, SyncEvent};
-use crate::tasks::cutting_steps;
+use crate::tasks::{cut_count, cutting_steps};
 
 /// How often the driver looks at events, the arm's health and the clock.
 const DRIVER_PERIOD: Duration = Duration::from_millis(5);
@@ -224,18 +224,7 @@ fn cutting_trial(
 
     let steps = cutting_steps(&cfg.tasks.cutting);
     let closed = cfg.tasks.cutting.jaw_closed_rad;
-    let planned = steps
-        .iter()
-        .filter(|s| {
-            matches!(
-                s,
-                Step::Tissue {
-                    jaw_rad: Some(_),
-                    ..
-                }
-            )
-        })
-        .count();
+    let planned = cut_count(&steps);
     let (mut step_tx, step_rx) = HeapRb::<Step>::new(steps.len().max(1)).split();
     let (event_tx, mut events) =
         HeapRb::<SyncEvent>::new(cfg.sync.queue_capacity.max(4096)).split();
@@ -273,15 +262,7 @@ fn cutting_trial(
         let _ = step_tx.try_push(step);
     }
 
-    let line = CutLine {
-        start: cfg.tasks.cutting.start_m,
-        direction: cfg
-            .tasks
-            .cutting
-            .unit_direction()
-            .unwrap_or([0.0, 1.0, 0.0]),
-        length_m: cfg.tasks.cutting.length_m,
-    };
+    let line = CutLine::of(&cfg.tasks.cutting);
     let began = Instant::now();
     let mut cut_ids = Vec::with_capacity(planned);
     let mut cuts = Vec::with_capacity(planned);

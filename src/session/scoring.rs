@@ -10,6 +10,7 @@
 use nalgebra::Vector3;
 
 use crate::kinematics::Pose;
+use crate::tasks::CuttingConfig;
 
 /// A straight cut line of the tissue, in the arm frame at home.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -21,6 +22,16 @@ pub struct CutLine {
 }
 
 impl CutLine {
+    /// The configured line (a direction that cannot be normalised is refused by
+    /// `CuttingConfig::validate`, so the fallback is never used on a loaded config).
+    pub fn of(cfg: &CuttingConfig) -> CutLine {
+        CutLine {
+            start: cfg.start_m,
+            direction: cfg.unit_direction().unwrap_or([0.0, 1.0, 0.0]),
+            length_m: cfg.length_m,
+        }
+    }
+
     /// The line's midpoint: the tissue's centre of rotation.
     pub fn centre(&self) -> [f64; 3] {
         std::array::from_fn(|i| self.start[i] + 0.5 * self.length_m * self.direction[i])

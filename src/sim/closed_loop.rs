@@ -52,7 +52,7 @@ use crate::sync::{
     ArmCommand, ArmPort, ArmSendError, Inbox, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step,
     SyncEvent,
 };
-use crate::tasks::cutting_steps;
+use crate::tasks::{cut_count, cutting_steps};
 use crate::vision::Observation;
 
 /// Simulated time of the profile's t = 0 (not 0: a zero arrival time means "never" to the
@@ -448,18 +448,7 @@ pub fn run_cutting_trial(
     sync.mode = mode;
     let steps = cutting_steps(&cfg.tasks.cutting);
     let closed = cfg.tasks.cutting.jaw_closed_rad;
-    let planned = steps
-        .iter()
-        .filter(|s| {
-            matches!(
-                s,
-                Step::Tissue {
-                    jaw_rad: Some(_),
-                    ..
-                }
-            )
-        })
-        .count();
+    let planned = cut_count(&steps);
     let last_step = steps.len() as u64 - 1;
     let (mut step_tx, step_rx) = HeapRb::<Step>::new(steps.len().max(1)).split();
     for step in steps.iter().copied() {
@@ -487,15 +476,7 @@ pub fn run_cutting_trial(
     };
     let mut release = ReleaseLoop::new(scheduler, inputs, port, event_tx, sync.poll_period_s);
 
-    let line = CutLine {
-        start: cfg.tasks.cutting.start_m,
-        direction: cfg
-            .tasks
-            .cutting
-            .unit_direction()
-            .unwrap_or([0.0, 1.0, 0.0]),
-        length_m: cfg.tasks.cutting.length_m,
-    };
+    let line = CutLine::of(&cfg.tasks.cutting);
     let disengage_m = cfg.tasks.cutting.disengage_m;
     let limit_ns = START_NS.saturating_add(s_to_ns(TIME_LIMIT_S));
     let mut cut_ids = Vec::with_capacity(planned);

@@ -57,3 +57,19 @@ pub fn cutting_steps(cfg: &CuttingConfig) -> Vec<Step> {
     }
     steps
 }
+
+/// The number of cuts in a step sequence: tissue steps that close the jaw on the point.
+pub fn cut_count(steps: &[Step]) -> usize {
+    steps
+        .iter()
+        .filter(|s| {
+            matches!(
+                s,
+                Step::Tissue {
+                    jaw_rad: Some(_),
+                    ..
+                }
+            )
+        })
+        .count()
+}

@@ -12,5 +12,5 @@ pub mod cutting;
 pub mod debridement;
 
 pub use config::{CuttingConfig, DebridementConfig, TasksConfig};
-pub use cutting::cutting_steps;
+pub use cutting::{cut_count, cutting_steps};
 pub use debridement::{Attempt, Debridement, DebridementOutcome, TaskError};
