@@ -1,7 +1,8 @@
-//! Numeric CSV tables with a fixed header, as read by `ik`, `fk`, `estimate` and playback.
+//! Numeric tables as read by `ik`, `fk`, `estimate` and playback: CSV with a fixed header,
+//! and headerless whitespace-separated columns (the IntERAct trace format).
 //!
-//! Every error names the 1-based line (the header is line 1) and the reason. Fields are
-//! trimmed; an empty field is `None`, so each caller decides whether it is allowed.
+//! Every error names the 1-based line (a CSV header is line 1) and the reason. CSV fields
+//! are trimmed; an empty CSV field is `None`, so each caller decides whether it is allowed.
 
 use std::io::BufRead;
 
@@ -84,6 +85,32 @@ pub fn read_rows<const N: usize>(
             found: first.trim().to_string(),
         });
     }
+    read_data(lines, header, order, |text| {
+        text.trim().split(',').map(str::trim).collect()
+    })
+}
+
+/// Reads every row of a headerless table whose fields are separated by whitespace, one
+/// column per name in `columns` (blank lines are skipped; the first line is line 1). The
+/// first column is a time.
+pub fn read_whitespace_rows<const N: usize>(
+    input: impl BufRead,
+    columns: &[&str; N],
+    order: TimeOrder,
+) -> Result<Vec<Row<N>>, TableError> {
+    let lines = input.lines().enumerate().map(|(i, l)| (i + 1, l));
+    read_data(lines, columns, order, |text| {
+        text.split_whitespace().collect()
+    })
+}
+
+/// The data rows of `lines`, each split into fields by `split`.
+fn read_data<const N: usize>(
+    lines: impl Iterator<Item = (usize, std::io::Result<String>)>,
+    header: &[&str; N],
+    order: TimeOrder,
+    split: impl for<'a> Fn(&'a str) -> Vec<&'a str>,
+) -> Result<Vec<Row<N>>, TableError> {
     let mut rows = Vec::new();
     let mut previous_t = f64::NEG_INFINITY;
     for (line, text) in lines {
@@ -94,7 +121,7 @@ pub fn read_rows<const N: usize>(
         if text.trim().is_empty() {
             continue;
         }
-        let row = parse_row(line, &text, header)?;
+        let row = parse_row(line, &split(&text), header)?;
         let t = row.values[0].ok_or_else(|| TableError::Missing {
             line,
             column: header[0].to_string(),
@@ -117,10 +144,9 @@ pub fn read_rows<const N: usize>(
 
 fn parse_row<const N: usize>(
     line: usize,
-    text: &str,
+    fields: &[&str],
     header: &[&str; N],
 ) -> Result<Row<N>, TableError> {
-    let fields: Vec<&str> = text.trim().split(',').map(str::trim).collect();
     if fields.len() != N {
         return Err(TableError::FieldCount {
             line,
@@ -234,5 +260,63 @@ mod tests {
         assert!(read_rows("t,a,b\n1,0,0\n1,0,0\n".as_bytes(), &H, TimeOrder::Any).is_ok());
         assert_eq!(read("t,a,b\n"), Err(TableError::NoRows));
         assert_eq!(read(""), Err(TableError::NoRows));
+    }
+
+    fn read_ws(text: &str) -> Result<Vec<Row<3>>, TableError> {
+        read_whitespace_rows(text.as_bytes(), &H, TimeOrder::Increasing)
+    }
+
+    #[test]
+    fn whitespace_rows_have_no_header_and_the_same_errors() {
+        let rows = read_ws("0 1.5 -2\n\n  0.2\t3   4 \n").unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[0].line, 1);
+        assert_eq!(
+            rows[1],
+            Row {
+                line: 3,
+                values: [Some(0.2), Some(3.0), Some(4.0)]
+            }
+        );
+        assert_eq!(
+            read_ws("0 1 2\n0.2 1\n"),
+            Err(TableError::FieldCount {
+                line: 2,
+                expected: 3,
+                found: 2
+            })
+        );
+        assert_eq!(
+            read_ws("0 1 2 3\n"),
+            Err(TableError::FieldCount {
+                line: 1,
+                expected: 3,
+                found: 4
+            })
+        );
+        assert_eq!(
+            read_ws("0 1 2\n0.2 1,5 2\n"),
+            Err(TableError::BadNumber {
+                line: 2,
+                column: "a".into(),
+                text: "1,5".into()
+            })
+        );
+        assert_eq!(
+            read_ws("0 NaN 2\n"),
+            Err(TableError::NotFinite {
+                line: 1,
+                column: "a".into()
+            })
+        );
+        assert_eq!(
+            read_ws("0 1 2\n0.2 1 2\n0.1 1 2\n"),
+            Err(TableError::TimeNotIncreasing {
+                line: 3,
+                t: 0.1,
+                previous: 0.2
+            })
+        );
+        assert_eq!(read_ws("\n \n"), Err(TableError::NoRows));
     }
 }

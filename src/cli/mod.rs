@@ -5,6 +5,7 @@
 
 mod estimate;
 mod kinematics;
+mod motion;
 mod platform;
 mod run;
 mod sim;

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use super::motion::MotionArgs;
 use super::{Failure, load_config};
 use crate::can::Backend;
 use crate::can::link::{CanLink, LinkReport};
@@ -28,9 +29,12 @@ pub struct PlatformArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Motion profile: a preset or a name under [motion.profiles] (default: motion.profile).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "motion")]
     profile: Option<String>,
-    /// Seconds of motion, then the ramp home (default: until SIGINT/SIGTERM).
+    #[command(flatten)]
+    motion: MotionArgs,
+    /// Seconds of motion, then the ramp home (default: until SIGINT/SIGTERM, or the
+    /// recording's end).
     #[arg(long)]
     duration: Option<f64>,
     /// Refuse to start without SCHED_FIFO and mlockall.
@@ -153,7 +157,8 @@ pub(super) fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings 
 }
 
 pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
-    let cfg = load_config(args.config.as_deref())?;
+    let mut cfg = load_config(args.config.as_deref())?;
+    args.motion.apply(&mut cfg);
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     let settings = rt_settings(&cfg, args.require_rt);
     let outcome = run_loop(

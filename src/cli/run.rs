@@ -12,6 +12,7 @@ use ringbuf::HeapRb;
 use ringbuf::traits::{Consumer, Producer, Split};
 use serde::Serialize;
 
+use super::motion::MotionArgs;
 use super::platform::{
     MAX_LATENCY_US, can_text, checked_profile, rt_settings, run_loop, summary_text,
 };
@@ -57,6 +58,8 @@ pub struct RunArgs {
     /// Refuse to start without SCHED_FIFO and mlockall.
     #[arg(long)]
     require_rt: bool,
+    #[command(flatten)]
+    motion: MotionArgs,
 }
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
@@ -103,6 +106,7 @@ pub struct RunSummary {
 
 pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let mut cfg = load_config(args.config.as_deref())?;
+    args.motion.apply(&mut cfg);
     if let Some(mode) = args.mode {
         cfg.sync.mode = mode;
     }

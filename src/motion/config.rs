@@ -8,7 +8,6 @@
 //! profiles by name (preset or custom); a custom name may not shadow a preset.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -229,6 +228,14 @@ impl MotionConfig {
         Ok(())
     }
 
+    /// Makes `spec` the profile to run, registered under its path (the CLI's `--motion`;
+    /// a custom profile of that name is replaced).
+    pub fn play(&mut self, spec: PlaybackSpec) {
+        self.profile = spec.path.clone();
+        self.profiles
+            .insert(spec.path.clone(), ProfileSpec::Playback(spec));
+    }
+
     /// Validates the section and builds the profile `name_override` (the CLI's
     /// `--profile`) or, without one, the configured profile, with its ramp. The run lasts
     /// `duration_s` if given, else the profile's natural duration (a playback's length),
@@ -296,7 +303,7 @@ impl MotionConfig {
                 };
                 Box::new(Heartbeat::new(&h, modulation).map_err(located)?)
             }
-            ProfileSpec::Playback(p) => Box::new(Playback::from_file(Path::new(&p.path))?),
+            ProfileSpec::Playback(p) => Box::new(Playback::from_spec(&p)?),
             ProfileSpec::Sum(s) => {
                 let parts = s
                     .parts
@@ -319,11 +326,14 @@ impl MotionConfig {
 
 #[cfg(test)]
 mod tests {
+    use std::path::Path;
+
     use super::*;
     use crate::config::FirmwareConfig;
     use crate::kinematics::Pose;
     use crate::motion::check::validate;
     use crate::motion::tests::{measure_amplitude, measure_period};
+    use crate::motion::{Origin, PlaybackFormat, SignedAxis};
 
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
@@ -546,6 +556,44 @@ parts = ["slow-breath", "pulse"]
     }
 
     #[test]
+    fn playback_keys_parse_and_bad_axis_maps_name_their_key() {
+        let cfg = parse(
+            "[motion.profiles.p.playback]\npath = \"t.txt\"\nformat = \"interact\"\n\
+             axes = [\"-y\", \"x\", \"z\"]\norigin = \"first\"\nstart_s = 5.0\n",
+        )
+        .unwrap();
+        cfg.validate().unwrap();
+        let ProfileSpec::Playback(p) = &cfg.profiles["p"] else {
+            panic!("{:?}", cfg.profiles["p"])
+        };
+        assert_eq!(p.format, PlaybackFormat::Interact);
+        assert_eq!(
+            p.axes(),
+            [SignedAxis::Y.negated(), SignedAxis::X, SignedAxis::Z]
+        );
+        assert_eq!(p.origin(), Origin::First);
+        assert_eq!(p.start_s, 5.0);
+        let key = |text: &str| parse(text).unwrap().validate().unwrap_err().0;
+        assert_eq!(
+            key("[motion.profiles.p.playback]\npath = \"t\"\naxes = [\"y\", \"x\", \"z\"]\n"),
+            "profiles.p.playback.axes"
+        );
+        let e =
+            parse("[motion.profiles.p.playback]\npath = \"t\"\nformat = \"tsv\"\n").unwrap_err();
+        assert!(e.contains("unknown variant `tsv`"), "{e}");
+        let e = parse("[motion.profiles.p.playback]\npath = \"t\"\naxes = [\"y\", \"q\", \"z\"]\n")
+            .unwrap_err();
+        assert!(e.contains("`q` is not a recorded axis"), "{e}");
+        let mut played = MotionConfig::default();
+        played.play(PlaybackSpec::of("rec.txt", PlaybackFormat::Interact));
+        assert_eq!(played.profile, "rec.txt");
+        assert!(matches!(
+            played.resolve("rec.txt"),
+            Some(ProfileSpec::Playback(_))
+        ));
+    }
+
+    #[test]
     fn playback_builds_from_a_file_and_keeps_line_numbers() {
         let dir = std::env::temp_dir();
         let good = dir.join(format!("intersync-motion-good-{}.csv", std::process::id()));
@@ -561,9 +609,10 @@ parts = ["slow-breath", "pulse"]
             ramp_s: 1.0,
             profiles: BTreeMap::from([(
                 "rec".to_string(),
-                ProfileSpec::Playback(PlaybackSpec {
-                    path: path.display().to_string(),
-                }),
+                ProfileSpec::Playback(PlaybackSpec::of(
+                    &path.display().to_string(),
+                    PlaybackFormat::Csv,
+                )),
             )]),
             ..MotionConfig::default()
         };

@@ -28,7 +28,10 @@ pub use config::{MotionConfig, PRESETS, ProfileSpec, SumSpec};
 pub use envelope::Ramped;
 pub use error::{Issue, ProfileError};
 pub use heartbeat::{Heartbeat, HeartbeatSpec, MAX_HARMONICS};
-pub use playback::{HEADER as PLAYBACK_HEADER, Playback, PlaybackSpec};
+pub use playback::{
+    HEADER as PLAYBACK_HEADER, INTERACT_COLUMNS, Origin, Playback, PlaybackFormat, PlaybackSpec,
+    SignedAxis,
+};
 pub use sine::{AngularSine, LinearSine, Sine, SineSpec};
 pub use sum::Sum;
 
