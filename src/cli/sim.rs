@@ -1,6 +1,8 @@
-//! `intersync sim EXPERIMENT`: the paper's experiments on the simulated closed loop. Runs
-//! the trials on worker threads with a progress bar on stderr, writes `NAME.md`,
-//! `NAME.json` and `NAME.svg` into `--out`, and prints the table and the real-time factor.
+//! `intersync sim EXPERIMENT`: the paper's experiments on the simulated closed loop (cutting
+//! and debridement also on a recording, `--motion`), and `patient` over a directory of
+//! traces (`--traces`). Runs the trials on worker threads with a progress bar on stderr,
+//! writes `NAME.md`, `NAME.json` and `NAME.svg` into `--out`, and prints the table and the
+//! real-time factor.
 
 use std::num::NonZero;
 use std::path::PathBuf;
@@ -9,6 +11,7 @@ use std::time::Instant;
 use clap::builder::PossibleValuesParser;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::motion::MotionArgs;
 use super::{Failure, load_config};
 use crate::sim::closed_loop::SimError;
 use crate::sim::experiments::config::MAX_TRIALS;
@@ -39,6 +42,13 @@ pub struct SimArgs {
     /// Worker threads (default: the available parallelism).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1024))]
     jobs: Option<u32>,
+    /// cutting, debridement: the platform plays this recording, each trial from a seeded
+    /// offset into it.
+    #[command(flatten)]
+    motion: MotionArgs,
+    /// patient: the directory of patient traces (`*.txt`, IntERAct format).
+    #[arg(long, value_name = "DIR")]
+    traces: Option<PathBuf>,
 }
 
 fn experiment_names() -> PossibleValuesParser {
@@ -46,7 +56,7 @@ fn experiment_names() -> PossibleValuesParser {
         Experiment::ALL
             .iter()
             .map(|e| e.name())
-            .chain([ALL])
+            .chain([Experiment::Patient.name(), ALL])
             .collect::<Vec<_>>(),
     )
 }
@@ -77,13 +87,17 @@ impl Progress for TrialBar {
     }
 }
 
-/// A bad config behind a trial is the user's input; anything else is the simulator's.
+/// A bad config, recording, traces directory or option is the user's input; anything else
+/// is the simulator's.
 fn failure(e: ExperimentError) -> Failure {
     match &e {
         ExperimentError::Trial(TrialError::Sim {
             source: SimError::Config { .. },
             ..
-        }) => Failure::input(e),
+        })
+        | ExperimentError::Recording { .. }
+        | ExperimentError::Traces(_)
+        | ExperimentError::Options { .. } => Failure::input(e),
         _ => Failure::system(e),
     }
 }
@@ -99,6 +113,18 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
         Some(e) => vec![e],
         None => Experiment::ALL.to_vec(),
     };
+    let recording = args.motion.recording();
+    // Checked before any experiment runs, so `sim all --motion` fails at once.
+    if recording.is_some() && !chosen.iter().all(|e| e.plays_recordings()) {
+        return Err(Failure::input(
+            "--motion applies to `sim cutting` and `sim debridement` only",
+        ));
+    }
+    if args.traces.is_some() != (chosen == [Experiment::Patient]) {
+        return Err(Failure::input(
+            "--traces DIR goes with `sim patient`, which needs it",
+        ));
+    }
     prepare(&args.out).map_err(out_failure)?;
     let jobs = args.jobs.map_or_else(
         || std::thread::available_parallelism().map_or(1, NonZero::get),
@@ -108,6 +134,8 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
         trials: args.trials,
         seed: args.seed,
         jobs,
+        recording,
+        traces: args.traces.clone(),
     };
     for experiment in chosen {
         let bar = TrialBar::new(experiment);

@@ -185,6 +185,23 @@ impl Default for LatencyExperiment {
     }
 }
 
+/// `sim patient`: cutting over every trace of a directory, each of the three modes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PatientExperiment {
+    /// Trials per trace and mode.
+    pub trials: u32,
+}
+
+impl Default for PatientExperiment {
+    fn default() -> Self {
+        PatientExperiment { trials: 3 }
+    }
+}
+
+/// Least time a trial on a recording starts before the recording's end, s.
+pub const MIN_RECORDING_TAIL_S: f64 = 60.0;
+
 /// The `[experiments]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -192,22 +209,29 @@ pub struct ExperimentsConfig {
     /// Simulated seconds after which an unfinished trial is stopped (the paper's slowest
     /// trials took about 210 s).
     pub time_limit_s: f64,
+    /// On a recording (`--motion`, `sim patient`), each trial starts at a seeded offset at
+    /// least this long before the recording's end (≥ 60 s), and stops when the recording
+    /// ends if it has not finished by then.
+    pub recording_tail_s: f64,
     pub cutting: CuttingExperiment,
     pub frequency_sweep: FrequencySweepExperiment,
     pub multi_axis: MultiAxisExperiment,
     pub debridement: DebridementExperiment,
     pub latency: LatencyExperiment,
+    pub patient: PatientExperiment,
 }
 
 impl Default for ExperimentsConfig {
     fn default() -> Self {
         ExperimentsConfig {
             time_limit_s: 400.0,
+            recording_tail_s: 120.0,
             cutting: CuttingExperiment::default(),
             frequency_sweep: FrequencySweepExperiment::default(),
             multi_axis: MultiAxisExperiment::default(),
             debridement: DebridementExperiment::default(),
             latency: LatencyExperiment::default(),
+            patient: PatientExperiment::default(),
         }
     }
 }
@@ -249,6 +273,13 @@ impl ExperimentsConfig {
     /// Check every key; on failure return (key path relative to `[experiments]`, reason).
     pub fn validate(&self) -> Result<(), Issue> {
         positive_up_to("time_limit_s", self.time_limit_s, 86_400.0)?;
+        within(
+            "recording_tail_s",
+            self.recording_tail_s,
+            MIN_RECORDING_TAIL_S,
+            86_400.0,
+        )?;
+        trials("patient.trials", self.patient.trials)?;
 
         let c = &self.cutting;
         trials("cutting.trials", c.trials)?;
@@ -326,6 +357,8 @@ mod tests {
             c.validate().unwrap_err().0
         };
         assert_eq!(key(|c| c.time_limit_s = 0.0), "time_limit_s");
+        assert_eq!(key(|c| c.recording_tail_s = 59.0), "recording_tail_s");
+        assert_eq!(key(|c| c.patient.trials = 0), "patient.trials");
         assert_eq!(key(|c| c.cutting.trials = 0), "cutting.trials");
         assert_eq!(
             key(|c| c.cutting.frequency_hz = f64::NAN),

@@ -6,6 +6,7 @@ use serde::Serialize;
 use super::Experiment;
 use super::markdown::{Table, controller, trial_cells, trial_header};
 use super::plot::{self, Labels, Series, mode_color};
+use super::recording::{Recording, describe, on_recording};
 use super::report::{RenderError, Rendered, json};
 use super::runner::Condition;
 use super::setup::{lateral, with_motion};
@@ -24,6 +25,19 @@ pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<()>> {
     Condition::per_mode(&moving, &MODES, Task::Cutting, trials.unwrap_or(e.trials))
 }
 
+/// As [`plan`], the platform playing `recording` instead (`sim cutting --motion`).
+pub fn plan_on(
+    cfg: &FirmwareConfig,
+    trials: Option<u32>,
+    recording: &Recording,
+) -> Vec<Condition<()>> {
+    let trials = trials.unwrap_or(cfg.experiments.cutting.trials);
+    on_recording(
+        Condition::per_mode(cfg, &MODES, Task::Cutting, trials),
+        recording,
+    )
+}
+
 /// One trial of `cutting.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CuttingTrial {
@@ -36,6 +50,9 @@ pub struct CuttingTrial {
     pub max_error_mm: Option<f64>,
     /// Simulated duration, s.
     pub time_s: f64,
+    /// On a recording (`--motion`): seconds into it the trial started at.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offset_s: Option<f64>,
 }
 
 /// `cutting.json`: `{"trials": [CuttingTrial, …]}`, by mode (none, full, intermittent),
@@ -90,6 +107,10 @@ pub fn render(
                 finished: r.finished,
                 max_error_mm: reported_error(r).map(round3),
                 time_s: round3(r.time_s),
+                offset_s: cond
+                    .recording
+                    .as_ref()
+                    .map(|rec| round3(rec.offset_s(i as u32 + 1))),
             });
             series.push(Series {
                 legend: (i == 0).then(|| controller(cond.mode).to_string()),
@@ -100,12 +121,18 @@ pub fn render(
         }
         summaries.push((cond.mode, Summary::of(rs)));
     }
+    let motion = match &conditions[0].recording {
+        Some(r) => describe(r),
+        None => format!(
+            "{:.1} mm lateral motion at {} Hz (Table I)",
+            e.amplitude_m * 1e3,
+            e.frequency_hz
+        ),
+    };
     let mut markdown = format!(
-        "## {}: {:.0} mm line, {:.1} mm lateral motion at {} Hz (Table I)\n\n{}\n",
+        "## {}: {:.0} mm line, {motion}\n\n{}\n",
         Experiment::Cutting.name(),
         cfg.tasks.cutting.length_m * 1e3,
-        e.amplitude_m * 1e3,
-        e.frequency_hz,
         table.to_markdown()
     );
     for (mode, s) in &summaries {

@@ -8,6 +8,7 @@ use serde::Serialize;
 use super::Experiment;
 use super::markdown::{Table, controller, finish};
 use super::plot::{self, Bar, Labels, mode_color};
+use super::recording::{Recording, describe, on_recording};
 use super::report::{RenderError, Rendered, json};
 use super::runner::Condition;
 use super::setup::{lateral, with_motion};
@@ -30,6 +31,19 @@ pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<()>> {
     )
 }
 
+/// As [`plan`], the platform playing `recording` instead (`sim debridement --motion`).
+pub fn plan_on(
+    cfg: &FirmwareConfig,
+    trials: Option<u32>,
+    recording: &Recording,
+) -> Vec<Condition<()>> {
+    let trials = trials.unwrap_or(cfg.experiments.debridement.trials);
+    on_recording(
+        Condition::per_mode(cfg, &MODES, Task::Debridement, trials),
+        recording,
+    )
+}
+
 /// One trial of `debridement.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DebridementTrial {
@@ -48,6 +62,9 @@ pub struct DebridementTrial {
     /// Why the trial ended early (`null` if it did not; running out of attempts is not
     /// ending early).
     pub stopped: Option<String>,
+    /// On a recording (`--motion`): seconds into it the trial started at.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offset_s: Option<f64>,
 }
 
 /// One controller's totals in `debridement.json`.
@@ -145,18 +162,28 @@ pub fn render(
                 inclusions: r.inclusions,
                 time_s: round3(r.time_s),
                 stopped: r.stopped.as_ref().map(ToString::to_string),
+                offset_s: cond
+                    .recording
+                    .as_ref()
+                    .map(|rec| round3(rec.offset_s(i as u32 + 1))),
             });
         }
     }
     let cfg = &conditions[0].cfg;
     let e = &cfg.experiments.debridement;
+    let motion = match &conditions[0].recording {
+        Some(r) => describe(r),
+        None => format!(
+            "{:.1} mm motion at {} Hz",
+            e.amplitude_m * 1e3,
+            e.frequency_hz
+        ),
+    };
     let mut markdown = format!(
-        "## {}: {} inclusions, at most {} grasps, {:.1} mm motion at {} Hz\n\n{}\n",
+        "## {}: {} inclusions, at most {} grasps, {motion}\n\n{}\n",
         Experiment::Debridement.name(),
         cfg.tasks.debridement.inclusions_m.len(),
         cfg.tasks.debridement.max_attempts,
-        e.amplitude_m * 1e3,
-        e.frequency_hz,
         table.to_markdown(),
     );
     for s in &modes {

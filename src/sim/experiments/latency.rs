@@ -37,6 +37,7 @@ pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<f64>> {
                 task: Task::Cutting,
                 mode,
                 trials: trials.unwrap_or(e.trials),
+                recording: None,
             })
         })
         .collect()

@@ -1,11 +1,13 @@
 //! The paper's experiments on the simulated closed loop (`intersync sim`): Table I's
 //! cutting, the frequency sweep, the multi-axis table, debridement, and a latency-variability
-//! sweep the paper argues from but does not tabulate.
+//! sweep the paper argues from but does not tabulate; cutting and debridement also on a
+//! recorded motion (`--motion`), and cutting over a directory of patient traces (`patient`).
 //!
 //! Owns: the `[experiments]` section ([`config`]), how a condition changes the config
-//! ([`setup`]), the per-trial seeds ([`seed`]), running trials on worker threads
-//! ([`runner`]), and each experiment's tables, JSON and figure (one file each). May not
-//! touch: the closed loop itself ([`crate::sim::closed_loop`]), which it only calls.
+//! ([`setup`]), the per-trial seeds ([`seed`]) and offsets into a recording ([`recording`]),
+//! running trials on worker threads ([`runner`]), and each experiment's tables, JSON and
+//! figure (one file each). May not touch: the closed loop itself
+//! ([`crate::sim::closed_loop`]), which it only calls.
 
 pub mod config;
 mod cutting;
@@ -14,7 +16,9 @@ mod frequency_sweep;
 mod latency;
 mod markdown;
 mod multi_axis;
+mod patient;
 mod plot;
+mod recording;
 mod report;
 mod runner;
 mod seed;
@@ -24,11 +28,16 @@ mod summary;
 
 use thiserror::Error;
 
+use std::path::PathBuf;
+
 pub use config::ExperimentsConfig;
+pub use patient::TracesError;
+pub use recording::RecordingError;
 pub use report::{Rendered, WriteError, prepare, write};
 pub use runner::{Progress, TrialError};
 
 use crate::config::FirmwareConfig;
+use crate::motion::PlaybackSpec;
 use crate::sim::closed_loop::TrialResult;
 use crate::sync::Mode;
 use report::RenderError;
@@ -42,10 +51,13 @@ pub enum Experiment {
     MultiAxis,
     Debridement,
     Latency,
+    /// Cutting over a directory of patient traces; not part of [`Experiment::ALL`] (it needs
+    /// the directory).
+    Patient,
 }
 
 impl Experiment {
-    /// Every experiment, in the paper's order.
+    /// Every experiment of the paper, in its order (what `sim all` runs).
     pub const ALL: [Experiment; 5] = [
         Experiment::Cutting,
         Experiment::FrequencySweep,
@@ -62,16 +74,25 @@ impl Experiment {
             Experiment::MultiAxis => "multi-axis",
             Experiment::Debridement => "debridement",
             Experiment::Latency => "latency",
+            Experiment::Patient => "patient",
         }
     }
 
     pub fn from_name(name: &str) -> Option<Experiment> {
-        Experiment::ALL.into_iter().find(|e| e.name() == name)
+        Experiment::ALL
+            .into_iter()
+            .chain([Experiment::Patient])
+            .find(|e| e.name() == name)
+    }
+
+    /// Whether it can run on a recording (`--motion`).
+    pub fn plays_recordings(self) -> bool {
+        matches!(self, Experiment::Cutting | Experiment::Debridement)
     }
 }
 
 /// How to run an experiment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Options {
     /// Trials per condition instead of the configured number.
     pub trials: Option<u32>,
@@ -79,6 +100,10 @@ pub struct Options {
     pub seed: u64,
     /// Worker threads.
     pub jobs: usize,
+    /// Cutting or debridement on this recording instead of the experiment's sine.
+    pub recording: Option<PlaybackSpec>,
+    /// The traces of `patient`.
+    pub traces: Option<PathBuf>,
 }
 
 /// An experiment's outcome.
@@ -96,6 +121,19 @@ pub struct Report {
 pub enum ExperimentError {
     #[error(transparent)]
     Trial(#[from] TrialError),
+    #[error("sim {experiment}: {source}")]
+    Recording {
+        experiment: &'static str,
+        #[source]
+        source: RecordingError,
+    },
+    #[error(transparent)]
+    Traces(#[from] TracesError),
+    #[error("sim {experiment}: {reason}")]
+    Options {
+        experiment: &'static str,
+        reason: &'static str,
+    },
     #[error("sim {experiment}: {source}")]
     Render {
         experiment: &'static str,
@@ -117,21 +155,61 @@ pub fn run(
         options,
         progress,
     };
+    let name = experiment.name();
+    let options_error = |reason| ExperimentError::Options {
+        experiment: name,
+        reason,
+    };
+    if options.recording.is_some() && !experiment.plays_recordings() {
+        return Err(options_error(
+            "--motion applies to cutting and debridement only",
+        ));
+    }
+    if options.traces.is_some() && experiment != Experiment::Patient {
+        return Err(options_error("--traces DIR applies to patient only"));
+    }
+    let recording = |trials: u32| -> Result<Option<recording::Recording>, ExperimentError> {
+        options
+            .recording
+            .as_ref()
+            .map(|spec| {
+                let trials = options.trials.unwrap_or(trials);
+                recording::Recording::load(cfg, spec, name, options.seed, trials).map_err(
+                    |source| ExperimentError::Recording {
+                        experiment: name,
+                        source,
+                    },
+                )
+            })
+            .transpose()
+    };
     match experiment {
-        Experiment::Cutting => run.execute(cutting::plan, cutting::render),
+        Experiment::Cutting => match recording(cfg.experiments.cutting.trials)? {
+            Some(r) => run.execute(|c, t| cutting::plan_on(c, t, &r), cutting::render),
+            None => run.execute(cutting::plan, cutting::render),
+        },
         Experiment::FrequencySweep => run.execute(frequency_sweep::plan, frequency_sweep::render),
         Experiment::MultiAxis => run.execute(multi_axis::plan, multi_axis::render),
-        Experiment::Debridement => run.execute(debridement::plan, debridement::render),
+        Experiment::Debridement => match recording(cfg.experiments.debridement.trials)? {
+            Some(r) => run.execute(|c, t| debridement::plan_on(c, t, &r), debridement::render),
+            None => run.execute(debridement::plan, debridement::render),
+        },
         Experiment::Latency => run.execute(latency::plan, latency::render),
+        Experiment::Patient => {
+            let Some(dir) = options.traces.as_deref() else {
+                return Err(options_error(
+                    "needs --traces DIR, a directory of patient traces",
+                ));
+            };
+            let trials = options.trials.unwrap_or(cfg.experiments.patient.trials);
+            let (recordings, skipped) = patient::load(cfg, dir, options.seed, trials)?;
+            run.execute(
+                |c, t| patient::plan(c, t, &recordings),
+                |conditions, results| patient::render(conditions, results, &skipped),
+            )
+        }
     }
 }
-
-/// An experiment's conditions under a config, each run the configured number of trials
-/// unless told otherwise.
-type Plan<P> = fn(&FirmwareConfig, Option<u32>) -> Vec<Condition<P>>;
-
-/// An experiment's renderer: its conditions and, per condition, the trials in order.
-type Render<P> = fn(&[Condition<P>], &[Vec<TrialResult>]) -> Result<Rendered, RenderError>;
 
 /// One call of [`run`]: what every experiment is run with.
 struct Run<'a> {
@@ -142,10 +220,12 @@ struct Run<'a> {
 }
 
 impl Run<'_> {
+    /// Plans the experiment's conditions under the config (each run the configured number
+    /// of trials unless told otherwise), runs them, and renders the per-condition trials.
     fn execute<P: Sync>(
         &self,
-        plan: Plan<P>,
-        render: Render<P>,
+        plan: impl FnOnce(&FirmwareConfig, Option<u32>) -> Vec<Condition<P>>,
+        render: impl FnOnce(&[Condition<P>], &[Vec<TrialResult>]) -> Result<Rendered, RenderError>,
     ) -> Result<Report, ExperimentError> {
         let name = self.experiment.name();
         let conditions = plan(self.cfg, self.options.trials);
@@ -188,6 +268,8 @@ mod tests {
         for e in Experiment::ALL {
             assert_eq!(Experiment::from_name(e.name()), Some(e));
         }
+        assert_eq!(Experiment::from_name("patient"), Some(Experiment::Patient));
+        assert!(!Experiment::ALL.contains(&Experiment::Patient));
         assert_eq!(Experiment::from_name("all"), None);
         for m in [Mode::None, Mode::Full, Mode::Intermittent] {
             assert_eq!(

@@ -41,6 +41,7 @@ pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<MultiAxi
                 task: Task::Cutting,
                 mode: Mode::Intermittent,
                 trials: trials.unwrap_or(e.trials),
+                recording: None,
             }
         })
         .collect()

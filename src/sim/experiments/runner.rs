@@ -5,11 +5,13 @@
 //! A trial that fails stops the workers from taking new ones; the failure reported is the
 //! first in (condition, trial) order among those that failed.
 
+use std::borrow::Cow;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use thiserror::Error;
 
 use super::mode_key;
+use super::recording::Recording;
 use super::seed::trial_seed;
 use crate::config::FirmwareConfig;
 use crate::sim::closed_loop::{SimError, Task, TrialResult, TrialSpec, run_trial};
@@ -27,6 +29,8 @@ pub struct Condition<P> {
     pub task: Task,
     pub mode: Mode,
     pub trials: u32,
+    /// When the platform plays a recording: each trial starts at its own offset into it.
+    pub recording: Option<Recording>,
 }
 
 impl Condition<()> {
@@ -41,6 +45,7 @@ impl Condition<()> {
                 task,
                 mode,
                 trials,
+                recording: None,
             })
             .collect()
     }
@@ -96,13 +101,20 @@ pub fn run_all<P: Sync>(
             }
             let (c, trial) = work[i];
             let cond = &conditions[c];
+            let (cfg, time_limit_s) = match &cond.recording {
+                Some(r) => {
+                    let (cfg, limit) = r.trial(&cond.cfg, trial, time_limit_s);
+                    (Cow::Owned(cfg), limit)
+                }
+                None => (Cow::Borrowed(&cond.cfg), time_limit_s),
+            };
             let spec = TrialSpec {
                 task: cond.task,
                 mode: cond.mode,
                 seed: trial_seed(run_seed, experiment, &cond.key, trial),
                 time_limit_s,
             };
-            let result = run_trial(&cond.cfg, &spec);
+            let result = run_trial(&cfg, &spec);
             if result.is_err() {
                 failed.store(true, Ordering::Relaxed);
             }
@@ -169,6 +181,7 @@ mod tests {
             task: Task::Cutting,
             mode: Mode::Intermittent,
             trials,
+            recording: None,
         }
     }
 
