@@ -23,7 +23,7 @@ const CHECK_STEP_S: f64 = 5e-3;
 #[derive(Debug, Error)]
 pub enum RecordingError {
     /// Unreadable, malformed, or beyond the platform's workspace or velocity limits.
-    #[error("{file}: {source}")]
+    #[error("{}", named(file, source))]
     Motion {
         file: String,
         #[source]
@@ -35,6 +35,14 @@ pub enum RecordingError {
         length_s: f64,
         tail_s: f64,
     },
+}
+
+/// `source`, prefixed with `file` unless it names the file already (a read error does).
+fn named(file: &str, source: &ProfileError) -> String {
+    match source {
+        ProfileError::Playback { .. } | ProfileError::PlaybackFile { .. } => source.to_string(),
+        _ => format!("{file}: {source}"),
+    }
 }
 
 /// A checked recording and the offset of each trial into it.
@@ -161,4 +169,85 @@ pub fn describe(r: &Recording) -> String {
 fn offsets_text(r: &Recording) -> String {
     let list: Vec<String> = r.offsets_s.iter().map(|o| format!("{o:.1}")).collect();
     format!("offsets {} s", list.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::PlaybackFormat;
+
+    const LIVER: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/patient-motion/lark-mean-motion-2-111.txt"
+    );
+
+    fn liver(cfg: &FirmwareConfig, seed: u64, trials: u32) -> Recording {
+        let spec = PlaybackSpec::of(LIVER, PlaybackFormat::Interact);
+        Recording::load(cfg, &spec, "cutting", seed, trials).unwrap()
+    }
+
+    #[test]
+    fn offsets_are_seeded_and_leave_the_tail() {
+        let cfg = FirmwareConfig::embedded_default().unwrap();
+        let r = liver(&cfg, 1, 20);
+        assert_eq!(r.name, "lark-mean-motion-2-111.txt");
+        assert!((r.length_s - 313.8).abs() < 1e-9, "{}", r.length_s);
+        let tail = cfg.experiments.recording_tail_s;
+        assert!(
+            r.offsets_s
+                .iter()
+                .all(|o| (0.0..=r.length_s - tail).contains(o))
+        );
+        let spread = r.offsets_s.iter().fold(0.0f64, |m, o| m.max(*o))
+            - r.offsets_s.iter().fold(f64::INFINITY, |m, o| m.min(*o));
+        assert!(spread > 0.5 * (r.length_s - tail), "spread {spread}");
+        assert_eq!(liver(&cfg, 1, 20), r);
+        assert_ne!(liver(&cfg, 2, 20).offsets_s, r.offsets_s);
+        // The first offsets do not depend on how many trials there are.
+        assert_eq!(liver(&cfg, 1, 3).offsets_s, r.offsets_s[..3]);
+    }
+
+    #[test]
+    fn a_trial_plays_from_its_offset_until_the_recording_ends() {
+        let cfg = FirmwareConfig::embedded_default().unwrap();
+        let r = liver(&cfg, 1, 3);
+        let (trial_cfg, limit) = r.trial(&cfg, 2, 1e4);
+        let Some(crate::motion::ProfileSpec::Playback(p)) =
+            trial_cfg.motion.resolve(&trial_cfg.motion.profile)
+        else {
+            panic!("{:?}", trial_cfg.motion.profile)
+        };
+        assert_eq!(p.start_s, r.offset_s(2));
+        assert!((limit - (r.length_s - r.offset_s(2))).abs() < 1e-9);
+        assert_eq!(r.trial(&cfg, 2, 30.0).1, 30.0);
+        assert!(r.ended(2, limit, 1e4));
+        assert!(!r.ended(2, limit - 1.0, 1e4));
+        assert!(
+            !r.ended(2, limit, limit),
+            "the experiment's own limit came first"
+        );
+    }
+
+    #[test]
+    fn a_short_recording_and_a_bad_one_are_named() {
+        let mut cfg = FirmwareConfig::embedded_default().unwrap();
+        cfg.experiments.recording_tail_s = 400.0;
+        let spec = PlaybackSpec::of(LIVER, PlaybackFormat::Interact);
+        let err = Recording::load(&cfg, &spec, "cutting", 1, 1).unwrap_err();
+        assert!(
+            err.to_string().ends_with(
+                "lark-mean-motion-2-111.txt: 313.8 s long; trials need at least 400 s of it"
+            ),
+            "{err}"
+        );
+        let csv = PlaybackSpec::of(LIVER, PlaybackFormat::Csv);
+        let err = Recording::load(&cfg, &csv, "cutting", 1, 1).unwrap_err();
+        assert!(matches!(err, RecordingError::Motion { .. }), "{err}");
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "{LIVER}: line 1: expected header `t,x,y,z,roll,pitch,yaw`, found `0 0 0 0 0 -0 -0`"
+            )
+        );
+    }
 }
