@@ -284,14 +284,22 @@ fn recordings_and_traces_are_refused_where_they_do_not_apply() {
     refused(&["patient", "--traces", s(&dir)], "no trace files (*.txt)");
     let bad = dir.join("bad.txt");
     std::fs::write(&bad, "0 0 0 0 0 0 0\n0.2 0 0 0 0 0 zero\n").unwrap();
-    refused(
-        &[
-            "cutting",
-            "--motion",
-            s(&bad),
-            "--motion-format",
-            "interact",
-        ],
-        "bad.txt: line 2: column `rz`: `zero` is not a number",
+    let o = sim(&[
+        "cutting",
+        "--motion",
+        s(&bad),
+        "--motion-format",
+        "interact",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert_eq!(
+        text(&o.stderr),
+        format!(
+            "intersync: sim cutting: {}: line 2: column `rz`: `zero` is not a number\n",
+            bad.display()
+        ),
+        "named once, with its line"
     );
 }
