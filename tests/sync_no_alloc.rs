@@ -88,7 +88,7 @@ fn the_release_loop_does_not_allocate() {
                 last: None,
                 sent: 0,
             };
-            let sched = Scheduler::new(&cfg, [0.0, -0.025, -0.1]).unwrap();
+            let sched = Scheduler::new(&cfg, [0.0, -0.025, -0.1], [0.0, 0.0, -0.1]).unwrap();
             let mut lp = ReleaseLoop::new(sched, inputs, arm, e_tx, cfg.poll_period_s);
             let end = snaps[snaps.len() - 1].t_ns;
             let (mut next_snap, mut next_step, mut seen) = (0, 0, 0);

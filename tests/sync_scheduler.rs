@@ -1,7 +1,7 @@
 //! The release scheduler on simulated time: release instants, deferrals, the learned execution
 //! time, the lock and arm-ready gates, and the three modes.
 
-use intersync::estimator::ExtremumKind;
+use intersync::estimator::{ExtremumKind, LatestObservation};
 use intersync::sync::{
     ArmCommand, Completion, Decision, DeferReason, LatencyConfig, Mode, MotionForecast, Scheduler,
     SineForecast, Step, SyncConfig, SyncEvent,
@@ -33,7 +33,7 @@ fn cfg(mode: Mode) -> SyncConfig {
 }
 
 fn sched(mode: Mode) -> Scheduler {
-    Scheduler::new(&cfg(mode), TARGET).unwrap()
+    Scheduler::new(&cfg(mode), TARGET, TARGET).unwrap()
 }
 
 fn poll(s: &mut Scheduler, now: u64, f: &SineForecast, ready: bool) -> (Decision, Vec<SyncEvent>) {
@@ -168,7 +168,7 @@ fn execution_time_is_learned_per_length_bin_at_the_configured_quantile() {
         },
         ..SyncConfig::default()
     };
-    let mut s = Scheduler::new(&c, [0.0; 3]).unwrap();
+    let mut s = Scheduler::new(&c, [0.0; 3], [0.0; 3]).unwrap();
     let f = sine(0);
     let mut now = 0;
     // Short hops (2 mm, bin 0) take 200..=399 ms; long ones (22 mm, bin 4) 600..=999 ms.
@@ -280,12 +280,12 @@ fn the_action_happens_inside_the_window_or_the_move_is_redone() {
     assert!(e.window_ns[1] - e.t_ns < 300 * MS);
     // A 0.3 s jaw does not fit after the extremum but fits in the window: the move is timed
     // to arrive 0.3 s before the window closes (the prior move time is 0.5 s).
-    let mut s = Scheduler::new(&jaw_config(0.3), TARGET).unwrap();
+    let mut s = Scheduler::new(&jaw_config(0.3), TARGET, TARGET).unwrap();
     s.load(CUT, 0).unwrap();
     let (d, _) = poll(&mut s, 0, &f, true);
     assert_eq!(d, Decision::WaitUntil(e.window_ns[1] - 300 * MS - 500 * MS));
     // A 0.7 s jaw is longer than the whole window: every extremum is too short.
-    let mut s = Scheduler::new(&jaw_config(0.7), TARGET).unwrap();
+    let mut s = Scheduler::new(&jaw_config(0.7), TARGET, TARGET).unwrap();
     s.load(CUT, 0).unwrap();
     let (d, ev) = poll(&mut s, 0, &f, true);
     assert_eq!(d, Decision::Wait);
@@ -473,4 +473,101 @@ fn none_mode_sends_targets_as_they_are_back_to_back() {
     assert!(s.load(Step::Jaw { angle_rad: 0.0 }, now).is_err());
     let (cmd, _) = send_now(&mut s, now, &unlocked);
     assert!(matches!(cmd, ArmCommand::MoveCp { goal, .. } if (goal[2] + 0.08).abs() < 1e-12));
+}
+
+/// The cut of `sine`'s first maximum (1 s; window 0.713–1.287 s), its move sent at the
+/// planned release and done at 0.9 s; the forecast then carries the observation of `seen`
+/// (capture time 0.86 s).
+fn cut_awaiting_the_jaw(seen: [f64; 6]) -> (Scheduler, SineForecast, u64) {
+    let mut s = sched(Mode::Intermittent);
+    s.load(CUT, 100 * MS).unwrap();
+    let f = sine(100 * MS);
+    assert_eq!(
+        poll(&mut s, 100 * MS, &f, true).0,
+        Decision::WaitUntil(500 * MS)
+    );
+    let (cmd, _) = send_now(&mut s, 500 * MS, &sine(500 * MS));
+    let id = cmd.id().unwrap();
+    complete(&mut s, id, 500 * MS, 900 * MS);
+    let mut f = sine(880 * MS);
+    f.latest = Some(LatestObservation {
+        t_ns: 860 * MS,
+        pose: seen,
+        valid: 0x3f,
+    });
+    (s, f, 900 * MS)
+}
+
+fn truth_at(t_ns: u64) -> [f64; 6] {
+    let d = sine(0).value(t_ns);
+    [d[0], d[1], d[2], 0.0, 0.0, 0.0]
+}
+
+#[test]
+fn the_gate_lets_through_an_action_whose_target_is_where_the_goal_assumed() {
+    let (mut s, f, now) = cut_awaiting_the_jaw(truth_at(860 * MS));
+    let (d, ev) = poll(&mut s, now, &f, true);
+    assert!(
+        matches!(
+            d,
+            Decision::Send {
+                cmd: ArmCommand::Jaw { .. },
+                ..
+            }
+        ),
+        "{d:?}"
+    );
+    assert!(ev.is_empty(), "{ev:?}");
+    assert_eq!(s.counters().holds, 0);
+}
+
+#[test]
+fn the_gate_holds_an_action_whose_target_moved_and_defers_it_when_the_window_ends() {
+    // The target was measured 6 mm off the prediction (across the motion), beyond the 4 mm
+    // default tolerance.
+    let mut seen = truth_at(860 * MS);
+    seen[1] += 0.006;
+    let (mut s, f, now) = cut_awaiting_the_jaw(seen);
+    let (d, ev) = poll(&mut s, now, &f, true);
+    // Held until the last moment the 0.2 s jaw still fits the window.
+    let w1 = f.extrema()[0].window_ns[1];
+    assert_eq!(d, Decision::WaitUntil(w1 - 200 * MS + 1), "{ev:?}");
+    match ev.as_slice() {
+        [
+            SyncEvent::Held {
+                miss_m,
+                extremum_ns,
+                ..
+            },
+        ] => {
+            assert!((miss_m - 0.006).abs() < 5e-4, "{miss_m}");
+            assert_eq!(*extremum_ns, Some(S));
+        }
+        other => panic!("{other:?}"),
+    }
+    // Still off later in the window: held, counted once.
+    let (d, ev) = poll(&mut s, 1_000 * MS, &f, true);
+    assert!(
+        matches!(d, Decision::WaitUntil(_)) && ev.is_empty(),
+        "{d:?} {ev:?}"
+    );
+    assert_eq!(s.counters().holds, 1);
+    // The window can no longer hold the action: back to planning, for the next extremum.
+    let (_, ev) = poll(&mut s, 1_100 * MS, &f, true);
+    assert!(
+        ev.iter().any(|e| matches!(
+            e,
+            SyncEvent::Deferred {
+                reason: DeferReason::GateHeld,
+                extremum_ns: Some(S),
+                ..
+            }
+        )),
+        "{ev:?}"
+    );
+    assert_eq!(s.counters().deferrals(DeferReason::GateHeld), 1);
+    // The measured target back where it belongs (a later observation): the next window's
+    // move is planned as usual.
+    let (d, _) = poll(&mut s, 1_200 * MS, &sine(1_200 * MS), true);
+    assert!(matches!(d, Decision::WaitUntil(t) if t > 2 * S), "{d:?}");
 }

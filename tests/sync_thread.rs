@@ -67,7 +67,7 @@ fn the_shell_runs_a_cutting_trial_releasing_on_time_and_cutting_inside_windows()
         refuse_next: true,
         ..RecordingArm::default()
     };
-    let sched = Scheduler::new(&cfg, cut.start_m).unwrap();
+    let sched = Scheduler::new(&cfg, cut.start_m, cut.centre()).unwrap();
     let mut lp = ReleaseLoop::new(sched, inputs, arm, e_tx, cfg.poll_period_s);
     let mut seen = 0;
     let mut pending: Option<Completion> = None;
@@ -180,6 +180,7 @@ fn intermittent_plans_on_a_real_estimate() {
             mode: Mode::Intermittent,
             ..SyncConfig::default()
         },
+        [0.0, 0.0, -0.1],
         [0.0, 0.0, -0.1],
     )
     .unwrap();

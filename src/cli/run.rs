@@ -237,7 +237,12 @@ fn cutting_trial(
     let (failure_tx, mut failures) = HeapRb::<CommandFailure>::new(16).split();
     let arm_ready = Arc::new(AtomicBool::new(true));
     let stop = Arc::new(AtomicBool::new(false));
-    let scheduler = Scheduler::new(&cfg.sync, ready.pose.translation).map_err(Failure::input)?;
+    let scheduler = Scheduler::new(
+        &cfg.sync,
+        ready.pose.translation,
+        cfg.tasks.cutting.centre(),
+    )
+    .map_err(Failure::input)?;
     let inputs = ReleaseInputs {
         forecasts: EstimateInbox {
             reader: service.reader(),

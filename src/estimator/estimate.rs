@@ -75,6 +75,18 @@ impl AxisEstimate {
     };
 }
 
+/// The newest observation pushed into the estimator, as the camera captured it: for checking
+/// the prediction against the measurement just before an action (the scheduler's gate).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LatestObservation {
+    /// Capture time, ns CLOCK_MONOTONIC (not the arrival time: the camera latency is behind it).
+    pub t_ns: u64,
+    /// x, y, z (m), roll, pitch, yaw (rad); an axis whose `valid` bit is clear holds 0.
+    pub pose: [f64; 6],
+    /// Bit `a` set: axis `a` was measured.
+    pub valid: u8,
+}
+
 /// The snapshot returned by `Estimator::update`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Estimate {
@@ -110,6 +122,8 @@ pub struct Estimate {
     pub last_fit_iterations: usize,
     /// Observations lost because the window was full.
     pub window_overwritten: u64,
+    /// The newest observation pushed (set by `Estimator::push`), `None` before the first.
+    pub latest: Option<LatestObservation>,
     #[serde(skip)]
     pub(super) model: Option<MotionModel>,
 }
@@ -136,6 +150,7 @@ impl Estimate {
         last_fit_failure: None,
         last_fit_iterations: 0,
         window_overwritten: 0,
+        latest: None,
         model: None,
     };
 

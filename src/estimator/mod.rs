@@ -36,7 +36,9 @@ mod tracker;
 mod window;
 
 pub use config::{DominantMethod, EstimatorConfig, LockConfig, MAX_EXTREMA, TrackingMode};
-pub use estimate::{AxisEstimate, Estimate, EstimateReport, LockState, ModelSource};
+pub use estimate::{
+    AxisEstimate, Estimate, EstimateReport, LatestObservation, LockState, ModelSource,
+};
 pub use fit::FitFailure;
 pub use model::{Extremum, ExtremumKind};
 
@@ -181,6 +183,11 @@ impl Estimator {
         let dt = self.last_t_ns.map_or(0.0, |l| (obs.t_ns - l) as f64 * 1e-9);
         self.last_t_ns = Some(obs.t_ns);
         self.window.push(obs.t_ns, pose, valid);
+        self.estimate.latest = Some(LatestObservation {
+            t_ns: obs.t_ns,
+            pose,
+            valid,
+        });
         match self.channel {
             None => {
                 if valid != 0 {

@@ -189,6 +189,11 @@ pub struct TrialResult {
     pub removed: usize,
     /// Simulated duration of the trial, s.
     pub time_s: f64,
+    /// Actions the gate held (`SyncCounters::holds`).
+    pub holds: u64,
+    /// The first step that found no usable window for `sync.no_window_report_s`, and why
+    /// (`SyncEvent::no_window_line`).
+    pub no_window: Option<String>,
 }
 
 /// Mixes the trial seed into a configured seed (trial seed 0 keeps the configured one).
@@ -534,7 +539,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
     let (event_tx, mut events) = HeapRb::<SyncEvent>::new(sync.queue_capacity.max(4096)).split();
     let (failure_tx, mut failures) = HeapRb::<CommandFailure>::new(16).split();
     let arm_ready = Arc::new(AtomicBool::new(true));
-    let scheduler = Scheduler::new(&sync, ready.translation)
+    let scheduler = Scheduler::new(&sync, ready.translation, driver.centre())
         .map_err(|e| SimError::config(&format!("sync.{}", e.key), &e.reason))?;
     let inputs = ReleaseInputs {
         forecasts: LatestEstimate(&latest),
@@ -557,6 +562,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
     let mut stopped = None;
     let mut done = false;
     let mut still = 0u32;
+    let mut no_window = None;
     while stopped.is_none() && !done {
         let t = clock.now_ns();
         if t >= limit_ns {
@@ -581,6 +587,9 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
             match event {
                 SyncEvent::Sent { cmd, .. } => driver.on_sent(&cmd),
                 SyncEvent::StepDone { step, .. } => done |= driver.on_step_done(step, &mut step_tx),
+                SyncEvent::NoWindow { .. } if no_window.is_none() => {
+                    no_window = event.no_window_line();
+                }
                 _ => {}
             }
         }
@@ -610,6 +619,8 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         inclusions: 0,
         removed: 0,
         time_s: ns_to_s(clock.now_ns() - START_NS),
+        holds: release.scheduler().counters().holds,
+        no_window,
     };
     driver.finish(&mut result);
     Ok(result)
@@ -634,6 +645,9 @@ fn completions(
 trait TaskDriver {
     /// The most steps the task ever has queued at once.
     fn queue_capacity(&self) -> usize;
+    /// The point the tissue turns about (the scoring's centre): the 6-D correction's pivot
+    /// unless `sync.marker_origin_m` is set.
+    fn centre(&self) -> [f64; 3];
     /// Queue the first steps.
     fn start(&mut self, steps: &mut HeapProd<Step>);
     /// The release loop sent `cmd`.
@@ -690,6 +704,10 @@ impl Cutting {
 impl TaskDriver for Cutting {
     fn queue_capacity(&self) -> usize {
         self.steps.len().max(1)
+    }
+
+    fn centre(&self) -> [f64; 3] {
+        self.line.centre()
     }
 
     fn start(&mut self, steps: &mut HeapProd<Step>) {
@@ -769,15 +787,12 @@ struct AttemptState {
 
 impl Debridement {
     fn new(cfg: &DebridementConfig, seed: u64) -> Debridement {
-        let n = cfg.inclusions_m.len().max(1) as f64;
-        let centre =
-            std::array::from_fn(|i| cfg.inclusions_m.iter().map(|p| p[i]).sum::<f64>() / n);
         Debridement {
             task: tasks::Debridement::new(cfg.clone()),
             inclusions_m: cfg.inclusions_m.clone(),
             grasp: cfg.grasp.clone(),
             phantom: Phantom::new(&cfg.grasp, cfg.inclusions_m.len(), seed),
-            centre,
+            centre: cfg.centre(),
             closed_rad: cfg.jaw_closed_rad,
             queued: 0,
             attempt: None,
@@ -813,6 +828,10 @@ impl Debridement {
 impl TaskDriver for Debridement {
     fn queue_capacity(&self) -> usize {
         tasks::debridement::ATTEMPT_STEPS
+    }
+
+    fn centre(&self) -> [f64; 3] {
+        self.centre
     }
 
     fn start(&mut self, steps: &mut HeapProd<Step>) {

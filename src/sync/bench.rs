@@ -152,7 +152,7 @@ pub fn run_lateness_bench(b: &LatenessBench) -> Result<LatenessBenchReport, Benc
     }
     let clock = Arc::new(MonotonicClock);
     let t0 = clock.now_ns();
-    let scheduler = Scheduler::new(&b.sync, b.cutting.start_m)?;
+    let scheduler = Scheduler::new(&b.sync, b.cutting.start_m, b.cutting.centre())?;
     let cap = b.sync.queue_capacity;
     let (mut f_tx, f_rx) = HeapRb::<SineForecast>::new(16).split();
     let (mut c_tx, c_rx) = HeapRb::<Completion>::new(cap).split();

@@ -94,6 +94,20 @@ pub struct SyncConfig {
     pub servo_lookahead_s: f64,
     /// Capacity of the release thread's input and event rings.
     pub queue_capacity: usize,
+    /// The marker frame's origin in the arm base frame with the motion at its zero pose, m:
+    /// the point the tissue turns about, which the 6-D correction carries targets around
+    /// (see `sync::forecast`). Unset: the task's centre (cutting: the middle of the cut line;
+    /// debridement: the centroid of the inclusions), which is where the simulated platform
+    /// puts the marker frame. On a real setup, the registration gives it.
+    pub marker_origin_m: Option<[f64; 3]>,
+    /// Intermittent: the gate (beam hold). Just before the jaw acts, the target as the latest
+    /// observation measured it (carried to the action's end by the prediction) is compared with
+    /// the goal the arm was sent to; farther than this, the action is held until the window
+    /// ends, then the step moves to a later window. 0 turns the gate off. m.
+    pub gate_tolerance_m: f64,
+    /// A synchronised step that has found no window it could use for this long is reported,
+    /// once (`SyncEvent::NoWindow`, with the last reason), s.
+    pub no_window_report_s: f64,
     pub latency: LatencyConfig,
 }
 
@@ -107,6 +121,9 @@ impl Default for SyncConfig {
             servo_rate_hz: 100.0,
             servo_lookahead_s: 0.358,
             queue_capacity: 256,
+            marker_origin_m: None,
+            gate_tolerance_m: 0.004,
+            no_window_report_s: 30.0,
             latency: LatencyConfig::default(),
         }
     }
@@ -168,7 +185,19 @@ impl SyncConfig {
         within("servo_rate_hz", self.servo_rate_hz, 1.0, 2000.0)?;
         within("servo_lookahead_s", self.servo_lookahead_s, 0.0, 1.0)?;
         count_within("queue_capacity", self.queue_capacity as u64, 4, 1 << 20)?;
+        if let Some(o) = self.marker_origin_m
+            && !o.iter().all(|v| v.is_finite())
+        {
+            return Err(("marker_origin_m".into(), format!("{o:?} is not finite")));
+        }
+        within("gate_tolerance_m", self.gate_tolerance_m, 0.0, 0.1)?;
+        within("no_window_report_s", self.no_window_report_s, 0.1, 86_400.0)?;
         self.latency.validate()
+    }
+
+    /// The pivot of the 6-D correction: `marker_origin_m`, or else `task_centre`.
+    pub fn pivot(&self, task_centre: [f64; 3]) -> [f64; 3] {
+        self.marker_origin_m.unwrap_or(task_centre)
     }
 
     /// Period of the servo corrections, ns.

@@ -1,16 +1,66 @@
-//! What the scheduler reads from the motion estimate, and a closed-form forecast of a known
-//! sinusoid for simulation, benches and tests.
+//! What the scheduler reads from the motion estimate, the tissue's rigid motion it corrects
+//! for, and a closed-form forecast of a known sinusoid for simulation, benches and tests.
 //!
-//! The correction. The estimate predicts the marker pose p̂(t) (`Estimate::predict`) and
-//! its fitted mean p̄ (`AxisEstimate::offset`). The displacement of the tissue from its mean
-//! position is `d(t) = p̂(t) − p̄` over x, y, z (rotations are ignored, the paper's 1-D
-//! approximation), and the paper's correction is `C[t] = −d(t)`, so the commanded goal for a
-//! tissue target `g` (where the point is when the motion sits at its mean) is
-//! `u = g − C[τ] = g + d(τ)`. Marker poses and targets must be in the arm's base frame (the
-//! camera registration is done upstream).
+//! The correction. The estimate predicts the marker pose p̂(t) = (T(t), R(t))
+//! (`Estimate::predict`: x, y, z m; roll, pitch, yaw rad, R = Rz·Ry·Rx as
+//! [`Pose::rotation`]) and its fitted mean pose p̄ = (T̄, R̄) (`AxisEstimate::offset`, all six
+//! axes). A tissue target g is given where the point is when the motion sits at its mean
+//! pose. The tissue is rigid and moves with the marker frame, whose origin, at the zero pose,
+//! is the pivot c in the arm frame (`[sync] marker_origin_m`, or the task's centre; the
+//! simulated platform turns the tissue about that point, see `session::scoring::moved`).
+//! The goal at time τ is g carried by the predicted pose relative to the mean pose:
+//!
+//!   u(τ) = T(τ) + R(τ)·R̄ᵀ·(g − c − T̄) + c,
+//!
+//! which at p̄ = 0 is exactly `scoring::moved(g, p̂(τ), c)`. The paper's correction
+//! `C[τ] = −d(τ)`, `u = g + d(τ)` with d = T − T̄, is the special case R = R̄. Marker poses and
+//! targets must be in the arm's base frame (the camera registration is done upstream).
 
-use crate::estimator::{Estimate, Extremum, ExtremumKind, LockState, MAX_EXTREMA};
+use crate::estimator::{
+    Estimate, Extremum, ExtremumKind, LatestObservation, LockState, MAX_EXTREMA,
+};
+use crate::kinematics::Pose;
+use nalgebra::{Matrix3, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+/// The tissue's rigid motion from its mean pose to another pose (see the module
+/// documentation): carries a target given at the mean pose to where it is at that pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TissueMotion {
+    /// R·R̄ᵀ.
+    turn: Matrix3<f64>,
+    /// T̄ and T.
+    mean_translation: Vector3<f64>,
+    translation: Vector3<f64>,
+}
+
+impl TissueMotion {
+    /// From the mean pose `mean` to `pose` (x, y, z m; roll, pitch, yaw rad); `None` when a
+    /// value is not finite.
+    pub fn between(mean: &[f64; 6], pose: &[f64; 6]) -> Option<TissueMotion> {
+        if !mean.iter().chain(pose.iter()).all(|v| v.is_finite()) {
+            return None;
+        }
+        let (m, p) = (Pose::from_array(*mean), Pose::from_array(*pose));
+        Some(TissueMotion {
+            turn: p.rotation() * m.rotation().transpose(),
+            mean_translation: m.translation(),
+            translation: p.translation(),
+        })
+    }
+
+    /// Where the target `g` (at the mean pose) is, the marker frame's origin at the zero pose
+    /// being `pivot`: T + R·R̄ᵀ·(g − pivot − T̄) + pivot.
+    pub fn carry(&self, g: &[f64; 3], pivot: &[f64; 3]) -> [f64; 3] {
+        let c = Vector3::from(*pivot);
+        (self.translation + self.turn * (Vector3::from(*g) - c - self.mean_translation) + c).into()
+    }
+
+    /// The translation T − T̄ (the paper's displacement d).
+    pub fn displacement(&self) -> [f64; 3] {
+        (self.translation - self.mean_translation).into()
+    }
+}
 
 /// The motion prediction a scheduling decision needs.
 pub trait MotionForecast {
@@ -25,9 +75,38 @@ pub trait MotionForecast {
     }
     /// Upcoming extrema of the dominant channel, in time order, with their low-velocity windows.
     fn extrema(&self) -> &[Extremum];
-    /// Predicted displacement d(t) of the tissue from its mean position, m (x, y, z); `None`
-    /// without a model or when the prediction is not finite.
-    fn displacement(&self, t_ns: u64) -> Option<[f64; 3]>;
+    /// The mean marker pose p̄ (x, y, z m; roll, pitch, yaw rad): where tissue targets are
+    /// given.
+    fn mean_pose(&self) -> [f64; 6];
+    /// The predicted marker pose at `t_ns`; `None` without a model or when not finite. A
+    /// still marker, and an axis without data, sit at the mean.
+    fn pose(&self, t_ns: u64) -> Option<[f64; 6]>;
+    /// The newest observation behind the forecast, if it has one.
+    fn latest(&self) -> Option<LatestObservation> {
+        None
+    }
+    /// The predicted tissue motion at `t_ns`, relative to the mean pose.
+    fn motion(&self, t_ns: u64) -> Option<TissueMotion> {
+        TissueMotion::between(&self.mean_pose(), &self.pose(t_ns)?)
+    }
+    /// The predicted translation d(t) = T(t) − T̄ of the marker, m.
+    fn displacement(&self, t_ns: u64) -> Option<[f64; 3]> {
+        self.motion(t_ns).map(|m| m.displacement())
+    }
+    /// The tissue motion the latest observation measured, its unmeasured axes filled in from
+    /// the prediction at its capture time; with that capture time.
+    fn observed_motion(&self) -> Option<(u64, TissueMotion)> {
+        let obs = self.latest()?;
+        let predicted = self.pose(obs.t_ns)?;
+        let pose = std::array::from_fn(|a| {
+            if obs.valid & (1 << a) != 0 {
+                obs.pose[a]
+            } else {
+                predicted[a]
+            }
+        });
+        Some((obs.t_ns, TissueMotion::between(&self.mean_pose(), &pose)?))
+    }
 }
 
 impl MotionForecast for Estimate {
@@ -47,18 +126,29 @@ impl MotionForecast for Estimate {
         Estimate::extrema(self)
     }
 
-    fn displacement(&self, t_ns: u64) -> Option<[f64; 3]> {
+    fn mean_pose(&self) -> [f64; 6] {
+        std::array::from_fn(|a| {
+            if self.axes[a].observed {
+                self.axes[a].offset
+            } else {
+                0.0
+            }
+        })
+    }
+
+    fn pose(&self, t_ns: u64) -> Option<[f64; 6]> {
+        let mean = MotionForecast::mean_pose(self);
         if self.is_still() {
-            return Some([0.0; 3]);
+            return Some(mean);
         }
         let p = self.predict(t_ns)?;
-        let mut d = [0.0; 3];
-        for (a, v) in d.iter_mut().enumerate() {
-            if self.axes[a].observed {
-                *v = p[a] - self.axes[a].offset;
-            }
-        }
-        d.iter().all(|v| v.is_finite()).then_some(d)
+        let pose: [f64; 6] =
+            std::array::from_fn(|a| if self.axes[a].observed { p[a] } else { mean[a] });
+        pose.iter().all(|v| v.is_finite()).then_some(pose)
+    }
+
+    fn latest(&self) -> Option<LatestObservation> {
+        self.latest
     }
 }
 
@@ -75,6 +165,8 @@ pub struct SineForecast {
     pub t0_ns: u64,
     /// Half-height δ of the low-velocity windows, m.
     pub delta_m: f64,
+    /// The observation a gate would compare with (`None`: no measurement behind the forecast).
+    pub latest: Option<LatestObservation>,
     extrema: [Extremum; MAX_EXTREMA],
     extrema_len: usize,
 }
@@ -102,6 +194,7 @@ impl SineForecast {
             phase_rad,
             t0_ns,
             delta_m,
+            latest: None,
             extrema: [Extremum {
                 t_ns: 0,
                 kind: ExtremumKind::Min,
@@ -168,6 +261,7 @@ impl SineForecast {
             self.extrema_len.max(1),
         );
         f.locked = self.locked;
+        f.latest = self.latest;
         f
     }
 
@@ -203,15 +297,71 @@ impl MotionForecast for SineForecast {
         &self.extrema[..self.extrema_len]
     }
 
-    fn displacement(&self, t_ns: u64) -> Option<[f64; 3]> {
+    fn mean_pose(&self) -> [f64; 6] {
+        [0.0; 6]
+    }
+
+    fn pose(&self, t_ns: u64) -> Option<[f64; 6]> {
         let d = self.value(t_ns);
-        d.iter().all(|v| v.is_finite()).then_some(d)
+        let pose = [d[0], d[1], d[2], 0.0, 0.0, 0.0];
+        pose.iter().all(|v| v.is_finite()).then_some(pose)
+    }
+
+    fn latest(&self) -> Option<LatestObservation> {
+        self.latest
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::session::scoring::moved;
+
+    #[test]
+    fn the_6d_goal_is_the_scored_tissue_point_at_the_pose() {
+        let centre = [0.0, 0.0, -0.1];
+        let g = [0.004, 0.025, -0.1];
+        let pose = Pose {
+            x: 0.012,
+            y: -0.004,
+            z: 0.003,
+            roll: 0.1,
+            pitch: -0.15,
+            yaw: 0.2,
+        };
+        let want = moved(&g, &pose, &centre);
+        let got = TissueMotion::between(&[0.0; 6], &pose.to_array())
+            .unwrap()
+            .carry(&g, &centre);
+        for i in 0..3 {
+            assert!((got[i] - want[i]).abs() < 1e-12, "{got:?} vs {want:?}");
+        }
+        // Targets are given at the mean pose: the point at home g0 sits at moved(g0, mean)
+        // then, and is carried to moved(g0, pose).
+        let mean = Pose {
+            x: 0.002,
+            roll: -0.05,
+            yaw: 0.03,
+            ..Pose::ZERO
+        };
+        let at_mean = moved(&g, &mean, &centre);
+        let got = TissueMotion::between(&mean.to_array(), &pose.to_array())
+            .unwrap()
+            .carry(&at_mean, &centre);
+        for i in 0..3 {
+            assert!((got[i] - want[i]).abs() < 1e-12, "{got:?} vs {want:?}");
+        }
+        // The translation-only correction misses by the rotation's lever arm.
+        let d = TissueMotion::between(&[0.0; 6], &pose.to_array())
+            .unwrap()
+            .displacement();
+        let naive: [f64; 3] = std::array::from_fn(|i| g[i] + d[i]);
+        let off = (0..3)
+            .map(|i| (naive[i] - want[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(off > 0.003, "{off}");
+    }
 
     #[test]
     fn sine_extrema_alternate_with_exact_windows() {

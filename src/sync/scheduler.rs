@@ -18,10 +18,27 @@
 //! finish by w1; otherwise the step goes back to planning and the move is redone at a later
 //! extremum. Nothing synchronised is sent unless the forecast is locked and fresh, and nothing
 //! at all unless the arm is ready.
+//!
+//! Goals are 6-D: u is the target carried by the predicted tissue motion (rotation included)
+//! about the pivot, `[sync] marker_origin_m` or the task's centre (see
+//! [`forecast`](super::forecast)).
+//!
+//! The gate (beam hold), intermittent mode: just before the jaw command, the target as the
+//! latest observation measured it is compared with the goal the arm went to. The observation
+//! is stamped with its capture time, so the camera latency is accounted for by carrying it
+//! forward with the prediction: m = obs(t_c) + p̂(t_a) − p̂(t_c) (all as target points, t_a the
+//! predicted end of the action, when the jaw has closed). When |m − u| exceeds
+//! `gate_tolerance_m` the action is held (counted once per window, [`SyncEvent::Held`]);
+//! it is sent as soon as a later observation is back inside, and when the window can no longer
+//! hold the action the step goes back to planning ([`DeferReason::GateHeld`]). A forecast
+//! without an observation is not gated.
+//!
+//! A synchronised step that has found no usable window for `no_window_report_s` is reported
+//! once ([`SyncEvent::NoWindow`]) with the last reason it was held back.
 
 use super::arm::{ArmCommand, Completion};
 use super::config::{ExtremaUsed, Mode, SyncConfig};
-use super::forecast::MotionForecast;
+use super::forecast::{MotionForecast, TissueMotion};
 use super::latency::LatencyModel;
 use super::step::Step;
 use crate::estimator::{Extremum, ExtremumKind, MAX_EXTREMA};
@@ -76,16 +93,20 @@ pub enum DeferReason {
     ActionMissedWindow,
     /// The whole window is shorter than the jaw action.
     WindowTooShort,
+    /// The gate held the action (the measured target was off the goal) until the window
+    /// ended.
+    GateHeld,
 }
 
 impl DeferReason {
-    pub const ALL: [DeferReason; 6] = [
+    pub const ALL: [DeferReason; 7] = [
         DeferReason::Late,
         DeferReason::NotLocked,
         DeferReason::StaleEstimate,
         DeferReason::ArmNotReady,
         DeferReason::ActionMissedWindow,
         DeferReason::WindowTooShort,
+        DeferReason::GateHeld,
     ];
 
     fn index(self) -> usize {
@@ -100,6 +121,7 @@ impl DeferReason {
             DeferReason::ArmNotReady => "arm_not_ready",
             DeferReason::ActionMissedWindow => "action_missed_window",
             DeferReason::WindowTooShort => "window_too_short",
+            DeferReason::GateHeld => "gate_held",
         }
     }
 }
@@ -132,6 +154,43 @@ pub enum SyncEvent {
         step: u64,
         t_ns: u64,
     },
+    /// The gate held the action of `step` at its window: the measured target was `miss_m`
+    /// from the goal (once per window).
+    Held {
+        step: u64,
+        extremum_ns: Option<u64>,
+        miss_m: f64,
+        t_ns: u64,
+    },
+    /// The synchronised `step`, ready since `since_ns`, has found no window it could use for
+    /// `no_window_report_s`; `reason` is the last one it was held back for (`None`: the
+    /// forecast predicted no extremum ahead). Once per step.
+    NoWindow {
+        step: u64,
+        since_ns: u64,
+        t_ns: u64,
+        reason: Option<DeferReason>,
+    },
+}
+
+impl SyncEvent {
+    /// The one-line explanation of a [`SyncEvent::NoWindow`] (`None` for other events).
+    pub fn no_window_line(&self) -> Option<String> {
+        let SyncEvent::NoWindow {
+            step,
+            since_ns,
+            t_ns,
+            reason,
+        } = *self
+        else {
+            return None;
+        };
+        let why = reason.map_or("no extremum predicted ahead", DeferReason::name);
+        Some(format!(
+            "step {step}: no usable window for {:.0} s (last reason: {why})",
+            t_ns.saturating_sub(since_ns) as f64 * 1e-9
+        ))
+    }
 }
 
 /// Counts of everything the scheduler did and refused.
@@ -154,7 +213,11 @@ pub struct SyncCounters {
     /// Extrema passed over because the step became ready too late to reach them.
     pub skipped_unreachable: u64,
     pub steps_done: u64,
-    deferrals: [u64; 6],
+    /// Actions the gate held (once per window).
+    pub holds: u64,
+    /// Steps reported as finding no window (`SyncEvent::NoWindow`).
+    pub no_window: u64,
+    deferrals: [u64; 7],
 }
 
 impl SyncCounters {
@@ -180,6 +243,8 @@ enum Phase {
     ActionReady {
         window: Option<Extremum>,
         since_ns: u64,
+        /// The gate has held the action in this window.
+        held: bool,
     },
     Acting {
         id: u64,
@@ -203,6 +268,11 @@ struct Active {
     servo_next_ns: Option<u64>,
     /// Reasons already counted for an as-soon-as-possible release of this step.
     blocked: u8,
+    /// When the step was loaded.
+    loaded_ns: u64,
+    /// The last reason the step was held back, and whether its lack of a window was reported.
+    last_reason: Option<DeferReason>,
+    reported: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -236,6 +306,10 @@ pub struct Scheduler {
     max_age_ns: u64,
     servo_period_ns: u64,
     lookahead_ns: u64,
+    /// The marker frame's origin at the zero pose (the 6-D correction's pivot), m.
+    pivot: [f64; 3],
+    gate_m: f64,
+    no_window_ns: u64,
     latency: LatencyModel,
     last_goal: [f64; 3],
     next_id: u64,
@@ -256,20 +330,31 @@ fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
+fn sub(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
 fn extremum_ns(w: &Option<Extremum>) -> Option<u64> {
     w.map(|e| e.t_ns)
 }
 
 impl Scheduler {
-    /// A scheduler whose arm starts with its tool at `start_goal` (m, base frame).
-    pub fn new(cfg: &SyncConfig, start_goal: [f64; 3]) -> Result<Scheduler, SyncConfigError> {
+    /// A scheduler whose arm starts with its tool at `start_goal` (m, base frame), for a task
+    /// centred on `task_centre` (the pivot unless `marker_origin_m` is set).
+    pub fn new(
+        cfg: &SyncConfig,
+        start_goal: [f64; 3],
+        task_centre: [f64; 3],
+    ) -> Result<Scheduler, SyncConfigError> {
         cfg.validate()
             .map_err(|(key, reason)| SyncConfigError { key, reason })?;
-        if !start_goal.iter().all(|v| v.is_finite()) {
-            return Err(SyncConfigError {
-                key: "start_goal".into(),
-                reason: format!("{start_goal:?} is not finite"),
-            });
+        for (key, v) in [("start_goal", start_goal), ("task_centre", task_centre)] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(SyncConfigError {
+                    key: key.into(),
+                    reason: format!("{v:?} is not finite"),
+                });
+            }
         }
         Ok(Scheduler {
             mode: cfg.mode,
@@ -277,6 +362,9 @@ impl Scheduler {
             max_age_ns: s_to_ns(cfg.max_estimate_age_s),
             servo_period_ns: cfg.servo_period_ns(),
             lookahead_ns: s_to_ns(cfg.servo_lookahead_s),
+            pivot: cfg.pivot(task_centre),
+            gate_m: cfg.gate_tolerance_m,
+            no_window_ns: s_to_ns(cfg.no_window_report_s),
             latency: LatencyModel::new(&cfg.latency),
             last_goal: start_goal,
             next_id: 1,
@@ -338,6 +426,9 @@ impl Scheduler {
             planned: None,
             servo_next_ns: None,
             blocked: 0,
+            loaded_ns: now_ns,
+            last_reason: None,
+            reported: false,
         });
         self.pending = None;
         Ok(())
@@ -373,9 +464,12 @@ impl Scheduler {
     ) {
         self.counters.deferrals[reason.index()] += 1;
         let step = self.step_index;
-        if let (Some(a), Some(e)) = (self.active.as_mut(), extremum) {
-            a.not_before_ns = a.not_before_ns.max(e.t_ns.max(e.window_ns[1]));
-            a.planned = None;
+        if let Some(a) = self.active.as_mut() {
+            a.last_reason = Some(reason);
+            if let Some(e) = extremum {
+                a.not_before_ns = a.not_before_ns.max(e.t_ns.max(e.window_ns[1]));
+                a.planned = None;
+            }
         }
         events(SyncEvent::Deferred {
             step,
@@ -468,10 +562,10 @@ impl Scheduler {
                     for _ in 0..2 {
                         let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
                         let tau = now_ns.saturating_add(self.latency.predict_ns(bin));
-                        let Some(d) = f.displacement(tau) else {
+                        let Some(m) = f.motion(tau) else {
                             return Decision::Wait;
                         };
-                        goal = add(&a.goal, &d);
+                        goal = m.carry(&a.goal, &self.pivot);
                     }
                     let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
                     self.send_move(goal, bin, now_ns, false, None)
@@ -485,25 +579,32 @@ impl Scheduler {
                 }
                 _ => self.send_unsynchronised(a.goal, arm_ready, now_ns, events),
             },
-            Phase::ActionReady { window, since_ns } => {
+            Phase::ActionReady {
+                window,
+                since_ns,
+                held,
+            } => {
                 let Some(angle_rad) = a.step.action_jaw_rad() else {
                     return Decision::Wait;
                 };
                 match (self.mode, window) {
                     (Mode::Intermittent, Some(w)) => {
-                        if let Err(reason) = self.usable(forecast, now_ns) {
-                            self.back_to_planning(reason, &w, now_ns, events);
-                            return Decision::Wait;
-                        }
+                        let f = match self.usable(forecast, now_ns) {
+                            Ok(f) => f,
+                            Err(reason) => {
+                                self.back_to_planning(reason, &w, now_ns, events);
+                                return Decision::Wait;
+                            }
+                        };
                         let due = now_ns.max(w.window_ns[0]);
                         let action_ns = self.latency.predict_ns(self.latency.jaw_bin());
                         if due.saturating_add(action_ns) > w.window_ns[1] {
-                            self.back_to_planning(
-                                DeferReason::ActionMissedWindow,
-                                &w,
-                                now_ns,
-                                events,
-                            );
+                            let reason = if held {
+                                DeferReason::GateHeld
+                            } else {
+                                DeferReason::ActionMissedWindow
+                            };
+                            self.back_to_planning(reason, &w, now_ns, events);
                             return Decision::Wait;
                         }
                         if due > now_ns {
@@ -511,6 +612,16 @@ impl Scheduler {
                         }
                         if !arm_ready {
                             return Decision::Wait;
+                        }
+                        if let Some(miss_m) =
+                            self.gate_miss(f, &a.goal, now_ns.saturating_add(action_ns))
+                        {
+                            if !held {
+                                self.hold(&w, since_ns, miss_m, now_ns, events);
+                            }
+                            return Decision::WaitUntil(
+                                w.window_ns[1].saturating_sub(action_ns).saturating_add(1),
+                            );
                         }
                         let timed = w.window_ns[0] > since_ns;
                         let due = if timed { w.window_ns[0] } else { since_ns };
@@ -564,8 +675,8 @@ impl Scheduler {
         }
         let goal = match self.usable(forecast, now_ns) {
             Ok(f) if arm_ready => f
-                .displacement(now_ns.saturating_add(self.lookahead_ns))
-                .map(|d| add(&a.goal, &d)),
+                .motion(now_ns.saturating_add(self.lookahead_ns))
+                .map(|m| m.carry(&a.goal, &self.pivot)),
             _ => None,
         };
         match goal {
@@ -601,6 +712,71 @@ impl Scheduler {
         next.saturating_add(behind.saturating_mul(p))
     }
 
+    /// The gate: how far the target, as the latest observation measured it and carried to
+    /// `act_end_ns` by the prediction, is from the goal the arm was sent to, when beyond
+    /// `gate_tolerance_m` (`None`: inside, gate off, or no observation to judge by).
+    fn gate_miss<F: MotionForecast>(
+        &self,
+        f: &F,
+        target: &[f64; 3],
+        act_end_ns: u64,
+    ) -> Option<f64> {
+        if self.gate_m <= 0.0 {
+            return None;
+        }
+        let (t_c, observed) = f.observed_motion()?;
+        let at = |m: TissueMotion| m.carry(target, &self.pivot);
+        let ahead = sub(&at(f.motion(act_end_ns)?), &at(f.motion(t_c)?));
+        let measured = add(&at(observed), &ahead);
+        let miss = distance(&measured, &self.last_goal);
+        (miss > self.gate_m).then_some(miss)
+    }
+
+    /// The gate holds the action at window `w`: counted and reported once per window.
+    fn hold(
+        &mut self,
+        w: &Extremum,
+        since_ns: u64,
+        miss_m: f64,
+        now_ns: u64,
+        events: &mut impl FnMut(SyncEvent),
+    ) {
+        self.counters.holds += 1;
+        if let Some(a) = self.active.as_mut() {
+            a.phase = Phase::ActionReady {
+                window: Some(*w),
+                since_ns,
+                held: true,
+            };
+        }
+        events(SyncEvent::Held {
+            step: self.step_index,
+            extremum_ns: Some(w.t_ns),
+            miss_m,
+            t_ns: now_ns,
+        });
+    }
+
+    /// Reports, once per step, a synchronised step still waiting for a usable window
+    /// `no_window_report_s` after it became ready.
+    fn report_no_window(&mut self, now_ns: u64, events: &mut impl FnMut(SyncEvent)) {
+        let step = self.step_index;
+        let Some(a) = self.active.as_mut() else {
+            return;
+        };
+        if a.reported || now_ns.saturating_sub(a.loaded_ns) < self.no_window_ns {
+            return;
+        }
+        a.reported = true;
+        self.counters.no_window += 1;
+        events(SyncEvent::NoWindow {
+            step,
+            since_ns: a.loaded_ns,
+            t_ns: now_ns,
+            reason: a.last_reason,
+        });
+    }
+
     fn back_to_planning(
         &mut self,
         reason: DeferReason,
@@ -633,6 +809,10 @@ impl Scheduler {
                 {
                     self.defer(reason, Some(&e), now_ns, events);
                 }
+                if let Some(act) = self.active.as_mut() {
+                    act.last_reason = Some(reason);
+                }
+                self.report_no_window(now_ns, events);
                 return Decision::Wait;
             }
         };
@@ -657,6 +837,7 @@ impl Scheduler {
                     }
             }) else {
                 // No extremum ahead in this forecast: wait for the next one.
+                self.report_no_window(now_ns, events);
                 return Decision::Wait;
             };
             // The action may start as early as the window opens (see `ActionReady`).
@@ -664,10 +845,10 @@ impl Scheduler {
                 self.defer(DeferReason::WindowTooShort, Some(&e), now_ns, events);
                 continue;
             }
-            let Some(d) = f.displacement(e.t_ns) else {
+            let Some(m) = f.motion(e.t_ns) else {
                 return Decision::Wait;
             };
-            let goal = add(&a.goal, &d);
+            let goal = m.carry(&a.goal, &self.pivot);
             let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
             // Arrive at the extremum, or earlier when the action would not finish inside the
             // window from there; the move may be late by the slack and still act in time.
@@ -680,6 +861,7 @@ impl Scheduler {
                 act.planned = Some((e, release));
             }
             if release > now_ns {
+                self.report_no_window(now_ns, events);
                 return Decision::WaitUntil(release);
             }
             if now_ns - release > slack {
@@ -807,6 +989,7 @@ impl Scheduler {
             a.phase = Phase::ActionReady {
                 window,
                 since_ns: now_ns,
+                held: false,
             };
             self.active = Some(a);
         } else {

@@ -122,6 +122,13 @@ impl CuttingConfig {
         (n.is_finite() && n > 1e-12).then(|| [d[0] / n, d[1] / n, d[2] / n])
     }
 
+    /// The line's midpoint, m: the task's centre, about which the simulated tissue turns
+    /// (a direction that cannot be normalised is refused by `validate`; y is the fallback).
+    pub fn centre(&self) -> [f64; 3] {
+        let d = self.unit_direction().unwrap_or([0.0, 1.0, 0.0]);
+        std::array::from_fn(|i| self.start_m[i] + 0.5 * self.length_m * d[i])
+    }
+
     /// Check every key; on failure return (key path relative to `[tasks]`, reason).
     pub fn validate(&self) -> Result<(), (String, String)> {
         finite3("cutting.start_m", &self.start_m)?;
@@ -145,6 +152,13 @@ impl CuttingConfig {
 }
 
 impl DebridementConfig {
+    /// The centroid of the inclusions, m: the task's centre, about which the simulated tissue
+    /// turns (the origin for an empty layout, which `validate` refuses).
+    pub fn centre(&self) -> [f64; 3] {
+        let n = self.inclusions_m.len().max(1) as f64;
+        std::array::from_fn(|i| self.inclusions_m.iter().map(|p| p[i]).sum::<f64>() / n)
+    }
+
     /// Check every key; on failure return (key path relative to `[tasks]`, reason).
     pub fn validate(&self) -> Result<(), (String, String)> {
         let n = self.inclusions_m.len();
