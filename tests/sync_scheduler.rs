@@ -278,45 +278,49 @@ fn the_action_happens_inside_the_window_or_the_move_is_redone() {
     let e = f.extrema()[0];
     // Half-window = acos(0.9)/(π/2) ≈ 287 ms, so the whole window is ≈ 574 ms.
     assert!(e.window_ns[1] - e.t_ns < 300 * MS);
-    // A 0.3 s jaw does not fit after the extremum but fits in the window: the move is timed
-    // to arrive 0.3 s before the window closes (the prior move time is 0.5 s).
+    // The jaw (0.3 s) is timed to close at the extremum: the move arrives 0.3 s before it
+    // (the prior move time is 0.5 s).
     let mut s = Scheduler::new(&jaw_config(0.3), TARGET, TARGET).unwrap();
     s.load(CUT, 0).unwrap();
     let (d, _) = poll(&mut s, 0, &f, true);
-    assert_eq!(d, Decision::WaitUntil(e.window_ns[1] - 300 * MS - 500 * MS));
-    // A 0.7 s jaw is longer than the whole window: every extremum is too short.
+    assert_eq!(d, Decision::WaitUntil(e.t_ns - 300 * MS - 500 * MS));
+    // A 0.7 s jaw is longer than the whole window: the window is still used, the jaw
+    // closing at the extremum (the release, 0.2 s before now, is within the slack).
     let mut s = Scheduler::new(&jaw_config(0.7), TARGET, TARGET).unwrap();
     s.load(CUT, 0).unwrap();
     let (d, ev) = poll(&mut s, 0, &f, true);
-    assert_eq!(d, Decision::Wait);
-    assert!(!ev.is_empty());
-    assert!(ev.iter().all(|e| matches!(
-        e,
-        SyncEvent::Deferred {
-            reason: DeferReason::WindowTooShort,
-            ..
-        }
-    )));
+    assert!(
+        matches!(
+            d,
+            Decision::Send {
+                cmd: ArmCommand::MoveCp { .. },
+                due_ns: 0,
+                ..
+            }
+        ),
+        "{d:?}"
+    );
+    assert!(ev.is_empty(), "{ev:?}");
     // A wider window (δ = 2 mm): half-window ≈ 410 ms, opening at ≈ 590 ms.
     let f = SineForecast::new(0, 0, 0.01, 0.25, 0.0, 0, 0.002, 6);
     let mut s = sched(Mode::Intermittent);
     s.load(CUT, 0).unwrap();
     let e = f.extrema()[0];
     let (cmd, _) = send_now(&mut s, 500 * MS, &f);
-    // Arrives before the window opens: the jaw waits for it.
-    assert!(e.window_ns[0] > 550 * MS);
+    // Arrives early: the jaw waits to close at the extremum (0.2 s jaw prior).
+    let start = e.t_ns - 200 * MS;
     complete(&mut s, cmd.id().unwrap(), 500 * MS, 550 * MS);
     assert_eq!(
         poll(&mut s, 550 * MS, &f, true).0,
-        Decision::WaitUntil(e.window_ns[0])
+        Decision::WaitUntil(start)
     );
-    match poll(&mut s, e.window_ns[0], &f, true).0 {
+    match poll(&mut s, start, &f, true).0 {
         Decision::Send {
             cmd: ArmCommand::Jaw { angle_rad, .. },
             due_ns,
             timed,
         } => {
-            assert_eq!((angle_rad, due_ns, timed), (0.0, e.window_ns[0], true));
+            assert_eq!((angle_rad, due_ns, timed), (0.0, start, true));
         }
         d => panic!("{d:?}"),
     }
@@ -335,10 +339,11 @@ fn the_action_happens_inside_the_window_or_the_move_is_redone() {
             ..
         }]
     ));
-    // One duration is below min_samples: the prior still holds, the redo goes at 3 s − 0.5 s.
+    // One duration is below min_samples: the prior still holds, the redo goes at
+    // 3 s − 0.2 s − 0.5 s.
     assert_eq!(
         poll(&mut s, late + 1, &f, true).0,
-        Decision::WaitUntil(2_500 * MS)
+        Decision::WaitUntil(2_300 * MS)
     );
     assert_eq!(s.latency().samples(s.latency().move_bin(0.01)), 1);
 }
@@ -476,26 +481,27 @@ fn none_mode_sends_targets_as_they_are_back_to_back() {
 }
 
 /// The cut of `sine`'s first maximum (1 s; window 0.713–1.287 s), its move sent at the
-/// planned release and done at 0.9 s; the forecast then carries the observation of `seen`
-/// (capture time 0.86 s).
+/// planned release (to arrive the 0.2 s jaw prior before the extremum, in the 0.5 s move
+/// prior) and done at 0.8 s; the forecast then carries the observation of `seen` (capture
+/// time 0.76 s).
 fn cut_awaiting_the_jaw(seen: [f64; 6]) -> (Scheduler, SineForecast, u64) {
     let mut s = sched(Mode::Intermittent);
     s.load(CUT, 100 * MS).unwrap();
     let f = sine(100 * MS);
     assert_eq!(
         poll(&mut s, 100 * MS, &f, true).0,
-        Decision::WaitUntil(500 * MS)
+        Decision::WaitUntil(300 * MS)
     );
-    let (cmd, _) = send_now(&mut s, 500 * MS, &sine(500 * MS));
+    let (cmd, _) = send_now(&mut s, 300 * MS, &sine(300 * MS));
     let id = cmd.id().unwrap();
-    complete(&mut s, id, 500 * MS, 900 * MS);
-    let mut f = sine(880 * MS);
+    complete(&mut s, id, 300 * MS, 800 * MS);
+    let mut f = sine(780 * MS);
     f.latest = Some(LatestObservation {
-        t_ns: 860 * MS,
+        t_ns: 760 * MS,
         pose: seen,
         valid: 0x3f,
     });
-    (s, f, 900 * MS)
+    (s, f, 800 * MS)
 }
 
 fn truth_at(t_ns: u64) -> [f64; 6] {
@@ -505,7 +511,7 @@ fn truth_at(t_ns: u64) -> [f64; 6] {
 
 #[test]
 fn the_gate_lets_through_an_action_whose_target_is_where_the_goal_assumed() {
-    let (mut s, f, now) = cut_awaiting_the_jaw(truth_at(860 * MS));
+    let (mut s, f, now) = cut_awaiting_the_jaw(truth_at(760 * MS));
     let (d, ev) = poll(&mut s, now, &f, true);
     assert!(
         matches!(
@@ -525,7 +531,7 @@ fn the_gate_lets_through_an_action_whose_target_is_where_the_goal_assumed() {
 fn the_gate_holds_an_action_whose_target_moved_and_defers_it_when_the_window_ends() {
     // The target was measured 6 mm off the prediction (across the motion), beyond the 4 mm
     // default tolerance.
-    let mut seen = truth_at(860 * MS);
+    let mut seen = truth_at(760 * MS);
     seen[1] += 0.006;
     let (mut s, f, now) = cut_awaiting_the_jaw(seen);
     let (d, ev) = poll(&mut s, now, &f, true);

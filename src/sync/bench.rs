@@ -44,7 +44,7 @@ impl Default for LatenessBench {
     fn default() -> Self {
         let mut sync = SyncConfig::default();
         // Priors at the loopback arm's times (a jaw prior above the 102 ms half-window would
-        // hold every cut back as `window_too_short` until the jaw is learned).
+        // make every cut miss its window until the jaw is learned).
         sync.latency.initial_move_s = 0.1;
         sync.latency.initial_jaw_s = 0.03;
         LatenessBench {

@@ -27,6 +27,21 @@ pub enum Mode {
     Intermittent,
 }
 
+/// The marker pose at which tissue targets are given (the 6-D correction carries them from
+/// there to the predicted pose).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetReference {
+    /// The estimate's fitted mean pose (the paper's convention). The simulated platform
+    /// defines its points at the zero pose, so this is exact for motion whose mean is the
+    /// zero pose (the paper's sines), and off by the mean for a recording that is not.
+    #[default]
+    Mean,
+    /// The zero marker pose: where the tasks and the simulated platform define their points
+    /// (the platform at home; on a real setup, the pose the registration was made at).
+    Home,
+}
+
 /// Which extrema of the dominant channel intermittent mode lands on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -100,6 +115,8 @@ pub struct SyncConfig {
     /// debridement: the centroid of the inclusions), which is where the simulated platform
     /// puts the marker frame. On a real setup, the registration gives it.
     pub marker_origin_m: Option<[f64; 3]>,
+    /// The marker pose tissue targets are given at.
+    pub target_reference: TargetReference,
     /// Intermittent: the gate (beam hold). Just before the jaw acts, the target as the latest
     /// observation measured it (carried to the action's end by the prediction) is compared with
     /// the goal the arm was sent to; farther than this, the action is held until the window
@@ -108,6 +125,17 @@ pub struct SyncConfig {
     /// A synchronised step that has found no window it could use for this long is reported,
     /// once (`SyncEvent::NoWindow`, with the last reason), s.
     pub no_window_report_s: f64,
+    /// Intermittent: when the estimate has been neither Locked nor Still for this long (motion
+    /// with no rhythm), or a tissue step has waited this long for a window, the step may act
+    /// on the measured target instead: move to it while it is slow, and act when it is still slow
+    /// and within `observed_tolerance_m` of the goal. s.
+    pub observed_after_s: f64,
+    /// The measured target counts as slow below this speed (over the last 0.4 s of
+    /// observations), m/s.
+    pub slow_speed_m_per_s: f64,
+    /// Acting on the measured target: the jaw acts when the measured target is within this
+    /// of the goal (else the move is redone), m.
+    pub observed_tolerance_m: f64,
     pub latency: LatencyConfig,
 }
 
@@ -122,8 +150,12 @@ impl Default for SyncConfig {
             servo_lookahead_s: 0.358,
             queue_capacity: 256,
             marker_origin_m: None,
+            target_reference: TargetReference::Mean,
             gate_tolerance_m: 0.004,
             no_window_report_s: 30.0,
+            observed_after_s: 30.0,
+            slow_speed_m_per_s: 0.003,
+            observed_tolerance_m: 0.0015,
             latency: LatencyConfig::default(),
         }
     }
@@ -192,6 +224,9 @@ impl SyncConfig {
         }
         within("gate_tolerance_m", self.gate_tolerance_m, 0.0, 0.1)?;
         within("no_window_report_s", self.no_window_report_s, 0.1, 86_400.0)?;
+        within("observed_after_s", self.observed_after_s, 0.0, 86_400.0)?;
+        within("slow_speed_m_per_s", self.slow_speed_m_per_s, 0.0, 1.0)?;
+        within("observed_tolerance_m", self.observed_tolerance_m, 0.0, 0.1)?;
         self.latency.validate()
     }
 

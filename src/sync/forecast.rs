@@ -4,17 +4,20 @@
 //! The correction. The estimate predicts the marker pose p̂(t) = (T(t), R(t))
 //! (`Estimate::predict`: x, y, z m; roll, pitch, yaw rad, R = Rz·Ry·Rx as
 //! [`Pose::rotation`]) and its fitted mean pose p̄ = (T̄, R̄) (`AxisEstimate::offset`, all six
-//! axes). A tissue target g is given where the point is when the motion sits at its mean
-//! pose. The tissue is rigid and moves with the marker frame, whose origin, at the zero pose,
-//! is the pivot c in the arm frame (`[sync] marker_origin_m`, or the task's centre; the
-//! simulated platform turns the tissue about that point, see `session::scoring::moved`).
-//! The goal at time τ is g carried by the predicted pose relative to the mean pose:
+//! axes). A tissue target g is given where the point is when the marker sits at a reference
+//! pose p₀ = (T₀, R₀) (`[sync] target_reference`: the zero pose, where the tasks and the
+//! simulated platform define their points, or the paper's mean pose p̄). The tissue is rigid
+//! and moves with the marker frame, whose origin, at the zero pose, is the pivot c in the arm
+//! frame (`[sync] marker_origin_m`, or the task's centre; the simulated platform turns the
+//! tissue about that point, see `session::scoring::moved`). The goal at time τ is g carried
+//! by the predicted pose relative to the reference pose:
 //!
-//!   u(τ) = T(τ) + R(τ)·R̄ᵀ·(g − c − T̄) + c,
+//!   u(τ) = T(τ) + R(τ)·R₀ᵀ·(g − c − T₀) + c,
 //!
-//! which at p̄ = 0 is exactly `scoring::moved(g, p̂(τ), c)`. The paper's correction
-//! `C[τ] = −d(τ)`, `u = g + d(τ)` with d = T − T̄, is the special case R = R̄. Marker poses and
-//! targets must be in the arm's base frame (the camera registration is done upstream).
+//! which at p₀ = 0 is exactly `scoring::moved(g, p̂(τ), c)`. The paper's correction
+//! `C[τ] = −d(τ)`, `u = g + d(τ)` with d = T − T̄, is the special case p₀ = p̄, R = R̄. Marker
+//! poses and targets must be in the arm's base frame (the camera registration is done
+//! upstream).
 
 use crate::estimator::{
     Estimate, Extremum, ExtremumKind, LatestObservation, LockState, MAX_EXTREMA,
@@ -23,42 +26,43 @@ use crate::kinematics::Pose;
 use nalgebra::{Matrix3, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
-/// The tissue's rigid motion from its mean pose to another pose (see the module
-/// documentation): carries a target given at the mean pose to where it is at that pose.
+/// The tissue's rigid motion from a reference pose to another pose (see the module
+/// documentation): carries a target given at the reference pose to where it is at that pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TissueMotion {
-    /// R·R̄ᵀ.
+    /// R·R₀ᵀ.
     turn: Matrix3<f64>,
-    /// T̄ and T.
-    mean_translation: Vector3<f64>,
+    /// T₀ and T.
+    reference_translation: Vector3<f64>,
     translation: Vector3<f64>,
 }
 
 impl TissueMotion {
-    /// From the mean pose `mean` to `pose` (x, y, z m; roll, pitch, yaw rad); `None` when a
-    /// value is not finite.
-    pub fn between(mean: &[f64; 6], pose: &[f64; 6]) -> Option<TissueMotion> {
-        if !mean.iter().chain(pose.iter()).all(|v| v.is_finite()) {
+    /// From the reference pose `reference` to `pose` (x, y, z m; roll, pitch, yaw rad);
+    /// `None` when a value is not finite.
+    pub fn between(reference: &[f64; 6], pose: &[f64; 6]) -> Option<TissueMotion> {
+        if !reference.iter().chain(pose.iter()).all(|v| v.is_finite()) {
             return None;
         }
-        let (m, p) = (Pose::from_array(*mean), Pose::from_array(*pose));
+        let (r, p) = (Pose::from_array(*reference), Pose::from_array(*pose));
         Some(TissueMotion {
-            turn: p.rotation() * m.rotation().transpose(),
-            mean_translation: m.translation(),
+            turn: p.rotation() * r.rotation().transpose(),
+            reference_translation: r.translation(),
             translation: p.translation(),
         })
     }
 
-    /// Where the target `g` (at the mean pose) is, the marker frame's origin at the zero pose
-    /// being `pivot`: T + R·R̄ᵀ·(g − pivot − T̄) + pivot.
+    /// Where the target `g` (at the reference pose) is, the marker frame's origin at the zero
+    /// pose being `pivot`: T + R·R₀ᵀ·(g − pivot − T₀) + pivot.
     pub fn carry(&self, g: &[f64; 3], pivot: &[f64; 3]) -> [f64; 3] {
         let c = Vector3::from(*pivot);
-        (self.translation + self.turn * (Vector3::from(*g) - c - self.mean_translation) + c).into()
+        let arm = Vector3::from(*g) - c - self.reference_translation;
+        (self.translation + self.turn * arm + c).into()
     }
 
-    /// The translation T − T̄ (the paper's displacement d).
+    /// The translation T − T₀ (from the mean pose: the paper's displacement d).
     pub fn displacement(&self) -> [f64; 3] {
-        (self.translation - self.mean_translation).into()
+        (self.translation - self.reference_translation).into()
     }
 }
 
@@ -85,17 +89,18 @@ pub trait MotionForecast {
     fn latest(&self) -> Option<LatestObservation> {
         None
     }
-    /// The predicted tissue motion at `t_ns`, relative to the mean pose.
-    fn motion(&self, t_ns: u64) -> Option<TissueMotion> {
-        TissueMotion::between(&self.mean_pose(), &self.pose(t_ns)?)
+    /// The predicted tissue motion at `t_ns`, from the pose `reference`.
+    fn motion(&self, reference: &[f64; 6], t_ns: u64) -> Option<TissueMotion> {
+        TissueMotion::between(reference, &self.pose(t_ns)?)
     }
-    /// The predicted translation d(t) = T(t) − T̄ of the marker, m.
+    /// The predicted translation d(t) = T(t) − T̄ of the marker from its mean, m.
     fn displacement(&self, t_ns: u64) -> Option<[f64; 3]> {
-        self.motion(t_ns).map(|m| m.displacement())
+        self.motion(&self.mean_pose(), t_ns)
+            .map(|m| m.displacement())
     }
-    /// The tissue motion the latest observation measured, its unmeasured axes filled in from
-    /// the prediction at its capture time; with that capture time.
-    fn observed_motion(&self) -> Option<(u64, TissueMotion)> {
+    /// The tissue motion from `reference` the latest observation measured, its unmeasured
+    /// axes filled in from the prediction at its capture time; with that capture time.
+    fn observed_motion(&self, reference: &[f64; 6]) -> Option<(u64, TissueMotion)> {
         let obs = self.latest()?;
         let predicted = self.pose(obs.t_ns)?;
         let pose = std::array::from_fn(|a| {
@@ -105,7 +110,7 @@ pub trait MotionForecast {
                 predicted[a]
             }
         });
-        Some((obs.t_ns, TissueMotion::between(&self.mean_pose(), &pose)?))
+        Some((obs.t_ns, TissueMotion::between(reference, &pose)?))
     }
 }
 

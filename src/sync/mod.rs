@@ -18,8 +18,8 @@ pub mod step;
 pub mod thread;
 
 pub use arm::{ArmCommand, ArmPort, ArmSendError, Completion};
-pub use config::{ExtremaUsed, LatencyConfig, Mode, SyncConfig};
-pub use forecast::{MotionForecast, SineForecast};
+pub use config::{ExtremaUsed, LatencyConfig, Mode, SyncConfig, TargetReference};
+pub use forecast::{MotionForecast, SineForecast, TissueMotion};
 pub use latency::LatencyModel;
 pub use scheduler::{
     Decision, DeferReason, LoadError, Scheduler, SyncConfigError, SyncCounters, SyncEvent,

@@ -10,13 +10,13 @@
 //! Intermittent mode, for a tissue step with target g: for each upcoming extremum s (in time
 //! order, of the configured kinds, with window [w0, w1]) the goal is u = g − C[s] (see
 //! [`forecast`](super::forecast)), L̂ the learned execution time of a move of |u − last goal|,
-//! the arrival a = min(s, w1 − L̂_jaw), the release time a − L̂, and the slack w1 − L̂_jaw − a
-//! (the time the move may arrive late and still leave the jaw action inside the window). The
-//! first extremum whose release is still ahead, or behind by no more than its slack, is chosen;
-//! a release found behind by more than its slack is deferred to the next extremum, never sent.
-//! After the move completes, the jaw command is sent at max(now, w0) if it is predicted to
-//! finish by w1; otherwise the step goes back to planning and the move is redone at a later
-//! extremum. Nothing synchronised is sent unless the forecast is locked and fresh, and nothing
+//! the arrival a = s − L̂_jaw (the jaw closes at the extremum), the release time a − L̂, and
+//! the slack w1 − s (the time the move may arrive late and the jaw still close inside the
+//! window; windows of any length are usable). The first extremum whose release is still
+//! ahead, or behind by no more than its slack, is chosen; a release found behind by more than
+//! its slack is deferred to the next extremum, never sent. After the move completes, the jaw
+//! command is sent at max(now, s − L̂_jaw) if it is predicted to close by w1; otherwise the
+//! step goes back to planning and the move is redone at a later extremum. Nothing synchronised is sent unless the forecast is locked and fresh, and nothing
 //! at all unless the arm is ready.
 //!
 //! Goals are 6-D: u is the target carried by the predicted tissue motion (rotation included)
@@ -35,9 +35,17 @@
 //!
 //! A synchronised step that has found no usable window for `no_window_report_s` is reported
 //! once ([`SyncEvent::NoWindow`]) with the last reason it was held back.
+//!
+//! Acting on the measured target (intermittent): when the estimate has been neither Locked
+//! nor Still for `observed_after_s` (motion with no rhythm), or a tissue step has waited that
+//! long for a window, the step moves to the target as the latest observation measured it once that target is slow
+//! (speed over the last 0.4 s of observations below `slow_speed_m_per_s`), and acts once it
+//! is still slow and within `observed_tolerance_m` of the goal; otherwise the action is held
+//! (counted) and the move redone. The scheduler keeps the last [`SEEN`] observations it was
+//! given (a fixed ring) for the speed.
 
 use super::arm::{ArmCommand, Completion};
-use super::config::{ExtremaUsed, Mode, SyncConfig};
+use super::config::{ExtremaUsed, Mode, SyncConfig, TargetReference};
 use super::forecast::{MotionForecast, TissueMotion};
 use super::latency::LatencyModel;
 use super::step::Step;
@@ -91,21 +99,18 @@ pub enum DeferReason {
     ArmNotReady,
     /// The move completed too late for the jaw action to finish inside the window.
     ActionMissedWindow,
-    /// The whole window is shorter than the jaw action.
-    WindowTooShort,
     /// The gate held the action (the measured target was off the goal) until the window
     /// ended.
     GateHeld,
 }
 
 impl DeferReason {
-    pub const ALL: [DeferReason; 7] = [
+    pub const ALL: [DeferReason; 6] = [
         DeferReason::Late,
         DeferReason::NotLocked,
         DeferReason::StaleEstimate,
         DeferReason::ArmNotReady,
         DeferReason::ActionMissedWindow,
-        DeferReason::WindowTooShort,
         DeferReason::GateHeld,
     ];
 
@@ -120,7 +125,6 @@ impl DeferReason {
             DeferReason::StaleEstimate => "stale_estimate",
             DeferReason::ArmNotReady => "arm_not_ready",
             DeferReason::ActionMissedWindow => "action_missed_window",
-            DeferReason::WindowTooShort => "window_too_short",
             DeferReason::GateHeld => "gate_held",
         }
     }
@@ -217,7 +221,7 @@ pub struct SyncCounters {
     pub holds: u64,
     /// Steps reported as finding no window (`SyncEvent::NoWindow`).
     pub no_window: u64,
-    deferrals: [u64; 7],
+    deferrals: [u64; 6],
 }
 
 impl SyncCounters {
@@ -270,6 +274,8 @@ struct Active {
     blocked: u8,
     /// When the step was loaded.
     loaded_ns: u64,
+    /// The step moves and acts on the measured target (see the module documentation).
+    observed: bool,
     /// The last reason the step was held back, and whether its lack of a window was reported.
     last_reason: Option<DeferReason>,
     reported: bool,
@@ -308,8 +314,16 @@ pub struct Scheduler {
     lookahead_ns: u64,
     /// The marker frame's origin at the zero pose (the 6-D correction's pivot), m.
     pivot: [f64; 3],
+    reference: TargetReference,
     gate_m: f64,
     no_window_ns: u64,
+    observed_after_ns: u64,
+    slow_m_per_s: f64,
+    observed_m: f64,
+    seen: Seen,
+    /// The first poll, and the last one given a Locked or Still forecast.
+    first_poll_ns: Option<u64>,
+    rhythm_ns: u64,
     latency: LatencyModel,
     last_goal: [f64; 3],
     next_id: u64,
@@ -320,6 +334,64 @@ pub struct Scheduler {
     /// Times of the latest and the previous [`Scheduler::poll`].
     latest_poll_ns: u64,
     previous_poll_ns: u64,
+}
+
+/// Observations kept for the measured target's speed.
+pub const SEEN: usize = 16;
+/// Baseline of the measured target's speed, ns.
+const SPEED_BASELINE_NS: u64 = 400_000_000;
+/// An observation older than this is not acted on, ns.
+const OBSERVATION_MAX_AGE_NS: u64 = 250_000_000;
+
+/// The last observations the scheduler was given: capture time and pose, oldest first from
+/// `next` (a ring).
+#[derive(Debug, Clone, Copy)]
+struct Seen {
+    obs: [(u64, [f64; 6]); SEEN],
+    len: usize,
+    next: usize,
+}
+
+impl Seen {
+    fn push(&mut self, t_ns: u64, pose: [f64; 6]) {
+        if self.len > 0 && self.obs[(self.next + SEEN - 1) % SEEN].0 >= t_ns {
+            return;
+        }
+        self.obs[self.next] = (t_ns, pose);
+        self.next = (self.next + 1) % SEEN;
+        self.len = (self.len + 1).min(SEEN);
+    }
+
+    /// The newest capture time, and the mean of `point` over the observations of the last
+    /// baseline and over the baseline before (for the speed); `None` until both hold one.
+    fn means(&self, point: impl Fn(&[f64; 6]) -> Option<[f64; 3]>) -> Option<(u64, [[f64; 3]; 2])> {
+        if self.len == 0 {
+            return None;
+        }
+        let at = |k: usize| self.obs[(self.next + SEEN - 1 - k) % SEEN];
+        let newest = at(0).0;
+        let mut sums = [[0.0; 3]; 2];
+        let mut counts = [0usize; 2];
+        for (t, pose) in (0..self.len).map(at) {
+            let w = (newest - t) / SPEED_BASELINE_NS;
+            if w > 1 {
+                break;
+            }
+            let p = point(&pose)?;
+            let w = w as usize;
+            counts[w] += 1;
+            for i in 0..3 {
+                sums[w][i] += p[i];
+            }
+        }
+        if counts.contains(&0) {
+            return None;
+        }
+        Some((
+            newest,
+            std::array::from_fn(|w| std::array::from_fn(|i| sums[w][i] / counts[w] as f64)),
+        ))
+    }
 }
 
 fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
@@ -363,8 +435,19 @@ impl Scheduler {
             servo_period_ns: cfg.servo_period_ns(),
             lookahead_ns: s_to_ns(cfg.servo_lookahead_s),
             pivot: cfg.pivot(task_centre),
+            reference: cfg.target_reference,
             gate_m: cfg.gate_tolerance_m,
             no_window_ns: s_to_ns(cfg.no_window_report_s),
+            observed_after_ns: s_to_ns(cfg.observed_after_s),
+            slow_m_per_s: cfg.slow_speed_m_per_s,
+            observed_m: cfg.observed_tolerance_m,
+            first_poll_ns: None,
+            rhythm_ns: 0,
+            seen: Seen {
+                obs: [(0, [0.0; 6]); SEEN],
+                len: 0,
+                next: 0,
+            },
             latency: LatencyModel::new(&cfg.latency),
             last_goal: start_goal,
             next_id: 1,
@@ -427,6 +510,7 @@ impl Scheduler {
             servo_next_ns: None,
             blocked: 0,
             loaded_ns: now_ns,
+            observed: false,
             last_reason: None,
             reported: false,
         });
@@ -537,6 +621,24 @@ impl Scheduler {
     ) -> Decision {
         self.pending = None;
         self.previous_poll_ns = std::mem::replace(&mut self.latest_poll_ns, now_ns);
+        let first = *self.first_poll_ns.get_or_insert(now_ns);
+        if forecast.is_some_and(|f| f.is_locked()) {
+            self.rhythm_ns = now_ns;
+        }
+        self.rhythm_ns = self.rhythm_ns.max(first);
+        if let Some(f) = forecast
+            && let Some(obs) = f.latest()
+        {
+            let mean = f.mean_pose();
+            let pose = std::array::from_fn(|k| {
+                if obs.valid & (1 << k) != 0 {
+                    obs.pose[k]
+                } else {
+                    mean[k]
+                }
+            });
+            self.seen.push(obs.t_ns, pose);
+        }
         let Some(a) = self.active else {
             return Decision::Wait;
         };
@@ -562,7 +664,7 @@ impl Scheduler {
                     for _ in 0..2 {
                         let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
                         let tau = now_ns.saturating_add(self.latency.predict_ns(bin));
-                        let Some(m) = f.motion(tau) else {
+                        let Some(m) = f.motion(&self.reference_pose(f), tau) else {
                             return Decision::Wait;
                         };
                         goal = m.carry(&a.goal, &self.pivot);
@@ -588,6 +690,9 @@ impl Scheduler {
                     return Decision::Wait;
                 };
                 match (self.mode, window) {
+                    (Mode::Intermittent, None) if a.observed => {
+                        self.act_observed(angle_rad, since_ns, forecast, arm_ready, now_ns, events)
+                    }
                     (Mode::Intermittent, Some(w)) => {
                         let f = match self.usable(forecast, now_ns) {
                             Ok(f) => f,
@@ -596,8 +701,9 @@ impl Scheduler {
                                 return Decision::Wait;
                             }
                         };
-                        let due = now_ns.max(w.window_ns[0]);
                         let action_ns = self.latency.predict_ns(self.latency.jaw_bin());
+                        let start = w.t_ns.saturating_sub(action_ns);
+                        let due = now_ns.max(start);
                         if due.saturating_add(action_ns) > w.window_ns[1] {
                             let reason = if held {
                                 DeferReason::GateHeld
@@ -623,8 +729,8 @@ impl Scheduler {
                                 w.window_ns[1].saturating_sub(action_ns).saturating_add(1),
                             );
                         }
-                        let timed = w.window_ns[0] > since_ns;
-                        let due = if timed { w.window_ns[0] } else { since_ns };
+                        let timed = start > since_ns;
+                        let due = if timed { start } else { since_ns };
                         self.send_jaw(angle_rad, due, timed, window)
                     }
                     _ => {
@@ -675,7 +781,10 @@ impl Scheduler {
         }
         let goal = match self.usable(forecast, now_ns) {
             Ok(f) if arm_ready => f
-                .motion(now_ns.saturating_add(self.lookahead_ns))
+                .motion(
+                    &self.reference_pose(f),
+                    now_ns.saturating_add(self.lookahead_ns),
+                )
                 .map(|m| m.carry(&a.goal, &self.pivot)),
             _ => None,
         };
@@ -712,6 +821,84 @@ impl Scheduler {
         next.saturating_add(behind.saturating_mul(p))
     }
 
+    /// The pose tissue targets are given at (`[sync] target_reference`).
+    fn reference_pose<F: MotionForecast>(&self, f: &F) -> [f64; 6] {
+        match self.reference {
+            TargetReference::Home => [0.0; 6],
+            TargetReference::Mean => f.mean_pose(),
+        }
+    }
+
+    /// The measured target of the active step (each observation carried about the pivot
+    /// from the mean pose, averaged over the last speed baseline against the camera noise)
+    /// and its speed (that mean against the previous baseline's), m and m/s; `None` without
+    /// enough fresh observations.
+    fn measured<F: MotionForecast>(&self, f: &F, now_ns: u64) -> Option<([f64; 3], f64)> {
+        let a = self.active?;
+        let reference = self.reference_pose(f);
+        let (t1, [m1, m0]) = self
+            .seen
+            .means(|p| Some(TissueMotion::between(&reference, p)?.carry(&a.goal, &self.pivot)))?;
+        if now_ns.saturating_sub(t1) > OBSERVATION_MAX_AGE_NS {
+            return None;
+        }
+        Some((m1, distance(&m1, &m0) / (SPEED_BASELINE_NS as f64 * 1e-9)))
+    }
+
+    /// Acting on the measured target: the move to it, when it is slow and the arm is ready.
+    fn move_observed<F: MotionForecast>(
+        &mut self,
+        f: &F,
+        arm_ready: bool,
+        now_ns: u64,
+    ) -> Option<Decision> {
+        let (m, speed) = self.measured(f, now_ns)?;
+        if speed > self.slow_m_per_s || !arm_ready {
+            return None;
+        }
+        if let Some(a) = self.active.as_mut() {
+            a.observed = true;
+            a.planned = None;
+        }
+        let bin = self.latency.move_bin(distance(&m, &self.last_goal));
+        Some(self.send_move(m, bin, now_ns, false, None))
+    }
+
+    /// Acting on the measured target: the jaw, when the target is still slow and within the
+    /// gate of the goal; otherwise the action is held (counted) and the move redone.
+    fn act_observed<F: MotionForecast>(
+        &mut self,
+        angle_rad: f64,
+        since_ns: u64,
+        forecast: Option<&F>,
+        arm_ready: bool,
+        now_ns: u64,
+        events: &mut impl FnMut(SyncEvent),
+    ) -> Decision {
+        let Some((m, speed)) = forecast.and_then(|f| self.measured(f, now_ns)) else {
+            return Decision::Wait;
+        };
+        let miss = distance(&m, &self.last_goal);
+        if speed <= self.slow_m_per_s && miss <= self.observed_m {
+            if !arm_ready {
+                return Decision::Wait;
+            }
+            return self.send_jaw(angle_rad, since_ns.max(now_ns), false, None);
+        }
+        self.counters.holds += 1;
+        events(SyncEvent::Held {
+            step: self.step_index,
+            extremum_ns: None,
+            miss_m: miss,
+            t_ns: now_ns,
+        });
+        if let Some(a) = self.active.as_mut() {
+            a.phase = Phase::Ready;
+            a.ready_ns = now_ns;
+        }
+        Decision::Wait
+    }
+
     /// The gate: how far the target, as the latest observation measured it and carried to
     /// `act_end_ns` by the prediction, is from the goal the arm was sent to, when beyond
     /// `gate_tolerance_m` (`None`: inside, gate off, or no observation to judge by).
@@ -724,9 +911,13 @@ impl Scheduler {
         if self.gate_m <= 0.0 {
             return None;
         }
-        let (t_c, observed) = f.observed_motion()?;
+        let reference = self.reference_pose(f);
+        let (t_c, observed) = f.observed_motion(&reference)?;
         let at = |m: TissueMotion| m.carry(target, &self.pivot);
-        let ahead = sub(&at(f.motion(act_end_ns)?), &at(f.motion(t_c)?));
+        let ahead = sub(
+            &at(f.motion(&reference, act_end_ns)?),
+            &at(f.motion(&reference, t_c)?),
+        );
         let measured = add(&at(observed), &ahead);
         let miss = distance(&measured, &self.last_goal);
         (miss > self.gate_m).then_some(miss)
@@ -801,8 +992,22 @@ impl Scheduler {
         let Some(a) = self.active else {
             return Decision::Wait;
         };
+        let patient = now_ns.saturating_sub(a.loaded_ns) >= self.observed_after_ns;
         let f = match self.usable(forecast, now_ns) {
+            Ok(f) if patient && !f.is_still() => {
+                if let Some(d) = self.move_observed(f, arm_ready, now_ns) {
+                    return d;
+                }
+                f
+            }
             Ok(f) => f,
+            Err(DeferReason::NotLocked)
+                if now_ns.saturating_sub(self.rhythm_ns) >= self.observed_after_ns
+                    && let Some(f) = forecast
+                    && let Some(d) = self.move_observed(f, arm_ready, now_ns) =>
+            {
+                return d;
+            }
             Err(reason) => {
                 if let Some((e, release)) = a.planned
                     && now_ns >= release
@@ -840,23 +1045,16 @@ impl Scheduler {
                 self.report_no_window(now_ns, events);
                 return Decision::Wait;
             };
-            // The action may start as early as the window opens (see `ActionReady`).
-            if e.window_ns[0].saturating_add(action_ns) > e.window_ns[1] {
-                self.defer(DeferReason::WindowTooShort, Some(&e), now_ns, events);
-                continue;
-            }
-            let Some(m) = f.motion(e.t_ns) else {
+            let Some(m) = f.motion(&self.reference_pose(f), e.t_ns) else {
                 return Decision::Wait;
             };
             let goal = m.carry(&a.goal, &self.pivot);
             let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
-            // Arrive at the extremum, or earlier when the action would not finish inside the
-            // window from there; the move may be late by the slack and still act in time.
-            let arrival = e.t_ns.min(e.window_ns[1].saturating_sub(action_ns));
+            // Arrive when the jaw must start to close at the extremum; the move may be late by
+            // the slack and the jaw still close inside the window.
+            let arrival = e.t_ns.saturating_sub(action_ns);
             let release = arrival.saturating_sub(self.latency.predict_ns(bin));
-            let slack = e.window_ns[1]
-                .saturating_sub(action_ns)
-                .saturating_sub(arrival);
+            let slack = e.window_ns[1].saturating_sub(e.t_ns);
             if let Some(act) = self.active.as_mut() {
                 act.planned = Some((e, release));
             }

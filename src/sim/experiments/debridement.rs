@@ -216,6 +216,8 @@ mod tests {
             inclusions: 2,
             removed,
             time_s,
+            holds: 0,
+            no_window: None,
         }
     }
 

@@ -108,6 +108,8 @@ pub(super) mod tests {
             inclusions: 0,
             removed: 0,
             time_s,
+            holds: 0,
+            no_window: None,
         }
     }
 
