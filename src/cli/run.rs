@@ -98,6 +98,8 @@ pub struct RunSummary {
     pub duration_s: f64,
     pub releases: u64,
     pub deferred: u64,
+    /// Actions the gate held (beam hold).
+    pub holds: u64,
     pub release_lateness_ms: LatenessMs,
 }
 
@@ -181,8 +183,8 @@ fn summary_lines(s: &RunSummary) -> String {
     }
     let l = s.release_lateness_ms;
     out.push_str(&format!(
-        "run: {} releases, {} deferred; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
-        s.releases, s.deferred, l.p50, l.p99, l.max
+        "run: {} releases, {} deferred, {} held at the gate; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
+        s.releases, s.deferred, s.holds, l.p50, l.p99, l.max
     ));
     out
 }
@@ -276,6 +278,7 @@ fn cutting_trial(
     let line = CutLine::of(&cfg.tasks.cutting);
     let began = Instant::now();
     let mut cut_ids = Vec::with_capacity(planned);
+    let mut no_window_said = false;
     let mut cuts = Vec::with_capacity(planned);
     let mut stopped: Option<String> = None;
     let mut next_status = began;
@@ -325,6 +328,12 @@ fn cutting_trial(
                 }
                 SyncEvent::StepDone { step, .. } if step == last_step => {
                     finished = stopped.is_none()
+                }
+                SyncEvent::NoWindow { .. } if !no_window_said => {
+                    no_window_said = true;
+                    if let Some(line) = event.no_window_line() {
+                        println!("{line}");
+                    }
                 }
                 _ => {}
             }
@@ -383,6 +392,7 @@ fn cutting_trial(
         duration_s: began.elapsed().as_secs_f64(),
         releases: report.counters.releases,
         deferred: report.counters.total_deferrals(),
+        holds: report.counters.holds,
         release_lateness_ms: LatenessMs {
             p50: ms(report.lateness.p50_ns),
             p99: ms(report.lateness.p99_ns),
