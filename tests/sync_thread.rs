@@ -137,7 +137,7 @@ fn the_shell_runs_a_cutting_trial_releasing_on_time_and_cutting_inside_windows()
         }
     }
     assert_eq!(cuts, 4);
-    // After the first move the latency model learns 400 ms; moves land on their extremum.
+    // After the first move the latency model learns 400 ms; cuts close on their extremum.
     for e in &events {
         if let SyncEvent::Sent {
             cmd: ArmCommand::MoveCp { .. },
@@ -148,11 +148,15 @@ fn the_shell_runs_a_cutting_trial_releasing_on_time_and_cutting_inside_windows()
         } = *e
         {
             assert_eq!(sent_ns, due_ns);
-            let l_hat = s - due_ns;
-            assert!(
-                l_hat == 500 * MS || (399 * MS..=401 * MS).contains(&l_hat),
-                "{l_hat}"
-            );
+            // The move's L̂ (the 500 ms prior, then 400 ms) plus, for a cut, the jaw's (the
+            // 200 ms prior, then 100 ms): the jaw closes at the extremum.
+            let lead = s - due_ns;
+            let fits = [500, 400].iter().any(|m| {
+                [0, 200, 100]
+                    .iter()
+                    .any(|j| lead.abs_diff((m + j) * MS) <= 3 * MS)
+            });
+            assert!(fits, "{lead}");
         }
     }
 }

@@ -38,7 +38,7 @@
 //!
 //! Acting on the measured target (intermittent): when the estimate has been neither Locked
 //! nor Still for `observed_after_s` (motion with no rhythm), or a tissue step has waited that
-//! long for a window, the step moves to the target as the latest observation measured it once that target is slow
+//! long for a window and passed over three windows, the step moves to the target as the latest observation measured it once that target is slow
 //! (speed over the last 0.4 s of observations below `slow_speed_m_per_s`), and acts once it
 //! is still slow and within `observed_tolerance_m` of the goal; otherwise the action is held
 //! (counted) and the move redone. The scheduler keeps the last [`SEEN`] observations it was
@@ -276,6 +276,8 @@ struct Active {
     loaded_ns: u64,
     /// The step moves and acts on the measured target (see the module documentation).
     observed: bool,
+    /// Windows the step has passed over (deferred or out of reach).
+    windows_missed: u32,
     /// The last reason the step was held back, and whether its lack of a window was reported.
     last_reason: Option<DeferReason>,
     reported: bool,
@@ -340,6 +342,9 @@ pub struct Scheduler {
 pub const SEEN: usize = 16;
 /// Baseline of the measured target's speed, ns.
 const SPEED_BASELINE_NS: u64 = 400_000_000;
+/// A step that waits `observed_after_s` acts on the measured target only once it has also
+/// passed over this many windows (slow rhythms have long gaps between windows).
+const WINDOWS_BEFORE_OBSERVED: u32 = 3;
 /// An observation older than this is not acted on, ns.
 const OBSERVATION_MAX_AGE_NS: u64 = 250_000_000;
 
@@ -511,6 +516,7 @@ impl Scheduler {
             blocked: 0,
             loaded_ns: now_ns,
             observed: false,
+            windows_missed: 0,
             last_reason: None,
             reported: false,
         });
@@ -551,6 +557,7 @@ impl Scheduler {
         if let Some(a) = self.active.as_mut() {
             a.last_reason = Some(reason);
             if let Some(e) = extremum {
+                a.windows_missed += 1;
                 a.not_before_ns = a.not_before_ns.max(e.t_ns.max(e.window_ns[1]));
                 a.planned = None;
             }
@@ -992,7 +999,8 @@ impl Scheduler {
         let Some(a) = self.active else {
             return Decision::Wait;
         };
-        let patient = now_ns.saturating_sub(a.loaded_ns) >= self.observed_after_ns;
+        let patient = now_ns.saturating_sub(a.loaded_ns) >= self.observed_after_ns
+            && a.windows_missed >= WINDOWS_BEFORE_OBSERVED;
         let f = match self.usable(forecast, now_ns) {
             Ok(f) if patient && !f.is_still() => {
                 if let Some(d) = self.move_observed(f, arm_ready, now_ns) {
@@ -1067,6 +1075,7 @@ impl Scheduler {
                     // Out of reach from the moment the step became ready: not a late release.
                     self.counters.skipped_unreachable += 1;
                     if let Some(act) = self.active.as_mut() {
+                        act.windows_missed += 1;
                         act.not_before_ns = e.t_ns.max(e.window_ns[1]);
                         act.planned = None;
                     }
