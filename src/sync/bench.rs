@@ -44,7 +44,7 @@ impl Default for LatenessBench {
     fn default() -> Self {
         let mut sync = SyncConfig::default();
         // Priors at the loopback arm's times (a jaw prior above the 102 ms half-window would
-        // hold every cut back as `window_too_short` until the jaw is learned).
+        // make every cut miss its window until the jaw is learned).
         sync.latency.initial_move_s = 0.1;
         sync.latency.initial_jaw_s = 0.03;
         LatenessBench {
@@ -152,7 +152,7 @@ pub fn run_lateness_bench(b: &LatenessBench) -> Result<LatenessBenchReport, Benc
     }
     let clock = Arc::new(MonotonicClock);
     let t0 = clock.now_ns();
-    let scheduler = Scheduler::new(&b.sync, b.cutting.start_m)?;
+    let scheduler = Scheduler::new(&b.sync, b.cutting.start_m, b.cutting.centre())?;
     let cap = b.sync.queue_capacity;
     let (mut f_tx, f_rx) = HeapRb::<SineForecast>::new(16).split();
     let (mut c_tx, c_rx) = HeapRb::<Completion>::new(cap).split();

@@ -10,18 +10,43 @@
 //! Intermittent mode, for a tissue step with target g: for each upcoming extremum s (in time
 //! order, of the configured kinds, with window [w0, w1]) the goal is u = g − C[s] (see
 //! [`forecast`](super::forecast)), L̂ the learned execution time of a move of |u − last goal|,
-//! the arrival a = min(s, w1 − L̂_jaw), the release time a − L̂, and the slack w1 − L̂_jaw − a
-//! (the time the move may arrive late and still leave the jaw action inside the window). The
-//! first extremum whose release is still ahead, or behind by no more than its slack, is chosen;
-//! a release found behind by more than its slack is deferred to the next extremum, never sent.
-//! After the move completes, the jaw command is sent at max(now, w0) if it is predicted to
-//! finish by w1; otherwise the step goes back to planning and the move is redone at a later
-//! extremum. Nothing synchronised is sent unless the forecast is locked and fresh, and nothing
+//! the arrival a = s − L̂_jaw (the jaw closes at the extremum), the release time a − L̂, and
+//! the slack w1 − s (the time the move may arrive late and the jaw still close inside the
+//! window; windows of any length are usable). The first extremum whose release is still
+//! ahead, or behind by no more than its slack, is chosen; a release found behind by more than
+//! its slack is deferred to the next extremum, never sent. After the move completes, the jaw
+//! command is sent at max(now, s − L̂_jaw) if it is predicted to close by w1; otherwise the
+//! step goes back to planning and the move is redone at a later extremum. Nothing synchronised is sent unless the forecast is locked and fresh, and nothing
 //! at all unless the arm is ready.
+//!
+//! Goals are 6-D: u is the target carried by the predicted tissue motion (rotation included)
+//! about the pivot, `[sync] marker_origin_m` or the task's centre (see
+//! [`forecast`](super::forecast)).
+//!
+//! The gate (beam hold), intermittent mode: just before the jaw command, the target as the
+//! latest observation measured it is compared with the goal the arm went to. The observation
+//! is stamped with its capture time, so the camera latency is accounted for by carrying it
+//! forward with the prediction: m = obs(t_c) + p̂(t_a) − p̂(t_c) (all as target points, t_a the
+//! predicted end of the action, when the jaw has closed). When |m − u| exceeds
+//! `gate_tolerance_m` the action is held (counted once per window, [`SyncEvent::Held`]);
+//! it is sent as soon as a later observation is back inside, and when the window can no longer
+//! hold the action the step goes back to planning ([`DeferReason::GateHeld`]). A forecast
+//! without an observation is not gated.
+//!
+//! A synchronised step that has found no usable window for `no_window_report_s` is reported
+//! once ([`SyncEvent::NoWindow`]) with the last reason it was held back.
+//!
+//! Acting on the measured target (intermittent): when the estimate has been neither Locked
+//! nor Still for `observed_after_s` (motion with no rhythm), or a tissue step has waited that
+//! long for a window and passed over three windows, the step moves to the target as the latest observation measured it once that target is slow
+//! (speed over the last 0.4 s of observations below `slow_speed_m_per_s`), and acts once it
+//! is still slow and within `observed_tolerance_m` of the goal; otherwise the action is held
+//! (counted) and the move redone. The scheduler keeps the last [`SEEN`] observations it was
+//! given (a fixed ring) for the speed.
 
 use super::arm::{ArmCommand, Completion};
-use super::config::{ExtremaUsed, Mode, SyncConfig};
-use super::forecast::MotionForecast;
+use super::config::{ExtremaUsed, Mode, SyncConfig, TargetReference};
+use super::forecast::{MotionForecast, TissueMotion};
 use super::latency::LatencyModel;
 use super::step::Step;
 use crate::estimator::{Extremum, ExtremumKind, MAX_EXTREMA};
@@ -74,8 +99,9 @@ pub enum DeferReason {
     ArmNotReady,
     /// The move completed too late for the jaw action to finish inside the window.
     ActionMissedWindow,
-    /// The whole window is shorter than the jaw action.
-    WindowTooShort,
+    /// The gate held the action (the measured target was off the goal) until the window
+    /// ended.
+    GateHeld,
 }
 
 impl DeferReason {
@@ -85,7 +111,7 @@ impl DeferReason {
         DeferReason::StaleEstimate,
         DeferReason::ArmNotReady,
         DeferReason::ActionMissedWindow,
-        DeferReason::WindowTooShort,
+        DeferReason::GateHeld,
     ];
 
     fn index(self) -> usize {
@@ -99,7 +125,7 @@ impl DeferReason {
             DeferReason::StaleEstimate => "stale_estimate",
             DeferReason::ArmNotReady => "arm_not_ready",
             DeferReason::ActionMissedWindow => "action_missed_window",
-            DeferReason::WindowTooShort => "window_too_short",
+            DeferReason::GateHeld => "gate_held",
         }
     }
 }
@@ -132,6 +158,43 @@ pub enum SyncEvent {
         step: u64,
         t_ns: u64,
     },
+    /// The gate held the action of `step` at its window: the measured target was `miss_m`
+    /// from the goal (once per window).
+    Held {
+        step: u64,
+        extremum_ns: Option<u64>,
+        miss_m: f64,
+        t_ns: u64,
+    },
+    /// The synchronised `step`, ready since `since_ns`, has found no window it could use for
+    /// `no_window_report_s`; `reason` is the last one it was held back for (`None`: the
+    /// forecast predicted no extremum ahead). Once per step.
+    NoWindow {
+        step: u64,
+        since_ns: u64,
+        t_ns: u64,
+        reason: Option<DeferReason>,
+    },
+}
+
+impl SyncEvent {
+    /// The one-line explanation of a [`SyncEvent::NoWindow`] (`None` for other events).
+    pub fn no_window_line(&self) -> Option<String> {
+        let SyncEvent::NoWindow {
+            step,
+            since_ns,
+            t_ns,
+            reason,
+        } = *self
+        else {
+            return None;
+        };
+        let why = reason.map_or("no extremum predicted ahead", DeferReason::name);
+        Some(format!(
+            "step {step}: no usable window for {:.0} s (last reason: {why})",
+            t_ns.saturating_sub(since_ns) as f64 * 1e-9
+        ))
+    }
 }
 
 /// Counts of everything the scheduler did and refused.
@@ -154,6 +217,10 @@ pub struct SyncCounters {
     /// Extrema passed over because the step became ready too late to reach them.
     pub skipped_unreachable: u64,
     pub steps_done: u64,
+    /// Actions the gate held (once per window).
+    pub holds: u64,
+    /// Steps reported as finding no window (`SyncEvent::NoWindow`).
+    pub no_window: u64,
     deferrals: [u64; 6],
 }
 
@@ -180,6 +247,8 @@ enum Phase {
     ActionReady {
         window: Option<Extremum>,
         since_ns: u64,
+        /// The gate has held the action in this window.
+        held: bool,
     },
     Acting {
         id: u64,
@@ -203,6 +272,15 @@ struct Active {
     servo_next_ns: Option<u64>,
     /// Reasons already counted for an as-soon-as-possible release of this step.
     blocked: u8,
+    /// When the step was loaded.
+    loaded_ns: u64,
+    /// The step moves and acts on the measured target (see the module documentation).
+    observed: bool,
+    /// Windows the step has passed over (deferred or out of reach).
+    windows_missed: u32,
+    /// The last reason the step was held back, and whether its lack of a window was reported.
+    last_reason: Option<DeferReason>,
+    reported: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -236,6 +314,18 @@ pub struct Scheduler {
     max_age_ns: u64,
     servo_period_ns: u64,
     lookahead_ns: u64,
+    /// The marker frame's origin at the zero pose (the 6-D correction's pivot), m.
+    pivot: [f64; 3],
+    reference: TargetReference,
+    gate_m: f64,
+    no_window_ns: u64,
+    observed_after_ns: u64,
+    slow_m_per_s: f64,
+    observed_m: f64,
+    seen: Seen,
+    /// The first poll, and the last one given a Locked or Still forecast.
+    first_poll_ns: Option<u64>,
+    rhythm_ns: u64,
     latency: LatencyModel,
     last_goal: [f64; 3],
     next_id: u64,
@@ -248,6 +338,67 @@ pub struct Scheduler {
     previous_poll_ns: u64,
 }
 
+/// Observations kept for the measured target's speed.
+pub const SEEN: usize = 16;
+/// Baseline of the measured target's speed, ns.
+const SPEED_BASELINE_NS: u64 = 400_000_000;
+/// A step that waits `observed_after_s` acts on the measured target only once it has also
+/// passed over this many windows (slow rhythms have long gaps between windows).
+const WINDOWS_BEFORE_OBSERVED: u32 = 3;
+/// An observation older than this is not acted on, ns.
+const OBSERVATION_MAX_AGE_NS: u64 = 250_000_000;
+
+/// The last observations the scheduler was given: capture time and pose, oldest first from
+/// `next` (a ring).
+#[derive(Debug, Clone, Copy)]
+struct Seen {
+    obs: [(u64, [f64; 6]); SEEN],
+    len: usize,
+    next: usize,
+}
+
+impl Seen {
+    fn push(&mut self, t_ns: u64, pose: [f64; 6]) {
+        if self.len > 0 && self.obs[(self.next + SEEN - 1) % SEEN].0 >= t_ns {
+            return;
+        }
+        self.obs[self.next] = (t_ns, pose);
+        self.next = (self.next + 1) % SEEN;
+        self.len = (self.len + 1).min(SEEN);
+    }
+
+    /// The newest capture time, and the mean of `point` over the observations of the last
+    /// baseline and over the baseline before (for the speed); `None` until both hold one.
+    fn means(&self, point: impl Fn(&[f64; 6]) -> Option<[f64; 3]>) -> Option<(u64, [[f64; 3]; 2])> {
+        if self.len == 0 {
+            return None;
+        }
+        let at = |k: usize| self.obs[(self.next + SEEN - 1 - k) % SEEN];
+        let newest = at(0).0;
+        let mut sums = [[0.0; 3]; 2];
+        let mut counts = [0usize; 2];
+        for (t, pose) in (0..self.len).map(at) {
+            let w = (newest - t) / SPEED_BASELINE_NS;
+            if w > 1 {
+                break;
+            }
+            let p = point(&pose)?;
+            let w = w as usize;
+            counts[w] += 1;
+            for i in 0..3 {
+                sums[w][i] += p[i];
+            }
+        }
+        if counts.contains(&0) {
+            return None;
+        }
+        Some((
+            newest,
+            std::array::from_fn(|w| std::array::from_fn(|i| sums[w][i] / counts[w] as f64)),
+        ))
+    }
+}
+
 fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
@@ -256,20 +407,31 @@ fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
+fn sub(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
 fn extremum_ns(w: &Option<Extremum>) -> Option<u64> {
     w.map(|e| e.t_ns)
 }
 
 impl Scheduler {
-    /// A scheduler whose arm starts with its tool at `start_goal` (m, base frame).
-    pub fn new(cfg: &SyncConfig, start_goal: [f64; 3]) -> Result<Scheduler, SyncConfigError> {
+    /// A scheduler whose arm starts with its tool at `start_goal` (m, base frame), for a task
+    /// centred on `task_centre` (the pivot unless `marker_origin_m` is set).
+    pub fn new(
+        cfg: &SyncConfig,
+        start_goal: [f64; 3],
+        task_centre: [f64; 3],
+    ) -> Result<Scheduler, SyncConfigError> {
         cfg.validate()
             .map_err(|(key, reason)| SyncConfigError { key, reason })?;
-        if !start_goal.iter().all(|v| v.is_finite()) {
-            return Err(SyncConfigError {
-                key: "start_goal".into(),
-                reason: format!("{start_goal:?} is not finite"),
-            });
+        for (key, v) in [("start_goal", start_goal), ("task_centre", task_centre)] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(SyncConfigError {
+                    key: key.into(),
+                    reason: format!("{v:?} is not finite"),
+                });
+            }
         }
         Ok(Scheduler {
             mode: cfg.mode,
@@ -277,6 +439,20 @@ impl Scheduler {
             max_age_ns: s_to_ns(cfg.max_estimate_age_s),
             servo_period_ns: cfg.servo_period_ns(),
             lookahead_ns: s_to_ns(cfg.servo_lookahead_s),
+            pivot: cfg.pivot(task_centre),
+            reference: cfg.target_reference,
+            gate_m: cfg.gate_tolerance_m,
+            no_window_ns: s_to_ns(cfg.no_window_report_s),
+            observed_after_ns: s_to_ns(cfg.observed_after_s),
+            slow_m_per_s: cfg.slow_speed_m_per_s,
+            observed_m: cfg.observed_tolerance_m,
+            first_poll_ns: None,
+            rhythm_ns: 0,
+            seen: Seen {
+                obs: [(0, [0.0; 6]); SEEN],
+                len: 0,
+                next: 0,
+            },
             latency: LatencyModel::new(&cfg.latency),
             last_goal: start_goal,
             next_id: 1,
@@ -338,6 +514,11 @@ impl Scheduler {
             planned: None,
             servo_next_ns: None,
             blocked: 0,
+            loaded_ns: now_ns,
+            observed: false,
+            windows_missed: 0,
+            last_reason: None,
+            reported: false,
         });
         self.pending = None;
         Ok(())
@@ -373,9 +554,13 @@ impl Scheduler {
     ) {
         self.counters.deferrals[reason.index()] += 1;
         let step = self.step_index;
-        if let (Some(a), Some(e)) = (self.active.as_mut(), extremum) {
-            a.not_before_ns = a.not_before_ns.max(e.t_ns.max(e.window_ns[1]));
-            a.planned = None;
+        if let Some(a) = self.active.as_mut() {
+            a.last_reason = Some(reason);
+            if let Some(e) = extremum {
+                a.windows_missed += 1;
+                a.not_before_ns = a.not_before_ns.max(e.t_ns.max(e.window_ns[1]));
+                a.planned = None;
+            }
         }
         events(SyncEvent::Deferred {
             step,
@@ -443,6 +628,24 @@ impl Scheduler {
     ) -> Decision {
         self.pending = None;
         self.previous_poll_ns = std::mem::replace(&mut self.latest_poll_ns, now_ns);
+        let first = *self.first_poll_ns.get_or_insert(now_ns);
+        if forecast.is_some_and(|f| f.is_locked()) {
+            self.rhythm_ns = now_ns;
+        }
+        self.rhythm_ns = self.rhythm_ns.max(first);
+        if let Some(f) = forecast
+            && let Some(obs) = f.latest()
+        {
+            let mean = f.mean_pose();
+            let pose = std::array::from_fn(|k| {
+                if obs.valid & (1 << k) != 0 {
+                    obs.pose[k]
+                } else {
+                    mean[k]
+                }
+            });
+            self.seen.push(obs.t_ns, pose);
+        }
         let Some(a) = self.active else {
             return Decision::Wait;
         };
@@ -468,10 +671,10 @@ impl Scheduler {
                     for _ in 0..2 {
                         let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
                         let tau = now_ns.saturating_add(self.latency.predict_ns(bin));
-                        let Some(d) = f.displacement(tau) else {
+                        let Some(m) = f.motion(&self.reference_pose(f), tau) else {
                             return Decision::Wait;
                         };
-                        goal = add(&a.goal, &d);
+                        goal = m.carry(&a.goal, &self.pivot);
                     }
                     let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
                     self.send_move(goal, bin, now_ns, false, None)
@@ -485,25 +688,36 @@ impl Scheduler {
                 }
                 _ => self.send_unsynchronised(a.goal, arm_ready, now_ns, events),
             },
-            Phase::ActionReady { window, since_ns } => {
+            Phase::ActionReady {
+                window,
+                since_ns,
+                held,
+            } => {
                 let Some(angle_rad) = a.step.action_jaw_rad() else {
                     return Decision::Wait;
                 };
                 match (self.mode, window) {
+                    (Mode::Intermittent, None) if a.observed => {
+                        self.act_observed(angle_rad, since_ns, forecast, arm_ready, now_ns, events)
+                    }
                     (Mode::Intermittent, Some(w)) => {
-                        if let Err(reason) = self.usable(forecast, now_ns) {
-                            self.back_to_planning(reason, &w, now_ns, events);
-                            return Decision::Wait;
-                        }
-                        let due = now_ns.max(w.window_ns[0]);
+                        let f = match self.usable(forecast, now_ns) {
+                            Ok(f) => f,
+                            Err(reason) => {
+                                self.back_to_planning(reason, &w, now_ns, events);
+                                return Decision::Wait;
+                            }
+                        };
                         let action_ns = self.latency.predict_ns(self.latency.jaw_bin());
+                        let start = w.t_ns.saturating_sub(action_ns);
+                        let due = now_ns.max(start);
                         if due.saturating_add(action_ns) > w.window_ns[1] {
-                            self.back_to_planning(
-                                DeferReason::ActionMissedWindow,
-                                &w,
-                                now_ns,
-                                events,
-                            );
+                            let reason = if held {
+                                DeferReason::GateHeld
+                            } else {
+                                DeferReason::ActionMissedWindow
+                            };
+                            self.back_to_planning(reason, &w, now_ns, events);
                             return Decision::Wait;
                         }
                         if due > now_ns {
@@ -512,8 +726,18 @@ impl Scheduler {
                         if !arm_ready {
                             return Decision::Wait;
                         }
-                        let timed = w.window_ns[0] > since_ns;
-                        let due = if timed { w.window_ns[0] } else { since_ns };
+                        if let Some(miss_m) =
+                            self.gate_miss(f, &a.goal, now_ns.saturating_add(action_ns))
+                        {
+                            if !held {
+                                self.hold(&w, since_ns, miss_m, now_ns, events);
+                            }
+                            return Decision::WaitUntil(
+                                w.window_ns[1].saturating_sub(action_ns).saturating_add(1),
+                            );
+                        }
+                        let timed = start > since_ns;
+                        let due = if timed { start } else { since_ns };
                         self.send_jaw(angle_rad, due, timed, window)
                     }
                     _ => {
@@ -564,8 +788,11 @@ impl Scheduler {
         }
         let goal = match self.usable(forecast, now_ns) {
             Ok(f) if arm_ready => f
-                .displacement(now_ns.saturating_add(self.lookahead_ns))
-                .map(|d| add(&a.goal, &d)),
+                .motion(
+                    &self.reference_pose(f),
+                    now_ns.saturating_add(self.lookahead_ns),
+                )
+                .map(|m| m.carry(&a.goal, &self.pivot)),
             _ => None,
         };
         match goal {
@@ -601,6 +828,153 @@ impl Scheduler {
         next.saturating_add(behind.saturating_mul(p))
     }
 
+    /// The pose tissue targets are given at (`[sync] target_reference`).
+    fn reference_pose<F: MotionForecast>(&self, f: &F) -> [f64; 6] {
+        match self.reference {
+            TargetReference::Home => [0.0; 6],
+            TargetReference::Mean => f.mean_pose(),
+        }
+    }
+
+    /// The measured target of the active step (each observation carried about the pivot
+    /// from the mean pose, averaged over the last speed baseline against the camera noise)
+    /// and its speed (that mean against the previous baseline's), m and m/s; `None` without
+    /// enough fresh observations.
+    fn measured<F: MotionForecast>(&self, f: &F, now_ns: u64) -> Option<([f64; 3], f64)> {
+        let a = self.active?;
+        let reference = self.reference_pose(f);
+        let (t1, [m1, m0]) = self
+            .seen
+            .means(|p| Some(TissueMotion::between(&reference, p)?.carry(&a.goal, &self.pivot)))?;
+        if now_ns.saturating_sub(t1) > OBSERVATION_MAX_AGE_NS {
+            return None;
+        }
+        Some((m1, distance(&m1, &m0) / (SPEED_BASELINE_NS as f64 * 1e-9)))
+    }
+
+    /// Acting on the measured target: the move to it, when it is slow and the arm is ready.
+    fn move_observed<F: MotionForecast>(
+        &mut self,
+        f: &F,
+        arm_ready: bool,
+        now_ns: u64,
+    ) -> Option<Decision> {
+        let (m, speed) = self.measured(f, now_ns)?;
+        if speed > self.slow_m_per_s || !arm_ready {
+            return None;
+        }
+        if let Some(a) = self.active.as_mut() {
+            a.observed = true;
+            a.planned = None;
+        }
+        let bin = self.latency.move_bin(distance(&m, &self.last_goal));
+        Some(self.send_move(m, bin, now_ns, false, None))
+    }
+
+    /// Acting on the measured target: the jaw, when the target is still slow and within the
+    /// gate of the goal; otherwise the action is held (counted) and the move redone.
+    fn act_observed<F: MotionForecast>(
+        &mut self,
+        angle_rad: f64,
+        since_ns: u64,
+        forecast: Option<&F>,
+        arm_ready: bool,
+        now_ns: u64,
+        events: &mut impl FnMut(SyncEvent),
+    ) -> Decision {
+        let Some((m, speed)) = forecast.and_then(|f| self.measured(f, now_ns)) else {
+            return Decision::Wait;
+        };
+        let miss = distance(&m, &self.last_goal);
+        if speed <= self.slow_m_per_s && miss <= self.observed_m {
+            if !arm_ready {
+                return Decision::Wait;
+            }
+            return self.send_jaw(angle_rad, since_ns.max(now_ns), false, None);
+        }
+        self.counters.holds += 1;
+        events(SyncEvent::Held {
+            step: self.step_index,
+            extremum_ns: None,
+            miss_m: miss,
+            t_ns: now_ns,
+        });
+        if let Some(a) = self.active.as_mut() {
+            a.phase = Phase::Ready;
+            a.ready_ns = now_ns;
+        }
+        Decision::Wait
+    }
+
+    /// The gate: how far the target, as the latest observation measured it and carried to
+    /// `act_end_ns` by the prediction, is from the goal the arm was sent to, when beyond
+    /// `gate_tolerance_m` (`None`: inside, gate off, or no observation to judge by).
+    fn gate_miss<F: MotionForecast>(
+        &self,
+        f: &F,
+        target: &[f64; 3],
+        act_end_ns: u64,
+    ) -> Option<f64> {
+        if self.gate_m <= 0.0 {
+            return None;
+        }
+        let reference = self.reference_pose(f);
+        let (t_c, observed) = f.observed_motion(&reference)?;
+        let at = |m: TissueMotion| m.carry(target, &self.pivot);
+        let ahead = sub(
+            &at(f.motion(&reference, act_end_ns)?),
+            &at(f.motion(&reference, t_c)?),
+        );
+        let measured = add(&at(observed), &ahead);
+        let miss = distance(&measured, &self.last_goal);
+        (miss > self.gate_m).then_some(miss)
+    }
+
+    /// The gate holds the action at window `w`: counted and reported once per window.
+    fn hold(
+        &mut self,
+        w: &Extremum,
+        since_ns: u64,
+        miss_m: f64,
+        now_ns: u64,
+        events: &mut impl FnMut(SyncEvent),
+    ) {
+        self.counters.holds += 1;
+        if let Some(a) = self.active.as_mut() {
+            a.phase = Phase::ActionReady {
+                window: Some(*w),
+                since_ns,
+                held: true,
+            };
+        }
+        events(SyncEvent::Held {
+            step: self.step_index,
+            extremum_ns: Some(w.t_ns),
+            miss_m,
+            t_ns: now_ns,
+        });
+    }
+
+    /// Reports, once per step, a synchronised step still waiting for a usable window
+    /// `no_window_report_s` after it became ready.
+    fn report_no_window(&mut self, now_ns: u64, events: &mut impl FnMut(SyncEvent)) {
+        let step = self.step_index;
+        let Some(a) = self.active.as_mut() else {
+            return;
+        };
+        if a.reported || now_ns.saturating_sub(a.loaded_ns) < self.no_window_ns {
+            return;
+        }
+        a.reported = true;
+        self.counters.no_window += 1;
+        events(SyncEvent::NoWindow {
+            step,
+            since_ns: a.loaded_ns,
+            t_ns: now_ns,
+            reason: a.last_reason,
+        });
+    }
+
     fn back_to_planning(
         &mut self,
         reason: DeferReason,
@@ -625,14 +999,33 @@ impl Scheduler {
         let Some(a) = self.active else {
             return Decision::Wait;
         };
+        let patient = now_ns.saturating_sub(a.loaded_ns) >= self.observed_after_ns
+            && a.windows_missed >= WINDOWS_BEFORE_OBSERVED;
         let f = match self.usable(forecast, now_ns) {
+            Ok(f) if patient && !f.is_still() => {
+                if let Some(d) = self.move_observed(f, arm_ready, now_ns) {
+                    return d;
+                }
+                f
+            }
             Ok(f) => f,
+            Err(DeferReason::NotLocked)
+                if now_ns.saturating_sub(self.rhythm_ns) >= self.observed_after_ns
+                    && let Some(f) = forecast
+                    && let Some(d) = self.move_observed(f, arm_ready, now_ns) =>
+            {
+                return d;
+            }
             Err(reason) => {
                 if let Some((e, release)) = a.planned
                     && now_ns >= release
                 {
                     self.defer(reason, Some(&e), now_ns, events);
                 }
+                if let Some(act) = self.active.as_mut() {
+                    act.last_reason = Some(reason);
+                }
+                self.report_no_window(now_ns, events);
                 return Decision::Wait;
             }
         };
@@ -657,29 +1050,24 @@ impl Scheduler {
                     }
             }) else {
                 // No extremum ahead in this forecast: wait for the next one.
+                self.report_no_window(now_ns, events);
                 return Decision::Wait;
             };
-            // The action may start as early as the window opens (see `ActionReady`).
-            if e.window_ns[0].saturating_add(action_ns) > e.window_ns[1] {
-                self.defer(DeferReason::WindowTooShort, Some(&e), now_ns, events);
-                continue;
-            }
-            let Some(d) = f.displacement(e.t_ns) else {
+            let Some(m) = f.motion(&self.reference_pose(f), e.t_ns) else {
                 return Decision::Wait;
             };
-            let goal = add(&a.goal, &d);
+            let goal = m.carry(&a.goal, &self.pivot);
             let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
-            // Arrive at the extremum, or earlier when the action would not finish inside the
-            // window from there; the move may be late by the slack and still act in time.
-            let arrival = e.t_ns.min(e.window_ns[1].saturating_sub(action_ns));
+            // Arrive when the jaw must start to close at the extremum; the move may be late by
+            // the slack and the jaw still close inside the window.
+            let arrival = e.t_ns.saturating_sub(action_ns);
             let release = arrival.saturating_sub(self.latency.predict_ns(bin));
-            let slack = e.window_ns[1]
-                .saturating_sub(action_ns)
-                .saturating_sub(arrival);
+            let slack = e.window_ns[1].saturating_sub(e.t_ns);
             if let Some(act) = self.active.as_mut() {
                 act.planned = Some((e, release));
             }
             if release > now_ns {
+                self.report_no_window(now_ns, events);
                 return Decision::WaitUntil(release);
             }
             if now_ns - release > slack {
@@ -687,6 +1075,7 @@ impl Scheduler {
                     // Out of reach from the moment the step became ready: not a late release.
                     self.counters.skipped_unreachable += 1;
                     if let Some(act) = self.active.as_mut() {
+                        act.windows_missed += 1;
                         act.not_before_ns = e.t_ns.max(e.window_ns[1]);
                         act.planned = None;
                     }
@@ -807,6 +1196,7 @@ impl Scheduler {
             a.phase = Phase::ActionReady {
                 window,
                 since_ns: now_ns,
+                held: false,
             };
             self.active = Some(a);
         } else {
