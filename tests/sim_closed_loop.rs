@@ -4,7 +4,7 @@
 //! figure, for a bench or `intersync sim` to report, not for a test.)
 
 use intersync::config::FirmwareConfig;
-use intersync::motion::{PlaybackSpec, ProfileSpec};
+use intersync::motion::{PlaybackFormat, PlaybackSpec, ProfileSpec};
 use intersync::sim::closed_loop::{Stopped, Task, TrialResult, TrialSpec, run_trial};
 use intersync::sync::Mode;
 
@@ -202,51 +202,16 @@ fn the_6d_correction_cuts_within_2_5_mm_under_translation_and_rotation() {
     }
 }
 
-/// The vendored trace (`t x y z rx ry rz`, mm and degrees) as the playback CSV, minus its first
-/// pose: superior–inferior y onto the platform's x, x onto y (the swap is a reflection, so the
-/// rotation vector maps as −(ry, rx, rz)).
-fn trace_as_playback(name: &str) -> std::path::PathBuf {
-    let src = format!(
-        "{}/tests/data/patient-motion/{name}.txt",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    let text = std::fs::read_to_string(&src).unwrap();
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
-        .collect();
-    let first = rows[0].clone();
-    let mut csv = String::from("t,x,y,z,roll,pitch,yaw\n");
-    for r in &rows {
-        let d: Vec<f64> = (0..7).map(|i| r[i] - first[i]).collect();
-        let rad = |deg: f64| -deg.to_radians();
-        csv += &format!(
-            "{},{},{},{},{},{},{}\n",
-            d[0],
-            d[2] * 1e-3,
-            d[1] * 1e-3,
-            d[3] * 1e-3,
-            rad(d[5]),
-            rad(d[4]),
-            rad(d[6])
-        );
-    }
-    let path = std::env::temp_dir().join(format!("intersync-{name}-{}.csv", std::process::id()));
-    std::fs::write(&path, csv).unwrap();
-    path
-}
-
 #[test]
 fn intermittent_makes_progress_on_a_lung_trace_with_large_rotations() {
     // Before the no-stall scheduling this trace ended 4 of 10 cuts in 200 s (seed 11).
-    let path = trace_as_playback("sabr-high-motion");
     let mut cfg = FirmwareConfig::embedded_default().unwrap();
     cfg.motion.profiles.insert(
         "trace".into(),
-        ProfileSpec::Playback(PlaybackSpec {
-            path: path.display().to_string(),
-        }),
+        ProfileSpec::Playback(PlaybackSpec::of(
+            "tests/data/patient-motion/sabr-high-motion.txt",
+            PlaybackFormat::Interact,
+        )),
     );
     cfg.motion.profile = "trace".into();
     let spec = TrialSpec {
@@ -256,7 +221,6 @@ fn intermittent_makes_progress_on_a_lung_trace_with_large_rotations() {
         time_limit_s: 200.0,
     };
     let r = run_trial(&cfg, &spec).unwrap();
-    std::fs::remove_file(&path).unwrap();
     assert!(r.finished, "{r:?}");
     assert_eq!(r.cuts.len(), 10, "{r:?}");
     assert!(r.time_s < 200.0, "{r:?}");
