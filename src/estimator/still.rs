@@ -6,7 +6,8 @@
 //! `still.span_s` of samples, the translation's variance is measured per axis and the white
 //! camera noise (from successive differences, as the fit's noise estimate) is taken out; the
 //! remainder, as the amplitude of a sinusoid with that variance, must not exceed
-//! `still.max_amplitude_m`.
+//! `still.max_amplitude_m`. A window holding a non-finite or overflowing sample is never
+//! still (every comparison is written so that NaN fails it).
 
 use serde::{Deserialize, Serialize};
 
@@ -69,12 +70,17 @@ pub(super) fn is_still(window: &SampleWindow, cfg: &StillConfig) -> bool {
             return false;
         }
         let mean = sum / n as f64;
-        let var = (sum2 / n as f64 - mean * mean).max(0.0);
+        let var = sum2 / n as f64 - mean * mean;
         let noise_var = diff2 / (2.0 * diffs as f64);
+        // A huge or non-finite sample makes these inf or NaN (inf − inf): never still.
+        if !(var.is_finite() && noise_var.is_finite()) {
+            return false;
+        }
         signal_var += var - noise_var;
     }
-    // A sinusoid of amplitude A has variance A²/2.
-    (2.0 * signal_var.max(0.0)).sqrt() <= cfg.max_amplitude_m
+    // A sinusoid of amplitude A has variance A²/2. Written so that NaN fails (a negative
+    // excess, noise above the measured variance, passes as no motion).
+    2.0 * signal_var <= cfg.max_amplitude_m * cfg.max_amplitude_m
 }
 
 #[cfg(test)]
@@ -118,5 +124,16 @@ mod tests {
         let cfg = StillConfig::default();
         assert!(!is_still(&window(0.0, 0.001, 9.0), &cfg));
         assert!(!is_still(&SampleWindow::new(8), &cfg));
+    }
+
+    #[test]
+    fn a_huge_or_non_finite_sample_is_never_still() {
+        let cfg = StillConfig::default();
+        for bad in [1e300, -1e300, 1e160, f64::INFINITY, f64::NAN] {
+            let mut w = window(0.0, 0.001, 20.0);
+            let t = w.newest_t().unwrap() + 66_000_000;
+            w.push(t, [bad, 0.0, -0.1, 0.0, 0.0, 0.0], 0b111);
+            assert!(!is_still(&w, &cfg), "{bad}");
+        }
     }
 }

@@ -23,6 +23,32 @@ pub struct VisionConfig {
     pub future_tolerance_ns: u64,
     /// Socket read timeout: how often the ingest thread checks its stop flag.
     pub poll_interval_ms: u64,
+    /// Largest |x|, |y|, |z| of a valid axis, m; beyond it the observation is dropped
+    /// (`out_of_range`). 1 m holds any marker of a bench-top surgical workspace.
+    pub max_translation_m: f64,
+    /// Largest |roll|, |pitch|, |yaw| of a valid axis, rad (π: any angle the tracker reports
+    /// in (−π, π]).
+    pub max_rotation_rad: f64,
+    /// The one sender (`host:port`) accepted. Unset: the first sender that passes the other
+    /// checks is pinned. Either way datagrams from any other address or port are dropped
+    /// (`other_sender`).
+    pub pin_sender: Option<String>,
+    /// With no `pin_sender`, another sender replaces the pinned one only after the pinned one
+    /// has sent nothing decodable for this long, s (`sender_switches`). The same silence,
+    /// or this long without an accepted observation, re-anchors the jump checks.
+    pub sender_timeout_s: f64,
+    /// Largest change of the capture-to-arrival latency between successive accepted
+    /// observations, ns; a larger one is a time jump (`time_jump`), e.g. frames stamped
+    /// "now" among a camera's that carry its latency.
+    pub max_time_jump_ns: u64,
+    /// A position jump (`position_jump`): the marker moved more than
+    /// `max_jump_m + max_speed_m_s · Δt` (translation, m) since the last accepted observation.
+    pub max_jump_m: f64,
+    /// See `max_jump_m`, m/s.
+    pub max_speed_m_s: f64,
+    /// File holding the HMAC-SHA256 key (hex, at least 32 bytes). Set: only version-2
+    /// datagrams with a good tag are accepted. Unset: version 2 is refused.
+    pub hmac_key_file: Option<String>,
 }
 
 impl Default for VisionConfig {
@@ -34,7 +60,24 @@ impl Default for VisionConfig {
             ring_capacity: 1024,
             future_tolerance_ns: 5_000_000,
             poll_interval_ms: 50,
+            max_translation_m: 1.0,
+            max_rotation_rad: std::f64::consts::PI,
+            pin_sender: None,
+            sender_timeout_s: 1.0,
+            max_time_jump_ns: 20_000_000,
+            max_jump_m: 0.01,
+            max_speed_m_s: 0.5,
+            hmac_key_file: None,
         }
+    }
+}
+
+/// `Err((key, reason))` unless `lo < v <= hi` (NaN fails).
+fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), (String, String)> {
+    if v > lo && v <= hi {
+        Ok(())
+    } else {
+        Err((key.into(), format!("{v} {unit} is outside ({lo}, {hi}]")))
     }
 }
 
@@ -64,7 +107,45 @@ impl VisionConfig {
                 format!("{} is outside 1..=1000", self.poll_interval_ms),
             ));
         }
+        in_range("max_translation_m", self.max_translation_m, 0.0, 10.0, "m")?;
+        let tau = std::f64::consts::TAU;
+        in_range("max_rotation_rad", self.max_rotation_rad, 0.0, tau, "rad")?;
+        in_range("sender_timeout_s", self.sender_timeout_s, 0.0, 60.0, "s")?;
+        in_range("max_jump_m", self.max_jump_m, 0.0, 1.0, "m")?;
+        in_range("max_speed_m_s", self.max_speed_m_s, 0.0, 10.0, "m/s")?;
+        if self.max_time_jump_ns == 0 || self.max_time_jump_ns > 1_000_000_000 {
+            return Err((
+                "max_time_jump_ns".into(),
+                format!("{} is outside 1..=1000000000", self.max_time_jump_ns),
+            ));
+        }
+        if let Some(pin) = self.pinned_sender()? {
+            if !self.allowed_sources()?.contains(&pin.ip()) {
+                return Err((
+                    "pin_sender".into(),
+                    format!("{pin} is not in allow_sources"),
+                ));
+            }
+        }
+        if self.hmac_key_file.as_deref().is_some_and(str::is_empty) {
+            return Err(("hmac_key_file".into(), "is empty".into()));
+        }
         Ok(())
+    }
+
+    /// The parsed `pin_sender`, if set.
+    pub fn pinned_sender(&self) -> Result<Option<SocketAddr>, (String, String)> {
+        self.pin_sender
+            .as_deref()
+            .map(|s| {
+                s.parse::<SocketAddr>().map_err(|e| {
+                    (
+                        "pin_sender".to_string(),
+                        format!("`{s}` is not an address `host:port`: {e}"),
+                    )
+                })
+            })
+            .transpose()
     }
 
     /// The parsed listen address.
@@ -165,5 +246,72 @@ mod tests {
             }),
             "poll_interval_ms"
         );
+        for (k, c) in [
+            (
+                "max_translation_m",
+                VisionConfig {
+                    max_translation_m: f64::NAN,
+                    ..Default::default()
+                },
+            ),
+            (
+                "max_rotation_rad",
+                VisionConfig {
+                    max_rotation_rad: 0.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "sender_timeout_s",
+                VisionConfig {
+                    sender_timeout_s: f64::INFINITY,
+                    ..Default::default()
+                },
+            ),
+            (
+                "max_jump_m",
+                VisionConfig {
+                    max_jump_m: -1.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "max_speed_m_s",
+                VisionConfig {
+                    max_speed_m_s: 11.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "max_time_jump_ns",
+                VisionConfig {
+                    max_time_jump_ns: 0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "pin_sender",
+                VisionConfig {
+                    pin_sender: Some("127.0.0.1".into()),
+                    ..Default::default()
+                },
+            ),
+            (
+                "pin_sender",
+                VisionConfig {
+                    pin_sender: Some("10.0.0.1:5000".into()),
+                    ..Default::default()
+                },
+            ),
+            (
+                "hmac_key_file",
+                VisionConfig {
+                    hmac_key_file: Some(String::new()),
+                    ..Default::default()
+                },
+            ),
+        ] {
+            assert_eq!(key(c), k);
+        }
     }
 }

@@ -5,18 +5,22 @@
 //! `ringbuf` SPSC ring whose consumer half belongs to the estimator thread. A full ring is
 //! counted, never waited on. The thread stops within one poll interval of [`IngestHandle::stop`]
 //! (socket read timeout + an `AtomicBool`), and its counters are published lock-free through
-//! [`SharedCounters`]. The per-datagram decision lives in [`IngestCore`], which is pure.
+//! [`SharedCounters`]. The per-datagram decision lives in [`IngestCore`], which is pure. The
+//! optional HMAC key (`vision.hmac_key_file`) is read here, once, before the thread starts.
 
 use super::Received;
+use super::auth::{AuthKey, KeyError};
 use super::config::VisionConfig;
-use super::datagram::decode;
+use super::datagram::decode_with;
 use super::validate::{DropCounters, DropReason, Validator};
+use crate::estimator::seqlock::{SeqReader, seqlock};
 use ringbuf::traits::{Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::io::ErrorKind;
-use std::net::{IpAddr, SocketAddr, UdpSocket};
+use std::net::{SocketAddr, UdpSocket};
+use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::{JoinHandle, Thread};
 use std::time::Duration;
 use thiserror::Error;
@@ -29,6 +33,8 @@ const RECV_BUF: usize = 128;
 pub enum IngestError {
     #[error("vision.{key}: {reason}")]
     Config { key: String, reason: String },
+    #[error("vision.hmac_key_file: {0}")]
+    Key(#[from] KeyError),
     #[error("cannot bind UDP {addr}: {source}")]
     Bind {
         addr: SocketAddr,
@@ -45,22 +51,24 @@ pub enum IngestError {
     Panicked,
 }
 
-/// The pure per-datagram path: decode, validate, count.
+/// The pure per-datagram path: authenticate, decode, validate, count.
 #[derive(Debug, Clone)]
 pub struct IngestCore {
     validator: Validator,
+    key: Option<AuthKey>,
 }
 
 impl IngestCore {
-    pub fn new(validator: Validator) -> Self {
-        IngestCore { validator }
+    /// `key`: with one, only version-2 datagrams with a good tag are accepted.
+    pub fn new(validator: Validator, key: Option<AuthKey>) -> Self {
+        IngestCore { validator, key }
     }
 
     /// Handle one datagram from `src` that arrived at `arrival_ns`; `None` when dropped (the
     /// reason is counted).
-    pub fn handle(&mut self, bytes: &[u8], src: IpAddr, arrival_ns: u64) -> Option<Received> {
+    pub fn handle(&mut self, bytes: &[u8], src: SocketAddr, arrival_ns: u64) -> Option<Received> {
         self.validator.counters_mut().received += 1;
-        let obs = match decode(bytes) {
+        let obs = match decode_with(bytes, self.key.as_ref()) {
             Ok(o) => o,
             Err(e) => {
                 self.validator
@@ -71,7 +79,11 @@ impl IngestCore {
         };
         let obs = self
             .validator
-            .accept(obs, src.to_canonical(), arrival_ns)
+            .accept(
+                obs,
+                SocketAddr::new(src.ip().to_canonical(), src.port()),
+                arrival_ns,
+            )
             .ok()?;
         Some(Received { obs, arrival_ns })
     }
@@ -95,70 +107,23 @@ impl IngestCore {
     }
 }
 
-/// Counters published by the ingest thread and read by anyone, lock-free (relaxed atomics;
-/// each field is individually up to date, the set is not a consistent snapshot).
-#[derive(Debug, Default)]
+/// The ingest counters as published by the ingest thread, readable from any thread without
+/// locks (a single-writer sequence lock holding a [`DropCounters`] copy).
+#[derive(Debug, Clone)]
 pub struct SharedCounters {
-    received: AtomicU64,
-    accepted: AtomicU64,
-    wrong_size: AtomicU64,
-    bad_magic: AtomicU64,
-    bad_version: AtomicU64,
-    reserved_bits: AtomicU64,
-    not_finite: AtomicU64,
-    bad_quality: AtomicU64,
-    source_not_allowed: AtomicU64,
-    future: AtomicU64,
-    too_old: AtomicU64,
-    duplicate: AtomicU64,
-    out_of_order: AtomicU64,
-    sender_restarts: AtomicU64,
-    ring_full: AtomicU64,
-    socket_errors: AtomicU64,
+    reader: SeqReader<DropCounters>,
 }
 
 impl SharedCounters {
-    /// Store the owner's counters.
-    pub fn publish(&self, c: &DropCounters) {
-        let r = Ordering::Relaxed;
-        self.received.store(c.received, r);
-        self.accepted.store(c.accepted, r);
-        self.wrong_size.store(c.wrong_size, r);
-        self.bad_magic.store(c.bad_magic, r);
-        self.bad_version.store(c.bad_version, r);
-        self.reserved_bits.store(c.reserved_bits, r);
-        self.not_finite.store(c.not_finite, r);
-        self.bad_quality.store(c.bad_quality, r);
-        self.source_not_allowed.store(c.source_not_allowed, r);
-        self.future.store(c.future, r);
-        self.too_old.store(c.too_old, r);
-        self.duplicate.store(c.duplicate, r);
-        self.out_of_order.store(c.out_of_order, r);
-        self.sender_restarts.store(c.sender_restarts, r);
-        self.ring_full.store(c.ring_full, r);
-        self.socket_errors.store(c.socket_errors, r);
-    }
-
-    /// Read the published counters.
+    /// The latest published counters (a consistent set).
     pub fn load(&self) -> DropCounters {
-        let r = Ordering::Relaxed;
-        DropCounters {
-            received: self.received.load(r),
-            accepted: self.accepted.load(r),
-            wrong_size: self.wrong_size.load(r),
-            bad_magic: self.bad_magic.load(r),
-            bad_version: self.bad_version.load(r),
-            reserved_bits: self.reserved_bits.load(r),
-            not_finite: self.not_finite.load(r),
-            bad_quality: self.bad_quality.load(r),
-            source_not_allowed: self.source_not_allowed.load(r),
-            future: self.future.load(r),
-            too_old: self.too_old.load(r),
-            duplicate: self.duplicate.load(r),
-            out_of_order: self.out_of_order.load(r),
-            sender_restarts: self.sender_restarts.load(r),
-            ring_full: self.ring_full.load(r),
-            socket_errors: self.socket_errors.load(r),
+        loop {
+            // The writer publishes at most a few times per datagram or poll interval, so a
+            // read only fails while it is preempted mid-write: let it finish.
+            if let Some(c) = self.reader.read() {
+                return c;
+            }
+            std::thread::yield_now();
         }
     }
 }
@@ -183,7 +148,7 @@ pub fn monotonic_now_ns() -> u64 {
 #[derive(Debug)]
 pub struct IngestHandle {
     stop: Arc<AtomicBool>,
-    counters: Arc<SharedCounters>,
+    counters: SharedCounters,
     thread: Option<JoinHandle<()>>,
     local_addr: SocketAddr,
 }
@@ -200,8 +165,8 @@ impl IngestHandle {
     }
 
     /// A shareable handle on the counters, for a monitor thread.
-    pub fn shared_counters(&self) -> Arc<SharedCounters> {
-        Arc::clone(&self.counters)
+    pub fn shared_counters(&self) -> SharedCounters {
+        self.counters.clone()
     }
 
     /// Ask the thread to stop, wait for it (at most about one poll interval) and return the
@@ -240,6 +205,11 @@ where
 {
     let validator = Validator::new(cfg, max_age_ns)
         .map_err(|(key, reason)| IngestError::Config { key, reason })?;
+    let key = cfg
+        .hmac_key_file
+        .as_deref()
+        .map(|p| AuthKey::from_file(Path::new(p)))
+        .transpose()?;
     let addr = cfg
         .listen_addr()
         .map_err(|(key, reason)| IngestError::Config { key, reason })?;
@@ -253,19 +223,19 @@ where
     let (mut prod, cons): (HeapProd<Received>, HeapCons<Received>) =
         HeapRb::<Received>::new(cfg.ring_capacity).split();
     let stop = Arc::new(AtomicBool::new(false));
-    let counters = Arc::new(SharedCounters::default());
-    let (stop_t, counters_t) = (Arc::clone(&stop), Arc::clone(&counters));
+    let (mut counters_t, reader) = seqlock(*validator.counters());
+    let stop_t = Arc::clone(&stop);
     let poll = Duration::from_millis(cfg.poll_interval_ms);
     let thread = std::thread::Builder::new()
         .name("vision-ingest".into())
         .spawn(move || {
-            let mut core = IngestCore::new(validator);
+            let mut core = IngestCore::new(validator, key);
             let mut buf = [0u8; RECV_BUF];
             while !stop_t.load(Ordering::Relaxed) {
                 match socket.recv_from(&mut buf) {
                     Ok((n, src)) => {
                         let now = clock();
-                        if let Some(r) = core.handle(&buf[..n], src.ip(), now) {
+                        if let Some(r) = core.handle(&buf[..n], src, now) {
                             core.deliver(&mut prod, r);
                             if let Some(t) = &wake {
                                 t.unpark();
@@ -279,15 +249,15 @@ where
                         std::thread::sleep(poll);
                     }
                 }
-                counters_t.publish(core.counters());
+                counters_t.write(*core.counters());
             }
-            counters_t.publish(core.counters());
+            counters_t.write(*core.counters());
         })
         .map_err(IngestError::Spawn)?;
     Ok((
         IngestHandle {
             stop,
-            counters,
+            counters: SharedCounters { reader },
             thread: Some(thread),
             local_addr,
         },
@@ -301,9 +271,9 @@ mod tests {
     use crate::vision::Observation;
     use crate::vision::datagram::encode;
     use ringbuf::traits::Consumer;
-    use std::net::Ipv4Addr;
+    use std::net::{IpAddr, Ipv4Addr};
 
-    const LOCAL: IpAddr = IpAddr::V4(Ipv4Addr::LOCALHOST);
+    const LOCAL: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), 5000);
 
     fn obs(seq: u64, t_ns: u64) -> Observation {
         Observation {
@@ -316,7 +286,10 @@ mod tests {
     }
 
     fn core() -> IngestCore {
-        IngestCore::new(Validator::new(&VisionConfig::default(), 60_000_000_000).unwrap())
+        IngestCore::new(
+            Validator::new(&VisionConfig::default(), 60_000_000_000).unwrap(),
+            None,
+        )
     }
 
     #[test]
@@ -343,7 +316,7 @@ mod tests {
     #[test]
     fn ipv4_mapped_sources_match_the_allow_list() {
         let mut c = core();
-        let mapped: IpAddr = "::ffff:127.0.0.1".parse().unwrap();
+        let mapped: SocketAddr = "[::ffff:127.0.0.1]:5000".parse().unwrap();
         assert!(c.handle(&encode(&obs(1, 100)), mapped, 1_000).is_some());
     }
 

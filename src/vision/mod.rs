@@ -8,6 +8,7 @@
 //! tests. Everything except `ingest` and `sender` is pure: time is a parameter.
 //! May not touch: the estimator's internals, the platform's commanded trajectory.
 
+pub mod auth;
 pub mod config;
 pub mod csv;
 pub mod datagram;
