@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Reference sender of intersync observation datagrams (version 1, 76 bytes, little-endian).
+"""Reference sender of intersync observation datagrams (little-endian): version 1 (76 bytes)
+or, with --hmac-key-file, version 2 (92 bytes: the same 76 bytes with version = 2, then the
+first 16 bytes of HMAC-SHA256(key, those 76 bytes)).
 
 Reads a CSV `t,x,y,z,roll,pitch,yaw` (empty field = axis not observed) or generates a sine,
 and sends one datagram per row to HOST:PORT at a fixed rate. Capture times are
@@ -7,15 +9,19 @@ time.clock_gettime(CLOCK_MONOTONIC) at send time (the CSV's t only orders the ro
 the controller's host they are directly comparable with its clock. Python 3 stdlib only.
 
 Layout: magic "ISOB", u16 version=1, u8 valid bits (bit i = axis i), u8 reserved=0,
-u64 seq, u64 t_ns, 6 x f64 pose (m, rad), f32 quality in [0, 1].
+u64 seq, u64 t_ns, 6 x f64 pose (m, rad), f32 quality in [0, 1] [, 16-byte tag].
+The key file holds the key as hex digits (at least 32 bytes), e.g. `openssl rand -hex 32`.
 
 Examples:
   tools/send_observations.py --sine --axis z --amplitude 0.025 --frequency 0.2 --duration 60
   tools/send_observations.py --csv obs.csv --rate 15 --host 127.0.0.1 --port 47800
+  tools/send_observations.py --sine --hmac-key-file /etc/intersync/vision.key
 """
 
 import argparse
 import csv
+import hashlib
+import hmac
 import math
 import random
 import socket
@@ -26,14 +32,38 @@ import time
 FORMAT = "<4sHBBQQ6df"
 MAGIC = b"ISOB"
 VERSION = 1
+VERSION_SIGNED = 2
+TAG_LEN = 16
+MIN_KEY_LEN = 32
 AXES = ["x", "y", "z", "roll", "pitch", "yaw"]
 assert struct.calcsize(FORMAT) == 76
 
 
-def encode(seq, t_ns, pose, valid, quality=1.0):
-    """Pack one observation; invalid axes are sent as NaN (the receiver ignores them)."""
+def encode(seq, t_ns, pose, valid, quality=1.0, key=None):
+    """Pack one observation; invalid axes are sent as NaN (the receiver ignores them).
+    With `key` (bytes), a version-2 datagram with its truncated HMAC-SHA256 tag."""
     values = [p if valid & (1 << i) else math.nan for i, p in enumerate(pose)]
-    return struct.pack(FORMAT, MAGIC, VERSION, valid, 0, seq, t_ns, *values, quality)
+    version = VERSION if key is None else VERSION_SIGNED
+    body = struct.pack(FORMAT, MAGIC, version, valid, 0, seq, t_ns, *values, quality)
+    if key is None:
+        return body
+    return body + hmac.new(key, body, hashlib.sha256).digest()[:TAG_LEN]
+
+
+def read_key(path):
+    """The key from a file of hex digits; errors name the file."""
+    try:
+        with open(path) as f:
+            text = f.read().strip()
+    except OSError as e:
+        sys.exit(f"{path}: cannot read the HMAC key file: {e.strerror}")
+    try:
+        key = bytes.fromhex(text)
+    except ValueError as e:
+        sys.exit(f"{path}: the HMAC key must be hexadecimal digits: {e}")
+    if len(key) < MIN_KEY_LEN:
+        sys.exit(f"{path}: the HMAC key is {len(key)} bytes, at least {MIN_KEY_LEN} are required")
+    return key
 
 
 def monotonic_ns():
@@ -78,9 +108,11 @@ def main():
     ap.add_argument("--noise", type=float, default=0.0, help="Gaussian noise std added to the sine")
     ap.add_argument("--duration", type=float, default=60.0, help="sine duration, s")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--hmac-key-file", help="send version-2 datagrams tagged with this key (hex file)")
     args = ap.parse_args()
     if not (args.rate > 0):
         sys.exit("--rate must be > 0")
+    key = read_key(args.hmac_key_file) if args.hmac_key_file else None
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     dest = (args.host, args.port)
@@ -106,7 +138,7 @@ def main():
             valid = 0x3F
         else:
             pose, valid = row
-        sock.sendto(encode(seq, t_ns, pose, valid), dest)
+        sock.sendto(encode(seq, t_ns, pose, valid, key=key), dest)
         sent += 1
     print(f"sent {sent} datagrams to {args.host}:{args.port}", file=sys.stderr)
 

@@ -32,6 +32,7 @@ use crate::session::scoring::CutLine;
 use crate::sim::camera;
 use crate::sync::{ArmCommand, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step, SyncEvent};
 use crate::tasks::{cut_count, cutting_steps};
+use crate::vision::validate::DropCounters;
 
 /// How often the driver looks at events, the arm's health and the clock.
 const DRIVER_PERIOD: Duration = Duration::from_millis(5);
@@ -102,6 +103,8 @@ pub struct RunSummary {
     pub releases: u64,
     pub deferred: u64,
     pub release_lateness_ms: LatenessMs,
+    /// The vision ingest counters (every drop reason, the pinned and first other sender).
+    pub vision: DropCounters,
 }
 
 pub fn run(args: &RunArgs) -> Result<(), Failure> {
@@ -188,6 +191,39 @@ fn summary_lines(s: &RunSummary) -> String {
         "run: {} releases, {} deferred; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
         s.releases, s.deferred, l.p50, l.p99, l.max
     ));
+    out.push_str(&vision_lines(&s.vision));
+    out
+}
+
+/// Every vision counter on one line, then one line per sender event worth an operator's eye.
+fn vision_lines(v: &DropCounters) -> String {
+    let counts: Vec<String> = v.named().iter().map(|(k, n)| format!("{k} {n}")).collect();
+    let mut out = format!("run: vision: {}\n", counts.join(", "));
+    if let (Some(other), Some(pinned)) = (v.first_other_sender, v.pinned_sender) {
+        out.push_str(&format!(
+            "run: vision: WARNING {} datagrams from a second sender (first {other}) dropped; pinned sender {pinned}\n",
+            v.other_sender
+        ));
+    }
+    if v.sender_switches > 0 {
+        out.push_str(&format!(
+            "run: vision: WARNING the sender changed {} times after the pinned one went silent\n",
+            v.sender_switches
+        ));
+    }
+    if v.time_jump
+        + v.position_jump
+        + v.out_of_range
+        + v.bad_tag
+        + v.unauthenticated
+        + v.unverifiable
+        > 0
+    {
+        out.push_str(&format!(
+            "run: vision: WARNING dropped {} out-of-range, {} time-jump, {} position-jump ({} re-anchors), {} bad-tag, {} unauthenticated, {} unverifiable datagrams\n",
+            v.out_of_range, v.time_jump, v.position_jump, v.reanchors, v.bad_tag, v.unauthenticated, v.unverifiable
+        ));
+    }
     out
 }
 
@@ -362,7 +398,7 @@ fn cutting_trial(
         cam.stop()
             .map_err(|e| Failure::system(format!("simulated camera: {e}")))?;
     }
-    service.stop().map_err(Failure::system)?;
+    let vision = service.stop().map_err(Failure::system)?.ingest;
     if let Some(arm) = sim_arm {
         arm.stop().map_err(Failure::system)?;
     }
@@ -387,5 +423,6 @@ fn cutting_trial(
             p99: ms(report.lateness.p99_ns),
             max: ms(report.lateness.max_ns),
         },
+        vision,
     })
 }
