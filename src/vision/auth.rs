@@ -91,7 +91,7 @@ fn parse_hex(s: &str) -> Result<Vec<u8>, String> {
     if s.is_empty() {
         return Err("the file is empty".into());
     }
-    if s.len() % 2 != 0 {
+    if !s.len().is_multiple_of(2) {
         return Err(format!("{} digits, an even number is required", s.len()));
     }
     s.as_bytes()

@@ -119,13 +119,13 @@ impl VisionConfig {
                 format!("{} is outside 1..=1000000000", self.max_time_jump_ns),
             ));
         }
-        if let Some(pin) = self.pinned_sender()? {
-            if !self.allowed_sources()?.contains(&pin.ip()) {
-                return Err((
-                    "pin_sender".into(),
-                    format!("{pin} is not in allow_sources"),
-                ));
-            }
+        if let Some(pin) = self.pinned_sender()?
+            && !self.allowed_sources()?.contains(&pin.ip())
+        {
+            return Err((
+                "pin_sender".into(),
+                format!("{pin} is not in allow_sources"),
+            ));
         }
         if self.hmac_key_file.as_deref().is_some_and(str::is_empty) {
             return Err(("hmac_key_file".into(), "is empty".into()));

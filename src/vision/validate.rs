@@ -340,8 +340,9 @@ impl Validator {
             } else {
                 self.max_rotation_rad
             };
-            // Written so that NaN fails.
-            if obs.is_valid(i) && !(v.abs() <= bound) {
+            // Written so that NaN fails: only a value known to be within passes.
+            let within = v.abs() <= bound;
+            if obs.is_valid(i) && !within {
                 return Err(DropReason::OutOfRange {
                     axis: super::AXIS_NAMES[i],
                     value: *v,
@@ -415,13 +416,14 @@ impl Validator {
         let dt_s = (obs.t_ns - last.t_ns) as f64 * 1e-9;
         let limit_m = self.max_jump_m + self.max_speed_m_s * dt_s;
         // Written so that NaN fails.
-        if !(distance_m <= limit_m) {
-            return Err(DropReason::PositionJump {
+        if distance_m <= limit_m {
+            Ok(())
+        } else {
+            Err(DropReason::PositionJump {
                 distance_m,
                 limit_m,
-            });
+            })
         }
-        Ok(())
     }
 }
 
