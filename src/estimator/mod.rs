@@ -236,9 +236,15 @@ impl Estimator {
     }
 
     /// A marker that has not moved overrides whatever the fit says.
+    /// A still marker also rests somewhere: its axes' offsets become the rest pose of the
+    /// still span, so the scheduler's goals follow a slow drift.
     fn mark_still(&mut self) {
-        if still::is_still(&self.window, &self.cfg.still) {
+        if let Some(rest) = still::rest_pose(&self.window, &self.cfg.still) {
             self.estimate.state = LockState::Still;
+            for (axis, offset) in self.estimate.axes.iter_mut().zip(rest) {
+                axis.observed = true;
+                axis.offset = offset;
+            }
         }
     }
 

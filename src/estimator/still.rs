@@ -36,18 +36,22 @@ impl Default for StillConfig {
 /// Fewest valid samples per axis over the span for a verdict.
 const MIN_SAMPLES: usize = 30;
 
-/// Whether the window's last `cfg.span_s` of translation samples show no motion.
-pub(super) fn is_still(window: &SampleWindow, cfg: &StillConfig) -> bool {
+/// Whether the window's last `cfg.span_s` of translation samples show no motion, and if so
+/// where the marker rests: the mean pose over the last `cfg.span_s` (an axis without
+/// samples in it, 0), or `None` when the marker is not still. The mean of the span, not of the
+/// whole window, so a slow drift moves it.
+pub(super) fn rest_pose(window: &SampleWindow, cfg: &StillConfig) -> Option<[f64; 6]> {
     let (Some(oldest), Some(newest)) = (window.oldest_t(), window.newest_t()) else {
-        return false;
+        return None;
     };
     let span_ns = (cfg.span_s * 1e9) as u64;
     if newest.saturating_sub(oldest) < span_ns {
-        return false;
+        return None;
     }
     let from = newest - span_ns;
     let mut signal_var = 0.0;
-    for axis in 0..3 {
+    let mut rest = [0.0; 6];
+    for axis in 0..6 {
         let bit = 1u8 << axis;
         let (mut n, mut sum, mut sum2) = (0usize, 0.0, 0.0);
         let (mut diffs, mut diff2, mut last) = (0usize, 0.0, None::<f64>);
@@ -66,21 +70,31 @@ pub(super) fn is_still(window: &SampleWindow, cfg: &StillConfig) -> bool {
             }
             last = Some(v);
         }
+        if axis >= 3 {
+            // Rotations do not decide stillness; they only place the rest pose.
+            if n > 0 {
+                rest[axis] = sum / n as f64;
+            }
+            continue;
+        }
         if n < MIN_SAMPLES {
-            return false;
+            return None;
         }
         let mean = sum / n as f64;
         let var = sum2 / n as f64 - mean * mean;
         let noise_var = diff2 / (2.0 * diffs as f64);
         // A huge or non-finite sample makes these inf or NaN (inf − inf): never still.
         if !(var.is_finite() && noise_var.is_finite()) {
-            return false;
+            return None;
         }
         signal_var += var - noise_var;
+        rest[axis] = mean;
     }
     // A sinusoid of amplitude A has variance A²/2. Written so that NaN fails (a negative
     // excess, noise above the measured variance, passes as no motion).
-    2.0 * signal_var <= cfg.max_amplitude_m * cfg.max_amplitude_m
+    (2.0 * signal_var <= cfg.max_amplitude_m * cfg.max_amplitude_m
+        && rest.iter().all(|v| v.is_finite()))
+    .then_some(rest)
 }
 
 #[cfg(test)]
@@ -113,17 +127,21 @@ mod tests {
     #[test]
     fn no_motion_under_camera_noise_is_still_and_real_motion_is_not() {
         let cfg = StillConfig::default();
-        assert!(is_still(&window(0.0, 0.001, 20.0), &cfg));
-        assert!(is_still(&window(0.0003, 0.001, 20.0), &cfg));
-        assert!(!is_still(&window(0.0025, 0.001, 20.0), &cfg));
-        assert!(!is_still(&window(0.005, 0.0, 20.0), &cfg));
+        let rest = rest_pose(&window(0.0, 0.001, 20.0), &cfg).expect("still");
+        // It rests where it is: z at −0.1 m, the rest at 0, to within the noise of the mean.
+        for (axis, want) in [0.0, 0.0, -0.1, 0.0, 0.0, 0.0].iter().enumerate() {
+            assert!((rest[axis] - want).abs() < 3e-4, "axis {axis}: {rest:?}");
+        }
+        assert!(rest_pose(&window(0.0003, 0.001, 20.0), &cfg).is_some());
+        assert!(rest_pose(&window(0.0025, 0.001, 20.0), &cfg).is_none());
+        assert!(rest_pose(&window(0.005, 0.0, 20.0), &cfg).is_none());
     }
 
     #[test]
     fn a_verdict_needs_the_whole_span() {
         let cfg = StillConfig::default();
-        assert!(!is_still(&window(0.0, 0.001, 9.0), &cfg));
-        assert!(!is_still(&SampleWindow::new(8), &cfg));
+        assert!(rest_pose(&window(0.0, 0.001, 9.0), &cfg).is_none());
+        assert!(rest_pose(&SampleWindow::new(8), &cfg).is_none());
     }
 
     #[test]
@@ -133,7 +151,7 @@ mod tests {
             let mut w = window(0.0, 0.001, 20.0);
             let t = w.newest_t().unwrap() + 66_000_000;
             w.push(t, [bad, 0.0, -0.1, 0.0, 0.0, 0.0], 0b111);
-            assert!(!is_still(&w, &cfg), "{bad}");
+            assert!(rest_pose(&w, &cfg).is_none(), "{bad}");
         }
     }
 }

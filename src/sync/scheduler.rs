@@ -24,10 +24,11 @@
 //! [`forecast`](super::forecast)).
 //!
 //! The gate (beam hold), intermittent mode: just before the jaw command, the target as the
-//! latest observation measured it is compared with the goal the arm went to. The observation
-//! is stamped with its capture time, so the camera latency is accounted for by carrying it
-//! forward with the prediction: m = obs(t_c) + p̂(t_a) − p̂(t_c) (all as target points, t_a the
-//! predicted end of the action, when the jaw has closed). When |m − u| exceeds
+//! latest observations measured it is compared with the goal the arm went to. Observations
+//! are stamped with their capture time, so the camera latency is accounted for by carrying
+//! them forward with the prediction: m = p̂(t_a) + mean over the last 0.3 s of
+//! (obs(t_i) − p̂(t_i)) (all as target points, t_a the predicted end of the action, when the
+//! jaw has closed; the mean of about five frames keeps the camera noise from deciding). When |m − u| exceeds
 //! `gate_tolerance_m` the action is held (counted once per window, [`SyncEvent::Held`]);
 //! it is sent as soon as a later observation is back inside, and when the window can no longer
 //! hold the action the step goes back to planning ([`DeferReason::GateHeld`]). A forecast
@@ -347,6 +348,12 @@ const SPEED_BASELINE_NS: u64 = 400_000_000;
 const WINDOWS_BEFORE_OBSERVED: u32 = 3;
 /// An observation older than this is not acted on, ns.
 const OBSERVATION_MAX_AGE_NS: u64 = 250_000_000;
+/// The gate averages the measurement's departure from the prediction over the observations
+/// of this span before the newest (about five frames at 15 fps: the camera's noise, 1 mm per
+/// axis in one frame, would otherwise hold good actions and pass bad ones), ns.
+const GATE_SPAN_NS: u64 = 300_000_000;
+/// Valid bits of x, y and z.
+const TRANSLATION_AXES: u8 = 0b111;
 
 /// The last observations the scheduler was given: capture time and pose, oldest first from
 /// `next` (a ring).
@@ -365,6 +372,31 @@ impl Seen {
         self.obs[self.next] = (t_ns, pose);
         self.next = (self.next + 1) % SEEN;
         self.len = (self.len + 1).min(SEEN);
+    }
+
+    /// The newest capture time, and the mean of `value(capture time, pose)` over the
+    /// observations captured within `span_ns` before it; `None` when empty or when `value`
+    /// is `None` for one of them.
+    fn mean_over(
+        &self,
+        span_ns: u64,
+        value: impl Fn(u64, &[f64; 6]) -> Option<[f64; 3]>,
+    ) -> Option<(u64, [f64; 3])> {
+        let at = |k: usize| self.obs[(self.next + SEEN - 1 - k) % SEEN];
+        let newest = (self.len > 0).then(|| at(0).0)?;
+        let mut sum = [0.0; 3];
+        let mut count = 0usize;
+        for (t, pose) in (0..self.len).map(at) {
+            if newest - t > span_ns {
+                break;
+            }
+            let v = value(t, &pose)?;
+            count += 1;
+            for i in 0..3 {
+                sum[i] += v[i];
+            }
+        }
+        Some((newest, sum.map(|v| v / count as f64)))
     }
 
     /// The newest capture time, and the mean of `point` over the observations of the last
@@ -633,8 +665,10 @@ impl Scheduler {
             self.rhythm_ns = now_ns;
         }
         self.rhythm_ns = self.rhythm_ns.max(first);
+        // An observation without the marker's position (lost marker) measures nothing.
         if let Some(f) = forecast
             && let Some(obs) = f.latest()
+            && obs.valid & TRANSLATION_AXES == TRANSLATION_AXES
         {
             let mean = f.mean_pose();
             let pose = std::array::from_fn(|k| {
@@ -919,13 +953,15 @@ impl Scheduler {
             return None;
         }
         let reference = self.reference_pose(f);
-        let (t_c, observed) = f.observed_motion(&reference)?;
-        let at = |m: TissueMotion| m.carry(target, &self.pivot);
-        let ahead = sub(
-            &at(f.motion(&reference, act_end_ns)?),
-            &at(f.motion(&reference, t_c)?),
-        );
-        let measured = add(&at(observed), &ahead);
+        let at = |pose: &[f64; 6]| {
+            Some(TissueMotion::between(&reference, pose)?.carry(target, &self.pivot))
+        };
+        // How far the measured target departs from the predicted one, averaged over the last
+        // frames against the camera noise, carried to the action's end by the prediction.
+        let (_, departure) = self.seen.mean_over(GATE_SPAN_NS, |t, obs| {
+            Some(sub(&at(obs)?, &at(&f.pose(t)?)?))
+        })?;
+        let measured = add(&at(&f.pose(act_end_ns)?)?, &departure);
         let miss = distance(&measured, &self.last_goal);
         (miss > self.gate_m).then_some(miss)
     }
@@ -1030,7 +1066,11 @@ impl Scheduler {
             }
         };
         if f.is_still() {
-            return self.send_unsynchronised(a.goal, arm_ready, now_ns, events);
+            // The marker rests, at its mean pose: any moment will do, and the goal is the
+            // target carried to where the tissue rests (a slow drift moves it from home).
+            let goal = TissueMotion::between(&self.reference_pose(f), &f.mean_pose())
+                .map_or(a.goal, |m| m.carry(&a.goal, &self.pivot));
+            return self.send_unsynchronised(goal, arm_ready, now_ns, events);
         }
         let action_ns = match a.step.action_jaw_rad() {
             Some(_) => self.latency.predict_ns(self.latency.jaw_bin()),
