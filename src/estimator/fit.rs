@@ -10,7 +10,7 @@
 use super::linalg::{Cholesky, MAX_M, Mat, Vector};
 use super::window::SampleWindow;
 use serde::Serialize;
-use std::f64::consts::TAU;
+use std::f64::consts::{FRAC_PI_4, TAU};
 
 /// Most harmonic terms (fundamental included).
 pub(super) const MAX_TERMS: usize = (MAX_M - 1) / 2;
@@ -18,7 +18,7 @@ pub(super) const MAX_TERMS: usize = (MAX_M - 1) / 2;
 /// noiseless input.
 pub(super) const SIGMA_FLOOR: f64 = 1e-9;
 /// Gauss–Newton stops when the ω step is below this fraction of its standard error.
-const STEP_TOLERANCE: f64 = 1e-3;
+const STEP_TOLERANCE: f64 = 0.05;
 /// Accepted step (in standard errors) at the iteration limit.
 const LAST_STEP_TOLERANCE: f64 = 0.1;
 /// IRLS stops when no Huber weight changes by more than this.
@@ -87,10 +87,10 @@ impl FitData {
             self.t[i] = rel_s(t_ns, self.t_ref_ns);
             self.mask[i] = valid;
             for a in 0..6 {
-                self.y[a][i] = y[a];
-                if valid & (1 << a) != 0 {
-                    self.valid_count[a] += 1;
-                }
+                let seen = valid & (1 << a) != 0;
+                // Zero where unseen, so the fit's sums need no branch on validity.
+                self.y[a][i] = if seen { y[a] } else { 0.0 };
+                self.valid_count[a] += usize::from(seen);
             }
         }
     }
@@ -106,15 +106,47 @@ impl FitData {
     fn fill_basis(&mut self, omega: f64, terms: usize) {
         for i in 0..self.n {
             let (s1, c1) = (omega * self.t[i]).sin_cos();
-            let b = &mut self.basis[i];
-            b[0] = c1;
-            b[1] = s1;
-            for h in 1..terms {
-                let (c, s) = (b[2 * h - 2], b[2 * h - 1]);
-                b[2 * h] = c * c1 - s * s1;
-                b[2 * h + 1] = s * c1 + c * s1;
-            }
+            harmonics(&mut self.basis[i], c1, s1, terms);
         }
+    }
+
+    /// The basis at ω + `step` from the basis at ω: each fundamental phasor turns by
+    /// `step · t` (|step · t| ≤ π/4, a short series instead of a libm call).
+    fn rotate_basis(&mut self, step: f64, terms: usize) {
+        for i in 0..self.n {
+            let (s, c) = sin_cos_small(step * self.t[i]);
+            let b = &mut self.basis[i];
+            let (c1, s1) = (b[0] * c - b[1] * s, b[1] * c + b[0] * s);
+            harmonics(b, c1, s1, terms);
+        }
+    }
+}
+
+/// (sin x, cos x) for |x| ≤ π/4 by their Taylor series to x¹⁷ and x¹⁸ (truncation below
+/// 1e-19), branch-free so that a loop over samples vectorises.
+#[inline]
+fn sin_cos_small(x: f64) -> (f64, f64) {
+    let x2 = x * x;
+    let mut s = 1.0;
+    for k in [272.0, 210.0, 156.0, 110.0, 72.0, 42.0, 20.0, 6.0] {
+        s = 1.0 - x2 / k * s;
+    }
+    let mut c = 1.0;
+    for k in [306.0, 240.0, 182.0, 132.0, 90.0, 56.0, 30.0, 12.0, 2.0] {
+        c = 1.0 - x2 / k * c;
+    }
+    (x * s, c)
+}
+
+/// `b` = [cos ωt, sin ωt, cos 2ωt, sin 2ωt, …] from the fundamental (c1, s1).
+#[inline]
+fn harmonics(b: &mut [f64; 2 * MAX_TERMS], c1: f64, s1: f64, terms: usize) {
+    b[0] = c1;
+    b[1] = s1;
+    for h in 1..terms {
+        let (c, s) = (b[2 * h - 2], b[2 * h - 1]);
+        b[2 * h] = c * c1 - s * s1;
+        b[2 * h + 1] = s * c1 + c * s1;
     }
 }
 
@@ -239,28 +271,56 @@ fn whiteness(d: &mut FitData, a: usize) -> (f64, f64) {
 }
 
 /// Huber weights from the residuals of a previous fit evaluated on the current samples.
+/// Leaves the basis at the previous fit's frequency (its coefficients are moved to this
+/// window's time reference instead of its phasors to the previous one's).
 fn prior_weights(d: &mut FitData, f: &BatchFit, k: f64, active: &[bool; 6]) {
     let shift = rel_s(d.t_ref_ns, f.t_ref_ns);
-    for i in 0..d.n {
-        let (s1, c1) = (f.omega * (d.t[i] + shift)).sin_cos();
-        for a in (0..6).filter(|&a| active[a] && f.axes[a].observed) {
-            if d.mask[i] & (1 << a) == 0 {
-                continue;
+    d.fill_basis(f.omega, f.terms);
+    for a in (0..6).filter(|&a| active[a] && f.axes[a].observed) {
+        let c = &f.axes[a].coef;
+        let mut cs = [0.0; MAX_M];
+        cs[0] = c[0];
+        for h in 0..f.terms {
+            // p cos hω(t+δ) + q sin hω(t+δ) = (pC + qS) cos hωt + (qC − pS) sin hωt.
+            let (sn, cn) = ((h + 1) as f64 * f.omega * shift).sin_cos();
+            let (pc, qc) = (c[1 + 2 * h], c[2 + 2 * h]);
+            cs[1 + 2 * h] = pc * cn + qc * sn;
+            cs[2 + 2 * h] = qc * cn - pc * sn;
+        }
+        let lim = k * f.axes[a].sigma.max(SIGMA_FLOOR);
+        let bit = 1u8 << a;
+        for i in 0..d.n {
+            if d.mask[i] & bit != 0 {
+                let b = &d.basis[i];
+                let mut yhat = cs[0];
+                for h in 0..f.terms {
+                    yhat += cs[1 + 2 * h] * b[2 * h] + cs[2 + 2 * h] * b[2 * h + 1];
+                }
+                d.w[a][i] = huber(d.y[a][i] - yhat, lim);
             }
-            let c = &f.axes[a].coef;
-            let (mut ch, mut sh) = (c1, s1);
-            let mut yhat = c[0];
-            for h in 0..f.terms {
-                yhat += c[1 + 2 * h] * ch + c[2 + 2 * h] * sh;
-                let nc = ch * c1 - sh * s1;
-                sh = sh * c1 + ch * s1;
-                ch = nc;
-            }
-            let r = (d.y[a][i] - yhat).abs();
-            let lim = k * f.axes[a].sigma.max(SIGMA_FLOOR);
-            d.w[a][i] = if r > lim { lim / r } else { 1.0 };
         }
     }
+}
+
+/// Huber weight of a residual `r` at clip level `clip`.
+#[inline]
+fn huber(r: f64, clip: f64) -> f64 {
+    let r = r.abs();
+    if r > clip { clip / r } else { 1.0 }
+}
+
+/// Set axis `a`'s Huber weights from its residuals; the largest weight change.
+fn huber_weights(d: &mut FitData, a: usize, clip: f64) -> f64 {
+    let mut change: f64 = 0.0;
+    let bit = 1u8 << a;
+    for i in 0..d.n {
+        if d.mask[i] & bit != 0 {
+            let w = huber(d.r[a][i], clip);
+            change = change.max((w - d.w[a][i]).abs());
+            d.w[a][i] = w;
+        }
+    }
+    change
 }
 
 #[derive(Clone, Copy)]
@@ -294,19 +354,36 @@ pub(super) fn fit(
         }
     }
     let mut sigma = prior.map(|f| f.axes.map(|a| a.sigma.max(SIGMA_FLOOR)));
+    // The frequency the basis holds, if any.
+    let mut basis_at = None;
     if let Some(f) = prior {
         prior_weights(d, f, p.huber_k, &active);
+        basis_at = (f.terms >= p.terms).then_some(f.omega);
     }
     let max_step = 0.25 * TAU / span;
+    // |t| ≤ t_max in the window, so a clamped step turns no phasor by more than π/4.
+    let t_max = d.t[0].abs().max(d.t[n - 1].abs());
     let mut omega = omega0;
     let mut work: [Option<AxisWork>; 6] = [None; 6];
     let mut converged = false;
     let mut iterations = 0usize;
     while iterations < p.max_iterations {
         iterations += 1;
-        d.fill_basis(omega, p.terms);
+        match basis_at {
+            Some(at) if at == omega => {}
+            Some(at) if (omega - at).abs() * t_max <= FRAC_PI_4 => {
+                d.rotate_basis(omega - at, p.terms);
+            }
+            _ => d.fill_basis(omega, p.terms),
+        }
+        basis_at = Some(omega);
+        // With a known noise scale each solve also updates its axis' Huber weights.
+        let mut weight_change: f64 = 0.0;
         for a in (0..6).filter(|&a| active[a]) {
-            work[a] = Some(solve_axis(d, a, m, p.terms)?);
+            let clip = sigma.map(|s| p.huber_k * s[a]);
+            let (wk, change) = solve_axis(d, a, m, clip)?;
+            work[a] = Some(wk);
+            weight_change = weight_change.max(change);
         }
         let sig = match sigma {
             Some(s) => s,
@@ -318,6 +395,9 @@ pub(super) fn fit(
                         SIGMA_FLOOR
                     }
                 });
+                for a in (0..6).filter(|&a| active[a]) {
+                    weight_change = weight_change.max(huber_weights(d, a, p.huber_k * s[a]));
+                }
                 sigma = Some(s);
                 s
             }
@@ -334,18 +414,6 @@ pub(super) fn fit(
             return Err(FitFailure::Singular);
         }
         let step = num / info;
-        let mut weight_change: f64 = 0.0;
-        for a in (0..6).filter(|&a| active[a]) {
-            let c = p.huber_k * sig[a];
-            for i in 0..n {
-                if d.mask[i] & (1 << a) != 0 {
-                    let r = d.r[a][i].abs();
-                    let w = if r > c { c / r } else { 1.0 };
-                    weight_change = weight_change.max((w - d.w[a][i]).abs());
-                    d.w[a][i] = w;
-                }
-            }
-        }
         let z = step.abs() * info.sqrt();
         // On the last iteration a step below a tenth of a standard error is accepted even if
         // the IRLS weights still move (they can cycle on strongly non-sinusoidal residuals).
@@ -415,41 +483,46 @@ pub(super) fn fit(
 }
 
 /// Linear solve of one axis at the current basis, then its residuals and its variable
-/// projection terms for the ω step (all unscaled by σ).
-fn solve_axis(d: &mut FitData, a: usize, m: usize, terms: usize) -> Result<AxisWork, FitFailure> {
-    // Monomorphised per system size so the inner loops have fixed bounds.
+/// projection terms for the ω step (all unscaled by σ). With `clip`, the same pass sets the
+/// axis' Huber weights for the next solve from the new residuals and returns the largest
+/// weight change (else 0).
+fn solve_axis(
+    d: &mut FitData,
+    a: usize,
+    m: usize,
+    clip: Option<f64>,
+) -> Result<(AxisWork, f64), FitFailure> {
+    // Monomorphised per system size (m = 1 + 2 · terms) so the inner loops have fixed bounds.
     match m {
-        3 => solve_axis_m::<3>(d, a, terms),
-        5 => solve_axis_m::<5>(d, a, terms),
-        7 => solve_axis_m::<7>(d, a, terms),
-        9 => solve_axis_m::<9>(d, a, terms),
-        _ => solve_axis_m::<MAX_M>(d, a, terms),
+        3 => solve_axis_m::<3>(d, a, clip),
+        5 => solve_axis_m::<5>(d, a, clip),
+        7 => solve_axis_m::<7>(d, a, clip),
+        9 => solve_axis_m::<9>(d, a, clip),
+        _ => solve_axis_m::<MAX_M>(d, a, clip),
     }
 }
 
 fn solve_axis_m<const M: usize>(
     d: &mut FitData,
     a: usize,
-    terms: usize,
-) -> Result<AxisWork, FitFailure> {
+    clip: Option<f64>,
+) -> Result<(AxisWork, f64), FitFailure> {
     let n = d.n;
+    let terms = (M - 1) / 2;
     let mut acc = [[0.0; M]; M];
     let mut rhs = [0.0; M];
-    let mut b = [0.0; M];
-    b[0] = 1.0;
+    // Samples this axis does not see have weight 0 and value 0 (see `FitData::load`), so
+    // they add nothing. The basis is read in place as [1, basis…] (k = 0 folds away once the
+    // loops over M are unrolled).
     let (w, y, basis) = (&d.w[a][..n], &d.y[a][..n], &d.basis[..n]);
     for i in 0..n {
-        let wi = w[i];
-        if wi == 0.0 {
-            continue;
-        }
-        b[1..].copy_from_slice(&basis[i][..M - 1]);
-        let yi = y[i];
+        let (wi, yi, bi) = (w[i], y[i], &basis[i]);
+        let b = |k: usize| if k == 0 { 1.0 } else { bi[k - 1] };
         for r in 0..M {
-            let wb = wi * b[r];
+            let wb = wi * b(r);
             rhs[r] += wb * yi;
             for c in 0..=r {
-                acc[r][c] += wb * b[c];
+                acc[r][c] += wb * b(c);
             }
         }
     }
@@ -463,41 +536,49 @@ fn solve_axis_m<const M: usize>(
     let coef = chol.solve(&rhs_full);
     let mut v = [0.0; M];
     let (mut gg, mut gr) = (0.0, 0.0);
-    let (t, mask, r_out) = (&d.t[..n], &d.mask[..n], &mut d.r[a][..n]);
+    let mut change: f64 = 0.0;
+    let (t, mask, r_out, w) = (&d.t[..n], &d.mask[..n], &mut d.r[a][..n], &mut d.w[a][..n]);
     let bit = 1u8 << a;
     for i in 0..n {
-        b[1..].copy_from_slice(&basis[i][..M - 1]);
+        let bi = &basis[i];
+        let b = |k: usize| if k == 0 { 1.0 } else { bi[k - 1] };
         let mut yhat = coef[0];
         let mut dphase = 0.0;
         for h in 0..terms {
-            let (c, s) = (b[1 + 2 * h], b[2 + 2 * h]);
+            let (c, s) = (bi[2 * h], bi[2 * h + 1]);
             let (pc, qc) = (coef[1 + 2 * h], coef[2 + 2 * h]);
             yhat += pc * c + qc * s;
             dphase += (h + 1) as f64 * (qc * c - pc * s);
         }
-        let r = y[i] - yhat;
-        r_out[i] = if mask[i] & bit != 0 { r } else { 0.0 };
+        let seen = mask[i] & bit != 0;
+        let r = if seen { y[i] - yhat } else { 0.0 };
+        r_out[i] = r;
         let wi = w[i];
-        if wi == 0.0 {
-            continue;
-        }
         let g = t[i] * dphase;
         let wg = wi * g;
         for k in 0..M {
-            v[k] += wg * b[k];
+            v[k] += wg * b(k);
         }
         gg += wg * g;
         gr += wg * r;
+        if let (Some(c), true) = (clip, seen) {
+            let wn = huber(r, c);
+            change = change.max((wn - wi).abs());
+            w[i] = wn;
+        }
     }
     let mut v_full: Vector = [0.0; MAX_M];
     v_full[..M].copy_from_slice(&v);
     let u = chol.solve(&v_full);
     let s_raw = gg - (0..M).map(|k| v[k] * u[k]).sum::<f64>();
-    Ok(AxisWork {
-        chol,
-        coef,
-        u,
-        s_raw,
-        gr,
-    })
+    Ok((
+        AxisWork {
+            chol,
+            coef,
+            u,
+            s_raw,
+            gr,
+        },
+        change,
+    ))
 }
