@@ -640,6 +640,9 @@ mod tests {
         0.5 * (lo + hi)
     }
 
+    /// (time s, the six values, validity bits) per sample.
+    type Samples = Vec<(f64, [f64; 6], u8)>;
+
     const BAND: [f64; 2] = [0.05, 2.0];
     const ALL: [bool; 6] = [true; 6];
     const Z_ONLY: [bool; 6] = [false, false, true, false, false, false];
@@ -652,7 +655,7 @@ mod tests {
         gap: (f64, f64),
         valid: u8,
         mut f: impl FnMut(f64, &mut ChaCha8Rng) -> [f64; 6],
-    ) -> Vec<(f64, [f64; 6], u8)> {
+    ) -> Samples {
         let mut out = Vec::new();
         for k in 0..900 {
             let t = k as f64 / 15.0 + 0.004 * (rng.random::<f64>() - 0.5);
@@ -669,7 +672,7 @@ mod tests {
     /// outliers, and irregular sample times.
     #[test]
     fn fast_path_finds_the_reference_peak() {
-        let mut cases: Vec<(String, Vec<(f64, [f64; 6], u8)>, [bool; 6])> = Vec::new();
+        let mut cases: Vec<(String, Samples, [bool; 6])> = Vec::new();
         for seed in 0..4u64 {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let (f1, f2) = (
