@@ -12,6 +12,9 @@ use serde::{Deserialize, Serialize};
 pub const MAX_HARMONICS: usize = 4;
 /// Most extrema an [`Estimate`](super::Estimate) can hold.
 pub const MAX_EXTREMA: usize = 8;
+/// Largest |component| of `target_offset_m` accepted, m (a target beyond 1 m from the marker
+/// is a registration error, not anatomy).
+pub const MAX_TARGET_OFFSET_M: f64 = 1.0;
 /// Largest sample buffer (`window_s · max_rate_hz`) accepted.
 pub const MAX_SAMPLES: usize = 1 << 20;
 
@@ -19,11 +22,10 @@ pub const MAX_SAMPLES: usize = 1 << 20;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DominantMethod {
-    /// The axis whose fundamental has the largest amplitude (raw units: m and rad compared as
-    /// numbers, so a translation normally wins).
+    /// The translation axis (x, y or z) along which the target point moves most, in metres.
     LargestAmplitude,
-    /// The principal direction of the translational motion (x, y, z): the extrema are those of
-    /// the motion projected on it.
+    /// The principal direction of the target point's displacement over the window, in metres:
+    /// the extrema are those of the target point projected on it.
     PrincipalDirection,
 }
 
@@ -108,6 +110,9 @@ pub struct EstimatorConfig {
     pub extrema_count: usize,
     /// How the dominant channel is chosen.
     pub dominant: DominantMethod,
+    /// r: the target point's offset from the marker frame, m, in the marker frame. The target
+    /// moves as p(t) = T(t) + R(t)·r (T, R: the marker pose).
+    pub target_offset_m: [f64; 3],
 }
 
 impl Default for EstimatorConfig {
@@ -129,7 +134,8 @@ impl Default for EstimatorConfig {
             missing_timeout_s: 0.5,
             extremum_tolerance_m: 0.001,
             extrema_count: 4,
-            dominant: DominantMethod::LargestAmplitude,
+            dominant: DominantMethod::PrincipalDirection,
+            target_offset_m: [0.0; 3],
         }
     }
 }
@@ -224,6 +230,14 @@ impl EstimatorConfig {
         )?;
         positive("missing_timeout_s", self.missing_timeout_s)?;
         positive("extremum_tolerance_m", self.extremum_tolerance_m)?;
+        for (i, &r) in self.target_offset_m.iter().enumerate() {
+            within(
+                &format!("target_offset_m[{i}]"),
+                r,
+                -MAX_TARGET_OFFSET_M,
+                MAX_TARGET_OFFSET_M,
+            )?;
+        }
         if !(1..=MAX_EXTREMA).contains(&self.extrema_count) {
             return Err((
                 "extrema_count".into(),
@@ -326,6 +340,20 @@ mod tests {
                 ..d()
             }),
             "max_rate_hz"
+        );
+        assert_eq!(
+            key(EstimatorConfig {
+                target_offset_m: [0.0, f64::NAN, 0.0],
+                ..d()
+            }),
+            "target_offset_m[1]"
+        );
+        assert_eq!(
+            key(EstimatorConfig {
+                target_offset_m: [0.0, 0.0, -2.0],
+                ..d()
+            }),
+            "target_offset_m[2]"
         );
         let mut c = d();
         c.lock.max_normalized_residual = -1.0;

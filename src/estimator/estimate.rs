@@ -85,8 +85,13 @@ pub struct Estimate {
     /// Shared frequency, Hz, and its standard error.
     pub frequency_hz: f64,
     pub frequency_std_hz: f64,
-    /// The axis the extrema refer to (for a principal direction, its largest component).
+    /// The translation axis nearest `dominant_direction` (its largest component); a rotation
+    /// axis only when no translation is observed.
     pub dominant_axis: usize,
+    /// Unit vector (x, y, z; arm/base frame) along which the target point moves most over the
+    /// window, m; the extrema are those of the target point along it. Zero when no
+    /// translation is observed.
+    pub dominant_direction: [f64; 3],
     /// Unit weights of the dominant channel over (x, y, z, roll, pitch, yaw).
     pub dominant_weights: [f64; 6],
     pub axes: [AxisEstimate; 6],
@@ -123,6 +128,7 @@ impl Estimate {
         frequency_std_hz: 0.0,
         dominant_axis: 0,
         dominant_weights: [0.0; 6],
+        dominant_direction: [0.0; 3],
         axes: [AxisEstimate::EMPTY; 6],
         extrema: [Extremum::EMPTY; MAX_EXTREMA],
         extrema_len: 0,
@@ -169,6 +175,7 @@ impl Estimate {
             state: self.state,
             source: self.source,
             dominant_axis: AXIS_NAMES[self.dominant_axis.min(5)],
+            dominant_direction: self.dominant_direction,
             frequency_hz: self.frequency_hz,
             frequency_std_hz: self.frequency_std_hz,
             normalized_residual: self.normalized_residual,
@@ -244,6 +251,7 @@ pub struct EstimateReport {
     pub state: LockState,
     pub source: ModelSource,
     pub dominant_axis: &'static str,
+    pub dominant_direction: [f64; 3],
     pub frequency_hz: f64,
     pub frequency_std_hz: f64,
     pub normalized_residual: f64,

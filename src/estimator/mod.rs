@@ -32,6 +32,7 @@ mod periodogram;
 pub mod seqlock;
 pub mod service;
 pub mod still;
+mod target;
 mod tracker;
 mod window;
 
@@ -44,7 +45,6 @@ use crate::vision::{AXIS_NAMES, Observation};
 use fit::{BatchFit, FitData, FitParams};
 use linalg::MAX_M;
 use model::{MotionModel, PhaseModel, channel_coefs};
-use nalgebra::{Matrix3, SymmetricEigen};
 use periodogram::PeriodogramScratch;
 use std::f64::consts::{PI, TAU};
 use thiserror::Error;
@@ -54,6 +54,8 @@ use window::SampleWindow;
 /// A harmonic enters the model only when its amplitude exceeds this many standard errors
 /// (a pure sine passes a spurious harmonic with probability e^{-8} ≈ 3·10⁻⁴ per axis).
 const HARMONIC_SNR: f64 = 4.0;
+/// A refit keeps the dominant direction unless the new one is further than this from it.
+const DIRECTION_HYSTERESIS_RAD: f64 = 0.05;
 
 /// A configuration key that failed validation.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
@@ -76,6 +78,7 @@ pub enum PushError {
 #[derive(Debug, Clone, Copy)]
 struct Channel {
     weights: [f64; 6],
+    target: target::TargetChannel,
     axis: usize,
     mask: u8,
     amplitude: f64,
@@ -282,59 +285,50 @@ impl Estimator {
         }
     }
 
-    fn choose_channel(&self, f: &BatchFit) -> [f64; 6] {
-        let largest = || {
-            let mut best = (f64::NEG_INFINITY, 0);
-            for a in 0..6 {
-                if f.axes[a].observed {
-                    let amp = f.axes[a].coef[1].hypot(f.axes[a].coef[2]);
-                    if amp > best.0 {
-                        best = (amp, a);
-                    }
+    /// The dominant channel: the target point along its principal direction when a
+    /// translation is observed; else (rotations only: nothing moves in metres) the rotation
+    /// axis of largest amplitude, with a zero direction.
+    fn choose_channel(&self, f: &BatchFit) -> target::TargetChannel {
+        let observed: [bool; 6] = std::array::from_fn(|a| f.axes[a].observed);
+        if let Some(c) = target::dominant_channel(
+            &self.window,
+            &self.cfg.target_offset_m,
+            observed,
+            self.cfg.dominant,
+        ) {
+            // Keep the current direction while the new one is within DIRECTION_HYSTERESIS_RAD
+            // of it: the tracker follows one channel across refits.
+            return match self.channel {
+                Some(ch)
+                    if target::same_direction(&ch.target, &c, DIRECTION_HYSTERESIS_RAD)
+                        && (0..6).all(|a| ch.target.weights[a] == 0.0 || observed[a]) =>
+                {
+                    ch.target
                 }
-            }
-            let mut w = [0.0; 6];
-            w[best.1] = 1.0;
-            w
-        };
-        if self.cfg.dominant == DominantMethod::LargestAmplitude
-            || !(0..3).any(|a| f.axes[a].observed)
-        {
-            return largest();
-        }
-        let mut m = Matrix3::zeros();
-        for h in 0..f.terms {
-            for k in [1 + 2 * h, 2 + 2 * h] {
-                let v =
-                    nalgebra::Vector3::new(f.axes[0].coef[k], f.axes[1].coef[k], f.axes[2].coef[k]);
-                m += v * v.transpose();
-            }
-        }
-        let eig = SymmetricEigen::new(m);
-        let i = eig.eigenvalues.imax();
-        let v = eig.eigenvectors.column(i);
-        let big = (0..3)
-            .max_by(|&a, &b| v[a].abs().total_cmp(&v[b].abs()))
-            .unwrap_or(0);
-        let sign = if v[big] < 0.0 { -1.0 } else { 1.0 };
-        let mut w = [0.0; 6];
-        for a in 0..3 {
-            let c = sign * v[a];
-            w[a] = if c.abs() < 1e-9 || !f.axes[a].observed {
-                0.0
-            } else {
-                c
+                _ => c,
             };
         }
-        let norm = w.iter().map(|c| c * c).sum::<f64>().sqrt();
-        if !(norm > 0.0) {
-            return largest();
+        let mut best = (f64::NEG_INFINITY, 0);
+        for a in 0..6 {
+            if f.axes[a].observed {
+                let amp = f.axes[a].coef[1].hypot(f.axes[a].coef[2]);
+                if amp > best.0 {
+                    best = (amp, a);
+                }
+            }
         }
-        w.map(|c| c / norm)
+        let mut weights = [0.0; 6];
+        weights[best.1] = 1.0;
+        target::TargetChannel {
+            direction: [0.0; 3],
+            weights,
+            shift: 0.0,
+        }
     }
 
     fn install(&mut self, f: BatchFit) {
-        let w = self.choose_channel(&f);
+        let target = self.choose_channel(&f);
+        let w = target.weights;
         let m = f.m();
         // Harmonics not significantly different from zero only add noise to the shape (and
         // to the extremum phases): leave them out of the model.
@@ -384,7 +378,12 @@ impl Estimator {
             sigma_omega2: 0.0,
             cov: [[psi_var, psi_omega], [psi_omega, f.omega_var]],
         };
-        let batch = MotionModel::new(f.terms, coefs, phi_c, w, phase);
+        let mut batch = MotionModel::new(f.terms, coefs, phi_c, w, phase);
+        if target.direction != [0.0; 3] {
+            let d = target.direction;
+            batch.offset_dir = [d[0], d[1], d[2], 0.0, 0.0, 0.0];
+        }
+        batch.position_shift = target.shift;
         let sq = |g: &dyn Fn(usize) -> f64| {
             (0..6)
                 .map(|a| w[a] * w[a] * g(a) * g(a))
@@ -396,11 +395,22 @@ impl Estimator {
         let mask = (0..6)
             .filter(|&a| w[a] != 0.0)
             .fold(0u8, |mk, a| mk | (1 << a));
-        let axis = (0..6)
-            .max_by(|&a, &b| w[a].abs().total_cmp(&w[b].abs()))
-            .unwrap_or(0);
+        let axis = if target.direction == [0.0; 3] {
+            (0..6)
+                .max_by(|&a, &b| w[a].abs().total_cmp(&w[b].abs()))
+                .unwrap_or(0)
+        } else {
+            (0..3)
+                .max_by(|&a, &b| {
+                    target.direction[a]
+                        .abs()
+                        .total_cmp(&target.direction[b].abs())
+                })
+                .unwrap_or(0)
+        };
         let channel = Channel {
             weights: w,
+            target,
             axis,
             mask,
             amplitude: amp,
@@ -511,6 +521,7 @@ impl Estimator {
         e.frequency_std_hz = omega_std / TAU;
         e.dominant_axis = ch.axis;
         e.dominant_weights = ch.weights;
+        e.dominant_direction = ch.target.direction;
         e.normalized_residual = nis.max(0.0).sqrt();
         let dt_now = fit::rel_s(now, model.phase.t0_ns);
         let psi_now = model.phase.psi(dt_now);
@@ -546,7 +557,7 @@ impl Estimator {
                 },
                 phase_rad: wrap_pi(psi_now - model.phi_c + phi),
                 phase_std_rad: phase_var.max(0.0).sqrt(),
-                offset: ax.coef[0] + model.offset_shift * ch.weights[a],
+                offset: ax.coef[0] + model.offset_shift * model.offset_dir[a],
                 offset_std: ax.cov[0][0].max(0.0).sqrt(),
                 residual_rms: ax.sigma,
                 noise_std: ax.sigma_white,
@@ -682,8 +693,29 @@ mod tests {
         assert!((e.axes[1].amplitude - 0.008).abs() < 1e-9);
         assert!((e.axes[4].amplitude - 0.05).abs() < 1e-9);
         assert!(!e.axes[2].observed && !e.axes[3].observed);
-        // The dominant axis is pitch (0.05 rad > 0.02 m, raw units); prediction is exact.
-        assert_eq!(e.dominant_axis, 4);
+        // The dominant direction is that of the translation (metres), never pitch (radians,
+        // 0.05 > 0.02 as numbers): the principal axis of the (x, y) samples, computed here in
+        // closed form from the truth at the camera's sample times.
+        let (mut sxx, mut syy, mut sxy, mut mx, mut my) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for o in &obs {
+            let q = truth(o.t_ns as f64 * 1e-9);
+            (mx, my) = (mx + q[0], my + q[1]);
+        }
+        let n = obs.len() as f64;
+        (mx, my) = (mx / n, my / n);
+        for o in &obs {
+            let q = truth(o.t_ns as f64 * 1e-9);
+            let (dx, dy) = (q[0] - mx, q[1] - my);
+            (sxx, syy, sxy) = (sxx + dx * dx, syy + dy * dy, sxy + dx * dy);
+        }
+        let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+        let d = e.dominant_direction;
+        assert_eq!(e.dominant_axis, 0);
+        assert!(
+            (d[0] - angle.cos()).abs() < 1e-9 && (d[1] - angle.sin()).abs() < 1e-9 && d[2] == 0.0,
+            "{d:?} vs {angle}"
+        );
+        assert_eq!(e.dominant_weights[3..], [0.0; 3]);
         for dt in [0.0, 0.7, 3.1] {
             let p = e.predict(ns(t + dt)).unwrap();
             let q = truth(t + dt);
@@ -691,22 +723,22 @@ mod tests {
                 assert!((p[a] - q[a]).abs() < 1e-8, "axis {a}: {} vs {}", p[a], q[a]);
             }
         }
-        // Extrema of pitch: θ + 2 = π/2 + mπ.
+        // Extrema of the target along d: zero slope, the right curvature, the right position.
+        let along = |t: f64| {
+            let q = truth(t);
+            d[0] * q[0] + d[1] * q[1]
+        };
         for x in e.extrema() {
-            let ph = w * (x.t_ns as f64 * 1e-9 - T0) + 2.0;
-            assert!(wrap_pi(ph - FRAC_PI_2_SIGNED(x.kind)).abs() < 1e-6, "{x:?}");
+            let tx = x.t_ns as f64 * 1e-9;
+            let h = 1e-3;
+            let slope = (along(tx + h) - along(tx - h)) / (2.0 * h);
+            let curv = along(tx + h) + along(tx - h) - 2.0 * along(tx);
+            assert!(slope.abs() < 1e-6, "{x:?}: slope {slope}");
+            assert_eq!(curv < 0.0, x.kind == ExtremumKind::Max, "{x:?}");
+            assert!((x.position - along(tx)).abs() < 1e-9, "{x:?}");
             assert!(x.window_ns[0] < x.t_ns && x.t_ns < x.window_ns[1]);
         }
         assert_eq!(e.extrema().len(), 4);
-    }
-
-    #[allow(non_snake_case)]
-    fn FRAC_PI_2_SIGNED(k: ExtremumKind) -> f64 {
-        if k == ExtremumKind::Max {
-            std::f64::consts::FRAC_PI_2
-        } else {
-            -std::f64::consts::FRAC_PI_2
-        }
     }
 
     #[test]

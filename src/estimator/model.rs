@@ -232,7 +232,8 @@ pub struct Extremum {
     /// Predicted time, ns CLOCK_MONOTONIC.
     pub t_ns: u64,
     pub kind: ExtremumKind,
-    /// Channel value at the extremum (m for a translation).
+    /// The target point along the dominant direction at the extremum, m (for a rotation-only
+    /// motion: the channel's value, rad).
     pub position: f64,
     /// Standard deviation of the predicted time, s (parameter covariance propagated, plus the
     /// tracker's phase diffusion up to that time).
@@ -263,6 +264,12 @@ pub(super) struct MotionModel {
     pub(super) channel: [f64; 6],
     /// The tracker's offset correction of the channel, and its amplitude scale.
     pub(super) offset_shift: f64,
+    /// How an offset correction of the channel moves the axes (Σ_a channel_a·offset_dir_a = 1):
+    /// along the dominant direction, never into the rotations.
+    pub(super) offset_dir: [f64; 6],
+    /// Added to the channel value to give the target point along the dominant direction
+    /// (d·r, see `estimator::target`).
+    pub(super) position_shift: f64,
     pub(super) scale: f64,
     pub(super) phase: PhaseModel,
     pub(super) extrema: ShapeExtrema,
@@ -307,6 +314,8 @@ impl MotionModel {
             phi_c,
             channel,
             offset_shift: 0.0,
+            offset_dir: channel,
+            position_shift: 0.0,
             scale: 1.0,
             phase,
             extrema: ShapeExtrema::find(&cc, terms, phi_c),
@@ -319,7 +328,7 @@ impl MotionModel {
         let theta = self.phase.psi(dt) - self.phi_c;
         std::array::from_fn(|a| {
             self.coef[a][0]
-                + self.offset_shift * self.channel[a]
+                + self.offset_shift * self.offset_dir[a]
                 + self.scale * shape(&self.coef[a], self.terms, theta)
         })
     }
@@ -343,7 +352,7 @@ impl MotionModel {
             return 0;
         }
         let cc = channel_coefs(&self.coef, &self.channel);
-        let offset = cc[0] + self.offset_shift;
+        let offset = cc[0] + self.offset_shift + self.position_shift;
         // Phase half-widths of each shape extremum's δ-window, bounded by its neighbours.
         let mut half = [[0.0f64; 2]; MAX_SHAPE_EXTREMA];
         for i in 0..ex.n {
