@@ -209,9 +209,10 @@ fn accuracy_text(r: &BenchReport) -> String {
         out += &format!(
             "\n(b) Lujan breathing z0 − b·cos^{}(πt/τ − φ): τ = {} s, b = {} mm, same camera, \
              {} s warm-up then {} s of predictions about every {} s; next-extremum timing error \
-             of the estimator vs a plain sine fit over the fixed {} s window\n\
+             of the estimator vs a plain sine fit over the fixed {} s window and a naive \
+             one-period local sine fit at that fit's frequency; σ ratio = RMS reported σ / RMSE\n\
              \n\
-             {:<12} {:>6} {:>11} {:>7} {:>8} {:>17} {:>7} {:>17} {:>12} {:>15}\n",
+             {:<12} {:>6} {:>11} {:>7} {:>8} {:>17} {:>7} {:>17} {:>12} {:>15} {:>17} {:>8}\n",
             2 * bs.n,
             bs.period_s,
             bs.depth * 1e3,
@@ -229,11 +230,13 @@ fn accuracy_text(r: &BenchReport) -> String {
             "sine-fit RMSE s",
             "improvement",
             "vs paper 0.22 s",
+            "local-fit RMSE s",
+            "σ ratio",
         );
     }
     for b in &r.breathing {
         out += &format!(
-            "{:<12} {:>6} {:>11} {:>6.1}% {:>7.1}% {:>17.4} {:>7.2} {:>17.4} {:>11.1}× {:>14.1}×\n",
+            "{:<12} {:>6} {:>11} {:>6.1}% {:>7.1}% {:>17.4} {:>7.2} {:>17.4} {:>11.1}× {:>14.1}× {:>17.4} {:>8.2}\n",
             format!("{:.1} %", b.scenario.variability * 100.0),
             b.trials,
             b.predictions,
@@ -244,6 +247,8 @@ fn accuracy_text(r: &BenchReport) -> String {
             b.baseline_rmse_s,
             b.improvement,
             PAPER_PHASE_ERROR_S / b.tracker_rmse_s,
+            b.local_rmse_s,
+            b.sigma_ratio,
         );
     }
     out

@@ -32,8 +32,11 @@ pub enum ModelSource {
     None,
     /// The batch fit over the window (stationary motion).
     Batch,
-    /// The phase tracker on the batch shape (quasi-periodic motion).
+    /// The phase tracker on the batch shape (quasi-periodic motion, before the ensemble has
+    /// enough data).
     Tracker,
+    /// The ensemble of local fits of the batch shape (quasi-periodic motion).
+    Ensemble,
 }
 
 /// Per-axis fundamental: `offset + amplitude · sin(2π·frequency·(t − t_ns) + phase)` plus

@@ -24,6 +24,7 @@
 pub mod config;
 pub mod crb;
 pub mod estimate;
+mod ensemble;
 mod fit;
 mod linalg;
 mod model;
@@ -56,6 +57,8 @@ use window::SampleWindow;
 const HARMONIC_SNR: f64 = 4.0;
 /// A refit keeps the dominant direction unless the new one is further than this from it.
 const DIRECTION_HYSTERESIS_RAD: f64 = 0.05;
+/// The ensemble predictor is recomputed on the window at most this often, s.
+const ENSEMBLE_PERIOD_S: f64 = 0.1;
 
 /// A configuration key that failed validation.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
@@ -84,6 +87,8 @@ struct Channel {
     amplitude: f64,
     amplitude_std: f64,
     sigma: f64,
+    /// White-noise level of the channel.
+    white: f64,
 }
 
 /// The estimator. See the module documentation for its life cycle.
@@ -98,6 +103,8 @@ pub struct Estimator {
     channel: Option<Channel>,
     tracker: Option<Tracker>,
     use_tracker: bool,
+    shape: Option<ensemble::Shape>,
+    ensemble: Option<ensemble::Ensemble>,
     batch_nis: f64,
     last_t_ns: Option<u64>,
     last_seen_ns: Option<u64>,
@@ -141,6 +148,8 @@ impl Estimator {
             channel: None,
             tracker: None,
             use_tracker: false,
+            shape: None,
+            ensemble: None,
             batch_nis: 1.0,
             last_t_ns: None,
             last_seen_ns: None,
@@ -281,6 +290,8 @@ impl Estimator {
                 self.fit = None;
                 self.batch = None;
                 self.tracker = None;
+                self.shape = None;
+                self.ensemble = None;
             }
         }
     }
@@ -377,6 +388,7 @@ impl Estimator {
             tau_c: 0.0,
             sigma_omega2: 0.0,
             cov: [[psi_var, psi_omega], [psi_omega, f.omega_var]],
+            diffusion: 0.0,
         };
         let mut batch = MotionModel::new(f.terms, coefs, phi_c, w, phase);
         if target.direction != [0.0; 3] {
@@ -416,6 +428,7 @@ impl Estimator {
             amplitude: amp,
             amplitude_std: pq_form(&cov, ja).sqrt(),
             sigma,
+            white,
         };
         // Von Neumann ratio of the channel (weights² average of the axes').
         let wsum: f64 = (0..6)
@@ -469,6 +482,15 @@ impl Estimator {
                 ));
             }
         }
+        self.shape = Some(ensemble::Shape {
+            coef: cc,
+            terms: f.terms,
+            phi_c,
+            phase,
+            weights: w,
+            mask,
+        });
+        self.ensemble = None;
         self.batch_nis = 1.0;
         self.channel = Some(channel);
         self.batch = Some(batch);
@@ -477,7 +499,23 @@ impl Estimator {
         self.estimate.last_fit_iterations = f.iterations;
     }
 
+    /// Recompute the ensemble on the window when the motion is quasi-periodic and the last
+    /// one is older than `ENSEMBLE_PERIOD_S` (or the shape changed).
+    fn refresh_ensemble(&mut self, now: u64) {
+        let Some(shape) = self.shape.filter(|_| self.use_tracker) else {
+            self.ensemble = None;
+            return;
+        };
+        let fresh = self.ensemble.is_some_and(|en| {
+            now >= en.t_ns && ((now - en.t_ns) as f64) < ENSEMBLE_PERIOD_S * 1e9
+        });
+        if !fresh {
+            self.ensemble = ensemble::predict(&shape, &self.window, now);
+        }
+    }
+
     fn build(&mut self, now: u64) {
+        self.refresh_ensemble(now);
         let e = &mut self.estimate;
         e.t_ns = now;
         e.samples = self.window.len();
@@ -502,16 +540,34 @@ impl Estimator {
             return;
         };
         let tracked = self.tracker.filter(|t| self.use_tracker && !t.diverged());
-        let (model, omega, omega_std, nis) = match tracked {
-            Some(tr) => {
+        let ens = self.ensemble.zip(self.shape);
+        let (model, omega, omega_std, nis) = match (ens, tracked) {
+            (Some((en, sh)), _) => {
+                let mut m = *batch;
+                m.phase = en.phase_model(&sh);
+                m.offset_shift = en.fit.c - sh.coef[0];
+                m.scale = en.fit.a;
+                // The tracker's innovations judge the fit while it runs; else the ensemble's
+                // own backtest errors against the white noise.
+                let nis = match tracked {
+                    Some(tr) => tr.nis(),
+                    None if ch.white > 0.0 => (en.value_rms / ch.white).powi(2),
+                    None => self.batch_nis,
+                };
+                (m, f.omega, f.omega_var.sqrt(), nis)
+            }
+            (None, Some(tr)) => {
                 let mut m = *batch;
                 m.phase = tr.phase_model();
                 (m.offset_shift, m.scale) = tr.offset_scale();
                 (m, m.phase.omega, tr.omega_std(), tr.nis())
             }
-            None => (*batch, f.omega, f.omega_var.sqrt(), self.batch_nis),
+            (None, None) => (*batch, f.omega, f.omega_var.sqrt(), self.batch_nis),
         };
-        e.source = if tracked.is_some() {
+        let adaptive = ens.is_some() || tracked.is_some();
+        e.source = if ens.is_some() {
+            ModelSource::Ensemble
+        } else if tracked.is_some() {
             ModelSource::Tracker
         } else {
             ModelSource::Batch
@@ -534,7 +590,7 @@ impl Estimator {
             }
             let (amp, phi, ja, jp) = polar(ax.coef[1], ax.coef[2]);
             let phase_var_ref = pq_form(&ax.cov, jp);
-            let phase_var = if tracked.is_some() {
+            let phase_var = if adaptive {
                 model.phase.psi_var(dt_now)
                     + if ch.weights[a] == 1.0 {
                         0.0

@@ -49,6 +49,8 @@ pub(super) struct PhaseModel {
     pub(super) sigma_omega2: f64,
     /// Covariance of (ψ0, ω).
     pub(super) cov: [[f64; 2]; 2],
+    /// Phase random-walk rate after t0, rad²/s (the ensemble's empirical growth; 0 else).
+    pub(super) diffusion: f64,
 }
 
 impl PhaseModel {
@@ -81,7 +83,7 @@ impl PhaseModel {
     pub(super) fn psi_var(&self, dt: f64) -> f64 {
         let g = self.gain(dt);
         let c = &self.cov;
-        let mut v = c[0][0] + 2.0 * g * c[0][1] + g * g * c[1][1];
+        let mut v = c[0][0] + 2.0 * g * c[0][1] + g * g * c[1][1] + self.diffusion * dt.max(0.0);
         if self.tau_c > 0.0 && dt > 0.0 {
             let x = dt / self.tau_c;
             let e = (-x).exp();
@@ -104,7 +106,7 @@ impl PhaseModel {
 /// Offset + harmonic shape per axis.
 pub(super) type Coefs = [f64; MAX_M];
 
-fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
+pub(super) fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
     let (s1, c1) = theta.sin_cos();
     let (mut ch, mut sh) = (c1, s1);
     let mut v = 0.0;
@@ -117,7 +119,7 @@ fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
     v
 }
 
-fn shape_slope(c: &Coefs, terms: usize, theta: f64) -> f64 {
+pub(super) fn shape_slope(c: &Coefs, terms: usize, theta: f64) -> f64 {
     let (s1, c1) = theta.sin_cos();
     let (mut ch, mut sh) = (c1, s1);
     let mut v = 0.0;
@@ -439,6 +441,7 @@ mod tests {
             tau_c: 0.0,
             sigma_omega2: 0.0,
             cov: [[1e-6, 0.0], [0.0, 1e-8]],
+            diffusion: 0.0,
         };
         MotionModel::new(1, coef, 0.0, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0], phase)
     }
@@ -496,6 +499,7 @@ mod tests {
             tau_c: 3.0,
             sigma_omega2: 0.01,
             cov: [[0.0; 2]; 2],
+            diffusion: 0.0,
         };
         let dt = 2.0;
         let h = 1e-6;

@@ -273,7 +273,8 @@ pub struct BreathingReport {
     pub predictions: u32,
     /// Fraction of prediction instants at which the estimator was Locked (only those count).
     pub locked_fraction: f64,
-    /// Fraction of the locked instants at which the tracker (not the batch fit) drove the output.
+    /// Fraction of the locked instants at which the adaptive predictor (ensemble or tracker),
+    /// not the batch fit, drove the output.
     pub tracker_fraction: f64,
     pub tracker_rmse_s: f64,
     /// RMS of error / reported standard deviation (1 = calibrated).
@@ -281,6 +282,11 @@ pub struct BreathingReport {
     pub baseline_rmse_s: f64,
     /// baseline RMSE / tracker RMSE (target ≥ 2).
     pub improvement: f64,
+    /// The naive local baseline ([`local_sine_next`] over the last period at the fixed fit's
+    /// frequency).
+    pub local_rmse_s: f64,
+    /// RMS of the reported σ / the estimator's RMSE (1 = calibrated).
+    pub sigma_ratio: f64,
 }
 
 /// Cycle-by-cycle Lujan breathing and its true extrema.
@@ -340,6 +346,36 @@ impl Breathing {
     }
 }
 
+/// The naive local baseline: `c + A sin(ω(t − now) + φ)` fitted by least squares to the
+/// samples `(t, y)` of the last period (ω given: the fixed fit's), and its first extremum
+/// after `now`: (time, kind, value). `None` with fewer than 4 samples or a singular fit.
+pub fn local_sine_next(samples: &[(f64, f64)], omega: f64, now: f64) -> Option<(f64, ExtremumKind, f64)> {
+    if samples.len() < 4 || !(omega > 0.0) {
+        return None;
+    }
+    let mut n = nalgebra::Matrix3::<f64>::zeros();
+    let mut r = nalgebra::Vector3::<f64>::zeros();
+    for &(t, y) in samples {
+        let (sn, cs) = (omega * (t - now)).sin_cos();
+        let g = nalgebra::Vector3::new(1.0, cs, sn);
+        n += g * g.transpose();
+        r += g * y;
+    }
+    let x = n.cholesky()?.solve(&r);
+    let (c, p, q) = (x[0], x[1], x[2]);
+    let amp = p.hypot(q);
+    // p cos + q sin = A sin(· + φ), φ = atan2(p, q); extrema where ω dt + φ = π/2 + kπ.
+    let phi = p.atan2(q);
+    let dt = (FRAC_PI_2 - phi).rem_euclid(PI) / omega;
+    let top = (omega * dt + phi).sin() > 0.0;
+    let (kind, value) = if top {
+        (ExtremumKind::Max, c + amp)
+    } else {
+        (ExtremumKind::Min, c - amp)
+    };
+    Some((now + dt, kind, value))
+}
+
 /// The plain baseline: one sinusoid over the fixed window, no harmonics, no tracking.
 pub fn baseline_config(cfg: &EstimatorConfig) -> EstimatorConfig {
     EstimatorConfig {
@@ -359,7 +395,8 @@ pub fn run_breathing(
     let base_cfg = baseline_config(cfg);
     Estimator::new(cfg.clone())?;
     Estimator::new(base_cfg.clone())?;
-    let (mut et, mut ez, mut eb) = (vec![], vec![], vec![]);
+    let (mut et, mut ez, mut eb, mut el, mut es) = (vec![], vec![], vec![], vec![], vec![]);
+    let mut recent = Vec::new();
     let (mut predictions, mut tracked) = (0u32, 0u32);
     let mut obs = Vec::new();
     for trial in 0..trials {
@@ -377,7 +414,7 @@ pub fn run_breathing(
         let mut est = Estimator::new(cfg.clone())?;
         let mut base = Estimator::new(base_cfg.clone())?;
         let mut next_pred = T_BASE_S + s.warmup_s;
-        for o in &obs {
+        for (i, o) in obs.iter().enumerate() {
             let t = o.t_ns as f64 * 1e-9;
             if t >= next_pred {
                 let now = (next_pred * 1e9) as u64;
@@ -388,16 +425,31 @@ pub fn run_breathing(
                     let tp = x.t_ns as f64 * 1e-9;
                     let err = tp - motion.nearest(x.kind, tp);
                     et.push(err);
+                    es.push(x.t_std_s);
                     if x.t_std_s > 0.0 {
                         ez.push(err / x.t_std_s);
                     }
-                    if e.source == super::ModelSource::Tracker {
+                    if e.source != super::ModelSource::Batch {
                         tracked += 1;
                     }
                 }
                 if let Some(x) = b.extrema().first() {
                     let tp = x.t_ns as f64 * 1e-9;
                     eb.push(tp - motion.nearest(x.kind, tp));
+                }
+                if b.frequency_hz > 0.0 {
+                    let tn = next_pred;
+                    let period = 1.0 / b.frequency_hz;
+                    recent.clear();
+                    recent.extend(
+                        obs[..i]
+                            .iter()
+                            .map(|o| (o.t_ns as f64 * 1e-9, o.pose[2]))
+                            .filter(|&(t, _)| t > tn - period),
+                    );
+                    if let Some((tp, kind, _)) = local_sine_next(&recent, TAU * b.frequency_hz, tn) {
+                        el.push(tp - motion.nearest(kind, tp));
+                    }
                 }
                 next_pred += s.predict_every_s * (0.5 + rng.random::<f64>());
             }
@@ -426,6 +478,8 @@ pub fn run_breathing(
         tracker_z_rms: rms(&ez),
         baseline_rmse_s: br,
         improvement: if tr > 0.0 { br / tr } else { 0.0 },
+        local_rmse_s: rms(&el),
+        sigma_ratio: if tr > 0.0 { rms(&es) / tr } else { 0.0 },
     })
 }
 

@@ -199,6 +199,7 @@ impl Tracker {
                 [self.p[(0, 0)], self.p[(0, 1)]],
                 [self.p[(1, 0)], self.p[(1, 1)]],
             ],
+            diffusion: 0.0,
         }
     }
 
