@@ -7,8 +7,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use super::{Failure, load_config};
-use crate::estimator::montecarlo::{BenchReport, run_reference};
+use crate::estimator::montecarlo::{BenchReport, Camera, run_reference};
 use crate::estimator::service::{EstimatorService, LatencyQuantiles, ServiceSummary};
+use crate::estimator::traces::{Trace, TraceReport, parse_interact, run_trace};
 use crate::estimator::{Estimator, EstimatorConfig, LockState};
 use crate::vision::csv::{CsvError, read_csv_file};
 use crate::vision::ingest::monotonic_now_ns;
@@ -62,6 +63,10 @@ pub struct EstimatorBenchArgs {
     /// Seconds of loopback datagrams for the end-to-end latency (0 skips it).
     #[arg(long, default_value_t = 5.0)]
     e2e_seconds: f64,
+    /// Also replay every `*.txt` trace (IntERAct format) in DIR through the camera and the
+    /// estimator, beside a fixed-window fit and a one-period local fit.
+    #[arg(long, value_name = "DIR")]
+    traces: Option<PathBuf>,
 }
 
 pub fn estimate(args: &EstimateArgs) -> Result<(), Failure> {
@@ -131,8 +136,21 @@ pub fn bench(args: &EstimatorBenchArgs) -> Result<(), Failure> {
             args.e2e_seconds
         )));
     }
+    let traces = match &args.traces {
+        Some(dir) => read_traces(dir)?,
+        None => vec![],
+    };
     let report = run_reference(args.trials, args.seed).map_err(Failure::input)?;
     print!("{}", accuracy_text(&report));
+    if args.traces.is_some() {
+        let cfg = EstimatorConfig::default();
+        let rows = traces
+            .iter()
+            .map(|(name, tr)| run_trace(name, tr, &cfg, &Camera::REFERENCE, args.seed))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(Failure::input)?;
+        print!("{}", traces_text(&rows, args.seed));
+    }
     if args.e2e_seconds > 0.0 {
         let cfg = load_config(None)?;
         let stream = SineStream {
@@ -143,6 +161,85 @@ pub fn bench(args: &EstimatorBenchArgs) -> Result<(), Failure> {
         print!("{}", latency_text(&stream, &summary));
     }
     Ok(())
+}
+
+/// Every `*.txt` file of `dir`, by name, parsed.
+fn read_traces(dir: &std::path::Path) -> Result<Vec<(String, Trace)>, Failure> {
+    let entries = std::fs::read_dir(dir)
+        .map_err(|e| Failure::input(format!("--traces {}: {e}", dir.display())))?;
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "txt"))
+        .collect();
+    paths.sort();
+    if paths.is_empty() {
+        return Err(Failure::input(format!(
+            "--traces {}: no *.txt trace in it",
+            dir.display()
+        )));
+    }
+    paths
+        .iter()
+        .map(|p| {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| Failure::input(format!("{}: {e}", p.display())))?;
+            let tr = parse_interact(&text)
+                .map_err(|e| Failure::input(format!("{}: {e}", p.display())))?;
+            let name = p
+                .file_stem()
+                .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+            Ok((name, tr))
+        })
+        .collect()
+}
+
+fn traces_text(rows: &[TraceReport], seed: u64) -> String {
+    let cam = Camera::REFERENCE;
+    let mut out = format!(
+        "\n(c) recorded traces through the camera ({} fps, ±{} ms jitter, {} % dropped, σ = {} mm \
+         and {} mrad), seed {seed}: predictions about every 1 s after 60 s; timing error = \
+         predicted next extremum − nearest truth extremum of the same kind (target along the \
+         trace's principal direction, turning points of prominence ≥ {} of its 5–95 % range); \
+         position error = predicted position − true target along the estimator's direction at \
+         the predicted time; errors over the Locked instants, RMS; fixed = sine fit over the 60 s \
+         window, local = one-period sine fit at its frequency; σ ratio = RMS reported σ / timing \
+         RMSE\n\n\
+         {:<28} {:>7} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7}\n",
+        cam.fps,
+        cam.jitter_s * 1e3,
+        cam.drop_fraction * 100.0,
+        cam.noise * 1e3,
+        cam.noise * 1e3,
+        crate::estimator::traces::PROMINENCE,
+        "trace",
+        "length",
+        "locked",
+        "t est",
+        "t fixed",
+        "t local",
+        "mm est",
+        "mm fixed",
+        "mm local",
+        "est/loc",
+        "σ ratio",
+    );
+    for r in rows {
+        out += &format!(
+            "{:<28} {:>6.0}s {:>6.1}% {:>7.3}s {:>7.3}s {:>7.3}s {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>7.2}\n",
+            r.name,
+            r.duration_s,
+            r.locked_fraction * 100.0,
+            r.timing_rmse_s,
+            r.fixed_timing_rmse_s,
+            r.local_timing_rmse_s,
+            r.position_rmse_m * 1e3,
+            r.fixed_position_rmse_m * 1e3,
+            r.local_position_rmse_m * 1e3,
+            r.position_rmse_m / r.local_position_rmse_m,
+            r.sigma_ratio,
+        );
+    }
+    out
 }
 
 /// The paper's figures (Patel, Krishnan et al.): period error and phase (timing) error.

@@ -55,6 +55,9 @@ pub struct LockConfig {
     pub max_relative_frequency_std: f64,
     /// RMS of the normalised residual (residual / noise) must stay below this.
     pub max_normalized_residual: f64,
+    /// The ensemble's recent RMS error half a period ahead, over the channel's fundamental
+    /// amplitude, must stay below this: motion with no rhythm predicts badly and must not lock.
+    pub max_prediction_error: f64,
 }
 
 impl Default for LockConfig {
@@ -64,6 +67,7 @@ impl Default for LockConfig {
             min_amplitude_snr: 10.0,
             max_relative_frequency_std: 0.05,
             max_normalized_residual: 3.0,
+            max_prediction_error: 0.8,
         }
     }
 }
@@ -228,6 +232,7 @@ impl EstimatorConfig {
             "lock.max_normalized_residual",
             self.lock.max_normalized_residual,
         )?;
+        positive("lock.max_prediction_error", self.lock.max_prediction_error)?;
         positive("missing_timeout_s", self.missing_timeout_s)?;
         positive("extremum_tolerance_m", self.extremum_tolerance_m)?;
         for (i, &r) in self.target_offset_m.iter().enumerate() {

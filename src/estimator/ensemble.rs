@@ -26,7 +26,13 @@ use std::f64::consts::{PI, TAU};
 /// The local members: span (periods) and whether the phase is refined on the whole shape
 /// (else it is the fundamental's phase, as a plain local sine fit's). The batch member comes
 /// after them.
-const SPANS: [(f64, bool); 5] = [(0.5, true), (1.0, true), (2.0, true), (0.5, false), (1.0, false)];
+const SPANS: [(f64, bool); 5] = [
+    (0.5, true),
+    (1.0, true),
+    (2.0, true),
+    (0.5, false),
+    (1.0, false),
+];
 /// Members: the local fits and the batch fit.
 pub(super) const MEMBERS: usize = SPANS.len() + 1;
 /// Backtest origins, spaced by `ORIGIN_STEP` periods back from one horizon before now.
@@ -83,7 +89,8 @@ pub(super) struct Ensemble {
     pub(super) weights: [f64; MEMBERS],
     /// Recent RMS prediction error of the ensemble half a period ahead (channel units).
     pub(super) value_rms: f64,
-    /// Empirical phase error variance a quarter period ahead, rad².
+    /// Empirical phase error variance a quarter period ahead, rad² (the backtests' phase
+    /// errors plus the phase equivalent of their value errors).
     pub(super) phase_var: f64,
     /// Backtests that contributed.
     pub(super) origins: usize,
@@ -104,13 +111,15 @@ impl Shape {
 
     fn channel(&self, win: &SampleWindow, i: usize) -> Option<(u64, f64)> {
         let (t, y, valid) = win.get(i);
-        (valid & self.mask == self.mask)
-            .then(|| (t, (0..6).map(|a| self.weights[a] * y[a]).sum()))
+        (valid & self.mask == self.mask).then(|| (t, (0..6).map(|a| self.weights[a] * y[a]).sum()))
     }
 
     /// Fit `c + a·f(θ + δ)` to the samples with t in (t0, t1].
     fn fit(&self, win: &SampleWindow, t0: u64, t1: u64, refine: bool) -> Option<Local> {
-        let (i0, i1) = (lower_bound(win, t0.saturating_add(1)), lower_bound(win, t1.saturating_add(1)));
+        let (i0, i1) = (
+            lower_bound(win, t0.saturating_add(1)),
+            lower_bound(win, t1.saturating_add(1)),
+        );
         if i1 < i0 + MIN_SAMPLES {
             return None;
         }
@@ -302,7 +311,10 @@ pub(super) fn predict(s: &Shape, win: &SampleWindow, now_ns: u64) -> Option<Ense
         if m[..SPANS.len()].iter().all(Option::is_none) {
             continue;
         }
-        let (i0, i1) = (lower_bound(win, t0.saturating_add(1)), lower_bound(win, t0 + h + 1));
+        let (i0, i1) = (
+            lower_bound(win, t0.saturating_add(1)),
+            lower_bound(win, t0 + h + 1),
+        );
         let w = DECAY.powi(j as i32);
         for i in i0..i1 {
             let Some((t, y)) = s.channel(win, i) else {
@@ -349,12 +361,21 @@ pub(super) fn predict(s: &Shape, win: &SampleWindow, now_ns: u64) -> Option<Ense
         .map(|k| weights[k] * if cnt[k] > 0.0 { sse[k] / cnt[k] } else { 0.0 })
         .sum::<f64>();
     let fit = combine(&s.members(win, now_ns), &phase_weights, &weights)?;
+    // Irregular cycles move their turning points beyond what a phase shift of the shape
+    // shows: the value error's phase equivalent (error / fundamental amplitude) adds to the
+    // phase error measured directly.
+    let alpha = s.coef[1].hypot(s.coef[2]) * fit.a;
+    let shape_var = if alpha > 0.0 {
+        value_mse / (alpha * alpha)
+    } else {
+        0.0
+    };
     Some(Ensemble {
         t_ns: now_ns,
         fit,
         weights,
         value_rms: value_mse.sqrt(),
-        phase_var: if pw > 0.0 { pv / pw } else { 0.0 },
+        phase_var: if pw > 0.0 { pv / pw } else { 0.0 } + shape_var,
         origins,
     })
 }
@@ -427,7 +448,10 @@ mod tests {
         let now = win.newest_t().unwrap();
         let e = predict(&s, &win, now).unwrap();
         assert!((e.fit.delta - 0.6).abs() < 1e-3, "{e:?}");
-        assert!((e.fit.a - 1.2).abs() < 1e-3 && (e.fit.c - 0.002).abs() < 1e-5, "{e:?}");
+        assert!(
+            (e.fit.a - 1.2).abs() < 1e-3 && (e.fit.c - 0.002).abs() < 1e-5,
+            "{e:?}"
+        );
         assert!(e.weights[MEMBERS - 1] < 1e-3, "{e:?}");
         assert_eq!(e.origins, ORIGINS);
         // Noiseless and steady since long before the origins: no phase error.

@@ -23,8 +23,8 @@
 
 pub mod config;
 pub mod crb;
-pub mod estimate;
 mod ensemble;
+pub mod estimate;
 mod fit;
 mod linalg;
 mod model;
@@ -34,6 +34,7 @@ pub mod seqlock;
 pub mod service;
 pub mod still;
 mod target;
+pub mod traces;
 mod tracker;
 mod window;
 
@@ -57,6 +58,8 @@ use window::SampleWindow;
 const HARMONIC_SNR: f64 = 4.0;
 /// A refit keeps the dominant direction unless the new one is further than this from it.
 const DIRECTION_HYSTERESIS_RAD: f64 = 0.05;
+/// A fitted frequency within this relative distance of an edge of `band_hz` does not lock.
+const BAND_EDGE: f64 = 0.02;
 /// The ensemble predictor is recomputed on the window at most this often, s.
 const ENSEMBLE_PERIOD_S: f64 = 0.1;
 
@@ -506,9 +509,9 @@ impl Estimator {
             self.ensemble = None;
             return;
         };
-        let fresh = self.ensemble.is_some_and(|en| {
-            now >= en.t_ns && ((now - en.t_ns) as f64) < ENSEMBLE_PERIOD_S * 1e9
-        });
+        let fresh = self
+            .ensemble
+            .is_some_and(|en| now >= en.t_ns && ((now - en.t_ns) as f64) < ENSEMBLE_PERIOD_S * 1e9);
         if !fresh {
             self.ensemble = ensemble::predict(&shape, &self.window, now);
         }
@@ -565,6 +568,14 @@ impl Estimator {
             (None, None) => (*batch, f.omega, f.omega_var.sqrt(), self.batch_nis),
         };
         let adaptive = ens.is_some() || tracked.is_some();
+        // Quasi-periodic motion locks only on the ensemble's verdict: its recent prediction
+        // error must be small beside the amplitude (no rhythm, no lock).
+        let predictable = match ens {
+            Some((en, _)) => {
+                en.value_rms <= self.cfg.lock.max_prediction_error * ch.amplitude * en.fit.a
+            }
+            None => !self.use_tracker,
+        };
         e.source = if ens.is_some() {
             ModelSource::Ensemble
         } else if tracked.is_some() {
@@ -630,11 +641,17 @@ impl Estimator {
             .last_seen_ns
             .is_none_or(|t| now.saturating_sub(t) as f64 * 1e-9 > self.cfg.missing_timeout_s);
         let period = TAU / omega;
+        // A frequency pinned to an edge of the band is no rhythm within it.
+        let [lo, hi] = self.cfg.band_hz;
+        let inside_band =
+            f.omega > TAU * lo * (1.0 + BAND_EDGE) && f.omega < TAU * hi * (1.0 - BAND_EDGE);
         let good = !missing
             && e.span_s >= lock.min_cycles * period
             && ch.amplitude >= lock.min_amplitude_snr * ch.amplitude_std
             && f.omega_var.sqrt() <= lock.max_relative_frequency_std * f.omega
             && e.normalized_residual <= lock.max_normalized_residual
+            && predictable
+            && inside_band
             && e.extrema_len > 0;
         e.state = if good {
             LockState::Locked

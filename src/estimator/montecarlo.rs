@@ -349,7 +349,11 @@ impl Breathing {
 /// The naive local baseline: `c + A sin(ω(t − now) + φ)` fitted by least squares to the
 /// samples `(t, y)` of the last period (ω given: the fixed fit's), and its first extremum
 /// after `now`: (time, kind, value). `None` with fewer than 4 samples or a singular fit.
-pub fn local_sine_next(samples: &[(f64, f64)], omega: f64, now: f64) -> Option<(f64, ExtremumKind, f64)> {
+pub fn local_sine_next(
+    samples: &[(f64, f64)],
+    omega: f64,
+    now: f64,
+) -> Option<(f64, ExtremumKind, f64)> {
     if samples.len() < 4 || !(omega > 0.0) {
         return None;
     }
@@ -447,7 +451,8 @@ pub fn run_breathing(
                             .map(|o| (o.t_ns as f64 * 1e-9, o.pose[2]))
                             .filter(|&(t, _)| t > tn - period),
                     );
-                    if let Some((tp, kind, _)) = local_sine_next(&recent, TAU * b.frequency_hz, tn) {
+                    if let Some((tp, kind, _)) = local_sine_next(&recent, TAU * b.frequency_hz, tn)
+                    {
                         el.push(tp - motion.nearest(kind, tp));
                     }
                 }
