@@ -6,7 +6,7 @@
 //! latest cycles predict the next one better than a 60 s average does; how many of them is best
 //! depends on the trace. Each member fits the channel's batch shape f to its own span of the
 //! latest data as `c + a·f(θ + δ)` (baseline c, depth a, phase shift δ, θ the batch phase
-//! law): spans of ½, 1 and 2 periods with the phase refined on the whole shape, ½ and 1
+//! law): spans of ½ and 1 period with the phase refined on the whole shape, ½ and 1
 //! period with the fundamental's phase (a plain local sine fit), and the batch fit itself
 //! (δ = 0, a = 1). The weights grow with the inverse recent mean-square errors of each
 //! member's prediction half a period ahead (phase errors for δ, value errors for c and a),
@@ -19,7 +19,7 @@
 //! by error as in expert-weighting schemes. Pure, no allocation.
 
 use super::linalg::MAX_M;
-use super::model::{PhaseModel, shape, shape_slope};
+use super::model::{PhaseModel, shape, shape_and_slope};
 use super::window::SampleWindow;
 use std::f64::consts::{PI, TAU};
 
@@ -36,7 +36,7 @@ const SPANS: [(f64, bool); 5] = [
 /// Members: the local fits and the batch fit.
 pub(super) const MEMBERS: usize = SPANS.len() + 1;
 /// Backtest origins, spaced by `ORIGIN_STEP` periods back from one horizon before now.
-const ORIGINS: usize = 8;
+const ORIGINS: usize = 6;
 const ORIGIN_STEP: f64 = 0.25;
 /// Prediction horizon of the backtests, periods.
 const HORIZON: f64 = 0.5;
@@ -144,11 +144,8 @@ impl Shape {
                     let (sn, cs) = th.sin_cos();
                     [1.0, cs, sn]
                 } else {
-                    [
-                        1.0,
-                        shape(&self.coef, self.terms, th),
-                        shape_slope(&self.coef, self.terms, th),
-                    ]
+                    let (f, d) = shape_and_slope(&self.coef, self.terms, th);
+                    [1.0, f, d]
                 };
                 for j in 0..3 {
                     r[j] += g[j] * y;

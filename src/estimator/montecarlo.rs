@@ -519,3 +519,59 @@ pub fn run_reference(trials: u32, seed: u64) -> Result<BenchReport, ConfigError>
         breathing,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn offline_estimates_on_lujan_beat_the_fixed_fit() {
+        // The `intersync estimate` path: a fresh estimator sees all the data up to t and is
+        // updated once. 30 instants over 80 s of Lujan breathing, 5 % and 10 % variability.
+        for (v, seed) in [(0.05, 1u64), (0.10, 2)] {
+            let s = BreathingScenario {
+                variability: v,
+                camera: Camera {
+                    axes: 0b100,
+                    ..Camera::REFERENCE
+                },
+                ..BreathingScenario::REFERENCE
+            };
+            let mut rng = trial_rng(seed, 0);
+            let t_end = T_BASE_S + 140.0;
+            let motion = Breathing::new(&s, &mut rng, t_end);
+            let mut obs = vec![];
+            s.camera.observe(
+                &mut rng,
+                T_BASE_S,
+                t_end - T_BASE_S,
+                &|t| [0.0, 0.0, motion.z(t), 0.0, 0.0, 0.0],
+                &mut obs,
+            );
+            let cfg = EstimatorConfig::default();
+            let (mut et, mut eb) = (vec![], vec![]);
+            for k in 0..30 {
+                let now = T_BASE_S + 60.0 + 2.63 * k as f64;
+                let now_ns = (now * 1e9) as u64;
+                let mut est = Estimator::new(cfg.clone()).unwrap();
+                let mut base = Estimator::new(baseline_config(&cfg)).unwrap();
+                for o in obs.iter().take_while(|o| o.t_ns <= now_ns) {
+                    est.push(o).unwrap();
+                    base.push(o).unwrap();
+                }
+                let e = *est.update(now_ns);
+                let b = *base.update(now_ns);
+                if let (LockState::Locked, Some(x), Some(y)) =
+                    (e.state, e.extrema().first(), b.extrema().first())
+                {
+                    let (tx, ty) = (x.t_ns as f64 * 1e-9, y.t_ns as f64 * 1e-9);
+                    et.push(tx - motion.nearest(x.kind, tx));
+                    eb.push(ty - motion.nearest(y.kind, ty));
+                }
+            }
+            assert!(et.len() >= 25, "{v}: {} locked", et.len());
+            let (r, rb) = (rms(&et), rms(&eb));
+            assert!(r < 0.7 * rb, "{v}: {r} vs fixed {rb}");
+        }
+    }
+}

@@ -1,0 +1,72 @@
+//! The ensemble predictor's speed on quasi-periodic (patient) motion: the per-observation
+//! path of a locked estimator whose outputs come from the ensemble, and a warm refit with the
+//! ensemble recomputed (backtests included), the ensemble alone between refits, on 60 s of the
+//! vendored lung trace.
+
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use intersync::estimator::montecarlo::Camera;
+use intersync::estimator::traces::parse_interact;
+use intersync::estimator::{Estimator, EstimatorConfig, LockState, ModelSource};
+use intersync::vision::Observation;
+use rand::SeedableRng;
+use std::hint::black_box;
+
+fn observations() -> Vec<Observation> {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/patient-motion/sabr-high-motion.txt"
+    );
+    let trace = parse_interact(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut v = Vec::new();
+    Camera::REFERENCE.observe(&mut rng, 0.0, 140.0, &|t| trace.at(t), &mut v);
+    v
+}
+
+fn predictor(c: &mut Criterion) {
+    let obs = observations();
+    // 80 s of data, then a moment at which the ensemble drives a locked estimate.
+    let split = obs.partition_point(|o| o.t_ns < 80_000_000_000);
+    let mut e = Estimator::new(EstimatorConfig::default()).unwrap();
+    let mut at = None;
+    for (i, o) in obs.iter().enumerate() {
+        e.push(o).unwrap();
+        if i >= split && i % 15 == 0 {
+            let s = e.update(o.t_ns);
+            if s.state == LockState::Locked && s.source == ModelSource::Ensemble {
+                at = Some(i);
+                break;
+            }
+        }
+    }
+    let at = at.expect("the ensemble locks on the lung trace");
+    let now = obs[at].t_ns;
+    c.bench_function("ensemble: warm refit + ensemble (60 s, 6 axes)", |b| {
+        b.iter(|| black_box(e.refit_now(now).extrema_len))
+    });
+    e.refit_now(now);
+    let later = now + 500_000_000;
+    c.bench_function("ensemble: recompute between refits (60 s, 6 axes)", |b| {
+        b.iter_batched(
+            || e.clone(),
+            |mut est| black_box(est.update(later).extrema_len),
+            BatchSize::LargeInput,
+        )
+    });
+    let next = obs[at + 1..at + 16].to_vec();
+    c.bench_function("ensemble: push one observation (locked)", |b| {
+        b.iter_batched(
+            || (e.clone(), next.clone()),
+            |(mut est, o)| {
+                for x in &o {
+                    est.push(x).unwrap();
+                }
+                black_box(est.estimate().t_ns)
+            },
+            BatchSize::LargeInput,
+        )
+    });
+}
+
+criterion_group!(benches, predictor);
+criterion_main!(benches);
