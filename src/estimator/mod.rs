@@ -2,9 +2,12 @@
 //! its next extrema (the low-velocity moments) with their uncertainty.
 //!
 //! Owns: the sliding window ([`window`]), the cold-start periodogram ([`periodogram`]), the
-//! joint variable-projection fit with Huber IRLS ([`fit`]), the phase tracker ([`tracker`]),
-//! the motion model and extremum prediction ([`model`]), the output snapshot ([`estimate`]),
-//! the Cramér–Rao bounds ([`crb`]) and the seeded Monte-Carlo benchmarks ([`montecarlo`]);
+//! joint variable-projection fit with Huber IRLS ([`fit`]), the target point and its dominant
+//! direction in metres ([`target`]), the phase tracker ([`tracker`]), the ensemble predictor
+//! for quasi-periodic motion ([`ensemble`]), the motion model and extremum prediction
+//! ([`model`]), the output snapshot ([`estimate`]), the Cramér–Rao bounds ([`crb`]), the
+//! seeded Monte-Carlo benchmarks ([`montecarlo`]) and the replay of recorded traces
+//! ([`traces`]);
 //! and, as its imperative shell, the estimator thread ([`service`]) that drains the ingest ring
 //! and publishes each snapshot through a seqlock ([`seqlock`]) to real-time readers.
 //! Everything but `service` is pure and deterministic: time is a parameter (`u64` ns CLOCK_MONOTONIC at the interface,
