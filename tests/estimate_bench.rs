@@ -58,7 +58,11 @@ fn report_has_the_accuracy_tables_and_the_latency_line() {
 
 #[test]
 fn bad_arguments_exit_2() {
-    for args in [["--trials", "0"], ["--e2e-seconds", "-1"]] {
+    for args in [
+        ["--trials", "0"],
+        ["--e2e-seconds", "-1"],
+        ["--traces", "/nonexistent/traces"],
+    ] {
         let o = Command::new(env!("CARGO_BIN_EXE_intersync"))
             .args(["bench", "estimator"])
             .args(args)

@@ -74,6 +74,16 @@ fn a_sine_is_locked_on_its_axis_with_k_extrema() {
     ]));
     assert_eq!(v["state"], "locked");
     assert_eq!(v["dominant_axis"], "y");
+    let d: Vec<f64> = v["dominant_direction"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(
+        d.len() == 3 && d[0].abs() < 0.05 && d[2].abs() < 0.05 && d[1] > 0.99,
+        "{d:?}"
+    );
     let f = v["frequency_hz"].as_f64().unwrap();
     let f_std = v["frequency_std_hz"].as_f64().unwrap();
     assert!(
