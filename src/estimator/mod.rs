@@ -1006,7 +1006,7 @@ mod tests {
     }
 
     #[test]
-    fn tracker_follows_quasi_periodic_breathing_better_than_a_fixed_fit() {
+    fn quasi_periodic_breathing_is_followed_better_than_by_a_fixed_fit_with_a_calibrated_sigma() {
         let s = BreathingScenario {
             camera: camera(0.001, Z_ONLY),
             duration_s: 60.0,
@@ -1017,6 +1017,8 @@ mod tests {
         assert!(r.locked_fraction > 0.9, "{r:?}");
         assert!(r.tracker_fraction > 0.9, "{r:?}");
         assert!(r.improvement > 1.5, "{r:?}");
+        // The ensemble's σ is calibrated (the old tracker's was 2.5–3.5× too small).
+        assert!(r.sigma_ratio > 0.7 && r.sigma_ratio < 1.4, "{r:?}");
     }
 
     #[test]
