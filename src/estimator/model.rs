@@ -49,6 +49,8 @@ pub(super) struct PhaseModel {
     pub(super) sigma_omega2: f64,
     /// Covariance of (ψ0, ω).
     pub(super) cov: [[f64; 2]; 2],
+    /// Phase random-walk rate after t0, rad²/s (the ensemble's empirical growth; 0 else).
+    pub(super) diffusion: f64,
 }
 
 impl PhaseModel {
@@ -81,7 +83,7 @@ impl PhaseModel {
     pub(super) fn psi_var(&self, dt: f64) -> f64 {
         let g = self.gain(dt);
         let c = &self.cov;
-        let mut v = c[0][0] + 2.0 * g * c[0][1] + g * g * c[1][1];
+        let mut v = c[0][0] + 2.0 * g * c[0][1] + g * g * c[1][1] + self.diffusion * dt.max(0.0);
         if self.tau_c > 0.0 && dt > 0.0 {
             let x = dt / self.tau_c;
             let e = (-x).exp();
@@ -104,7 +106,7 @@ impl PhaseModel {
 /// Offset + harmonic shape per axis.
 pub(super) type Coefs = [f64; MAX_M];
 
-fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
+pub(super) fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
     let (s1, c1) = theta.sin_cos();
     let (mut ch, mut sh) = (c1, s1);
     let mut v = 0.0;
@@ -117,7 +119,22 @@ fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
     v
 }
 
-fn shape_slope(c: &Coefs, terms: usize, theta: f64) -> f64 {
+/// `shape` and `shape_slope` in one pass.
+pub(super) fn shape_and_slope(c: &Coefs, terms: usize, theta: f64) -> (f64, f64) {
+    let (s1, c1) = theta.sin_cos();
+    let (mut ch, mut sh) = (c1, s1);
+    let (mut v, mut d) = (0.0, 0.0);
+    for h in 0..terms {
+        v += c[1 + 2 * h] * ch + c[2 + 2 * h] * sh;
+        d += (h + 1) as f64 * (c[2 + 2 * h] * ch - c[1 + 2 * h] * sh);
+        let nc = ch * c1 - sh * s1;
+        sh = sh * c1 + ch * s1;
+        ch = nc;
+    }
+    (v, d)
+}
+
+pub(super) fn shape_slope(c: &Coefs, terms: usize, theta: f64) -> f64 {
     let (s1, c1) = theta.sin_cos();
     let (mut ch, mut sh) = (c1, s1);
     let mut v = 0.0;
@@ -232,7 +249,8 @@ pub struct Extremum {
     /// Predicted time, ns CLOCK_MONOTONIC.
     pub t_ns: u64,
     pub kind: ExtremumKind,
-    /// Channel value at the extremum (m for a translation).
+    /// The target point along the dominant direction at the extremum, m (for a rotation-only
+    /// motion: the channel's value, rad).
     pub position: f64,
     /// Standard deviation of the predicted time, s (parameter covariance propagated, plus the
     /// tracker's phase diffusion up to that time).
@@ -263,6 +281,12 @@ pub(super) struct MotionModel {
     pub(super) channel: [f64; 6],
     /// The tracker's offset correction of the channel, and its amplitude scale.
     pub(super) offset_shift: f64,
+    /// How an offset correction of the channel moves the axes (Σ_a channel_a·offset_dir_a = 1):
+    /// along the dominant direction, never into the rotations.
+    pub(super) offset_dir: [f64; 6],
+    /// Added to the channel value to give the target point along the dominant direction
+    /// (d·r, see `estimator::target`).
+    pub(super) position_shift: f64,
     pub(super) scale: f64,
     pub(super) phase: PhaseModel,
     pub(super) extrema: ShapeExtrema,
@@ -307,6 +331,8 @@ impl MotionModel {
             phi_c,
             channel,
             offset_shift: 0.0,
+            offset_dir: channel,
+            position_shift: 0.0,
             scale: 1.0,
             phase,
             extrema: ShapeExtrema::find(&cc, terms, phi_c),
@@ -319,7 +345,7 @@ impl MotionModel {
         let theta = self.phase.psi(dt) - self.phi_c;
         std::array::from_fn(|a| {
             self.coef[a][0]
-                + self.offset_shift * self.channel[a]
+                + self.offset_shift * self.offset_dir[a]
                 + self.scale * shape(&self.coef[a], self.terms, theta)
         })
     }
@@ -343,7 +369,7 @@ impl MotionModel {
             return 0;
         }
         let cc = channel_coefs(&self.coef, &self.channel);
-        let offset = cc[0] + self.offset_shift;
+        let offset = cc[0] + self.offset_shift + self.position_shift;
         // Phase half-widths of each shape extremum's δ-window, bounded by its neighbours.
         let mut half = [[0.0f64; 2]; MAX_SHAPE_EXTREMA];
         for i in 0..ex.n {
@@ -430,6 +456,7 @@ mod tests {
             tau_c: 0.0,
             sigma_omega2: 0.0,
             cov: [[1e-6, 0.0], [0.0, 1e-8]],
+            diffusion: 0.0,
         };
         MotionModel::new(1, coef, 0.0, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0], phase)
     }
@@ -487,6 +514,7 @@ mod tests {
             tau_c: 3.0,
             sigma_omega2: 0.01,
             cov: [[0.0; 2]; 2],
+            diffusion: 0.0,
         };
         let dt = 2.0;
         let h = 1e-6;

@@ -273,7 +273,8 @@ pub struct BreathingReport {
     pub predictions: u32,
     /// Fraction of prediction instants at which the estimator was Locked (only those count).
     pub locked_fraction: f64,
-    /// Fraction of the locked instants at which the tracker (not the batch fit) drove the output.
+    /// Fraction of the locked instants at which the adaptive predictor (ensemble or tracker),
+    /// not the batch fit, drove the output.
     pub tracker_fraction: f64,
     pub tracker_rmse_s: f64,
     /// RMS of error / reported standard deviation (1 = calibrated).
@@ -281,6 +282,11 @@ pub struct BreathingReport {
     pub baseline_rmse_s: f64,
     /// baseline RMSE / tracker RMSE (target ≥ 2).
     pub improvement: f64,
+    /// The naive local baseline ([`local_sine_next`] over the last period at the fixed fit's
+    /// frequency).
+    pub local_rmse_s: f64,
+    /// RMS of the reported σ / the estimator's RMSE (1 = calibrated).
+    pub sigma_ratio: f64,
 }
 
 /// Cycle-by-cycle Lujan breathing and its true extrema.
@@ -340,6 +346,40 @@ impl Breathing {
     }
 }
 
+/// The naive local baseline: `c + A sin(ω(t − now) + φ)` fitted by least squares to the
+/// samples `(t, y)` of the last period (ω given: the fixed fit's), and its first extremum
+/// after `now`: (time, kind, value). `None` with fewer than 4 samples or a singular fit.
+pub fn local_sine_next(
+    samples: &[(f64, f64)],
+    omega: f64,
+    now: f64,
+) -> Option<(f64, ExtremumKind, f64)> {
+    if samples.len() < 4 || !(omega > 0.0) {
+        return None;
+    }
+    let mut n = nalgebra::Matrix3::<f64>::zeros();
+    let mut r = nalgebra::Vector3::<f64>::zeros();
+    for &(t, y) in samples {
+        let (sn, cs) = (omega * (t - now)).sin_cos();
+        let g = nalgebra::Vector3::new(1.0, cs, sn);
+        n += g * g.transpose();
+        r += g * y;
+    }
+    let x = n.cholesky()?.solve(&r);
+    let (c, p, q) = (x[0], x[1], x[2]);
+    let amp = p.hypot(q);
+    // p cos + q sin = A sin(· + φ), φ = atan2(p, q); extrema where ω dt + φ = π/2 + kπ.
+    let phi = p.atan2(q);
+    let dt = (FRAC_PI_2 - phi).rem_euclid(PI) / omega;
+    let top = (omega * dt + phi).sin() > 0.0;
+    let (kind, value) = if top {
+        (ExtremumKind::Max, c + amp)
+    } else {
+        (ExtremumKind::Min, c - amp)
+    };
+    Some((now + dt, kind, value))
+}
+
 /// The plain baseline: one sinusoid over the fixed window, no harmonics, no tracking.
 pub fn baseline_config(cfg: &EstimatorConfig) -> EstimatorConfig {
     EstimatorConfig {
@@ -359,7 +399,8 @@ pub fn run_breathing(
     let base_cfg = baseline_config(cfg);
     Estimator::new(cfg.clone())?;
     Estimator::new(base_cfg.clone())?;
-    let (mut et, mut ez, mut eb) = (vec![], vec![], vec![]);
+    let (mut et, mut ez, mut eb, mut el, mut es) = (vec![], vec![], vec![], vec![], vec![]);
+    let mut recent = Vec::new();
     let (mut predictions, mut tracked) = (0u32, 0u32);
     let mut obs = Vec::new();
     for trial in 0..trials {
@@ -377,7 +418,7 @@ pub fn run_breathing(
         let mut est = Estimator::new(cfg.clone())?;
         let mut base = Estimator::new(base_cfg.clone())?;
         let mut next_pred = T_BASE_S + s.warmup_s;
-        for o in &obs {
+        for (i, o) in obs.iter().enumerate() {
             let t = o.t_ns as f64 * 1e-9;
             if t >= next_pred {
                 let now = (next_pred * 1e9) as u64;
@@ -388,16 +429,32 @@ pub fn run_breathing(
                     let tp = x.t_ns as f64 * 1e-9;
                     let err = tp - motion.nearest(x.kind, tp);
                     et.push(err);
+                    es.push(x.t_std_s);
                     if x.t_std_s > 0.0 {
                         ez.push(err / x.t_std_s);
                     }
-                    if e.source == super::ModelSource::Tracker {
+                    if e.source != super::ModelSource::Batch {
                         tracked += 1;
                     }
                 }
                 if let Some(x) = b.extrema().first() {
                     let tp = x.t_ns as f64 * 1e-9;
                     eb.push(tp - motion.nearest(x.kind, tp));
+                }
+                if b.frequency_hz > 0.0 {
+                    let tn = next_pred;
+                    let period = 1.0 / b.frequency_hz;
+                    recent.clear();
+                    recent.extend(
+                        obs[..i]
+                            .iter()
+                            .map(|o| (o.t_ns as f64 * 1e-9, o.pose[2]))
+                            .filter(|&(t, _)| t > tn - period),
+                    );
+                    if let Some((tp, kind, _)) = local_sine_next(&recent, TAU * b.frequency_hz, tn)
+                    {
+                        el.push(tp - motion.nearest(kind, tp));
+                    }
                 }
                 next_pred += s.predict_every_s * (0.5 + rng.random::<f64>());
             }
@@ -426,6 +483,8 @@ pub fn run_breathing(
         tracker_z_rms: rms(&ez),
         baseline_rmse_s: br,
         improvement: if tr > 0.0 { br / tr } else { 0.0 },
+        local_rmse_s: rms(&el),
+        sigma_ratio: if tr > 0.0 { rms(&es) / tr } else { 0.0 },
     })
 }
 
@@ -459,4 +518,60 @@ pub fn run_reference(trials: u32, seed: u64) -> Result<BenchReport, ConfigError>
         stationary,
         breathing,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn offline_estimates_on_lujan_beat_the_fixed_fit() {
+        // The `intersync estimate` path: a fresh estimator sees all the data up to t and is
+        // updated once. 30 instants over 80 s of Lujan breathing, 5 % and 10 % variability.
+        for (v, seed) in [(0.05, 1u64), (0.10, 2)] {
+            let s = BreathingScenario {
+                variability: v,
+                camera: Camera {
+                    axes: 0b100,
+                    ..Camera::REFERENCE
+                },
+                ..BreathingScenario::REFERENCE
+            };
+            let mut rng = trial_rng(seed, 0);
+            let t_end = T_BASE_S + 140.0;
+            let motion = Breathing::new(&s, &mut rng, t_end);
+            let mut obs = vec![];
+            s.camera.observe(
+                &mut rng,
+                T_BASE_S,
+                t_end - T_BASE_S,
+                &|t| [0.0, 0.0, motion.z(t), 0.0, 0.0, 0.0],
+                &mut obs,
+            );
+            let cfg = EstimatorConfig::default();
+            let (mut et, mut eb) = (vec![], vec![]);
+            for k in 0..30 {
+                let now = T_BASE_S + 60.0 + 2.63 * k as f64;
+                let now_ns = (now * 1e9) as u64;
+                let mut est = Estimator::new(cfg.clone()).unwrap();
+                let mut base = Estimator::new(baseline_config(&cfg)).unwrap();
+                for o in obs.iter().take_while(|o| o.t_ns <= now_ns) {
+                    est.push(o).unwrap();
+                    base.push(o).unwrap();
+                }
+                let e = *est.update(now_ns);
+                let b = *base.update(now_ns);
+                if let (LockState::Locked, Some(x), Some(y)) =
+                    (e.state, e.extrema().first(), b.extrema().first())
+                {
+                    let (tx, ty) = (x.t_ns as f64 * 1e-9, y.t_ns as f64 * 1e-9);
+                    et.push(tx - motion.nearest(x.kind, tx));
+                    eb.push(ty - motion.nearest(y.kind, ty));
+                }
+            }
+            assert!(et.len() >= 25, "{v}: {} locked", et.len());
+            let (r, rb) = (rms(&et), rms(&eb));
+            assert!(r < 0.7 * rb, "{v}: {r} vs fixed {rb}");
+        }
+    }
 }
