@@ -5,7 +5,7 @@
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use intersync::estimator::montecarlo::Camera;
-use intersync::estimator::traces::parse_interact;
+use intersync::estimator::traces::read_interact;
 use intersync::estimator::{Estimator, EstimatorConfig, LockState, ModelSource};
 use intersync::vision::Observation;
 use rand::SeedableRng;
@@ -16,7 +16,7 @@ fn observations() -> Vec<Observation> {
         env!("CARGO_MANIFEST_DIR"),
         "/tests/data/patient-motion/sabr-high-motion.txt"
     );
-    let trace = parse_interact(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let trace = read_interact(path, std::fs::read_to_string(path).unwrap().as_bytes()).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let mut v = Vec::new();
     Camera::REFERENCE.observe(&mut rng, 0.0, 140.0, &|t| trace.at(t), &mut v);

@@ -4,7 +4,7 @@
 mod alloc_counter;
 
 use intersync::estimator::montecarlo::Camera;
-use intersync::estimator::traces::parse_interact;
+use intersync::estimator::traces::read_interact;
 use intersync::estimator::{Estimator, EstimatorConfig, LockState, ModelSource};
 use rand::SeedableRng;
 
@@ -14,7 +14,7 @@ fn push_and_update_do_not_allocate_with_the_ensemble() {
         env!("CARGO_MANIFEST_DIR"),
         "/tests/data/patient-motion/sabr-high-motion.txt"
     );
-    let trace = parse_interact(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let trace = read_interact(path, std::fs::read_to_string(path).unwrap().as_bytes()).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
     let mut obs = Vec::new();
     Camera::REFERENCE.observe(&mut rng, 0.0, 150.0, &|t| trace.at(t), &mut obs);

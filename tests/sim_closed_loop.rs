@@ -149,9 +149,13 @@ fn without_registration_error_or_motion_every_grasp_holds() {
 #[test]
 fn full_synchronisation_suffers_from_the_servo_latency_spread() {
     use intersync::dvrk::config::LatencyConfig;
-    let mut steady = FirmwareConfig::embedded_default().unwrap();
+    use intersync::sync::TargetReference;
+    // Targets at the fitted mean pose (the paper's convention, exact for this sine about
+    // home), so that only the servo latency differs between the two runs.
+    let mut spread = FirmwareConfig::embedded_default().unwrap();
+    spread.sync.target_reference = TargetReference::Mean;
+    let mut steady = spread.clone();
     steady.dvrk.sim.servo_latency = LatencyConfig::Fixed { latency_s: 0.338 };
-    let spread = FirmwareConfig::embedded_default().unwrap();
     let max = |cfg: &FirmwareConfig| {
         (1..=3)
             .map(|seed| {

@@ -9,7 +9,7 @@ use std::time::Duration;
 use super::{Failure, load_config};
 use crate::estimator::montecarlo::{BenchReport, Camera, run_reference};
 use crate::estimator::service::{EstimatorService, LatencyQuantiles, ServiceSummary};
-use crate::estimator::traces::{Trace, TraceReport, parse_interact, run_trace};
+use crate::estimator::traces::{Trace, TraceReport, read_interact, run_trace};
 use crate::estimator::{Estimator, EstimatorConfig, LockState};
 use crate::vision::csv::{CsvError, read_csv_file};
 use crate::vision::ingest::monotonic_now_ns;
@@ -182,9 +182,9 @@ fn read_traces(dir: &std::path::Path) -> Result<Vec<(String, Trace)>, Failure> {
         .iter()
         .map(|p| {
             let text = std::fs::read_to_string(p)
-                .map_err(|e| Failure::input(format!("{}: {e}", p.display())))?;
-            let tr = parse_interact(&text)
-                .map_err(|e| Failure::input(format!("{}: {e}", p.display())))?;
+                .map_err(|e| Failure::system(format!("{}: cannot read: {e}", p.display())))?;
+            let tr = read_interact(&p.display().to_string(), text.as_bytes())
+                .map_err(|e| Failure::input(e.to_string()))?;
             let name = p
                 .file_stem()
                 .map_or_else(String::new, |s| s.to_string_lossy().into_owned());

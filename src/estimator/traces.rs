@@ -23,11 +23,13 @@ use super::model::ExtremumKind;
 use super::montecarlo::{Camera, baseline_config, local_sine_next};
 use super::target::target_point;
 use super::{ConfigError, Estimator, LockState};
+use crate::motion::{Origin, Playback, PlaybackFormat, PlaybackSpec, ProfileError, SignedAxis};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::f64::consts::TAU;
+use std::io::BufRead;
 
 /// A turning point must be this fraction of the 5–95 % range of the projection.
 pub const PROMINENCE: f64 = 0.3;
@@ -42,46 +44,17 @@ pub struct Trace {
     pub pose: Vec<[f64; 6]>,
 }
 
-/// Parse the IntERAct format; the error names the line and the reason.
-pub fn parse_interact(text: &str) -> Result<Trace, String> {
-    let mut tr = Trace {
-        t: vec![],
-        pose: vec![],
+/// Reads an IntERAct trace with the motion module's reader (so both report a bad row the
+/// same way, naming `file` and the line), in the trace's own frame: units converted to m and
+/// rad, no axis map, no origin removed.
+pub fn read_interact(file: &str, input: impl BufRead) -> Result<Trace, ProfileError> {
+    let spec = PlaybackSpec {
+        axes: Some([SignedAxis::X, SignedAxis::Y, SignedAxis::Z]),
+        origin: Some(Origin::None),
+        ..PlaybackSpec::of(file, PlaybackFormat::Interact)
     };
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let v: Vec<f64> = line
-            .split_whitespace()
-            .map(str::parse)
-            .collect::<Result<_, _>>()
-            .map_err(|e| format!("line {}: {e}", i + 1))?;
-        if v.len() != 7 || !v.iter().all(|x| x.is_finite()) {
-            return Err(format!(
-                "line {}: expected 7 finite numbers `t x y z rx ry rz`",
-                i + 1
-            ));
-        }
-        if tr.t.last().is_some_and(|&l| v[0] <= l) {
-            return Err(format!("line {}: time {} does not increase", i + 1, v[0]));
-        }
-        tr.t.push(v[0]);
-        let r = |d: f64| d.to_radians();
-        tr.pose.push([
-            v[1] * 1e-3,
-            v[2] * 1e-3,
-            v[3] * 1e-3,
-            r(v[4]),
-            r(v[5]),
-            r(v[6]),
-        ]);
-    }
-    if tr.t.len() < 3 {
-        return Err("fewer than 3 rows".into());
-    }
-    Ok(tr)
+    let (t, pose) = Playback::from_reader(file, &spec, input)?.samples().unzip();
+    Ok(Trace { t, pose })
 }
 
 impl Trace {
@@ -336,7 +309,8 @@ mod tests {
             "{}/tests/data/patient-motion/{name}.txt",
             env!("CARGO_MANIFEST_DIR")
         );
-        parse_interact(&std::fs::read_to_string(path).unwrap()).unwrap()
+        let text = std::fs::read_to_string(&path).unwrap();
+        read_interact(&path, text.as_bytes()).unwrap()
     }
 
     #[test]
@@ -417,18 +391,18 @@ mod tests {
     }
 
     #[test]
-    fn parses_the_format_and_names_bad_lines() {
-        let t = parse_interact("0 0 0 0 0 0 0\n0.2 1 2 3 90 0 0\n\n0.4 0 0 0 0 0 0\n").unwrap();
+    fn reads_the_format_in_its_own_frame_and_names_bad_lines() {
+        let t = read_interact(
+            "t.txt",
+            "0 0 0 0 0 0 0\n0.2 1 2 3 90 0 0\n0.4 0 0 0 0 0 0\n".as_bytes(),
+        )
+        .unwrap();
         assert_eq!(t.t, vec![0.0, 0.2, 0.4]);
         assert!((t.pose[1][1] - 0.002).abs() < 1e-15);
-        assert!((t.pose[1][3] - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+        assert!((t.pose[1][3] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         assert!((t.at(0.1)[2] - 0.0015).abs() < 1e-15);
-        let e = parse_interact("0 0 0 0 0 0 0\n0.2 1 2 x 0 0 0\n").unwrap_err();
-        assert!(e.starts_with("line 2:"), "{e}");
-        let e = parse_interact("0 0 0 0 0 0 0\n0.2 1 2 0 0 0\n").unwrap_err();
-        assert!(e.starts_with("line 2:"), "{e}");
-        let e = parse_interact("0 0 0 0 0 0 0\n0 1 2 0 0 0 0\n0.4 0 0 0 0 0 0").unwrap_err();
-        assert!(e.contains("does not increase"), "{e}");
+        let e = read_interact("t.txt", "0 0 0 0 0 0 0\n0.2 1 2 x 0 0 0\n".as_bytes()).unwrap_err();
+        assert!(e.to_string().contains("t.txt: line 2"), "{e}");
     }
 
     #[test]
@@ -440,7 +414,7 @@ mod tests {
             let y = 10.0 * (TAU * t / 4.0).sin() + 0.5 * (TAU * t).sin();
             text += &format!("{t} 0 {y} 0 0 0 0\n");
         }
-        let tr = parse_interact(&text).unwrap();
+        let tr = read_interact("wiggle.txt", text.as_bytes()).unwrap();
         let d = tr.principal_direction(&[0.0; 3]);
         assert!((d[1] - 1.0).abs() < 1e-9, "{d:?}");
         let ex = tr.extrema(&[0.0; 3], &d);

@@ -263,6 +263,11 @@ impl Playback {
         Playback::from_reader(&file, spec, std::io::BufReader::new(f))
     }
 
+    /// The converted samples: time from the first row (s) and pose (m, rad).
+    pub fn samples(&self) -> impl Iterator<Item = (f64, [f64; 6])> + '_ {
+        self.t_s.iter().copied().zip(self.pose.iter().copied())
+    }
+
     /// Reads the recording from `input` as `spec` describes it; `file` names it in errors.
     pub fn from_reader(
         file: &str,

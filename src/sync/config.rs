@@ -32,13 +32,14 @@ pub enum Mode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum TargetReference {
-    /// The estimate's fitted mean pose (the paper's convention). The simulated platform
-    /// defines its points at the zero pose, so this is exact for motion whose mean is the
-    /// zero pose (the paper's sines), and off by the mean for a recording that is not.
-    #[default]
+    /// The estimate's fitted mean pose (the paper's convention). Exact for motion whose mean
+    /// is the pose the targets were given at (the paper's sines); off by the difference for
+    /// breathing whose baseline drifts, or a stretch of a recording whose mean is elsewhere.
     Mean,
-    /// The zero marker pose: where the tasks and the simulated platform define their points
-    /// (the platform at home; on a real setup, the pose the registration was made at).
+    /// The zero marker pose (the default): where the tasks and the simulated platform
+    /// define their points (the platform at home; on a real setup, the pose the
+    /// registration was made at).
+    #[default]
     Home,
 }
 
@@ -150,8 +151,8 @@ impl Default for SyncConfig {
             servo_lookahead_s: 0.358,
             queue_capacity: 256,
             marker_origin_m: None,
-            target_reference: TargetReference::Mean,
-            gate_tolerance_m: 0.004,
+            target_reference: TargetReference::Home,
+            gate_tolerance_m: 0.002,
             no_window_report_s: 30.0,
             observed_after_s: 30.0,
             slow_speed_m_per_s: 0.003,

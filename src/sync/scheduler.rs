@@ -374,19 +374,24 @@ impl Seen {
         self.len = (self.len + 1).min(SEEN);
     }
 
-    /// The newest capture time, and the mean of `value(capture time, pose)` over the
-    /// observations captured within `span_ns` before it; `None` when empty or when `value`
-    /// is `None` for one of them.
+    /// The newest capture time not after `until_ns`, and the mean of `value(capture time,
+    /// pose)` over the observations captured within `span_ns` before it; `None` when there is
+    /// none or when `value` is `None` for one of them.
     fn mean_over(
         &self,
+        until_ns: u64,
         span_ns: u64,
         value: impl Fn(u64, &[f64; 6]) -> Option<[f64; 3]>,
     ) -> Option<(u64, [f64; 3])> {
         let at = |k: usize| self.obs[(self.next + SEEN - 1 - k) % SEEN];
-        let newest = (self.len > 0).then(|| at(0).0)?;
+        let mut taken = (0..self.len)
+            .map(at)
+            .skip_while(|&(t, _)| t > until_ns)
+            .peekable();
+        let newest = taken.peek()?.0;
         let mut sum = [0.0; 3];
         let mut count = 0usize;
-        for (t, pose) in (0..self.len).map(at) {
+        for (t, pose) in taken {
             if newest - t > span_ns {
                 break;
             }
@@ -770,7 +775,9 @@ impl Scheduler {
                                 w.window_ns[1].saturating_sub(action_ns).saturating_add(1),
                             );
                         }
-                        let timed = start > since_ns;
+                        // An action the gate held goes when the gate opens: not a timed
+                        // release, so its delay is not counted as lateness.
+                        let timed = start > since_ns && !held;
                         let due = if timed { start } else { since_ns };
                         self.send_jaw(angle_rad, due, timed, window)
                     }
@@ -957,11 +964,23 @@ impl Scheduler {
             Some(TissueMotion::between(&reference, pose)?.carry(target, &self.pivot))
         };
         // How far the measured target departs from the predicted one, averaged over the last
-        // frames against the camera noise, carried to the action's end by the prediction.
-        let (_, departure) = self.seen.mean_over(GATE_SPAN_NS, |t, obs| {
-            Some(sub(&at(obs)?, &at(&f.pose(t)?)?))
-        })?;
-        let measured = add(&at(&f.pose(act_end_ns)?)?, &departure);
+        // frames against the camera noise, and how fast that departure grows (the mean of the
+        // span before against it), carried to the action's end: a model that put the
+        // extremum too late sees the target already leaving, not its lagging mean.
+        let departure = |from_ns: u64| {
+            self.seen.mean_over(from_ns, GATE_SPAN_NS, |t, obs| {
+                Some(sub(&at(obs)?, &at(&f.pose(t)?)?))
+            })
+        };
+        let (newest, recent) = departure(u64::MAX)?;
+        let drift = match departure(newest.saturating_sub(GATE_SPAN_NS + 1)) {
+            Some((_, earlier)) => sub(&recent, &earlier).map(|d| d / (GATE_SPAN_NS as f64 * 1e-9)),
+            None => [0.0; 3],
+        };
+        let lead_s =
+            act_end_ns.saturating_sub(newest) as f64 * 1e-9 + 0.5 * GATE_SPAN_NS as f64 * 1e-9;
+        let ahead = add(&recent, &drift.map(|v| v * lead_s));
+        let measured = add(&at(&f.pose(act_end_ns)?)?, &ahead);
         let miss = distance(&measured, &self.last_goal);
         (miss > self.gate_m).then_some(miss)
     }
