@@ -3,10 +3,11 @@
 //! `[experiments]` value, an unknown experiment and an unwritable `--out`. Small settings
 //! keep each run to a fraction of a second.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod sim_common;
 
-const DEFAULT: &str = include_str!("../firmware_cfg/default.toml");
+use std::path::{Path, PathBuf};
+
+use sim_common::{config, sim, text};
 
 /// Short lists so that every experiment runs a handful of trials.
 const SMALL: &str = "
@@ -34,30 +35,7 @@ const EXPERIMENTS: [&str; 5] = [
 
 /// A fresh directory for one test.
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("intersync-sim-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// The default config with `extra` appended, written into `dir`.
-fn config(dir: &Path, extra: &str) -> PathBuf {
-    let path = dir.join("config.toml");
-    std::fs::write(&path, format!("{DEFAULT}\n{extra}")).unwrap();
-    path
-}
-
-fn sim(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .arg("sim")
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap()
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8(bytes.to_vec()).unwrap()
+    sim_common::scratch("sim", name)
 }
 
 /// Runs `experiment` with the small config into `dir/out`; returns the output directory and

@@ -4,41 +4,26 @@
 //! skipped row with its reason, exit 2 only when nothing can run). A 60 s time limit keeps
 //! every trial short.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod sim_common;
 
-const DEFAULT: &str = include_str!("../firmware_cfg/default.toml");
+use std::path::{Path, PathBuf};
+
+use sim_common::{config, sim, text};
 const TRACES: &str = "tests/data/patient-motion";
 const LIVER: &str = "tests/data/patient-motion/lark-mean-motion-2-111.txt";
 /// The liver trace's length, s (its last row).
 const LIVER_S: f64 = 313.8;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("intersync-rec-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    sim_common::scratch("rec", name)
 }
 
 /// The default config with 60 s trials (the least tail a recording may have).
 fn short(dir: &Path) -> PathBuf {
-    let path = dir.join("config.toml");
-    let extra = "\n[experiments]\ntime_limit_s = 60.0\nrecording_tail_s = 60.0\n";
-    std::fs::write(&path, format!("{DEFAULT}{extra}")).unwrap();
-    path
-}
-
-fn sim(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .arg("sim")
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap()
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
+    config(
+        dir,
+        "[experiments]\ntime_limit_s = 60.0\nrecording_tail_s = 60.0\n",
+    )
 }
 
 fn s(p: &Path) -> &str {

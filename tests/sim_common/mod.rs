@@ -1,0 +1,41 @@
+//! Helpers shared by the `intersync sim` tests through the binary (tests/sim_experiments.rs,
+//! tests/sim_recordings.rs): a fresh directory per test, a config derived from the embedded
+//! default, and running `intersync sim`.
+
+#![allow(dead_code)] // each test crate uses a different subset
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const DEFAULT: &str = include_str!("../../firmware_cfg/default.toml");
+
+/// A fresh directory for test `name` of the crate `prefix`.
+pub fn scratch(prefix: &str, name: &str) -> PathBuf {
+    let dir =
+        std::env::temp_dir().join(format!("intersync-{prefix}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The default config with `extra` appended, written into `dir`.
+pub fn config(dir: &Path, extra: &str) -> PathBuf {
+    let path = dir.join("config.toml");
+    std::fs::write(&path, format!("{DEFAULT}\n{extra}")).unwrap();
+    path
+}
+
+/// `intersync sim ARGS`, from the crate's root.
+pub fn sim(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .arg("sim")
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap()
+}
+
+/// Output bytes as text.
+pub fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
