@@ -319,6 +319,26 @@ impl Breathing {
         b
     }
 
+    /// A breathing motion drawn from `rng` up to `t_end`, and what `s.camera` sees of it from
+    /// `T_BASE_S` (into `obs`, cleared first): the z axis carries the motion.
+    fn observed(
+        s: &BreathingScenario,
+        rng: &mut ChaCha8Rng,
+        t_end: f64,
+        obs: &mut Vec<Observation>,
+    ) -> Self {
+        let motion = Breathing::new(s, rng, t_end);
+        obs.clear();
+        s.camera.observe(
+            rng,
+            T_BASE_S,
+            t_end - T_BASE_S,
+            &|t| [0.0, 0.0, motion.z(t), 0.0, 0.0, 0.0],
+            obs,
+        );
+        motion
+    }
+
     fn cycle(&self, t: f64) -> usize {
         self.start.partition_point(|&s| s <= t).saturating_sub(1)
     }
@@ -406,15 +426,7 @@ pub fn run_breathing(
     for trial in 0..trials {
         let mut rng = trial_rng(seed, trial);
         let t_end = T_BASE_S + s.warmup_s + s.duration_s;
-        let motion = Breathing::new(s, &mut rng, t_end);
-        obs.clear();
-        s.camera.observe(
-            &mut rng,
-            T_BASE_S,
-            t_end - T_BASE_S,
-            &|t| [0.0, 0.0, motion.z(t), 0.0, 0.0, 0.0],
-            &mut obs,
-        );
+        let motion = Breathing::observed(s, &mut rng, t_end, &mut obs);
         let mut est = Estimator::new(cfg.clone())?;
         let mut base = Estimator::new(base_cfg.clone())?;
         let mut next_pred = T_BASE_S + s.warmup_s;
@@ -539,15 +551,8 @@ mod tests {
             };
             let mut rng = trial_rng(seed, 0);
             let t_end = T_BASE_S + 140.0;
-            let motion = Breathing::new(&s, &mut rng, t_end);
             let mut obs = vec![];
-            s.camera.observe(
-                &mut rng,
-                T_BASE_S,
-                t_end - T_BASE_S,
-                &|t| [0.0, 0.0, motion.z(t), 0.0, 0.0, 0.0],
-                &mut obs,
-            );
+            let motion = Breathing::observed(&s, &mut rng, t_end, &mut obs);
             let cfg = EstimatorConfig::default();
             let (mut et, mut eb) = (vec![], vec![]);
             for k in 0..30 {
