@@ -237,6 +237,9 @@ impl LatencySampler {
 pub struct Transition {
     pub at_ns: u64,
     pub state: OperatingState,
+    /// The arm's error message that comes with this change, as the real arm raises it on its
+    /// interface (e.g. an inverse-kinematics failure on `move_cp`); the streamer forwards it.
+    pub error: Option<&'static str>,
 }
 
 /// Why a command was not executed.
@@ -430,6 +433,7 @@ impl SimArmModel {
         Transition {
             at_ns: at,
             state: self.operating_state(),
+            error: None,
         }
     }
 
@@ -574,6 +578,7 @@ impl SimArmModel {
         Ok(changed.then(|| Transition {
             at_ns: t_ns,
             state: self.operating_state(),
+            error: None,
         }))
     }
 
@@ -608,6 +613,7 @@ impl SimArmModel {
         Transition {
             at_ns: self.t_ns,
             state: self.operating_state(),
+            error: None,
         }
     }
 }
