@@ -2,13 +2,14 @@
 # The test command: unit, property, integration and CLI tests, plus one pass of every bench.
 #
 # The CAN interop test (tests/can_interop.rs) runs the python-can/canopen drive emulator
-# in tools/hil/, so this script first makes (once) a venv with the pinned packages at
+# in tools/hil/, and the marker tracker test (tests/tracker.rs) runs tools/tracker/ on
+# OpenCV, so this script first makes (once) a venv with the pinned packages at
 # target/hil-venv and passes its interpreter on as INTERSYNC_HIL_PYTHON. Arguments go to
 # `cargo test --all-targets`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-HIL_REQUIREMENTS="python-can==4.6.1 canopen==2.4.1 pyserial==3.5"
+HIL_REQUIREMENTS="python-can==4.6.1 canopen==2.4.1 pyserial==3.5 opencv-python-headless==4.12.0.88 numpy==2.2.6"
 venv="${CARGO_TARGET_DIR:-target}/hil-venv"
 stamp="$venv/.intersync-requirements"
 

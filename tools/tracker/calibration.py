@@ -62,9 +62,11 @@ def load(path):
         raise CalibrationError(f"{path}: is a directory, not a calibration file", unreadable=True)
     try:
         fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        reason = str(e).strip().splitlines()[-1] if str(e).strip() else "parse error"
-        raise CalibrationError(f"{path}: not an OpenCV FileStorage YAML/JSON file: {reason}")
+    except (cv2.error, SystemError) as e:
+        # The binding wraps the parser's cv2.error in a SystemError.
+        cause = e if isinstance(e, cv2.error) else e.__cause__ or e
+        reason = getattr(cause, "err", None) or str(cause).strip()
+        raise CalibrationError(f"{path}: not an OpenCV FileStorage YAML/JSON file ({reason})")
     if not fs.isOpened():
         raise CalibrationError(f"{path}: not an OpenCV FileStorage YAML/JSON file")
     try:
