@@ -334,3 +334,52 @@ fn simulator_model_parameters() {
         "outside [1,",
     );
 }
+
+const BOX: &str = include_str!("../firmware_cfg/box-example.toml");
+
+#[test]
+fn the_box_example_is_valid_and_requires_every_part_real() {
+    let cfg = FirmwareConfig::parse("box", BOX).unwrap();
+    let parts = cfg.parts(None);
+    assert!(parts.iter().all(|p| p.real), "{parts:?}");
+    assert_eq!(cfg.deployment.require_real.len(), 3);
+}
+
+#[test]
+fn a_required_part_the_config_simulates_is_refused() {
+    assert_invalid(
+        &edit(BOX, "can", "backend", Some("\"sim\"")),
+        "deployment.require_real",
+        "requires a real `can`, but can.backend selects the six simulated CiA 402 drives",
+    );
+    assert_invalid(
+        &edit(BOX, "camera", "simulated", Some("true")),
+        "deployment.require_real",
+        "requires a real `camera`, but camera.simulated selects",
+    );
+    assert_invalid(
+        &edit(BOX, "dvrk.sim", "enabled", Some("true")),
+        "deployment.require_real",
+        "requires a real `arm`, but dvrk.sim.enabled selects the simulated arm",
+    );
+    // Opt-in: dropping a part from the list lets it be simulated.
+    let arm_simulated = edit(
+        &edit(BOX, "dvrk.sim", "enabled", Some("true")),
+        "deployment",
+        "require_real",
+        Some("[\"can\", \"camera\"]"),
+    );
+    FirmwareConfig::parse("box", &arm_simulated).unwrap();
+}
+
+#[test]
+fn deployment_section_errors() {
+    assert_invalid(
+        &format!("{DEFAULT}\n[deployment]\nrequire_real = [\"can\", \"can\"]\n"),
+        "deployment.require_real",
+        "names `can` twice",
+    );
+    let err = error_of(&edit(BOX, "deployment", "require_real", Some("[\"gpu\"]")));
+    let msg = err.to_string();
+    assert!(msg.contains("gpu") && msg.contains("can"), "{msg}");
+}

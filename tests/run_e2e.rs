@@ -79,6 +79,15 @@ fn a_short_intermittent_trial_finishes_with_small_errors() {
     for key in ["p50", "p99", "max"] {
         assert!(lateness[key].as_f64().unwrap() >= 0.0, "{key}");
     }
+    // It said at start that every part is simulated.
+    assert!(
+        stderr.starts_with("parts: CAN drives SIMULATED (six simulated CiA 402 drives), camera SIMULATED (simulated camera at "),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("dVRK arm SIMULATED (simulated arm)\n"),
+        "{stderr}"
+    );
     // The platform ran on the simulated drives and ramped home when the trial ended.
     assert!(
         stderr.contains("platform: stopped on request, ramped home"),

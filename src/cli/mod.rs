@@ -130,6 +130,19 @@ fn check_config(file: &std::path::Path, json: bool) -> Result<(), Failure> {
     Ok(())
 }
 
+/// Prints, at start, which of the `parts` a command uses are real and which simulated, and
+/// refuses one the config's `[deployment] require_real` names but `parts` simulates (a
+/// `--can` override included).
+fn announce_parts(
+    cfg: &FirmwareConfig,
+    parts: &[crate::config::deployment::PartStatus],
+) -> Result<(), Failure> {
+    eprintln!("{}", crate::config::deployment::banner(parts));
+    cfg.deployment.check(parts).map_err(|(key, reason)| {
+        Failure::input(format!("{}: deployment.{key}: {reason}", cfg.source))
+    })
+}
+
 /// The config at `path`, or the embedded default.
 fn load_config(path: Option<&std::path::Path>) -> Result<FirmwareConfig, Failure> {
     Ok(FirmwareConfig::load_or_default(path)?)

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use super::motion::MotionArgs;
-use super::{Failure, load_config};
+use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
 use crate::can::link::{CanLink, LinkReport};
 use crate::config::FirmwareConfig;
@@ -159,6 +159,8 @@ pub(super) fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings 
 pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     let mut cfg = load_config(args.config.as_deref())?;
     args.motion.apply(&mut cfg);
+    // The platform job uses only the CAN part.
+    announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     let settings = rt_settings(&cfg, args.require_rt);
     let outcome = run_loop(

@@ -16,7 +16,7 @@ use super::motion::MotionArgs;
 use super::platform::{
     MAX_LATENCY_US, can_text, checked_profile, rt_settings, run_loop, summary_text,
 };
-use super::{Failure, load_config};
+use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
 use crate::config::FirmwareConfig;
 use crate::dvrk::{self, CommandFailure};
@@ -115,6 +115,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     if let Some(mode) = args.mode {
         cfg.sync.mode = mode;
     }
+    announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
     if !(args.time_limit.is_finite() && args.time_limit > 0.0) {
         return Err(Failure::input(format!(
             "--time-limit must be greater than 0 s, got {}",

@@ -5,6 +5,7 @@
 //! an invalid config.
 
 pub mod check;
+pub mod deployment;
 mod error;
 mod facts;
 mod platform;
@@ -13,6 +14,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
+pub use deployment::DeploymentConfig;
 pub use error::ConfigError;
 pub use facts::DerivedFacts;
 pub use platform::ActuatorLimits;
@@ -55,6 +57,7 @@ pub struct FirmwareConfig {
     pub sync: SyncConfig,
     pub tasks: TasksConfig,
     pub experiments: ExperimentsConfig,
+    pub deployment: DeploymentConfig,
 }
 
 /// The file as written, before validation.
@@ -83,6 +86,8 @@ struct RawFile {
     tasks: TasksConfig,
     #[serde(default)]
     experiments: ExperimentsConfig,
+    #[serde(default)]
+    deployment: DeploymentConfig,
 }
 
 impl FirmwareConfig {
@@ -104,6 +109,12 @@ impl FirmwareConfig {
             Some(p) => FirmwareConfig::load(p),
             None => FirmwareConfig::embedded_default(),
         }
+    }
+
+    /// The parts this config selects, real or simulated; `can` (a `--can` override) replaces
+    /// `can.backend`.
+    pub fn parts(&self, can: Option<&crate::can::Backend>) -> [deployment::PartStatus; 3] {
+        deployment::parts(can.unwrap_or(&self.can.backend), &self.camera, &self.dvrk)
     }
 
     /// Parses and validates TOML text; `source` names it in errors.
@@ -133,6 +144,9 @@ impl FirmwareConfig {
         section("sync", raw.sync.validate())?;
         section("tasks", raw.tasks.validate())?;
         section("experiments", raw.experiments.validate())?;
+        section("deployment", raw.deployment.validate())?;
+        let parts = deployment::parts(&raw.can.backend, &raw.camera, &raw.dvrk);
+        section("deployment", raw.deployment.check(&parts))?;
         Ok(FirmwareConfig {
             source: source.to_string(),
             name: raw
@@ -153,6 +167,7 @@ impl FirmwareConfig {
             sync: raw.sync,
             tasks: raw.tasks,
             experiments: raw.experiments,
+            deployment: raw.deployment,
         })
     }
 }
