@@ -383,3 +383,154 @@ fn deployment_section_errors() {
     let msg = err.to_string();
     assert!(msg.contains("gpu") && msg.contains("can"), "{msg}");
 }
+
+fn registration_config(dir: &std::path::Path, section: &str) -> std::path::PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join("box.toml");
+    std::fs::write(&path, format!("{DEFAULT}\n[registration]\n{section}\n")).unwrap();
+    path
+}
+
+fn scratch(tag: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "intersync-registration-{tag}-{}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/registration");
+const HOME: &str = "marker_home_in_camera = [0.01, -0.02, 0.35, 0.0, 0.0, 0.0]";
+
+#[test]
+fn the_dvrk_registration_file_sets_the_frames_and_the_pivot() {
+    let dir = scratch("file");
+    let opencv = FirmwareConfig::load(&registration_config(
+        &dir,
+        &format!("file = \"{FIXTURES}/PSM1-registration-open-cv.json\"\n{HOME}"),
+    ))
+    .unwrap();
+    let r = opencv.vision.registration;
+    assert!(!r.is_identity());
+    // The camera at (−0.004, 0.012, 0.38) in the base, looking down; the marker 0.35 m in
+    // front of it, at (0.01, −0.02) in its image plane.
+    let pivot = r.marker_home_in_base();
+    let expected = [0.016, 0.002, 0.03];
+    for (got, want) in pivot.iter().zip(expected) {
+        assert!((got - want).abs() < 1e-12, "{pivot:?}");
+    }
+    assert_eq!(opencv.sync.marker_origin_m, Some(pivot));
+    // The dVRK-format twin gives the same registration.
+    let dvrk = FirmwareConfig::load(&registration_config(
+        &dir,
+        &format!(
+            "file = \"{FIXTURES}/PSM1-registration-dVRK.json\"\nconvention = \"dvrk\"\n{HOME}"
+        ),
+    ))
+    .unwrap();
+    let d = dvrk.vision.registration.marker_home_in_base();
+    for (a, b) in d.iter().zip(pivot) {
+        assert!((a - b).abs() < 1e-12, "{d:?} vs {pivot:?}");
+    }
+    // A relative path is read from the config file's directory; a set pivot is kept.
+    std::fs::copy(
+        format!("{FIXTURES}/PSM1-registration-open-cv.json"),
+        dir.join("reg.json"),
+    )
+    .unwrap();
+    let relative = FirmwareConfig::load(&registration_config(
+        &dir,
+        &format!("file = \"reg.json\"\n{HOME}"),
+    ))
+    .unwrap();
+    assert_eq!(relative.vision.registration, r);
+    let kept = dir.join("kept.toml");
+    std::fs::write(
+        &kept,
+        format!(
+            "{}\n[registration]\nfile = \"reg.json\"\n{HOME}\n",
+            edit(DEFAULT, "sync", "marker_origin_m", Some("[0.0, 0.0, 0.01]"))
+        ),
+    )
+    .unwrap();
+    let kept = FirmwareConfig::load(&kept).unwrap();
+    assert_eq!(kept.sync.marker_origin_m, Some([0.0, 0.0, 0.01]));
+    let inline = FirmwareConfig::load(&registration_config(
+        &dir,
+        &format!(
+            "camera_from_base = [[0.0, -1.0, 0.0, 0.012], [-1.0, 0.0, 0.0, -0.004], [0.0, 0.0, -1.0, 0.38], [0.0, 0.0, 0.0, 1.0]]\n{HOME}"
+        ),
+    ))
+    .unwrap();
+    assert_eq!(inline.vision.registration, r);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn registration_errors_name_the_key_and_the_file() {
+    let dir = scratch("errors");
+    let check = |section: &str, key: &str, reason: &str| {
+        let err = FirmwareConfig::load(&registration_config(&dir, section)).unwrap_err();
+        assert_eq!(err.path(), Some(key), "{err}");
+        assert!(err.to_string().contains(reason), "{err}");
+    };
+    check(
+        HOME,
+        "registration.file",
+        "is required (or `camera_from_base`)",
+    );
+    check(
+        &format!(
+            "file = \"a.json\"\ncamera_from_base = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]\n{HOME}"
+        ),
+        "registration.file",
+        "not both",
+    );
+    check(
+        &format!("file = \"missing.json\"\n{HOME}"),
+        "registration.file",
+        "missing.json: cannot read",
+    );
+    std::fs::write(
+        dir.join("junk.json"),
+        "{\"base-frame\": {\"transform\": [1, 2]}}",
+    )
+    .unwrap();
+    check(
+        &format!("file = \"junk.json\"\n{HOME}"),
+        "registration.file",
+        "junk.json: not a dVRK registration",
+    );
+    std::fs::write(
+        dir.join("mirror.json"),
+        "{\"base-frame\": {\"reference-frame\": \"c\", \"transform\": [[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}",
+    )
+    .unwrap();
+    check(
+        &format!("file = \"mirror.json\"\n{HOME}"),
+        "registration.file",
+        "mirror.json: base-frame.transform: its rotation is a reflection",
+    );
+    check(
+        &format!(
+            "camera_from_base = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.1, 1.0]]\n{HOME}"
+        ),
+        "registration.camera_from_base",
+        "last row must be [0, 0, 0, 1]",
+    );
+    check(
+        &format!(
+            "camera_from_base = [[1.0, 0.0, 0.0, 20.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]\n{HOME}"
+        ),
+        "registration.camera_from_base",
+        "farther than 10 m",
+    );
+    check(
+        "camera_from_base = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]",
+        "registration.marker_home_in_camera",
+        "is required",
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -101,7 +101,16 @@ pub fn estimate(args: &EstimateArgs) -> Result<(), Failure> {
         None => last.t_ns,
     };
     let mut used = 0usize;
-    for obs in rows.iter().take_while(|o| o.t_ns <= at_ns) {
+    for raw in rows.iter().take_while(|o| o.t_ns <= at_ns) {
+        // Camera-frame observations into the arm frame, as the ingest does
+        // (`[registration]`; unchanged without one).
+        let obs = &cfg.vision.registration.apply(*raw).map_err(|e| {
+            Failure::input(format!(
+                "{}: row {}: the registration cannot map it: {e:?}",
+                args.input.display(),
+                raw.seq + 1
+            ))
+        })?;
         // The CSV reader already guarantees increasing stamps and finite values.
         est.push(obs).map_err(|e| {
             Failure::input(format!(

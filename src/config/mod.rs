@@ -9,6 +9,7 @@ pub mod deployment;
 mod error;
 mod facts;
 mod platform;
+mod registration;
 
 use std::path::Path;
 
@@ -88,6 +89,7 @@ struct RawFile {
     experiments: ExperimentsConfig,
     #[serde(default)]
     deployment: DeploymentConfig,
+    registration: Option<registration::RawRegistration>,
 }
 
 impl FirmwareConfig {
@@ -138,14 +140,28 @@ impl FirmwareConfig {
         let bus_load = crate::can::busload::compute(&raw.can, raw.rt.rate_hz)
             .map_err(|e| at("can", e.to_string()))?;
         section("vision", raw.vision.validate())?;
+        let mut vision = raw.vision;
+        let mut sync = raw.sync;
+        if let Some(r) = &raw.registration {
+            let config_dir = Path::new(source).parent();
+            vision.registration = r
+                .validate(config_dir)
+                .map_err(|(p, r)| at(&format!("registration.{p}"), r))?;
+            // The tissue turns about the marker's home origin, now known in the arm frame.
+            sync.marker_origin_m = sync
+                .marker_origin_m
+                .or(Some(vision.registration.marker_home_in_base()));
+        }
         section("estimator", raw.estimator.validate())?;
         section("camera", raw.camera.validate())?;
+        let mut camera = raw.camera;
+        camera.mount = vision.registration.perturbed(&camera.mount_error);
         section("dvrk", raw.dvrk.validate())?;
-        section("sync", raw.sync.validate())?;
+        section("sync", sync.validate())?;
         section("tasks", raw.tasks.validate())?;
         section("experiments", raw.experiments.validate())?;
         section("deployment", raw.deployment.validate())?;
-        let parts = deployment::parts(&raw.can.backend, &raw.camera, &raw.dvrk);
+        let parts = deployment::parts(&raw.can.backend, &camera, &raw.dvrk);
         section("deployment", raw.deployment.check(&parts))?;
         Ok(FirmwareConfig {
             source: source.to_string(),
@@ -160,11 +176,11 @@ impl FirmwareConfig {
             motion: raw.motion,
             can: raw.can,
             bus_load,
-            vision: raw.vision,
+            vision,
             estimator: raw.estimator,
-            camera: raw.camera,
+            camera,
             dvrk: raw.dvrk,
-            sync: raw.sync,
+            sync,
             tasks: raw.tasks,
             experiments: raw.experiments,
             deployment: raw.deployment,

@@ -17,6 +17,7 @@ use crate::estimator::montecarlo::gaussian;
 use crate::kinematics::Pose;
 use crate::rt::clock::{Clock, s_to_ns};
 use crate::vision::datagram::encode;
+use crate::vision::registration::Registration;
 use crate::vision::{ALL_AXES_VALID, Observation};
 
 /// The `[camera]` section.
@@ -37,6 +38,13 @@ pub struct CameraConfig {
     /// Capture-to-send delay (image processing, stereo matching).
     pub latency_s: f64,
     pub seed: u64,
+    /// How far the camera really sits from where `[registration]` puts it (a pose in the
+    /// base frame: x, y, z m; roll, pitch, yaw rad; default zero): a registration error.
+    pub mount_error: [f64; 6],
+    /// Where the camera is mounted: the registration moved by `mount_error` (set from the
+    /// config's `[registration]`, not a `[camera]` key; identity without one).
+    #[serde(skip)]
+    pub mount: Registration,
 }
 
 impl Default for CameraConfig {
@@ -50,6 +58,8 @@ impl Default for CameraConfig {
             drop_fraction: 0.1,
             latency_s: 0.04,
             seed: 7,
+            mount_error: [0.0; 6],
+            mount: Registration::default(),
         }
     }
 }
@@ -83,6 +93,16 @@ impl CameraConfig {
                     0.5 / self.fps,
                     self.jitter_s
                 ),
+            );
+        }
+        if let Some(v) = self
+            .mount_error
+            .iter()
+            .find(|v| !(v.is_finite() && v.abs() <= 1.0))
+        {
+            return bad(
+                "mount_error",
+                format!("each component must be within ±1 (m or rad), got {v}"),
             );
         }
         if !(self.latency_s.is_finite() && self.latency_s >= 0.0 && self.latency_s < 1.0 / self.fps)
@@ -135,9 +155,10 @@ impl CameraModel {
         }
     }
 
-    /// The observation of `truth` captured at `capture_ns`, with measurement noise.
+    /// The observation of `truth` captured at `capture_ns`, with measurement noise, in the
+    /// camera's frame (its mount; the base frame without a registration).
     pub fn observe(&mut self, capture_ns: u64, truth: &Pose) -> Observation {
-        let t = truth.to_array();
+        let t = self.cfg.mount.camera_pose_of(&truth.to_array());
         let pose = std::array::from_fn(|i| {
             let sigma = if i < 3 {
                 self.cfg.noise_m

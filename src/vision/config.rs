@@ -49,6 +49,10 @@ pub struct VisionConfig {
     /// File holding the HMAC-SHA256 key (hex, at least 32 bytes). Set: only version-2
     /// datagrams with a good tag are accepted. Unset: version 2 is refused.
     pub hmac_key_file: Option<String>,
+    /// Camera-to-arm registration, from the config's `[registration]` section (not a
+    /// `[vision]` key; identity without one).
+    #[serde(skip)]
+    pub registration: crate::vision::registration::Registration,
 }
 
 impl Default for VisionConfig {
@@ -68,6 +72,7 @@ impl Default for VisionConfig {
             max_jump_m: 0.01,
             max_speed_m_s: 0.5,
             hmac_key_file: None,
+            registration: Default::default(),
         }
     }
 }

@@ -12,6 +12,7 @@ use super::Received;
 use super::auth::{AuthKey, KeyError};
 use super::config::VisionConfig;
 use super::datagram::decode_with;
+use super::registration::Registration;
 use super::validate::{DropCounters, DropReason, Validator};
 use crate::estimator::seqlock::{SeqReader, seqlock};
 use ringbuf::traits::{Producer, Split};
@@ -56,12 +57,18 @@ pub enum IngestError {
 pub struct IngestCore {
     validator: Validator,
     key: Option<AuthKey>,
+    registration: Registration,
 }
 
 impl IngestCore {
-    /// `key`: with one, only version-2 datagrams with a good tag are accepted.
-    pub fn new(validator: Validator, key: Option<AuthKey>) -> Self {
-        IngestCore { validator, key }
+    /// `key`: with one, only version-2 datagrams with a good tag are accepted; accepted
+    /// observations are mapped into the arm frame by `registration`.
+    pub fn new(validator: Validator, key: Option<AuthKey>, registration: Registration) -> Self {
+        IngestCore {
+            validator,
+            key,
+            registration,
+        }
     }
 
     /// Handle one datagram from `src` that arrived at `arrival_ns`; `None` when dropped (the
@@ -85,7 +92,15 @@ impl IngestCore {
                 arrival_ns,
             )
             .ok()?;
-        Some(Received { obs, arrival_ns })
+        match self.registration.apply(obs) {
+            Ok(obs) => Some(Received { obs, arrival_ns }),
+            Err(e) => {
+                self.validator
+                    .counters_mut()
+                    .count(&DropReason::Unregistrable(e));
+                None
+            }
+        }
     }
 
     /// Push into the ring, counting acceptance or overflow. Never blocks.
@@ -210,6 +225,7 @@ where
         .as_deref()
         .map(|p| AuthKey::from_file(Path::new(p)))
         .transpose()?;
+    let registration = cfg.registration;
     let addr = cfg
         .listen_addr()
         .map_err(|(key, reason)| IngestError::Config { key, reason })?;
@@ -229,7 +245,7 @@ where
     let thread = std::thread::Builder::new()
         .name("vision-ingest".into())
         .spawn(move || {
-            let mut core = IngestCore::new(validator, key);
+            let mut core = IngestCore::new(validator, key, registration);
             let mut buf = [0u8; RECV_BUF];
             while !stop_t.load(Ordering::Relaxed) {
                 match socket.recv_from(&mut buf) {
@@ -289,7 +305,42 @@ mod tests {
         IngestCore::new(
             Validator::new(&VisionConfig::default(), 60_000_000_000).unwrap(),
             None,
+            Registration::default(),
         )
+    }
+
+    #[test]
+    fn accepted_observations_are_registered_into_the_arm_frame() {
+        use crate::vision::registration::isometry_of_pose;
+        // A camera looking down at the marker from 0.4 m (its z along the base's −z).
+        let camera_from_base = isometry_of_pose(&[0.0, 0.0, 0.4, std::f64::consts::PI, 0.0, 0.0]);
+        let home = isometry_of_pose(&[0.0, 0.0, 0.4, 0.0, 0.0, 0.0]);
+        let registration = Registration::new(camera_from_base, home);
+        let mut c = IngestCore::new(
+            Validator::new(&VisionConfig::default(), 60_000_000_000).unwrap(),
+            None,
+            registration,
+        );
+        // The marker 10 mm along the base's +x: the camera sees +x too (the turn is about
+        // x), and 5 mm up (+z of the base): the camera sees it 5 mm nearer.
+        let seen = registration.camera_pose_of(&[0.01, 0.0, 0.005, 0.0, 0.0, 0.0]);
+        assert!((seen[2] - 0.395).abs() < 1e-12, "{seen:?}");
+        let camera_obs = Observation {
+            pose: seen,
+            ..obs(1, 100)
+        };
+        let r = c.handle(&encode(&camera_obs), LOCAL, 1_000).expect("valid");
+        for (got, want) in r.obs.pose.iter().zip([0.01, 0.0, 0.005, 0.0, 0.0, 0.0]) {
+            assert!((got - want).abs() < 1e-12, "{:?}", r.obs.pose);
+        }
+        // Only some translation axes: counted, never delivered unregistered.
+        let partial = Observation {
+            valid: 0b111_011,
+            ..obs(2, 200)
+        };
+        assert!(c.handle(&encode(&partial), LOCAL, 1_000).is_none());
+        assert_eq!(c.counters().unregistrable, 1);
+        assert_eq!(c.counters().dropped(), 1);
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod config;
 pub mod csv;
 pub mod datagram;
 pub mod ingest;
+pub mod registration;
 pub mod sender;
 pub mod validate;
 

@@ -57,6 +57,8 @@ pub enum DropReason {
         "the marker moved {distance_m} m since the last accepted observation, limit {limit_m} m"
     )]
     PositionJump { distance_m: f64, limit_m: f64 },
+    #[error("the registration cannot map it: {0:?}")]
+    Unregistrable(super::registration::Unregistrable),
 }
 
 /// Counts of what the ingest path received, delivered and dropped, by reason, and which
@@ -90,6 +92,9 @@ pub struct DropCounters {
     pub out_of_order: u64,
     pub time_jump: u64,
     pub position_jump: u64,
+    /// Observations the camera-to-arm registration cannot map (some, not all, of x, y, z or
+    /// of roll, pitch, yaw valid).
+    pub unregistrable: u64,
     /// Accepted observations whose sequence number went backwards with a newer capture time
     /// (the sender restarted); not a drop.
     pub sender_restarts: u64,
@@ -133,6 +138,7 @@ impl DropCounters {
             DropReason::OutOfOrder { .. } => &mut self.out_of_order,
             DropReason::TimeJump { .. } => &mut self.time_jump,
             DropReason::PositionJump { .. } => &mut self.position_jump,
+            DropReason::Unregistrable(_) => &mut self.unregistrable,
         };
         *c += 1;
     }
@@ -157,11 +163,12 @@ impl DropCounters {
             + self.out_of_order
             + self.time_jump
             + self.position_jump
+            + self.unregistrable
             + self.ring_full
     }
 
     /// Every counter by name, in a fixed order (for printing).
-    pub fn named(&self) -> [(&'static str, u64); 25] {
+    pub fn named(&self) -> [(&'static str, u64); 26] {
         [
             ("received", self.received),
             ("accepted", self.accepted),
@@ -183,6 +190,7 @@ impl DropCounters {
             ("out_of_order", self.out_of_order),
             ("time_jump", self.time_jump),
             ("position_jump", self.position_jump),
+            ("unregistrable", self.unregistrable),
             ("sender_restarts", self.sender_restarts),
             ("sender_switches", self.sender_switches),
             ("reanchors", self.reanchors),
