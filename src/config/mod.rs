@@ -5,14 +5,17 @@
 //! an invalid config.
 
 pub mod check;
+pub mod deployment;
 mod error;
 mod facts;
 mod platform;
+mod registration;
 
 use std::path::Path;
 
 use serde::Deserialize;
 
+pub use deployment::DeploymentConfig;
 pub use error::ConfigError;
 pub use facts::DerivedFacts;
 pub use platform::ActuatorLimits;
@@ -55,6 +58,7 @@ pub struct FirmwareConfig {
     pub sync: SyncConfig,
     pub tasks: TasksConfig,
     pub experiments: ExperimentsConfig,
+    pub deployment: DeploymentConfig,
 }
 
 /// The file as written, before validation.
@@ -83,6 +87,9 @@ struct RawFile {
     tasks: TasksConfig,
     #[serde(default)]
     experiments: ExperimentsConfig,
+    #[serde(default)]
+    deployment: DeploymentConfig,
+    registration: Option<registration::RawRegistration>,
 }
 
 impl FirmwareConfig {
@@ -106,6 +113,12 @@ impl FirmwareConfig {
         }
     }
 
+    /// The parts this config selects, real or simulated; `can` (a `--can` override) replaces
+    /// `can.backend`.
+    pub fn parts(&self, can: Option<&crate::can::Backend>) -> [deployment::PartStatus; 3] {
+        deployment::parts(can.unwrap_or(&self.can.backend), &self.camera, &self.dvrk)
+    }
+
     /// Parses and validates TOML text; `source` names it in errors.
     pub fn parse(source: &str, text: &str) -> Result<FirmwareConfig, ConfigError> {
         let raw: RawFile = error::deserialize(source, text)?;
@@ -127,12 +140,29 @@ impl FirmwareConfig {
         let bus_load = crate::can::busload::compute(&raw.can, raw.rt.rate_hz)
             .map_err(|e| at("can", e.to_string()))?;
         section("vision", raw.vision.validate())?;
+        let mut vision = raw.vision;
+        let mut sync = raw.sync;
+        if let Some(r) = &raw.registration {
+            let config_dir = Path::new(source).parent();
+            vision.registration = r
+                .validate(config_dir)
+                .map_err(|(p, r)| at(&format!("registration.{p}"), r))?;
+            // The tissue turns about the marker's home origin, now known in the arm frame.
+            sync.marker_origin_m = sync
+                .marker_origin_m
+                .or(Some(vision.registration.marker_home_in_base()));
+        }
         section("estimator", raw.estimator.validate())?;
         section("camera", raw.camera.validate())?;
+        let mut camera = raw.camera;
+        camera.mount = vision.registration.perturbed(&camera.mount_error);
         section("dvrk", raw.dvrk.validate())?;
-        section("sync", raw.sync.validate())?;
+        section("sync", sync.validate())?;
         section("tasks", raw.tasks.validate())?;
         section("experiments", raw.experiments.validate())?;
+        section("deployment", raw.deployment.validate())?;
+        let parts = deployment::parts(&raw.can.backend, &camera, &raw.dvrk);
+        section("deployment", raw.deployment.check(&parts))?;
         Ok(FirmwareConfig {
             source: source.to_string(),
             name: raw
@@ -146,13 +176,14 @@ impl FirmwareConfig {
             motion: raw.motion,
             can: raw.can,
             bus_load,
-            vision: raw.vision,
+            vision,
             estimator: raw.estimator,
-            camera: raw.camera,
+            camera,
             dvrk: raw.dvrk,
-            sync: raw.sync,
+            sync,
             tasks: raw.tasks,
             experiments: raw.experiments,
+            deployment: raw.deployment,
         })
     }
 }
