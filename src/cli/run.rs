@@ -107,6 +107,17 @@ pub struct RunSummary {
     pub release_lateness_ms: LatenessMs,
     /// The vision ingest counters (every drop reason, the pinned and first other sender).
     pub vision: DropCounters,
+    /// The dVRK link's counters (every drop reason, link faults, arm messages, sends).
+    pub dvrk: DvrkSummary,
+}
+
+/// The dVRK link at the end of the trial.
+#[derive(Debug, Clone, Serialize)]
+pub struct DvrkSummary {
+    /// The streamer address commands went to (configured or pinned at first contact).
+    pub streamer: Option<String>,
+    pub link: dvrk::LinkCounters,
+    pub send: dvrk::SendCounters,
 }
 
 pub fn run(args: &RunArgs) -> Result<(), Failure> {
@@ -194,6 +205,36 @@ fn summary_lines(s: &RunSummary) -> String {
         s.releases, s.deferred, s.holds, l.p50, l.p99, l.max
     ));
     out.push_str(&vision_lines(&s.vision));
+    out.push_str(&dvrk_lines(&s.dvrk));
+    out
+}
+
+/// Every dVRK link counter on one line, then a warning for anything dropped or faulted.
+fn dvrk_lines(d: &DvrkSummary) -> String {
+    let join = |v: Vec<(&str, u64)>| {
+        v.iter()
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut out = format!(
+        "run: dvrk: streamer {}; {}; sends: {}\n",
+        d.streamer.as_deref().unwrap_or("never heard"),
+        join(d.link.named()),
+        join(d.send.named())
+    );
+    let l = &d.link;
+    if l.dropped() + l.implausible_pose + l.arm_errors + l.idle_off_goal > 0 {
+        out.push_str(&format!(
+            "run: dvrk: WARNING dropped {} datagrams ({} from another host, {} from another port), {} implausible poses, {} arm errors, {} busy periods that ended off the goal\n",
+            l.dropped(),
+            l.wrong_source,
+            l.wrong_port,
+            l.implausible_pose,
+            l.arm_errors,
+            l.idle_off_goal
+        ));
+    }
     out
 }
 
@@ -267,6 +308,7 @@ fn cutting_trial(
     let ready = client
         .wait_ready(5_000_000_000, now)
         .map_err(Failure::system)?;
+    let link_counters = client.counter_reader();
     let link_timeout_ns = (cfg.dvrk.link_timeout_s * 1e9) as u64;
     let arm_state = client.state_reader();
 
@@ -332,9 +374,13 @@ fn cutting_trial(
                 dvrk::link::health(&state, t, link_timeout_ns).is_ok(),
                 Ordering::Release,
             );
+            // An arm error or an impossible pose stops the task, command in flight or not.
+            if let Some(fault) = state.fault {
+                stopped.get_or_insert_with(|| format!("arm: {fault}"));
+            }
         }
         if let Some(f) = failures.try_pop() {
-            stopped = Some(format!("arm: {}", f.cause));
+            stopped.get_or_insert_with(|| format!("arm: {}", f.cause));
         }
         while let Some(event) = events.try_pop() {
             match event {
@@ -416,6 +462,11 @@ fn cutting_trial(
     if let Some(arm) = sim_arm {
         arm.stop().map_err(Failure::system)?;
     }
+    let dvrk = DvrkSummary {
+        streamer: link_counters.peer().map(|a| a.to_string()),
+        link: link_counters.link(),
+        send: link_counters.send(),
+    };
 
     let errors: Vec<f64> = cuts.iter().map(|c| c.error_mm).collect();
     let ms = |ns: u64| ns as f64 * 1e-6;
@@ -439,5 +490,6 @@ fn cutting_trial(
             max: ms(report.lateness.max_ns),
         },
         vision,
+        dvrk,
     })
 }

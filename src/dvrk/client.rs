@@ -1,28 +1,34 @@
 //! The arm client: the imperative shell around [`LinkCore`] and the command encoder.
 //!
-//! Owns two UDP sockets. The receive socket is bound to `dvrk.listen` (where the streamer
-//! sends); a receive thread reads it, stamps each datagram with the injected clock, runs it
-//! through the core, publishes the latest [`ArmState`] through a lock-free cell and pushes
-//! each [`CompletionEvent`] into a fixed-capacity SPSC ring (full: counted, never waited on).
-//! The send socket is non-blocking; [`ArmClient::send`] (called from the release thread)
-//! checks the arm state, encodes into a fixed buffer and calls `send_to` once, to the IP of
-//! `dvrk.streamer` and the port the streamer last sent from: no allocation, no lock, no
-//! blocking. The command in flight reaches the receive thread through another lock-free
-//! cell, published before the datagram leaves so its reply can never overtake it.
+//! Owns one UDP socket, bound to `dvrk.listen`, for receiving and for sending: the
+//! sawSocketStreamer sends every report to the source of the last datagram it received
+//! (`osaSocket::Receive`), so commands must leave from the port the reports come to. A
+//! receive thread reads the socket, stamps each datagram with the injected clock, runs it
+//! through the core (source pinning, completion rule, pose checks, latched faults), publishes
+//! the latest [`ArmState`] through a lock-free cell and pushes each [`CompletionEvent`] into a
+//! fixed-capacity SPSC ring (full: counted, never waited on); it prints the arm's warnings.
+//! [`ArmClient::send`] (called from the release thread) checks the arm state, encodes into a
+//! fixed buffer and sends once with `MSG_DONTWAIT` on the same socket, to the configured or
+//! pinned streamer address only: no allocation, no lock, no blocking. The command in flight
+//! reaches the receive thread through another lock-free cell, published before the datagram
+//! leaves so its reply can never overtake it.
 
 use super::codec::{MAX_DATAGRAM, encode_command};
 use super::config::DvrkConfig;
 use super::error::{ArmError, StartError};
 use super::link::{
-    ARM_STATE_WORDS, ArmState, CompletionEvent, Handled, LinkCore, LinkCounters, SENT_WORDS, Sent,
-    SentUpdate, SharedLinkCounters, health,
+    ARM_STATE_WORDS, ArmState, CompletionEvent, Handled, LinkChecks, LinkCore, LinkCounters,
+    SENT_WORDS, Sent, SentUpdate, SharedLinkCounters, health,
 };
 use super::message::{Command, CommandKind, Frame};
+use super::snapshot::shared_counters;
 use super::snapshot::{WordsReader, WordsWriter, words};
+use nix::sys::socket::{MsgFlags, SockaddrStorage, sendto};
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapRb};
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsRawFd;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::thread::JoinHandle;
@@ -51,22 +57,57 @@ impl StateReader {
     }
 }
 
-/// The send path's own counters (owned by the release thread, no atomics needed).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct SendCounters {
+shared_counters! {
+    /// The send path's counters (owned by the release thread, published after each send).
+    SendCounters, SharedSendCounters;
     /// Datagrams sent.
-    pub sent: u64,
-    /// Commands refused because the arm was not ready or the link was down.
-    pub refused: u64,
+    sent,
+    /// Commands refused because the arm was not ready, the link was down or a fault latched.
+    refused,
     /// Commands that failed to encode or send.
-    pub failed: u64,
-    /// Moves sent while the arm still reported busy (their completion may come early).
-    pub sent_while_busy: u64,
+    failed,
+    /// Moves sent while the arm still reported busy (the pose check decides their end).
+    sent_while_busy,
+}
+
+/// A cloneable, lock-free view of the client's counters, for whoever reports them after the
+/// client itself went to the release thread.
+#[derive(Debug, Clone)]
+pub struct CounterReader {
+    link: Arc<SharedLinkCounters>,
+    send: Arc<SharedSendCounters>,
+    streamer: SocketAddr,
+    learned_port: Arc<AtomicU32>,
+}
+
+impl CounterReader {
+    /// The receive side's counters.
+    pub fn link(&self) -> LinkCounters {
+        self.link.load()
+    }
+
+    /// The send side's counters.
+    pub fn send(&self) -> SendCounters {
+        self.send.load()
+    }
+
+    /// Where commands go (see [`ArmClient::peer`]).
+    pub fn peer(&self) -> Option<SocketAddr> {
+        peer_of(self.streamer, &self.learned_port)
+    }
+}
+
+fn peer_of(streamer: SocketAddr, learned_port: &AtomicU32) -> Option<SocketAddr> {
+    let port = match streamer.port() {
+        0 => learned_port.load(Ordering::Relaxed) as u16,
+        p => p,
+    };
+    (port != 0).then(|| SocketAddr::new(streamer.ip(), port))
 }
 
 /// The client for one arm. Owned by the release thread; `Send`, not shared.
 pub struct ArmClient {
-    send_socket: UdpSocket,
+    socket: UdpSocket,
     streamer: SocketAddr,
     learned_port: Arc<AtomicU32>,
     sent: WordsWriter<SENT_WORDS>,
@@ -80,6 +121,7 @@ pub struct ArmClient {
     buf: [u8; MAX_DATAGRAM],
     link_timeout_ns: u64,
     send_counters: SendCounters,
+    shared_send: Arc<SharedSendCounters>,
 }
 
 impl std::fmt::Debug for ArmClient {
@@ -94,7 +136,7 @@ impl std::fmt::Debug for ArmClient {
 }
 
 impl ArmClient {
-    /// Validate `cfg`, bind the sockets and start the receive thread. `clock` returns
+    /// Validate `cfg`, bind the socket and start the receive thread. `clock` returns
     /// CLOCK_MONOTONIC ns (the same clock the caller passes to [`ArmClient::send`]).
     pub fn start<C>(cfg: &DvrkConfig, mut clock: C) -> Result<ArmClient, StartError>
     where
@@ -117,17 +159,11 @@ impl ArmClient {
                 addr: local_addr,
                 source,
             })?;
-        let send_bind = SocketAddr::new(listen.ip(), 0);
-        let send_socket = UdpSocket::bind(send_bind).map_err(|source| StartError::Bind {
-            addr: send_bind,
+        // The same socket (a second descriptor of it): sends leave from `dvrk.listen`.
+        let socket = rx.try_clone().map_err(|source| StartError::Socket {
+            addr: local_addr,
             source,
         })?;
-        send_socket
-            .set_nonblocking(true)
-            .map_err(|source| StartError::Socket {
-                addr: send_bind,
-                source,
-            })?;
 
         let (mut state_w, state_r) = words(ArmState::default().to_words());
         let (sent_w, sent_r) = words([0u64; SENT_WORDS]);
@@ -141,7 +177,7 @@ impl ArmClient {
             Arc::clone(&counters),
             Arc::clone(&learned_port),
         );
-        let mut core = LinkCore::new(streamer.ip(), s_to_ns(cfg.command_timeout_s));
+        let mut core = LinkCore::with_checks(streamer, LinkChecks::of(cfg));
         let thread = std::thread::Builder::new()
             .name("dvrk-client-rx".into())
             .spawn(move || {
@@ -166,8 +202,16 @@ impl ArmClient {
                     }
                     match received {
                         Ok((n, src)) => {
+                            let warnings = core.counters().arm_warnings;
                             if let Handled::Accepted(ev) = core.on_datagram(&buf[..n], src, now) {
-                                port_t.store(u32::from(src.port()), Ordering::Relaxed);
+                                if let Some(peer) = core.peer() {
+                                    port_t.store(u32::from(peer.port()), Ordering::Relaxed);
+                                }
+                                if core.counters().arm_warnings != warnings
+                                    && let Some(w) = core.last_warning()
+                                {
+                                    eprintln!("dVRK arm warning: {w}");
+                                }
                                 state_w.write(&core.state().to_words());
                                 if let Some(ev) = ev {
                                     deliver(&mut core, ev);
@@ -198,7 +242,7 @@ impl ArmClient {
                 source,
             })?;
         Ok(ArmClient {
-            send_socket,
+            socket,
             streamer,
             learned_port,
             sent: sent_w,
@@ -212,24 +256,29 @@ impl ArmClient {
             buf: [0u8; MAX_DATAGRAM],
             link_timeout_ns: s_to_ns(cfg.link_timeout_s),
             send_counters: SendCounters::default(),
+            shared_send: Arc::new(SharedSendCounters::default()),
         })
     }
 
-    /// The bound receive address (useful with port 0).
+    /// The bound address, where reports come and commands leave from (useful with port 0).
     pub fn local_addr(&self) -> SocketAddr {
         self.local_addr
     }
 
-    /// Where commands go now: the streamer's IP and the port it last sent from (or the
-    /// configured port); `None` before the port is known.
+    /// Where commands go: the configured streamer address, or its IP with the port pinned
+    /// at first contact; `None` before the port is known.
     pub fn peer(&self) -> Option<SocketAddr> {
-        let learned = self.learned_port.load(Ordering::Relaxed) as u16;
-        let port = if learned != 0 {
-            learned
-        } else {
-            self.streamer.port()
-        };
-        (port != 0).then(|| SocketAddr::new(self.streamer.ip(), port))
+        peer_of(self.streamer, &self.learned_port)
+    }
+
+    /// A view of the counters that stays valid after the client moved to another thread.
+    pub fn counter_reader(&self) -> CounterReader {
+        CounterReader {
+            link: Arc::clone(&self.counters),
+            send: Arc::clone(&self.shared_send),
+            streamer: self.streamer,
+            learned_port: Arc::clone(&self.learned_port),
+        }
     }
 
     /// Send `cmd` now (`now_ns` on the client's clock: it is the completion's `sent_ns`).
@@ -250,6 +299,12 @@ impl ArmClient {
         command_id: u64,
         now_ns: u64,
     ) -> Result<u64, ArmError> {
+        let r = self.send_inner(cmd, command_id, now_ns);
+        self.shared_send.publish(&self.send_counters);
+        r
+    }
+
+    fn send_inner(&mut self, cmd: &Command, command_id: u64, now_ns: u64) -> Result<u64, ArmError> {
         let kind = cmd.kind();
         let state = self.state.read().unwrap_or_default();
         if kind != CommandKind::Hold
@@ -258,7 +313,10 @@ impl ArmClient {
             self.send_counters.refused += 1;
             return Err(e);
         }
-        let addr = self.peer().ok_or(ArmError::NotConnected)?;
+        let addr = self.peer().ok_or_else(|| {
+            self.send_counters.refused += 1;
+            ArmError::NotConnected
+        })?;
         let n = encode_command(cmd, &mut self.buf).map_err(|source| {
             self.send_counters.failed += 1;
             ArmError::Encode { kind, source }
@@ -271,16 +329,18 @@ impl ArmClient {
         // overwrite the move it is correcting.
         let tracked = kind.is_tracked();
         if tracked {
-            self.sent.write(
-                &SentUpdate::Sent(Sent {
-                    command_id,
-                    kind,
-                    sent_ns: now_ns,
-                })
-                .to_words(),
-            );
+            self.sent
+                .write(&SentUpdate::Sent(Sent::of(cmd, command_id, now_ns)).to_words());
         }
-        match self.send_socket.send_to(&self.buf[..n], addr) {
+        let dest = SockaddrStorage::from(addr);
+        let sent = sendto(
+            self.socket.as_raw_fd(),
+            &self.buf[..n],
+            &dest,
+            MsgFlags::MSG_DONTWAIT,
+        )
+        .map_err(std::io::Error::from);
+        match sent {
             Ok(_) => {
                 self.send_counters.sent += 1;
                 Ok(command_id)
@@ -374,6 +434,7 @@ impl ArmClient {
         self.counters.load()
     }
 
+    /// The send side's counters.
     pub fn send_counters(&self) -> SendCounters {
         self.send_counters
     }

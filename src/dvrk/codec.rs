@@ -16,6 +16,7 @@
 //! - the simulated arm's side of the same protocol: [`decode_command`] and the report
 //!   encoders [`encode_measured_cp`], [`encode_operating_state`], [`encode_jaw_measured_js`].
 
+use super::error::ArmText;
 use super::message::{
     ArmMode, Command, CommandKind, Frame, OperatingState, RECEIVE_ROTATION_TOLERANCE,
     SEND_ROTATION_TOLERANCE,
@@ -39,6 +40,12 @@ pub enum ReportKey {
     MeasuredCp,
     OperatingState,
     JawMeasuredJs,
+    /// The arm's `error` message event (`mtsMessage`, or a bare string from older cisst).
+    Error,
+    /// The arm's `warning` message event.
+    Warning,
+    /// The arm's `status` message event.
+    Status,
 }
 
 impl ReportKey {
@@ -47,6 +54,9 @@ impl ReportKey {
             ReportKey::MeasuredCp => "measured_cp",
             ReportKey::OperatingState => "operating_state",
             ReportKey::JawMeasuredJs => "jaw/measured_js",
+            ReportKey::Error => "error",
+            ReportKey::Warning => "warning",
+            ReportKey::Status => "status",
         }
     }
 }
@@ -99,6 +109,12 @@ pub struct Reports {
     pub measured_cp: Option<Frame>,
     pub operating_state: Option<OperatingState>,
     pub jaw_position_rad: Option<f64>,
+    /// The arm's `error` event text.
+    pub error: Option<ArmText>,
+    /// The arm's `warning` event text.
+    pub warning: Option<ArmText>,
+    /// A `status` event came (its text is not used).
+    pub status: bool,
     /// Keys skipped because the controller does not use them (e.g. `measured_js`).
     pub unknown_keys: u32,
 }
@@ -291,6 +307,64 @@ struct StateJointIn {
     valid: bool,
 }
 
+/// An `mtsMessage` payload (`{"Message": "...", "Counter": n, "Timestamp": t}`) or, from
+/// cisst before 1.1, the bare `std::string` the message events carried then.
+struct MessageIn(ArmText);
+
+impl<'de> Deserialize<'de> for MessageIn {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Text(ArmText);
+        impl<'de> Deserialize<'de> for Text {
+            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                struct V;
+                impl Visitor<'_> for V {
+                    type Value = Text;
+                    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                        f.write_str("a message string")
+                    }
+                    fn visit_str<E: de::Error>(self, v: &str) -> Result<Text, E> {
+                        Ok(Text(ArmText::new(v)))
+                    }
+                }
+                d.deserialize_str(V)
+            }
+        }
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = MessageIn;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("an mtsMessage object with a \"Message\" string, or a string")
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<MessageIn, E> {
+                Ok(MessageIn(ArmText::new(v)))
+            }
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<MessageIn, A::Error> {
+                let mut text = None;
+                while let Some(KeyIn(key)) = map.next_key::<KeyIn<MessageField>>()? {
+                    if key.is_some() {
+                        text = Some(map.next_value::<Text>()?.0);
+                    } else {
+                        map.next_value::<IgnoredAny>()?;
+                    }
+                }
+                text.map(MessageIn)
+                    .ok_or_else(|| de::Error::missing_field("Message"))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+#[derive(Clone, Copy)]
+struct MessageField;
+
+impl KeyName for MessageField {
+    const ALL: &'static [Self] = &[MessageField];
+    fn key_name(self) -> &'static str {
+        "Message"
+    }
+}
+
 /// A top-level key, recognised without allocating (escaped keys included).
 struct KeyIn<K>(Option<K>);
 
@@ -304,6 +378,9 @@ impl KeyName for ReportKey {
         ReportKey::MeasuredCp,
         ReportKey::OperatingState,
         ReportKey::JawMeasuredJs,
+        ReportKey::Error,
+        ReportKey::Warning,
+        ReportKey::Status,
     ];
     fn key_name(self) -> &'static str {
         self.name()
@@ -401,6 +478,16 @@ impl<'de> Visitor<'de> for ReportSeed<'_> {
                     }
                     self.out.jaw_position_rad = Some(j.position[0]);
                 }
+                Some(ReportKey::Error) => {
+                    self.out.error = Some(map.next_value::<MessageIn>()?.0);
+                }
+                Some(ReportKey::Warning) => {
+                    self.out.warning = Some(map.next_value::<MessageIn>()?.0);
+                }
+                Some(ReportKey::Status) => {
+                    map.next_value::<MessageIn>()?;
+                    self.out.status = true;
+                }
             }
             *self.current = None;
         }
@@ -447,7 +534,12 @@ pub fn decode_reports(bytes: &[u8]) -> Result<Reports, DecodeError> {
     if let Some(reason) = rejected {
         return Err(reason);
     }
-    if out.measured_cp.is_none() && out.operating_state.is_none() && out.jaw_position_rad.is_none()
+    if out.measured_cp.is_none()
+        && out.operating_state.is_none()
+        && out.jaw_position_rad.is_none()
+        && out.error.is_none()
+        && out.warning.is_none()
+        && !out.status
     {
         return Err(DecodeError::NoKnownKey);
     }
@@ -584,6 +676,23 @@ struct MeasuredCpMsg<'a> {
     measured_cp: MeasuredCpOut<'a>,
 }
 
+/// How `prmOperatingState::State` is written: cisst 1.3 and later write the enum's name
+/// (`"ENABLED"`), cisst 1.2.x its integer value (`2`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateEncoding {
+    #[default]
+    Name,
+    Integer,
+}
+
+#[derive(Serialize)]
+#[serde(untagged)]
+enum StateOut {
+    Name(&'static str),
+    Integer(u8),
+}
+
 #[derive(Serialize)]
 struct OperatingStateOut {
     #[serde(rename = "AutomaticTimestamp")]
@@ -593,9 +702,7 @@ struct OperatingStateOut {
     #[serde(rename = "IsHomed")]
     is_homed: bool,
     #[serde(rename = "State")]
-    state: u8,
-    #[serde(rename = "SubState")]
-    sub_state: &'static str,
+    state: StateOut,
     #[serde(rename = "Timestamp")]
     timestamp: f64,
     #[serde(rename = "Valid")]
@@ -670,10 +777,21 @@ pub fn encode_measured_cp(
     write_json(&msg, buf)
 }
 
-/// `{"operating_state": …}` as the streamer sends it (periodically and as an event).
+/// `{"operating_state": …}` as the streamer sends it (periodically and as an event), with
+/// `State` as its name (cisst ≥ 1.3).
 pub fn encode_operating_state(
     state: &OperatingState,
     timestamp_s: f64,
+    buf: &mut [u8; MAX_DATAGRAM],
+) -> Result<usize, EncodeError> {
+    encode_operating_state_as(state, timestamp_s, StateEncoding::Name, buf)
+}
+
+/// [`encode_operating_state`] with `State` written as `encoding` says.
+pub fn encode_operating_state_as(
+    state: &OperatingState,
+    timestamp_s: f64,
+    encoding: StateEncoding,
     buf: &mut [u8; MAX_DATAGRAM],
 ) -> Result<usize, EncodeError> {
     let msg = OperatingStateMsg {
@@ -681,8 +799,10 @@ pub fn encode_operating_state(
             automatic_timestamp: false,
             is_busy: state.is_busy,
             is_homed: state.is_homed,
-            state: state.mode.code(),
-            sub_state: "",
+            state: match encoding {
+                StateEncoding::Name => StateOut::Name(state.mode.name()),
+                StateEncoding::Integer => StateOut::Integer(state.mode.code()),
+            },
             timestamp: if timestamp_s.is_finite() {
                 timestamp_s
             } else {
@@ -718,4 +838,45 @@ pub fn encode_jaw_measured_js(
         },
     };
     write_json(&msg, buf)
+}
+
+#[derive(Serialize)]
+struct MessageOut<'a> {
+    #[serde(rename = "Counter")]
+    counter: u64,
+    #[serde(rename = "Message")]
+    message: &'a str,
+    #[serde(rename = "Timestamp")]
+    timestamp: f64,
+}
+
+/// The arm's message event (`key` is [`ReportKey::Error`], `Warning` or `Status`) as the
+/// streamer forwards it: `{"error": {"Counter": n, "Message": "...", "Timestamp": t}}`.
+pub fn encode_message_event(
+    key: ReportKey,
+    message: &str,
+    counter: u64,
+    timestamp_s: f64,
+    buf: &mut [u8; MAX_DATAGRAM],
+) -> Result<usize, EncodeError> {
+    let payload = MessageOut {
+        counter,
+        message,
+        timestamp: if timestamp_s.is_finite() {
+            timestamp_s
+        } else {
+            0.0
+        },
+    };
+    let mut w = SliceWriter::new(buf);
+    let mut map = serde_json::Serializer::new(&mut w);
+    let r = {
+        use serde::ser::{SerializeMap, Serializer};
+        (&mut map).serialize_map(Some(1)).and_then(|mut m| {
+            m.serialize_entry(key.name(), &payload)?;
+            m.end()
+        })
+    };
+    r.map_err(|_| EncodeError::TooLarge)?;
+    Ok(w.len())
 }

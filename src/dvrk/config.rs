@@ -4,7 +4,7 @@
 //! Owns the keys, their defaults and their validation (key path relative to the section and
 //! the reason). Addresses are parsed here once so the shells can rely on them.
 
-use super::codec::MAX_ARM_NAME;
+use super::codec::{MAX_ARM_NAME, StateEncoding};
 use crate::config::check::positive_up_to;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -16,11 +16,27 @@ pub struct DvrkConfig {
     /// Arm name as the dVRK console knows it (the simulated arm reports it as `MovingFrame`).
     pub arm: String,
     /// UDP address the client binds, `host:port`: the streamer configuration's `ip`/`port`.
+    /// The client receives and sends on this one socket (the streamer replies to whoever
+    /// sent it a datagram last).
     pub listen: String,
-    /// The streamer's address. Only datagrams from its IP are accepted; commands go to the
-    /// port the streamer last sent from, or to this port before anything arrived. Port 0:
-    /// learn it (the real streamer sends from an ephemeral port). The simulated arm binds it.
+    /// The streamer's address. Only datagrams from it are accepted and commands go only to
+    /// it. Port 0 (the default): pin the port of the first well-formed datagram from this IP
+    /// (the real streamer sends from an ephemeral port); anything from another port is then
+    /// counted and dropped. With `dvrk.sim.enabled` the port must be 0 (the simulated arm,
+    /// like the streamer, sends from an ephemeral port on this IP).
     pub streamer: String,
+    /// A move completes only with the measured position this close to its goal, m.
+    pub goal_tolerance_m: f64,
+    /// A jaw move completes only with the measured jaw this close to its goal, rad (loose:
+    /// a jaw closing on tissue stops short of its goal).
+    pub jaw_goal_tolerance_rad: f64,
+    /// A `measured_cp` farther than this from the arm's base origin is a link fault, m.
+    pub pose_bound_m: f64,
+    /// A `measured_cp` that moved faster than this since the previous one (plus
+    /// `pose_jump_slack_m`) is a link fault, m/s.
+    pub max_pose_speed_m_per_s: f64,
+    /// Allowance for arrival jitter in the jump check, m.
+    pub pose_jump_slack_m: f64,
     /// A tracked command not complete this long after it was sent fails with a timeout.
     pub command_timeout_s: f64,
     /// No datagram from the streamer for this long: the link is down.
@@ -38,6 +54,11 @@ impl Default for DvrkConfig {
             arm: "PSM1".to_string(),
             listen: "127.0.0.1:48060".to_string(),
             streamer: "127.0.0.1:0".to_string(),
+            goal_tolerance_m: 0.005,
+            jaw_goal_tolerance_rad: 0.1,
+            pose_bound_m: 0.5,
+            max_pose_speed_m_per_s: 2.0,
+            pose_jump_slack_m: 0.01,
             command_timeout_s: 10.0,
             link_timeout_s: 0.5,
             poll_interval_ms: 5,
@@ -155,6 +176,9 @@ pub struct SimArmConfig {
     /// Fault injected `fault_after_s` after start (`none`: never).
     pub fault: SimFault,
     pub fault_after_s: f64,
+    /// How the simulated streamer writes `operating_state`'s `State`: `name` (cisst ≥ 1.3,
+    /// `"ENABLED"`) or `integer` (cisst 1.2.x, `2`).
+    pub state_encoding: StateEncoding,
 }
 
 impl Default for SimArmConfig {
@@ -186,6 +210,7 @@ impl Default for SimArmConfig {
             },
             fault: SimFault::None,
             fault_after_s: 0.0,
+            state_encoding: StateEncoding::Name,
         }
     }
 }
@@ -276,6 +301,20 @@ impl DvrkConfig {
                 format!("`{}`: give the streamer host's IP address", self.streamer),
             ));
         }
+        if self.sim.enabled && self.streamer_addr()?.port() != 0 {
+            return Err((
+                "streamer".into(),
+                format!(
+                    "`{}`: with sim.enabled the port must be 0 (the simulated arm sends from an ephemeral port, as the real streamer does)",
+                    self.streamer
+                ),
+            ));
+        }
+        positive_up_to("goal_tolerance_m", self.goal_tolerance_m, 0.1)?;
+        positive_up_to("jaw_goal_tolerance_rad", self.jaw_goal_tolerance_rad, 3.2)?;
+        positive_up_to("pose_bound_m", self.pose_bound_m, 10.0)?;
+        positive_up_to("max_pose_speed_m_per_s", self.max_pose_speed_m_per_s, 100.0)?;
+        positive_up_to("pose_jump_slack_m", self.pose_jump_slack_m, 1.0)?;
         positive_up_to("command_timeout_s", self.command_timeout_s, 3600.0)?;
         positive_up_to("link_timeout_s", self.link_timeout_s, 60.0)?;
         if self.poll_interval_ms == 0 || self.poll_interval_ms > 1000 {

@@ -78,6 +78,84 @@ pub enum ArmError {
         addr: SocketAddr,
         error: std::io::ErrorKind,
     },
+    /// Latched by the receive side: the arm reported an error, or the link delivered a pose
+    /// the arm cannot have. Every later motion command is refused with it.
+    #[error("{0}")]
+    Latched(LinkFault),
+}
+
+/// Longest arm message kept (longer ones are cut at a character boundary).
+pub const ARM_TEXT_MAX: usize = 80;
+
+/// The text of an arm error or warning, held inline so it stays `Copy` and allocation-free.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct ArmText {
+    bytes: [u8; ARM_TEXT_MAX],
+    len: u8,
+}
+
+impl ArmText {
+    /// `text`, cut to at most [`ARM_TEXT_MAX`] bytes at a character boundary.
+    pub fn new(text: &str) -> ArmText {
+        let mut end = text.len().min(ARM_TEXT_MAX);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut bytes = [0u8; ARM_TEXT_MAX];
+        bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
+        ArmText {
+            bytes,
+            len: end as u8,
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        // Built from a `&str` cut at a character boundary, so always UTF-8.
+        std::str::from_utf8(&self.bytes[..usize::from(self.len)]).unwrap_or("")
+    }
+
+    pub(crate) fn raw(&self) -> (&[u8; ARM_TEXT_MAX], u8) {
+        (&self.bytes, self.len)
+    }
+
+    pub(crate) fn from_raw(bytes: [u8; ARM_TEXT_MAX], len: u8) -> ArmText {
+        let len = usize::from(len).min(ARM_TEXT_MAX);
+        ArmText::new(std::str::from_utf8(&bytes[..len]).unwrap_or("(not UTF-8)"))
+    }
+}
+
+impl std::fmt::Debug for ArmText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl std::fmt::Display for ArmText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A fault the receive side latches: it stops the task and refuses every later motion command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+pub enum LinkFault {
+    /// The arm's `error` event (`mtsMessage`), forwarded by the streamer.
+    #[error("dVRK arm error: {0}")]
+    Arm(ArmText),
+    /// A `measured_cp` farther from the arm's base than `dvrk.pose_bound_m`.
+    #[error(
+        "dVRK link fault: measured_cp {distance_mm} mm from the base origin, beyond dvrk.pose_bound_m ({limit_mm} mm); not accepted as the arm's pose"
+    )]
+    PoseOutOfBound { distance_mm: u32, limit_mm: u32 },
+    /// A `measured_cp` that moved farther since the previous one than the arm can move.
+    #[error(
+        "dVRK link fault: measured_cp jumped {jump_mm} mm in {dt_ms} ms (at most {limit_mm} mm possible: dvrk.max_pose_speed_m_per_s, dvrk.pose_jump_slack_m); not accepted as the arm's pose"
+    )]
+    PoseJump {
+        jump_mm: u32,
+        dt_ms: u32,
+        limit_mm: u32,
+    },
 }
 
 /// A tracked command that did not complete.

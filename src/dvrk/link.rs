@@ -1,29 +1,47 @@
-//! The pure core of the client's receive side: decode each datagram, keep the latest arm
-//! state, and turn the arm's busy → idle transitions into completions of the command in flight.
+//! The pure core of the client's receive side: accept datagrams from the pinned streamer
+//! only, decode them, keep the latest arm state, check each pose is one the arm can have,
+//! latch the arm's errors, and turn the arm's busy → idle transitions into completions of the
+//! command in flight.
 //!
-//! Owns the completion rule, the arm-readiness rule ([`health`]) and the per-reason counters.
-//! Time is a parameter (`u64` ns CLOCK_MONOTONIC arrival times); no I/O, no clock.
+//! Owns the source rule, the completion rule, the pose plausibility rule, the arm-readiness
+//! rule ([`health`]) and the per-reason counters. Time is a parameter (`u64` ns
+//! CLOCK_MONOTONIC arrival times); no I/O, no clock.
 //!
-//! Completion rule. Moves (`move_cp`, `jaw/move_jp`) complete at the first busy → idle
-//! transition the arm reports after the command was sent: an `IsBusy: true` report must be
-//! seen first, so the idle reports that arrive during the command latency are not mistaken
-//! for the end. `hold` completes at the first idle report after it was sent. `servo_cp` is
-//! never tracked and leaves the command in flight be (full synchronisation streams it while a
-//! move runs). A new tracked command replaces the one in flight (counted as `superseded`); a
-//! command sent while the arm is still busy with an earlier one may complete when that one
-//! ends (counted as `sent_while_busy` by the client). A FAULT, DISABLED/PAUSED or unhomed
-//! report fails the command in flight, and so does `command_timeout` without completion.
+//! Source rule. Only datagrams from the streamer's IP are read. With a configured port
+//! (`dvrk.streamer = "host:port"`), only that port; with port 0 the first well-formed
+//! datagram from the IP pins its port ([`LinkCore::peer`]; the client sends every command
+//! there). Anything from another IP or port is counted (`wrong_source`, `wrong_port`) and
+//! dropped: it never updates the state and never moves the pin.
+//!
+//! Completion rule. A move (`move_cp`, `jaw/move_jp`) completes when, after the command was
+//! sent, the arm reported `IsBusy: true` and then `IsBusy: false` with the measured pose
+//! (for `jaw/move_jp` the measured jaw) within `dvrk.goal_tolerance_m`
+//! (`dvrk.jaw_goal_tolerance_rad`) of the goal. An idle report that ends a busy period away
+//! from the goal (a busy flap, a move cancelled by a `servo_cp`, a forged report) completes
+//! nothing: it is counted as `idle_off_goal` and the command waits for another busy period;
+//! a move that never completes still fails at `command_timeout_s`. `hold` completes at the
+//! first idle report after it was sent. `servo_cp` is never tracked and leaves the command in
+//! flight be. A new tracked command replaces the one in flight (`superseded`). A FAULT,
+//! DISABLED/PAUSED or unhomed report fails the command in flight.
+//!
+//! Latched faults ([`LinkFault`]). The arm's `error` event, a `measured_cp` farther from the
+//! base than `dvrk.pose_bound_m`, and a `measured_cp` that moved farther since the previous
+//! one than `dvrk.max_pose_speed_m_per_s` × the time between them + `dvrk.pose_jump_slack_m`
+//! are latched in [`ArmState::fault`]: the pose is not taken, the command in flight fails with
+//! the fault, and [`health`] refuses every later motion command with it. The arm's `warning`
+//! events are counted (the client prints them).
 
 use super::codec::{DecodeError, decode_reports};
-use super::error::{ArmError, CommandFailure};
-use super::message::{ArmMode, CommandKind, Frame, OperatingState};
+use super::config::DvrkConfig;
+use super::error::{ARM_TEXT_MAX, ArmError, ArmText, CommandFailure, LinkFault};
+use super::message::{ArmMode, Command, CommandKind, Frame, OperatingState};
 use super::snapshot::shared_counters;
 use std::net::{IpAddr, SocketAddr};
 
 /// The latest arm state as reported by the streamer, with arrival times (`…_ns == 0`: never).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmState {
-    /// Last `measured_cp`.
+    /// Last accepted `measured_cp`.
     pub pose: Frame,
     pub pose_ns: u64,
     /// Last `operating_state`.
@@ -34,10 +52,13 @@ pub struct ArmState {
     pub jaw_ns: u64,
     /// Arrival of the last accepted datagram of any kind.
     pub last_rx_ns: u64,
+    /// The first latched fault (arm error or implausible pose), if any.
+    pub fault: Option<LinkFault>,
 }
 
+const TEXT_WORDS: usize = ARM_TEXT_MAX / 8;
 /// Number of words an [`ArmState`] packs into for lock-free publication.
-pub const ARM_STATE_WORDS: usize = 18;
+pub const ARM_STATE_WORDS: usize = 21 + TEXT_WORDS;
 
 impl Default for ArmState {
     fn default() -> Self {
@@ -53,7 +74,59 @@ impl Default for ArmState {
             jaw_rad: 0.0,
             jaw_ns: 0,
             last_rx_ns: 0,
+            fault: None,
         }
+    }
+}
+
+fn fault_to_words(f: Option<LinkFault>, w: &mut [u64]) {
+    let (code, a, b, c) = match f {
+        None => (0, 0, 0, 0),
+        Some(LinkFault::Arm(text)) => {
+            let (bytes, len) = text.raw();
+            for (i, chunk) in bytes.chunks_exact(8).enumerate() {
+                let mut word = [0u8; 8];
+                word.copy_from_slice(chunk);
+                w[3 + i] = u64::from_le_bytes(word);
+            }
+            (1, u32::from(len), 0, 0)
+        }
+        Some(LinkFault::PoseOutOfBound {
+            distance_mm,
+            limit_mm,
+        }) => (2, distance_mm, limit_mm, 0),
+        Some(LinkFault::PoseJump {
+            jump_mm,
+            dt_ms,
+            limit_mm,
+        }) => (3, jump_mm, dt_ms, limit_mm),
+    };
+    w[0] = code | u64::from(a) << 8;
+    w[1] = u64::from(b);
+    w[2] = u64::from(c);
+}
+
+fn fault_from_words(w: &[u64]) -> Option<LinkFault> {
+    let a = (w[0] >> 8) as u32;
+    let (b, c) = (w[1] as u32, w[2] as u32);
+    match w[0] & 0xff {
+        1 => {
+            let mut bytes = [0u8; ARM_TEXT_MAX];
+            for (i, chunk) in bytes.chunks_exact_mut(8).enumerate() {
+                chunk.copy_from_slice(&w[3 + i].to_le_bytes());
+            }
+            Some(LinkFault::Arm(ArmText::from_raw(bytes, a as u8)))
+        }
+        2 => Some(LinkFault::PoseOutOfBound {
+            distance_mm: a,
+            limit_mm: b,
+        }),
+        3 => Some(LinkFault::PoseJump {
+            jump_mm: a,
+            dt_ms: b,
+            limit_mm: c,
+        }),
+        _ => None,
     }
 }
 
@@ -74,6 +147,7 @@ impl ArmState {
         w[15] = self.jaw_rad.to_bits();
         w[16] = self.jaw_ns;
         w[17] = self.last_rx_ns;
+        fault_to_words(self.fault, &mut w[18..]);
         w
     }
 
@@ -94,12 +168,16 @@ impl ArmState {
             jaw_rad: f(15),
             jaw_ns: w[16],
             last_rx_ns: w[17],
+            fault: fault_from_words(&w[18..]),
         }
     }
 }
 
 /// Whether the arm can take a motion command at `now_ns`, judged from its latest state.
 pub fn health(state: &ArmState, now_ns: u64, link_timeout_ns: u64) -> Result<(), ArmError> {
+    if let Some(f) = state.fault {
+        return Err(ArmError::Latched(f));
+    }
     if state.last_rx_ns == 0 || state.state_ns == 0 {
         return Err(ArmError::NotConnected);
     }
@@ -122,19 +200,48 @@ fn fault_of(s: &OperatingState) -> Option<ArmError> {
     }
 }
 
+/// Where a tracked move must end for its busy → idle transition to complete it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Goal {
+    /// `hold` (and the untracked `servo_cp`): no position to reach.
+    None,
+    /// `move_cp`: the goal's translation, m.
+    Translation([f64; 3]),
+    /// `jaw/move_jp`: the jaw angle, rad.
+    Jaw(f64),
+}
+
 /// A command the client sent, as handed to the receive side.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sent {
     pub command_id: u64,
     pub kind: CommandKind,
     pub sent_ns: u64,
+    pub goal: Goal,
 }
 
-pub(crate) const SENT_WORDS: usize = 3;
+impl Sent {
+    /// `cmd`, sent with id `command_id` at `sent_ns`.
+    pub fn of(cmd: &Command, command_id: u64, sent_ns: u64) -> Sent {
+        let goal = match cmd {
+            Command::MoveCp(f) => Goal::Translation(f.translation),
+            Command::JawMoveJp(a) => Goal::Jaw(*a),
+            Command::ServoCp(_) | Command::Hold => Goal::None,
+        };
+        Sent {
+            command_id,
+            kind: cmd.kind(),
+            sent_ns,
+            goal,
+        }
+    }
+}
+
+pub(crate) const SENT_WORDS: usize = 6;
 
 /// What the release thread publishes: the command just sent, or the cancellation of one
 /// whose send failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SentUpdate {
     Sent(Sent),
     Cancelled { command_id: u64 },
@@ -143,17 +250,38 @@ pub enum SentUpdate {
 impl SentUpdate {
     pub(crate) fn to_words(self) -> [u64; SENT_WORDS] {
         match self {
-            SentUpdate::Sent(s) => [s.command_id, s.sent_ns, s.kind.to_code()],
-            SentUpdate::Cancelled { command_id } => [command_id, 0, 0],
+            SentUpdate::Sent(s) => {
+                let (g, tag) = match s.goal {
+                    Goal::None => ([0.0; 3], 0),
+                    Goal::Translation(t) => (t, 1),
+                    Goal::Jaw(a) => ([a, 0.0, 0.0], 2),
+                };
+                [
+                    s.command_id,
+                    s.sent_ns,
+                    s.kind.to_code() | tag << 8,
+                    g[0].to_bits(),
+                    g[1].to_bits(),
+                    g[2].to_bits(),
+                ]
+            }
+            SentUpdate::Cancelled { command_id } => [command_id, 0, 0, 0, 0, 0],
         }
     }
 
     pub(crate) fn from_words(w: &[u64; SENT_WORDS]) -> SentUpdate {
-        match CommandKind::from_code(w[2]) {
+        let g = |i: usize| f64::from_bits(w[i]);
+        let goal = match w[2] >> 8 {
+            1 => Goal::Translation([g(3), g(4), g(5)]),
+            2 => Goal::Jaw(g(3)),
+            _ => Goal::None,
+        };
+        match CommandKind::from_code(w[2] & 0xff) {
             Some(kind) => SentUpdate::Sent(Sent {
                 command_id: w[0],
                 kind,
                 sent_ns: w[1],
+                goal,
             }),
             None => SentUpdate::Cancelled { command_id: w[0] },
         }
@@ -190,6 +318,8 @@ shared_counters! {
     accepted,
     /// Dropped: from an IP other than the streamer's.
     wrong_source,
+    /// Dropped: from the streamer's IP but not its (configured or pinned) port.
+    wrong_port,
     /// Dropped: zero bytes.
     empty,
     /// Dropped: longer than the datagram limit.
@@ -206,8 +336,19 @@ shared_counters! {
     not_valid,
     /// Dropped: a `measured_cp` whose rotation is not a rotation.
     not_rotation,
+    /// Link faults: a `measured_cp` outside `pose_bound_m` or jumping faster than the arm can
+    /// move (not taken as the pose; latched).
+    implausible_pose,
+    /// The arm's `error` events (latched).
+    arm_errors,
+    /// The arm's `warning` events.
+    arm_warnings,
+    /// The arm's `status` events.
+    arm_status,
     /// Keys skipped inside accepted or dropped datagrams (reports the controller ignores).
     unknown_keys,
+    /// Busy periods of a tracked move that ended away from its goal (completed nothing).
+    idle_off_goal,
     /// Tracked commands replaced by a newer command before they completed.
     superseded,
     /// Completions and failures dropped because the completion ring was full.
@@ -216,7 +357,7 @@ shared_counters! {
     socket_errors,
     /// Completions delivered.
     completed,
-    /// Command failures delivered (fault, not enabled, not homed, timeout).
+    /// Command failures delivered (fault, not enabled, not homed, arm error, timeout).
     failed,
 }
 
@@ -240,6 +381,7 @@ impl LinkCounters {
     /// Datagrams dropped for any reason.
     pub fn dropped(&self) -> u64 {
         self.wrong_source
+            + self.wrong_port
             + self.empty
             + self.too_large
             + self.not_json
@@ -248,6 +390,31 @@ impl LinkCounters {
             + self.bad_payload
             + self.not_valid
             + self.not_rotation
+    }
+}
+
+/// The receive side's checks, from the `[dvrk]` section.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkChecks {
+    pub command_timeout_ns: u64,
+    pub goal_tolerance_m: f64,
+    pub jaw_goal_tolerance_rad: f64,
+    pub pose_bound_m: f64,
+    pub max_pose_speed_m_per_s: f64,
+    pub pose_jump_slack_m: f64,
+}
+
+impl LinkChecks {
+    /// The checks `cfg` configures.
+    pub fn of(cfg: &DvrkConfig) -> LinkChecks {
+        LinkChecks {
+            command_timeout_ns: (cfg.command_timeout_s * 1e9).round() as u64,
+            goal_tolerance_m: cfg.goal_tolerance_m,
+            jaw_goal_tolerance_rad: cfg.jaw_goal_tolerance_rad,
+            pose_bound_m: cfg.pose_bound_m,
+            max_pose_speed_m_per_s: cfg.max_pose_speed_m_per_s,
+            pose_jump_slack_m: cfg.pose_jump_slack_m,
+        }
     }
 }
 
@@ -269,21 +436,49 @@ pub enum Handled {
 /// The receive side's state machine.
 #[derive(Debug, Clone)]
 pub struct LinkCore {
-    streamer_ip: IpAddr,
-    command_timeout_ns: u64,
+    streamer: SocketAddr,
+    pinned: Option<SocketAddr>,
+    checks: LinkChecks,
     state: ArmState,
     tracked: Option<Tracked>,
+    last_warning: Option<ArmText>,
     counters: LinkCounters,
 }
 
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn mm(m: f64) -> u32 {
+    (m * 1e3).round().clamp(0.0, f64::from(u32::MAX)) as u32
+}
+
 impl LinkCore {
-    /// `streamer_ip`: only datagrams from it are accepted.
+    /// The default `[dvrk]` checks with `command_timeout_ns`; only datagrams from
+    /// `streamer_ip` are accepted, the port pinned at first contact.
     pub fn new(streamer_ip: IpAddr, command_timeout_ns: u64) -> LinkCore {
-        LinkCore {
-            streamer_ip: streamer_ip.to_canonical(),
+        let checks = LinkChecks {
             command_timeout_ns,
+            ..LinkChecks::of(&DvrkConfig::default())
+        };
+        LinkCore::with_checks(SocketAddr::new(streamer_ip, 0), checks)
+    }
+
+    /// Only datagrams from `streamer` are accepted (port 0: the first well-formed one from
+    /// its IP pins the port).
+    pub fn with_checks(streamer: SocketAddr, checks: LinkChecks) -> LinkCore {
+        let streamer = SocketAddr::new(streamer.ip().to_canonical(), streamer.port());
+        LinkCore {
+            streamer,
+            pinned: (streamer.port() != 0).then_some(streamer),
+            checks,
             state: ArmState::default(),
             tracked: None,
+            last_warning: None,
             counters: LinkCounters::default(),
         }
     }
@@ -301,11 +496,26 @@ impl LinkCore {
         self.tracked.map(|t| t.sent)
     }
 
+    /// The streamer's address, once configured or pinned: where commands go.
+    pub fn peer(&self) -> Option<SocketAddr> {
+        self.pinned
+    }
+
+    /// The arm's last `warning` text, if any.
+    pub fn last_warning(&self) -> Option<ArmText> {
+        self.last_warning
+    }
+
     /// A datagram from `src` arrived at `arrival_ns`.
     pub fn on_datagram(&mut self, bytes: &[u8], src: SocketAddr, arrival_ns: u64) -> Handled {
         self.counters.received += 1;
-        if src.ip().to_canonical() != self.streamer_ip {
+        let src = SocketAddr::new(src.ip().to_canonical(), src.port());
+        if src.ip() != self.streamer.ip() {
             self.counters.wrong_source += 1;
+            return Handled::Dropped;
+        }
+        if self.pinned.is_some_and(|p| p != src) {
+            self.counters.wrong_port += 1;
             return Handled::Dropped;
         }
         let reports = match decode_reports(bytes) {
@@ -315,27 +525,84 @@ impl LinkCore {
                 return Handled::Dropped;
             }
         };
+        self.pinned.get_or_insert(src);
         self.counters.accepted += 1;
         self.counters.unknown_keys += u64::from(reports.unknown_keys);
         self.state.last_rx_ns = arrival_ns;
-        if let Some(pose) = reports.measured_cp {
-            self.state.pose = pose;
-            self.state.pose_ns = arrival_ns;
+        let mut event = None;
+        if let Some(pose) = reports.measured_cp
+            && let Some(fault) = self.on_pose(pose, arrival_ns)
+        {
+            self.counters.implausible_pose += 1;
+            event = self.latch(fault, arrival_ns);
         }
         if let Some(jaw) = reports.jaw_position_rad {
             self.state.jaw_rad = jaw;
             self.state.jaw_ns = arrival_ns;
         }
-        let event = reports.operating_state.and_then(|os| {
+        if let Some(text) = reports.error {
+            self.counters.arm_errors += 1;
+            event = event.or(self.latch(LinkFault::Arm(text), arrival_ns));
+        }
+        if let Some(text) = reports.warning {
+            self.counters.arm_warnings += 1;
+            self.last_warning = Some(text);
+        }
+        self.counters.arm_status += u64::from(reports.status);
+        if let Some(os) = reports.operating_state {
             self.state.operating = os;
             self.state.state_ns = arrival_ns;
-            self.on_operating_state(os, arrival_ns)
-        });
+            event = event.or(self.on_operating_state(os, arrival_ns));
+        }
         Handled::Accepted(event)
     }
 
+    /// Take `pose` unless it is implausible (then the fault, and the pose is not taken).
+    fn on_pose(&mut self, pose: Frame, t_ns: u64) -> Option<LinkFault> {
+        let c = &self.checks;
+        let r = distance(&pose.translation, &[0.0; 3]);
+        if r > c.pose_bound_m {
+            return Some(LinkFault::PoseOutOfBound {
+                distance_mm: mm(r),
+                limit_mm: mm(c.pose_bound_m),
+            });
+        }
+        if self.state.pose_ns != 0 {
+            let dt_s = t_ns.saturating_sub(self.state.pose_ns) as f64 * 1e-9;
+            let jump = distance(&pose.translation, &self.state.pose.translation);
+            let limit = c.pose_jump_slack_m + c.max_pose_speed_m_per_s * dt_s;
+            if jump > limit {
+                return Some(LinkFault::PoseJump {
+                    jump_mm: mm(jump),
+                    dt_ms: (dt_s * 1e3).round() as u32,
+                    limit_mm: mm(limit),
+                });
+            }
+        }
+        self.state.pose = pose;
+        self.state.pose_ns = t_ns;
+        None
+    }
+
+    /// Latch `fault` (the first one stays) and fail the command in flight with it.
+    fn latch(&mut self, fault: LinkFault, t_ns: u64) -> Option<CompletionEvent> {
+        let fault = *self.state.fault.get_or_insert(fault);
+        let sent = self.tracked.take()?.sent;
+        Some(self.fail(sent, t_ns, ArmError::Latched(fault)))
+    }
+
+    fn near_goal(&self, goal: Goal) -> bool {
+        match goal {
+            Goal::None => true,
+            Goal::Translation(t) => {
+                distance(&self.state.pose.translation, &t) <= self.checks.goal_tolerance_m
+            }
+            Goal::Jaw(a) => (self.state.jaw_rad - a).abs() <= self.checks.jaw_goal_tolerance_rad,
+        }
+    }
+
     fn on_operating_state(&mut self, os: OperatingState, t_ns: u64) -> Option<CompletionEvent> {
-        let tr = self.tracked.as_mut()?;
+        let tr = self.tracked?;
         let sent = tr.sent;
         if let Some(cause) = fault_of(&os) {
             self.tracked = None;
@@ -344,10 +611,23 @@ impl LinkCore {
         let done = match sent.kind {
             CommandKind::Hold => !os.is_busy,
             _ if os.is_busy => {
-                tr.saw_busy = true;
+                self.tracked = Some(Tracked {
+                    saw_busy: true,
+                    ..tr
+                });
                 false
             }
-            _ => tr.saw_busy,
+            _ if !tr.saw_busy => false,
+            _ if self.near_goal(sent.goal) => true,
+            _ => {
+                // The busy period ended away from the goal: it was not this move's end.
+                self.counters.idle_off_goal += 1;
+                self.tracked = Some(Tracked {
+                    saw_busy: false,
+                    ..tr
+                });
+                false
+            }
         };
         if !done {
             return None;
@@ -399,7 +679,7 @@ impl LinkCore {
                 if self.tracked.is_some() {
                     self.counters.superseded += 1;
                 }
-                self.tracked = sent.kind.is_tracked().then_some(Tracked {
+                self.tracked = Some(Tracked {
                     sent,
                     saw_busy: false,
                 });
@@ -411,7 +691,7 @@ impl LinkCore {
     pub fn on_tick(&mut self, now_ns: u64) -> Option<CompletionEvent> {
         let sent = self.tracked?.sent;
         let waited = now_ns.saturating_sub(sent.sent_ns);
-        if waited <= self.command_timeout_ns {
+        if waited <= self.checks.command_timeout_ns {
             return None;
         }
         self.tracked = None;
@@ -419,7 +699,7 @@ impl LinkCore {
             command_id: sent.command_id,
             kind: sent.kind,
             waited_ms: waited / 1_000_000,
-            limit_ms: self.command_timeout_ns / 1_000_000,
+            limit_ms: self.checks.command_timeout_ns / 1_000_000,
         };
         Some(self.fail(sent, now_ns, cause))
     }
@@ -436,7 +716,10 @@ impl LinkCore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dvrk::codec::{MAX_DATAGRAM, encode_operating_state};
+    use crate::dvrk::codec::{
+        MAX_DATAGRAM, ReportKey, encode_jaw_measured_js, encode_measured_cp, encode_message_event,
+        encode_operating_state,
+    };
     use std::net::Ipv4Addr;
 
     const SRC: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), 40000);
@@ -452,12 +735,30 @@ mod tests {
         buf[..n].to_vec()
     }
 
+    /// The arm's start pose in these tests: where a `move_cp` of [`sent`] goes.
+    const HOME: [f64; 3] = [0.0, 0.0, -0.12];
+
     fn sent(id: u64, kind: CommandKind, t: u64) -> SentUpdate {
-        SentUpdate::Sent(Sent {
-            command_id: id,
-            kind,
-            sent_ns: t,
-        })
+        let cmd = match kind {
+            CommandKind::MoveCp => Command::MoveCp(Frame::from_translation(HOME)),
+            CommandKind::ServoCp => Command::ServoCp(Frame::from_translation(HOME)),
+            CommandKind::JawMoveJp => Command::JawMoveJp(0.0),
+            CommandKind::Hold => Command::Hold,
+        };
+        SentUpdate::Sent(Sent::of(&cmd, id, t))
+    }
+
+    fn pose_datagram(t: [f64; 3]) -> Vec<u8> {
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = encode_measured_cp("PSM1", &Frame::from_translation(t), 1.0, &mut buf).unwrap();
+        buf[..n].to_vec()
+    }
+
+    fn accepted(h: Handled) -> Option<CompletionEvent> {
+        match h {
+            Handled::Accepted(e) => e,
+            Handled::Dropped => panic!("dropped"),
+        }
     }
 
     fn feed(core: &mut LinkCore, busy: bool, t: u64) -> Option<CompletionEvent> {
@@ -470,6 +771,7 @@ mod tests {
     #[test]
     fn a_move_completes_at_busy_to_idle_not_at_the_idle_reports_before_it() {
         let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        accepted(core.on_datagram(&pose_datagram(HOME), SRC, 50));
         core.on_sent(sent(1, CommandKind::MoveCp, 100));
         assert_eq!(feed(&mut core, false, 200), None, "idle during latency");
         assert_eq!(feed(&mut core, true, 300), None);
@@ -565,5 +867,129 @@ mod tests {
                 mode: ArmMode::Paused
             })
         );
+    }
+
+    #[test]
+    fn a_busy_flap_away_from_the_goal_completes_nothing() {
+        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let goal = [0.02, 0.0, -0.12];
+        let cmd = Command::MoveCp(Frame::from_translation(goal));
+        accepted(core.on_datagram(&pose_datagram(HOME), SRC, 50_000_000));
+        core.on_sent(SentUpdate::Sent(Sent::of(&cmd, 1, 100_000_000)));
+        assert_eq!(feed(&mut core, true, 200_000_000), None);
+        // The arm is still 20 mm from the goal: a flap, not the end.
+        assert_eq!(feed(&mut core, false, 300_000_000), None);
+        assert_eq!(core.counters().idle_off_goal, 1);
+        accepted(core.on_datagram(&pose_datagram(goal), SRC, 400_000_000));
+        assert_eq!(
+            feed(&mut core, false, 450_000_000),
+            None,
+            "idle again needs busy first"
+        );
+        assert_eq!(feed(&mut core, true, 500_000_000), None);
+        let done = feed(&mut core, false, 600_000_000).unwrap().unwrap();
+        assert_eq!((done.command_id, done.done_ns), (1, 600_000_000));
+
+        // The jaw is judged by the measured jaw.
+        let mut buf = [0u8; MAX_DATAGRAM];
+        core.on_sent(SentUpdate::Sent(Sent::of(
+            &Command::JawMoveJp(-0.2),
+            2,
+            700_000_000,
+        )));
+        assert_eq!(feed(&mut core, true, 710_000_000), None);
+        assert_eq!(
+            feed(&mut core, false, 720_000_000),
+            None,
+            "jaw still open at 0"
+        );
+        let n = encode_jaw_measured_js(-0.19, 0.0, 1.0, &mut buf).unwrap();
+        accepted(core.on_datagram(&buf[..n], SRC, 730_000_000));
+        assert_eq!(feed(&mut core, true, 740_000_000), None);
+        assert!(feed(&mut core, false, 750_000_000).unwrap().is_ok());
+        assert_eq!(core.counters().idle_off_goal, 2);
+    }
+
+    #[test]
+    fn the_first_port_is_pinned_and_others_never_move_it() {
+        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        assert_eq!(core.peer(), None);
+        assert_eq!(core.on_datagram(b"{", SRC, 1), Handled::Dropped);
+        assert_eq!(core.peer(), None, "a malformed datagram pins nothing");
+        accepted(core.on_datagram(&pose_datagram(HOME), SRC, 2));
+        assert_eq!(core.peer(), Some(SRC));
+        let other = SocketAddr::new(SRC.ip(), SRC.port() + 1);
+        let wild = pose_datagram([0.1, 0.0, -0.12]);
+        assert_eq!(core.on_datagram(&wild, other, 3), Handled::Dropped);
+        assert_eq!((core.peer(), core.counters().wrong_port), (Some(SRC), 1));
+        assert_eq!(core.state().pose.translation, HOME);
+        // A configured port is pinned from the start.
+        let checks = LinkChecks::of(&DvrkConfig::default());
+        let mut core = LinkCore::with_checks(other, checks);
+        assert_eq!(core.on_datagram(&wild, SRC, 1), Handled::Dropped);
+        assert_eq!(core.counters().wrong_port, 1);
+    }
+
+    #[test]
+    fn impossible_poses_and_arm_errors_latch_and_fail_the_command() {
+        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        accepted(core.on_datagram(&pose_datagram(HOME), SRC, 1_000_000));
+        // 0.3, -0.4, 0.5 m: 707 mm from the base, beyond the 500 mm bound.
+        core.on_sent(sent(1, CommandKind::MoveCp, 2_000_000));
+        let f = accepted(core.on_datagram(&pose_datagram([0.3, -0.4, 0.5]), SRC, 3_000_000))
+            .unwrap()
+            .unwrap_err();
+        assert!(matches!(
+            f.cause,
+            ArmError::Latched(LinkFault::PoseOutOfBound {
+                distance_mm: 707,
+                limit_mm: 500
+            })
+        ));
+        assert_eq!(core.state().pose.translation, HOME, "not taken as the pose");
+        assert!(health(core.state(), 3_000_000, u64::MAX).is_err());
+
+        // 50 mm in 10 ms is 5 m/s: a jump.
+        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        accepted(core.on_datagram(&pose_datagram(HOME), SRC, 10_000_000));
+        let jumped = [0.05, 0.0, -0.12];
+        assert_eq!(
+            accepted(core.on_datagram(&pose_datagram(jumped), SRC, 20_000_000)),
+            None
+        );
+        assert!(matches!(
+            core.state().fault,
+            Some(LinkFault::PoseJump { jump_mm: 50, .. })
+        ));
+        assert_eq!(core.counters().implausible_pose, 1);
+        // 5 mm in 10 ms is within the slack: taken.
+        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        accepted(core.on_datagram(&pose_datagram(HOME), SRC, 10_000_000));
+        accepted(core.on_datagram(&pose_datagram([0.005, 0.0, -0.12]), SRC, 20_000_000));
+        assert_eq!(core.state().fault, None);
+
+        // The arm's error event fails the move with its text and latches.
+        let mut buf = [0u8; MAX_DATAGRAM];
+        core.on_sent(sent(2, CommandKind::MoveCp, 30_000_000));
+        let text = "PSM1: unable to solve inverse kinematics";
+        let n = encode_message_event(ReportKey::Error, text, 1, 2.0, &mut buf).unwrap();
+        let f = accepted(core.on_datagram(&buf[..n], SRC, 40_000_000))
+            .unwrap()
+            .unwrap_err();
+        assert_eq!(f.cause.to_string(), format!("dVRK arm error: {text}"));
+        let state = ArmState::from_words(&core.state().to_words());
+        assert_eq!(
+            state,
+            *core.state(),
+            "the latched text survives publication"
+        );
+        assert_eq!(health(&state, 40_000_000, u64::MAX), Err(f.cause));
+        // Warnings are counted, not latched.
+        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let n = encode_message_event(ReportKey::Warning, "joint limit", 1, 2.0, &mut buf).unwrap();
+        accepted(core.on_datagram(&buf[..n], SRC, 1));
+        assert_eq!(core.counters().arm_warnings, 1);
+        assert_eq!(core.state().fault, None);
+        assert_eq!(core.last_warning().unwrap().as_str(), "joint limit");
     }
 }

@@ -58,11 +58,11 @@ pub mod sim;
 pub mod sim_model;
 pub mod snapshot;
 
-pub use client::{ArmClient, SendCounters, StateReader};
+pub use client::{ArmClient, CounterReader, SendCounters, StateReader};
 pub use codec::{DecodeError, EncodeError, MAX_DATAGRAM};
 pub use config::{DvrkConfig, LatencyConfig, SimArmConfig, SimFault};
-pub use error::{ArmError, CommandFailure, StartError};
-pub use link::{ArmState, Completion, CompletionEvent, LinkCounters};
+pub use error::{ArmError, ArmText, CommandFailure, LinkFault, StartError};
+pub use link::{ArmState, Completion, CompletionEvent, Goal, LinkChecks, LinkCounters};
 pub use message::{ArmMode, Command, CommandKind, Frame, OperatingState};
 pub use sim::{SimArmHandle, SimCounters};
 pub use sim_model::{CartesianLimits, SimArmModel, move_duration_s};

@@ -1,18 +1,24 @@
 //! The simulated arm's UDP shell: a thread that speaks the sawSocketStreamer protocol over
-//! loopback around a [`SimArmModel`].
+//! loopback around a [`SimArmModel`], with the real streamer's socket behaviour.
 //!
-//! Owns the simulated streamer's socket, bound to `dvrk.streamer` (so the client learns its
-//! port from what it sends). Every `1 / rate_hz` it sends `measured_cp`, `operating_state`
-//! and `jaw/measured_js` to the client, one per datagram as the current streamer does, and it
-//! sends `operating_state` (with `measured_cp`) at once at every transition; between the two
-//! it waits on the socket for commands with a read timeout that ends at the next periodic
-//! report or model transition. Faults are injected through [`SimArmHandle::inject`] (an
-//! atomic mailbox the thread reads every wake-up). It needs a real clock: for simulated time,
-//! drive [`SimArmModel`] directly.
+//! Owns the simulated streamer's socket. Like the real one it is not bound to a chosen port
+//! (it binds `dvrk.streamer`, whose port must be 0: the OS picks one), it first sends to the
+//! client's `dvrk.listen` (the streamer configuration's `ip`/`port`) and then to the source of
+//! the last datagram it received, whoever sent it (`osaSocket::Receive` replaces its
+//! destination with each datagram's source). Every `1 / rate_hz` it sends `measured_cp`,
+//! `operating_state` and `jaw/measured_js`, one per datagram as the current streamer does;
+//! at every model transition it sends the arm's events first, as the streamer processes
+//! queued events before its read commands: the arm's `error` message when the transition
+//! carries one ([`Transition::error`], as `{"error": {"Counter", "Message", "Timestamp"}}`),
+//! then `operating_state`, then `measured_cp`. `State` is written as `sim.state_encoding`
+//! says (a name by default). Between reports it waits on the socket for commands with a read
+//! timeout that ends at the next periodic report or model transition. Faults are injected
+//! through [`SimArmHandle::inject`] (an atomic mailbox the thread reads every wake-up). It
+//! needs a real clock: for simulated time, drive [`SimArmModel`] directly.
 
 use super::codec::{
-    MAX_DATAGRAM, decode_command, encode_jaw_measured_js, encode_measured_cp,
-    encode_operating_state,
+    MAX_DATAGRAM, ReportKey, StateEncoding, decode_command, encode_jaw_measured_js,
+    encode_measured_cp, encode_message_event, encode_operating_state_as,
 };
 use super::config::{SimArmConfig, SimFault};
 use super::error::StartError;
@@ -47,6 +53,10 @@ shared_counters! {
     superseded,
     /// Report datagrams sent.
     sent,
+    /// Error events sent (transitions that carried the arm's error).
+    errors_sent,
+    /// Times the destination changed to a new datagram source.
+    redirected,
     /// Reports that failed to encode or send.
     send_errors,
     /// Periodic reports skipped because the thread woke too late for them.
@@ -90,7 +100,7 @@ pub struct SimArmHandle {
 }
 
 impl SimArmHandle {
-    /// The simulated streamer's address (where commands go).
+    /// The simulated streamer's address (its ephemeral port: where commands go).
     pub fn local_addr(&self) -> SocketAddr {
         self.local_addr
     }
@@ -129,8 +139,10 @@ impl Drop for SimArmHandle {
 
 struct Shell {
     socket: UdpSocket,
+    /// Where reports go: `dvrk.listen` at first, then the last datagram's source.
     client: SocketAddr,
     arm: String,
+    encoding: StateEncoding,
     t0_ns: u64,
     buf: [u8; MAX_DATAGRAM],
     counters: SimCounters,
@@ -164,9 +176,21 @@ impl Shell {
         if !model.is_answering() {
             return;
         }
-        self.report_pose(model, tr.at_ns);
-        let n = encode_operating_state(&tr.state, self.stamp(tr.at_ns), &mut self.buf);
+        let stamp = self.stamp(tr.at_ns);
+        if let Some(text) = tr.error {
+            self.counters.errors_sent += 1;
+            let n = encode_message_event(
+                ReportKey::Error,
+                text,
+                self.counters.errors_sent,
+                stamp,
+                &mut self.buf,
+            );
+            self.send(n);
+        }
+        let n = encode_operating_state_as(&tr.state, stamp, self.encoding, &mut self.buf);
         self.send(n);
+        self.report_pose(model, tr.at_ns);
     }
 
     fn report_periodic(&mut self, model: &SimArmModel, t_ns: u64) {
@@ -174,7 +198,12 @@ impl Shell {
             return;
         }
         self.report_pose(model, t_ns);
-        let n = encode_operating_state(&model.operating_state(), self.stamp(t_ns), &mut self.buf);
+        let n = encode_operating_state_as(
+            &model.operating_state(),
+            self.stamp(t_ns),
+            self.encoding,
+            &mut self.buf,
+        );
         self.send(n);
         let n = encode_jaw_measured_js(
             model.jaw_rad(),
@@ -192,8 +221,9 @@ impl Shell {
     }
 }
 
-/// Bind `bind` and start the simulated arm `arm`, reporting to `client`. `clock` returns
-/// CLOCK_MONOTONIC ns.
+/// Bind `bind` (port 0, as the real streamer's socket is never bound to a port) and start the
+/// simulated arm `arm`, reporting to `client` until a datagram comes from elsewhere. `clock`
+/// returns CLOCK_MONOTONIC ns.
 pub fn spawn<C>(
     cfg: &SimArmConfig,
     arm: &str,
@@ -230,6 +260,7 @@ where
                 socket,
                 client,
                 arm,
+                encoding: cfg.state_encoding,
                 t0_ns: t0,
                 buf: [0u8; MAX_DATAGRAM],
                 counters: SimCounters::default(),
@@ -266,8 +297,13 @@ where
                     shell.counters.socket_errors += 1;
                 }
                 match shell.socket.recv_from(&mut rx) {
-                    Ok((n, _src)) => {
+                    Ok((n, src)) => {
                         shell.counters.received += 1;
+                        // osaSocket::Receive: every datagram's source becomes the destination.
+                        if src != shell.client {
+                            shell.counters.redirected += 1;
+                            shell.client = src;
+                        }
                         let t = clock();
                         shell.drain(&mut model, t);
                         match decode_command(&rx[..n]) {

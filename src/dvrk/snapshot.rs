@@ -7,6 +7,7 @@
 //! preempted mid-write never stalls it. Used for the arm state (receive thread → anyone) and
 //! the command in flight (release thread → receive thread). `shared_counters!` declares a
 //! counter set together with its relaxed-atomic published copy.
+//! and its named listing (summaries print it, `--json` serialises it).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering, fence};
@@ -93,9 +94,16 @@ macro_rules! shared_counters {
     ($(#[doc = $sdoc:literal])* $name:ident, $shared:ident;
      $($(#[doc = $doc:literal])* $field:ident,)*) => {
         $(#[doc = $sdoc])*
-        #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
         pub struct $name {
             $($(#[doc = $doc])* pub $field: u64,)*
+        }
+
+        impl $name {
+            /// Every counter with its name, in declaration order (for summaries).
+            pub fn named(&self) -> Vec<(&'static str, u64)> {
+                vec![$((stringify!($field), self.$field),)*]
+            }
         }
 
         #[doc = concat!("[`", stringify!($name), "`] published lock-free by the thread that owns them.")]

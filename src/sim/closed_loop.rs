@@ -345,11 +345,8 @@ impl SimArm {
         }
         self.next_id = self.next_id.max(id.saturating_add(1));
         if kind.is_tracked() {
-            self.link.on_sent(SentUpdate::Sent(Sent {
-                command_id: id,
-                kind,
-                sent_ns: now_ns,
-            }));
+            self.link
+                .on_sent(SentUpdate::Sent(Sent::of(&command, id, now_ns)));
         }
         // The driver has caught the model up to `now_ns` before the cycle that sends.
         // The streamer does not answer a refused command; the model counts the refusal.
