@@ -125,7 +125,10 @@ fn reports_round_trip_one_per_datagram_and_all_in_one() {
     };
     let n = encode_operating_state(&os, 12.5, &mut buf).unwrap();
     let v: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
-    assert_eq!(v["operating_state"]["State"], 2, "cisst enums are integers");
+    assert_eq!(
+        v["operating_state"]["State"], "ENABLED",
+        "cisst >= 1.3 writes names"
+    );
     assert_eq!(decode_reports(&buf[..n]).unwrap().operating_state, Some(os));
     let n = encode_jaw_measured_js(0.4, 0.0, 12.5, &mut buf).unwrap();
     assert_eq!(

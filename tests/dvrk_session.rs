@@ -250,7 +250,8 @@ fn everything_the_simulated_arm_sends_is_one_report_under_1_kib() {
         let Ok((n, src)) = rx.recv_from(&mut buf) else {
             continue;
         };
-        assert_eq!(src, sim.local_addr(), "sent from the bound streamer socket");
+        assert_eq!(src, sim.local_addr(), "sent from the streamer socket");
+        assert_ne!(src.port(), 0);
         assert!(n < 1024, "{n} bytes");
         let r = decode_reports(&buf[..n]).expect("well-formed report");
         let kinds = [
@@ -272,18 +273,61 @@ fn everything_the_simulated_arm_sends_is_one_report_under_1_kib() {
 }
 
 #[test]
-fn junk_sent_to_the_client_is_counted_per_reason() {
+fn reports_from_another_port_are_dropped_and_never_redirect_commands() {
     let cfg = config(0.0);
-    let link = start(&cfg);
-    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut link = start(&cfg);
+    let streamer = link.sim.as_ref().unwrap().local_addr();
+    assert_eq!(
+        link.client.peer(),
+        Some(streamer),
+        "pinned at first contact"
+    );
+    let forger = UdpSocket::bind("127.0.0.1:0").unwrap();
     let to = link.client.local_addr();
-    for junk in [&b"not json"[..], b"[]", br#"{"measured_js":{}}"#, b""] {
-        tx.send_to(junk, to).unwrap();
+    let forged = [
+        &br#"{"jaw/measured_js":{"Name":["jaw"],"Position":[0.3],"Velocity":null,"Effort":null}}"#[..],
+        br#"{"operating_state":{"State":"ENABLED","IsHomed":true,"IsBusy":false}}"#,
+        br#"{"measured_cp":{"Position":{"Rotation":[[1,0,0],[0,1,0],[0,0,1]],"Translation":[0.3,-0.4,0.5]}}}"#,
+        b"not json",
+    ];
+    for d in forged {
+        forger.send_to(d, to).unwrap();
     }
-    wait_until("junk counted", 1_000 * MS, || {
-        let c = link.client.counters();
-        c.not_json == 1 && c.not_object == 1 && c.no_known_key == 1 && c.empty == 1
+    wait_until("forgeries counted", 1_000 * MS, || {
+        link.client.counters().wrong_port == 4
     });
-    // The arm is still fine.
-    assert_eq!(link.client.health(now()), Ok(()));
+    assert_eq!(link.client.peer(), Some(streamer), "the pin did not move");
+    let goal = offset(&link.client.state().pose, 0.01);
+    let id = link.client.move_cp(&goal, now()).unwrap();
+    let done = next_event(&mut link, 3_000 * MS).unwrap();
+    assert_eq!(
+        done.command_id, id,
+        "the move went to the arm and completed"
+    );
+    assert_eq!(link.client.state().fault, None);
+    assert_eq!(link.client.counters().not_json, 0, "never decoded");
+}
+
+#[test]
+fn one_socket_keeps_the_telemetry_flowing_after_commands() {
+    // The simulated streamer, like osaSocket, sends to whoever sent it a datagram last: with
+    // commands sent from a second socket the reports would go there and the client would
+    // hear nothing after its first command.
+    let cfg = config(0.0);
+    let mut link = start(&cfg);
+    for i in 0..3 {
+        let goal = offset(&link.client.state().pose, 0.005);
+        link.client.move_cp(&goal, now()).unwrap();
+        next_event(&mut link, 3_000 * MS).expect("completes");
+        let v = link.client.state_reader().version();
+        let reader = link.client.state_reader();
+        wait_until("reports after the command", 500 * MS, || {
+            reader.version() > v + 5
+        });
+        assert_eq!(link.client.health(now()), Ok(()), "move {i}");
+    }
+    let sim = link.sim.take().unwrap();
+    let c = sim.stop().unwrap();
+    assert_eq!(c.redirected, 0, "commands came from where the reports go");
+    assert!(c.executed >= 3);
 }

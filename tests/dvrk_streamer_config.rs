@@ -50,6 +50,10 @@ fn streamer_json_matches_the_default_client() {
     );
     assert_eq!(
         v["write-events"],
-        serde_json::json!([ReportKey::OperatingState.name()])
+        serde_json::json!([
+            ReportKey::OperatingState.name(),
+            ReportKey::Error.name(),
+            ReportKey::Warning.name()
+        ])
     );
 }
