@@ -370,13 +370,12 @@ fn cutting_trial(
         std::thread::sleep(DRIVER_PERIOD);
         let t = now();
         if let Some(state) = arm_state.read() {
-            arm_ready.store(
-                dvrk::link::health(&state, t, link_timeout_ns).is_ok(),
-                Ordering::Release,
-            );
-            // An arm error or an impossible pose stops the task, command in flight or not.
-            if let Some(fault) = state.fault {
-                stopped.get_or_insert_with(|| format!("arm: {fault}"));
+            let health = dvrk::link::health(&state, t, link_timeout_ns);
+            arm_ready.store(health.is_ok(), Ordering::Release);
+            // A FAULT, an arm error or an impossible pose stops the task, command in flight
+            // or not.
+            if let Err(e @ (dvrk::ArmError::Fault | dvrk::ArmError::Latched(_))) = health {
+                stopped.get_or_insert_with(|| format!("arm: {e}"));
             }
         }
         if let Some(f) = failures.try_pop() {

@@ -9,12 +9,16 @@
 //! - the arm's reports, decoded with serde_json into typed messages ([`decode_reports`]):
 //!   `measured_cp` (`prmPositionCartesianGet`: `Position` frame, `Valid`), `operating_state`
 //!   (`prmOperatingState`: `State` as the cisst enum integer or its name, `IsHomed`,
-//!   `IsBusy`) and `jaw/measured_js` (`prmStateJoint`: `Position[0]`). The current streamer
+//!   `IsBusy`), `jaw/measured_js` (`prmStateJoint`: `Position[0]`; `Name`, `Velocity`,
+//!   `Effort`, `null` when empty, are skipped) and the arm's `error`/`warning`/`status` events
+//!   (`mtsMessage`'s `Message`, or a bare string). The current streamer
 //!   sends one read command per datagram, older ones all of them in one object: both decode.
 //!   Keys the controller does not use are counted and skipped; anything malformed rejects the
 //!   datagram with a [`DecodeError`] saying why, for the caller to count.
 //! - the simulated arm's side of the same protocol: [`decode_command`] and the report
-//!   encoders [`encode_measured_cp`], [`encode_operating_state`], [`encode_jaw_measured_js`].
+//!   encoders [`encode_measured_cp`], [`encode_operating_state`] (`State` as a name;
+//!   [`encode_operating_state_as`] for either [`StateEncoding`]), [`encode_jaw_measured_js`]
+//!   and [`encode_message_event`].
 
 use super::error::ArmText;
 use super::message::{

@@ -2,8 +2,9 @@
 //! the client the release scheduler uses, and a simulated arm that speaks the same protocol.
 //!
 //! Owns: the messages ([`message`]), the JSON codec ([`codec`]), the `[dvrk]` configuration
-//! ([`config`]), the client's pure receive core ([`link`]: arm state, completion rule,
-//! readiness) and its UDP shell ([`client`]), the simulated arm's pure motion model
+//! ([`config`]), the client's pure receive core ([`link`]: source pinning, arm state,
+//! completion rule, pose plausibility, latched arm errors, readiness) and its one-socket UDP
+//! shell ([`client`]), the simulated arm's pure motion model
 //! ([`sim_model`]) and its UDP shell ([`sim`]), lock-free publication ([`snapshot`]) and the
 //! errors ([`error`]). May not touch: the platform, the estimator, the scheduler's decisions
 //! (it reports completions; the scheduler learns from them), any other configuration section.
@@ -19,12 +20,15 @@
 //! | → arm | `jaw/move_jp` | `{"Goal": [angle_rad]}` (`prmPositionJointSet`) |
 //! | → arm | `hold` | `""` (void command) |
 //! | ← arm, periodic | `measured_cp` | `{"Position": {"Rotation", "Translation"}, "Valid", "Timestamp", "MovingFrame", "ReferenceFrame", …}` (`prmPositionCartesianGet`) |
-//! | ← arm, periodic and on change | `operating_state` | `{"State": 0‥4 (UNDEFINED, DISABLED, ENABLED, PAUSED, FAULT), "IsHomed", "IsBusy", …}` (`prmOperatingState`) |
-//! | ← arm, periodic | `jaw/measured_js` | `{"Position": [angle_rad], …}` (`prmStateJoint`) |
+//! | ← arm, periodic and on change | `operating_state` | `{"State": "ENABLED" (cisst ≥ 1.3) or 0‥4 (1.2.x: UNDEFINED, DISABLED, ENABLED, PAUSED, FAULT), "IsHomed", "IsBusy", …}` (`prmOperatingState`) |
+//! | ← arm, periodic | `jaw/measured_js` | `{"Name": ["jaw"], "Position": [angle_rad], "Velocity": null, "Effort": null, …}` (`prmStateJoint`) |
+//! | ← arm, event | `error`, `warning` | `{"Message": "PSM1: unable to solve inverse kinematics", "Counter", "Timestamp"}` (`mtsMessage`) |
 //!
-//! The streamer sends to the `ip`/`port` of its configuration (= `dvrk.listen`) from an
-//! ephemeral port; the client sends commands to the streamer host (`dvrk.streamer`'s IP) at
-//! the port the last datagram came from, and accepts datagrams from that IP only.
+//! The streamer's socket is never bound to a port: it sends from an ephemeral port, first
+//! to the `ip`/`port` of its configuration (= `dvrk.listen`), then to the source of the last
+//! datagram it received (`osaSocket::Receive`). So the client receives and sends on one
+//! socket bound to `dvrk.listen`, accepts datagrams from the streamer's address only
+//! (`dvrk.streamer`, its port pinned at first contact when 0) and sends commands there only.
 //!
 //! # Streamer configuration
 //!
@@ -32,7 +36,8 @@
 //! matches the defaults: `ip`/`port` = the controller box's `dvrk.listen` (127.0.0.1:48060 by
 //! default: change `ip` to the box's address on the dVRK network), `read-commands`
 //! `measured_cp`, `operating_state` and `jaw/measured_js`, `write-commands` `move_cp`,
-//! `servo_cp` and `jaw/move_jp`, `void-commands` `hold`, `write-events` `operating_state`.
+//! `servo_cp` and `jaw/move_jp`, `void-commands` `hold`, `write-events` `operating_state`,
+//! `error` and `warning` (the message events of the arm's interface).
 //! Load it with the dVRK console's component manager (`-m manager.json`), a component of
 //! `"shared-library": "sawSocketStreamer"`, `"class-name": "mtsSocketStreamer"`,
 //! `"constructor-arg": {"Name": "streamerPSM1", "Period": 0.01}` (100 Hz), `"configure-parameter":
@@ -44,9 +49,11 @@
 //! [`start`] binds the client and, when `dvrk.sim.enabled`, the simulated arm; the release
 //! thread then owns the [`ArmClient`]: [`ArmClient::move_cp`] (non-blocking, allocation-free)
 //! returns a command id, [`ArmClient::try_completion`] yields a [`Completion`] (`sent_ns`,
-//! `done_ns`) at the arm's busy → idle transition or a [`CommandFailure`] (fault, not homed,
-//! not enabled, timeout), [`ArmClient::state`] is the latest [`ArmState`] and
-//! [`ArmClient::health`] says whether the arm can move now, with a typed [`ArmError`].
+//! `done_ns`) when the arm was busy after the command and went idle at its goal, or a
+//! [`CommandFailure`] (fault, not homed, not enabled, arm error, link fault, timeout),
+//! [`ArmClient::state`] is the latest [`ArmState`] (with any latched [`LinkFault`]),
+//! [`ArmClient::health`] says whether the arm can move now, with a typed [`ArmError`], and
+//! [`ArmClient::counter_reader`] reports the counters from any thread.
 
 pub mod client;
 pub mod codec;
@@ -75,7 +82,7 @@ pub struct DvrkLink {
 }
 
 /// Start the link for `cfg`: the client on `dvrk.listen` and, when `dvrk.sim.enabled`, the
-/// simulated arm on `dvrk.streamer` reporting to the client. `clock` returns
+/// simulated arm on an ephemeral port of `dvrk.streamer`'s IP reporting to the client. `clock` returns
 /// CLOCK_MONOTONIC ns (e.g. `|| MonotonicClock.now_ns()`). Does not wait for the arm: see
 /// [`ArmClient::wait_ready`].
 pub fn start<C>(cfg: &DvrkConfig, clock: C) -> Result<DvrkLink, StartError>
