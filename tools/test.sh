@@ -3,7 +3,8 @@
 #
 # The CAN interop test (tests/can_interop.rs) runs the python-can/canopen drive emulator
 # in tools/hil/, so this script first makes (once) a venv with the pinned packages at
-# target/hil-venv and passes its interpreter on as INTERSYNC_HIL_PYTHON. Arguments go to
+# target/hil-venv and passes its interpreter on as INTERSYNC_HIL_PYTHON (the dVRK streamer
+# stand-in tests, tests/dvrk_standin.rs, run tools/hil/dvrk_streamer.py with it: stdlib only). Arguments go to
 # `cargo test --all-targets`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
