@@ -2,8 +2,9 @@
 # The test command: unit, property, integration and CLI tests, plus one pass of every bench.
 #
 # The CAN interop test (tests/can_interop.rs) runs the python-can/canopen drive emulator
-# in tools/hil/, and the marker tracker test (tests/tracker.rs) runs tools/tracker/ on
-# OpenCV, so this script first makes (once) a venv with the pinned packages at
+# in tools/hil/, the marker tracker test (tests/tracker.rs) runs tools/tracker/ on OpenCV,
+# and the dVRK streamer stand-in tests (tests/dvrk_standin.rs) run tools/hil/dvrk_streamer.py
+# (stdlib only), so this script first makes (once) a venv with the pinned packages at
 # target/hil-venv and passes its interpreter on as INTERSYNC_HIL_PYTHON. Arguments go to
 # `cargo test --all-targets`.
 set -euo pipefail
