@@ -12,6 +12,7 @@ pub mod estimator;
 pub mod kinematics;
 pub mod motion;
 pub mod rt;
+pub mod safety;
 pub mod session;
 pub mod sim;
 pub mod sync;

@@ -81,13 +81,14 @@ fn assert_quick_stopped(r: &FaultRun, line: &str, node: u16, faulted_state: Stat
     assert!(err.contains(line), "stderr lacks {line:?}:\n{err}");
     assert!(out.contains(line), "summary lacks {line:?}:\n{out}");
     assert!(
-        out.contains("platform: stopped: drive fault, ramped home"),
+        out.contains("platform: quick-stopped: safety fault (CAN monitor): "),
         "{out}"
     );
     assert!(
-        err.contains("platform stopped on a fault: DriveFault"),
+        err.contains("platform stopped on a fault: quick-stopped: safety fault (CAN monitor): "),
         "{err}"
     );
+    assert_eq!(r.run.status.code(), Some(4), "exit status 4: quick stop");
     assert_eq!(
         err.matches("CAN fault:").count(),
         1,
@@ -115,7 +116,7 @@ fn assert_quick_stopped(r: &FaultRun, line: &str, node: u16, faulted_state: Stat
             after.iter().all(|x| x.1 == cw::QUICK_STOP),
             "node {n}: every RPDO from the fault on is quick stop"
         );
-        // quick stop goes on for the whole ramp home, then the loop ends
+        // quick stop goes on for stop_ramp_s while the drives decelerate, then the loop ends
         let ramp_cycles = (STOP_RAMP_S * RATE_HZ) as usize;
         assert!(
             (ramp_cycles / 2..=ramp_cycles + 5).contains(&after.len()),
@@ -269,9 +270,11 @@ fn a_stalled_bus_fills_the_tx_queue_and_is_counted() {
         err.contains("CAN fault: ") && err.contains("transmit queue full"),
         "a persistently full TX queue is a fault:\n{err}"
     );
-    assert!(!r.run.status.success(), "{out}\n{err}");
+    assert_eq!(r.run.status.code(), Some(4), "{out}\n{err}");
     assert!(
-        out.contains("platform: stopped: drive fault, ramped home"),
+        out.contains(
+            "platform: quick-stopped: safety fault (CAN monitor): CAN transmit queue full"
+        ),
         "{out}"
     );
     // after the stall the quick stop reaches every drive

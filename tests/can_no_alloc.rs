@@ -30,7 +30,8 @@ fn can_sink_write_on_the_sim_bus_does_not_allocate() {
         candump_log: Some(dir.join("can.log")),
         ..Default::default()
     };
-    let (mut sink, link) = CanLink::start(&cfg, 1_000_000, |_| {}).expect("sim link starts");
+    let (mut sink, link) =
+        CanLink::start(&cfg, 1_000_000, Default::default(), |_| {}).expect("sim link starts");
     let mut failed = 0u64;
     let ((), allocs) = alloc_counter::allocations_during(|| {
         for k in 0..CYCLES {

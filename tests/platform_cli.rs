@@ -108,7 +108,7 @@ fn a_second_signal_stops_at_once() {
     let o = wait(child, Duration::from_secs(20));
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(
-        text(&o.stdout).starts_with("platform: stopped at once (second request)\n"),
+        text(&o.stdout).starts_with("platform: quick-stopped (second stop request), not ramped\n"),
         "{}",
         text(&o.stdout)
     );

@@ -1,5 +1,7 @@
-//! The platform loop on the simulated clock: exact deadlines, overrun skipping, the ramp
-//! home on a stop request, clamps and rate limits, and persistent IK faults.
+//! The platform loop on the simulated clock: exact deadlines, overrun skipping and the
+//! catch-up after it, the ramp in from the drives' positions, the ramp home on a stop
+//! request (ending at home), quick stop on a second request or a drive-side trip of the
+//! safety latch, clamps and rate limits, and persistent IK faults.
 
 use intersync::config::FirmwareConfig;
 use intersync::kinematics::{Actuators, Pose};
@@ -8,6 +10,7 @@ use intersync::rt::controller::{ControllerTiming, LoopState, PlatformController,
 use intersync::rt::periodic::{LoopCounters, LoopEnd, PeriodicLoop, StopSignal};
 use intersync::rt::sink::{SetpointSink, SinkError};
 use intersync::rt::stats::CycleSample;
+use intersync::safety::{Latch, Source};
 use ringbuf::HeapRb;
 use ringbuf::traits::{Consumer, Split};
 
@@ -21,6 +24,8 @@ const TIMING: ControllerTiming = ControllerTiming {
 /// Records every write; runs `hook(cycle)` inside the cycle, e.g. to make it slow.
 struct Recorder<F: FnMut(usize)> {
     writes: Vec<(u64, Actuators)>,
+    /// The first write from which quick stop was commanded.
+    quick_stop_from: Option<usize>,
     hook: F,
 }
 
@@ -29,6 +34,10 @@ impl<F: FnMut(usize)> SetpointSink for Recorder<F> {
         (self.hook)(self.writes.len());
         self.writes.push((t_ns, *setpoints));
         Ok(())
+    }
+
+    fn quick_stop(&mut self) {
+        self.quick_stop_from.get_or_insert(self.writes.len());
     }
 }
 
@@ -42,6 +51,8 @@ fn sine(t: f64) -> Pose {
 struct Run {
     end: LoopEnd,
     writes: Vec<(u64, Actuators)>,
+    quick_stop_from: Option<usize>,
+    profile_start_ns: Option<u64>,
     samples: Vec<CycleSample>,
     counters: intersync::rt::periodic::CounterSnapshot,
     home: Actuators,
@@ -55,10 +66,27 @@ fn run_with(
     clock: &SimClock,
     hook: impl FnMut(usize),
 ) -> Run {
+    run_from(None, motion, duration_ns, stop, &Latch::new(), clock, hook)
+}
+
+/// `run_with` from the drives' actual positions `start` (None: at home) and with `latch`.
+fn run_from(
+    start: Option<Actuators>,
+    motion: impl Fn(f64) -> Pose,
+    duration_ns: Option<u64>,
+    stop: &StopSignal,
+    latch: &Latch,
+    clock: &SimClock,
+    hook: impl FnMut(usize),
+) -> Run {
     let cfg = FirmwareConfig::embedded_default().unwrap();
     let mut controller = PlatformController::new(cfg.platform, cfg.limits, TIMING, motion).unwrap();
+    if let Some(start) = start {
+        controller = controller.starting_at(&start).unwrap();
+    }
     let mut sink = Recorder {
         writes: Vec::new(),
+        quick_stop_from: None,
         hook,
     };
     let (mut producer, mut consumer) = HeapRb::<CycleSample>::new(100_000).split();
@@ -69,6 +97,8 @@ fn run_with(
         samples: &mut producer,
         counters: &counters,
         stop,
+        latch,
+        heartbeat: None,
         period_ns: PERIOD_NS,
     }
     .run(&mut controller, duration_ns);
@@ -76,6 +106,8 @@ fn run_with(
     Run {
         end,
         writes: sink.writes,
+        quick_stop_from: sink.quick_stop_from,
+        profile_start_ns: controller.profile_start_ns(),
         samples,
         counters: counters.snapshot(),
         home: *controller.home(),
@@ -163,7 +195,16 @@ fn a_stop_request_ramps_home_smoothly_and_a_second_stops_at_once() {
         }
     });
     assert_eq!(r.end, LoopEnd::Stopped(StopReason::Immediate));
-    assert_eq!(r.writes.len(), 711);
+    // The second request (cycle 710's write) quick-stops from cycle 711 on: the setpoints
+    // are held while quick stop goes out for the 0.5 s stop time, then the loop ends.
+    assert_eq!(r.quick_stop_from, Some(711));
+    assert!(
+        (1_210..=1_212).contains(&r.writes.len()),
+        "{}",
+        r.writes.len()
+    );
+    let held = r.writes[710].1;
+    assert!(r.writes[711..].iter().all(|(_, q)| *q == held));
     assert_eq!(r.state, LoopState::Stopped(StopReason::Immediate));
 }
 
@@ -252,20 +293,140 @@ fn a_persistent_ik_fault_ramps_home_and_stops() {
 }
 
 #[test]
-fn a_drive_fault_ramps_home() {
+fn a_drive_side_trip_quick_stops_and_holds() {
     let clock = SimClock::starting_at(0);
-    let stop = StopSignal::default();
-    let r = run_with(sine, None, &stop, &clock, |cycle| {
+    let (stop, latch) = (StopSignal::default(), Latch::new());
+    let r = run_from(None, sine, None, &stop, &latch, &clock, |cycle| {
         if cycle == 100 {
-            stop.drive_fault();
+            latch.raise(Source::CanMonitor, "EMCY from a drive");
         }
     });
     assert_eq!(r.end, LoopEnd::Stopped(StopReason::DriveFault));
+    assert_eq!(r.quick_stop_from, Some(101));
     assert!(
-        (600..=605).contains(&r.writes.len()),
-        "ramp of 0.5 s after cycle 100: {}",
+        (600..=602).contains(&r.writes.len()),
+        "quick stop held for 0.5 s after cycle 100: {}",
         r.writes.len()
     );
+    let held = r.writes[100].1;
+    assert!(r.writes[101..].iter().all(|(_, q)| *q == held));
+}
+
+#[test]
+fn a_trip_from_a_healthy_source_ramps_home() {
+    let clock = SimClock::starting_at(0);
+    let (stop, latch) = (StopSignal::default(), Latch::new());
+    let r = run_from(None, sine, None, &stop, &latch, &clock, |cycle| {
+        if cycle == 700 {
+            latch.raise(Source::Estimator, "estimator thread panicked");
+        }
+    });
+    assert_eq!(r.end, LoopEnd::Stopped(StopReason::SafetyFault));
+    assert_eq!(r.quick_stop_from, None);
+    assert_eq!(r.writes.last().unwrap().1, r.home);
+    assert!(
+        (1_200..=1_205).contains(&r.writes.len()),
+        "{}",
+        r.writes.len()
+    );
+}
+
+/// Every leg's setpoints move at most `v_max` per period and change velocity by at most
+/// `a_max` per period (a small tolerance for rounding).
+fn assert_within_limits(writes: &[(u64, Actuators)], from: Actuators) {
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let (v_max, a_max) = (
+        cfg.limits.max_velocity_per_s,
+        cfg.limits.max_acceleration_per_s2,
+    );
+    let dt = 1e-3;
+    for leg in 0..6 {
+        let q: Vec<f64> = std::iter::once(from[leg])
+            .chain(writes.iter().map(|(_, q)| q[leg]))
+            .collect();
+        let v: Vec<f64> = std::iter::once(0.0)
+            .chain(q.windows(2).map(|w| (w[1] - w[0]) / dt))
+            .collect();
+        for (k, w) in v.windows(2).enumerate() {
+            assert!(
+                w[1].abs() <= v_max + 1e-6,
+                "leg {leg} write {k}: v = {}",
+                w[1]
+            );
+            assert!(
+                (w[1] - w[0]).abs() <= a_max * dt + 1e-6,
+                "leg {leg} write {k}: dv = {}",
+                w[1] - w[0]
+            );
+        }
+    }
+}
+
+#[test]
+fn drives_away_from_home_are_ramped_in_before_the_profile_starts() {
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let home = cfg.platform.inverse(&Pose::ZERO).unwrap();
+    // Horns powered on up to 1.2 rad away from home, both ways.
+    let start: Actuators = std::array::from_fn(|i| home[i] + [1.2, -0.8, 0.3, -1.2, 0.0, 0.6][i]);
+    let clock = SimClock::starting_at(0);
+    let (stop, latch) = (StopSignal::default(), Latch::new());
+    let r = run_from(
+        Some(start),
+        sine,
+        Some(1_000 * PERIOD_NS),
+        &stop,
+        &latch,
+        &clock,
+        |_| {},
+    );
+    assert_eq!(r.end, LoopEnd::Completed);
+    assert_within_limits(&r.writes, start);
+    // 1.2 rad within 6 rad/s and 120 rad/s²: a smootherstep of ≥ 0.375 s, × 1.25.
+    let p = r.profile_start_ns.expect("the profile started") / PERIOD_NS;
+    assert!((468..=470).contains(&p), "profile t = 0 at cycle {p}");
+    assert_eq!(
+        r.writes[p as usize - 1].1,
+        home,
+        "at home when the profile starts"
+    );
+    // then the profile's second of motion and its ramp home
+    assert!(r.writes.len() as u64 >= p + 1_000);
+    assert_eq!(r.writes.last().unwrap().1, home);
+}
+
+#[test]
+fn a_start_outside_the_actuator_range_is_refused() {
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let c = PlatformController::new(cfg.platform, cfg.limits, TIMING, sine).unwrap();
+    let e = c
+        .starting_at(&[0.0, 0.0, 1.6, 0.0, 0.0, 0.0])
+        .err()
+        .expect("1.6 rad is beyond the horn range");
+    assert_eq!(
+        e.to_string(),
+        "leg 2: actual position 1.6 is outside the actuator range [-1.5707963267948966, 1.5707963267948966]; refusing to move it"
+    );
+}
+
+#[test]
+fn after_skipped_deadlines_the_legs_catch_up_within_the_limits() {
+    // z at 0.1 m/s, fast enough that 4 periods of it are more than one period's worth of
+    // the velocity limit: the catch-up must take several cycles.
+    let rise = |t: f64| Pose {
+        z: 0.1 * t.min(0.1),
+        ..Pose::ZERO
+    };
+    let clock = SimClock::starting_at(0);
+    let stop = StopSignal::default();
+    let slow = |cycle: usize| {
+        if cycle == 50 {
+            clock.advance(3 * PERIOD_NS + PERIOD_NS / 2);
+        }
+    };
+    let r = run_with(rise, Some(300 * PERIOD_NS), &stop, &clock, slow);
+    assert_eq!(r.counters.missed_deadlines, 3);
+    assert!(r.counters.clamps > 0, "the jump after the gap was limited");
+    assert_within_limits(&r.writes, r.home);
 }
 
 /// A sink that refuses every write in the given cycles with `error`.
@@ -295,10 +456,11 @@ fn run_refusing(error: SinkError) -> (LoopEnd, intersync::rt::periodic::CounterS
         seen: 0,
     };
     let (mut producer, _consumer) = HeapRb::<CycleSample>::new(1_000).split();
-    let (clock, counters, stop) = (
+    let (clock, counters, stop, latch) = (
         SimClock::starting_at(0),
         LoopCounters::default(),
         StopSignal::default(),
+        Latch::new(),
     );
     let end = PeriodicLoop {
         clock: &clock,
@@ -306,6 +468,8 @@ fn run_refusing(error: SinkError) -> (LoopEnd, intersync::rt::periodic::CounterS
         samples: &mut producer,
         counters: &counters,
         stop: &stop,
+        latch: &latch,
+        heartbeat: None,
         period_ns: PERIOD_NS,
     }
     .run(&mut controller, Some(200 * PERIOD_NS));
@@ -325,6 +489,10 @@ fn sink_refusals_are_counted_and_bus_off_stops_the_platform() {
         (LoopEnd::Completed, 0, 3, 0)
     );
     let (end, c) = run_refusing(SinkError::BusOff);
-    assert_eq!(end, LoopEnd::Stopped(StopReason::DriveFault));
+    assert_eq!(
+        end,
+        LoopEnd::Stopped(StopReason::DriveFault),
+        "bus-off quick-stops"
+    );
     assert!(c.bus_off >= 1);
 }

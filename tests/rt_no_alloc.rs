@@ -1,5 +1,6 @@
 //! Proof that the RT loop's cycle does not allocate: a counting global allocator watches
-//! the loop thread through 10⁵ cycles of profile → IK → limits → sink → statistics.
+//! the loop thread through 10⁵ cycles of ramp in → profile → IK → limits → sink →
+//! statistics, with the safety latch read and a heartbeat beaten every cycle.
 
 mod alloc_counter;
 
@@ -10,6 +11,7 @@ use intersync::rt::controller::{ControllerTiming, PlatformController};
 use intersync::rt::periodic::{CounterSnapshot, LoopCounters, LoopEnd, PeriodicLoop, StopSignal};
 use intersync::rt::sink::MemorySink;
 use intersync::rt::stats::CycleSample;
+use intersync::safety::{Latch, Source};
 use ringbuf::HeapRb;
 use ringbuf::traits::Split;
 
@@ -30,8 +32,18 @@ fn run_counting<C: Clock>(
         ik_fault_timeout_s: 0.05,
     };
     let motion = cfg.motion.build(Some(profile), Some(duration_s)).unwrap();
+    let home = cfg
+        .platform
+        .inverse(&intersync::kinematics::Pose::ZERO)
+        .unwrap();
+    // The drives powered on 0.2 rad away from home: the loop ramps in first.
     let mut controller =
-        PlatformController::new(cfg.platform, cfg.limits, timing, |t| motion.pose_at(t)).unwrap();
+        PlatformController::new(cfg.platform, cfg.limits, timing, |t| motion.pose_at(t))
+            .unwrap()
+            .starting_at(&home.map(|q| q + 0.2))
+            .unwrap();
+    let latch = Latch::new();
+    let heartbeat = latch.heartbeat(Source::RtLoop, u64::MAX, 0);
     let (mut producer, _consumer) = HeapRb::<CycleSample>::new(1_000).split();
     let counters = LoopCounters::default();
     let stop = StopSignal::default();
@@ -42,6 +54,8 @@ fn run_counting<C: Clock>(
         samples: &mut producer,
         counters: &counters,
         stop: &stop,
+        latch: &latch,
+        heartbeat: heartbeat.as_ref(),
         period_ns,
     };
 

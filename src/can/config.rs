@@ -196,7 +196,9 @@ impl Default for RawConfig {
 /// `heartbeat-stop` silences the drive's heartbeat (the master's consumer times out);
 /// `stall` freezes the actuator, so its following error grows until the drive faults
 /// with EMCY 0x8611; `bus-stall` (no `node`) stops the bus carrying frames for `for_s`
-/// seconds (default: for good), so the transmit queue fills up.
+/// seconds (default: for good), so the transmit queue fills up; `rt-panic` (no `node`)
+/// makes the RT thread panic inside its CAN send at that time (the bus's transmit half
+/// runs on it), to test that a panic on the RT thread is caught and turned into a fault.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
@@ -217,6 +219,9 @@ pub struct SimDriveConfig {
     pub max_velocity_counts_per_s: f64,
     /// |demand − actual| above this many counts is a following-error fault (EMCY 0x8611).
     pub following_error_window_counts: f64,
+    /// Where each drive powers on, counts (default: 0, the encoder's zero). Drives that
+    /// power on away from home are ramped there at start, never stepped.
+    pub initial_position_counts: [i32; 6],
 }
 
 impl Default for SimDriveConfig {
@@ -226,6 +231,7 @@ impl Default for SimDriveConfig {
             time_constant_s: d.tau_s,
             max_velocity_counts_per_s: d.max_velocity,
             following_error_window_counts: d.following_error_window,
+            initial_position_counts: [d.initial_position; 6],
         }
     }
 }
@@ -268,6 +274,7 @@ pub enum SimFault {
     HeartbeatStop,
     Stall,
     BusStall,
+    RtPanic,
 }
 
 /// Bitrates an slcan adapter can be set to with `S0`..`S8`.
@@ -399,7 +406,7 @@ impl CanConfig {
                     format!("{} must be a finite number ≥ 0", inj.at_s),
                 ));
             }
-            let drive_fault = inj.fault != SimFault::BusStall;
+            let drive_fault = !matches!(inj.fault, SimFault::BusStall | SimFault::RtPanic);
             match inj.node {
                 None if drive_fault => {
                     return Err((
@@ -410,7 +417,7 @@ impl CanConfig {
                 Some(n) if !drive_fault => {
                     return Err((
                         key("node"),
-                        format!("bus-stall is not a drive fault (node {n})"),
+                        format!("{:?} is not a drive fault (node {n})", inj.fault),
                     ));
                 }
                 Some(n) if !self.canopen_csp.node_ids.contains(&n) => {
@@ -432,6 +439,9 @@ impl CanConfig {
             }
             match inj.for_s {
                 Some(_) if drive_fault => {
+                    return Err((key("for_s"), "only a bus-stall takes for_s".into()));
+                }
+                Some(_) if inj.fault == SimFault::RtPanic => {
                     return Err((key("for_s"), "only a bus-stall takes for_s".into()));
                 }
                 Some(d) if !(d.is_finite() && d > 0.0) => {

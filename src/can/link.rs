@@ -2,11 +2,14 @@
 //! (canopen-csp), starts the monitor thread and the candump writer, and hands the RT loop a
 //! [`CanSink`] that encodes and queues each cycle's frames without blocking.
 //!
-//! This is the shell between `can` and the RT loop (`crate::rt::sink`); everything else in
-//! this module stays free of the rest of the crate.
+//! This is the shell between `can` and the RT loop (`crate::rt::sink`) and the safety
+//! latch (`crate::safety`): every fault the monitor sees, a receive failure (an slcan peer
+//! that closed, a reader or writer that failed) and a panic of the monitor thread raise the
+//! latch, so supervision never ends silently. Everything else in `can` stays free of the
+//! rest of the crate.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -20,6 +23,11 @@ use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
 use crate::kinematics::Actuators;
 use crate::rt::sink::{SetpointSink, SinkError};
+use crate::safety::{Latch, Source};
+
+/// How long the monitor thread may go without a heartbeat before the supervisor raises
+/// the latch (it wakes every [`MONITOR_POLL`]).
+const MONITOR_HEARTBEAT_TIMEOUT_NS: u64 = 1_000_000_000;
 
 /// Entries each candump tap can hold before it drops (about 2 s of 1 kHz traffic).
 const CANDUMP_TAP_CAPACITY: usize = 16_384;
@@ -46,11 +54,37 @@ enum Encoder {
     Raw(RawEncoder),
 }
 
+/// Consecutive cycles with a saturated setpoint that raise the safety latch: the drives
+/// are no longer told where the platform should be.
+pub const SATURATION_FAULT_CYCLES: u32 = 10;
+
 /// The RT loop's end of the link: encode, then queue every frame non-blockingly.
 pub struct CanSink {
     tx: Box<dyn CanTx>,
     encoder: Encoder,
     frames: CycleFrames,
+    /// Setpoints clamped to the counts' range so far, published for the summary.
+    saturated: Arc<AtomicU64>,
+    saturated_cycles: u32,
+    latch: Arc<Latch>,
+}
+
+impl CanSink {
+    /// Publishes the encoder's saturation count; a run of saturated cycles is a fault.
+    fn note_saturation(&mut self, total: u64) {
+        if total > self.saturated.load(Ordering::Relaxed) {
+            self.saturated_cycles += 1;
+            if self.saturated_cycles >= SATURATION_FAULT_CYCLES {
+                self.latch.raise(
+                    Source::RtLoop,
+                    "setpoints saturate the drive counts persistently (scale or range)",
+                );
+            }
+        } else {
+            self.saturated_cycles = 0;
+        }
+        self.saturated.store(total, Ordering::Relaxed);
+    }
 }
 
 impl SetpointSink for CanSink {
@@ -61,12 +95,18 @@ impl SetpointSink for CanSink {
             Encoder::Csp(c) => {
                 c.encode_cycle(setpoints, &mut self.frames)
                     .map_err(rejected)?;
-                c.send(self.tx.as_mut(), &self.frames)
+                let total = c.saturated;
+                let o = c.send(self.tx.as_mut(), &self.frames);
+                self.note_saturation(total);
+                o
             }
             Encoder::Raw(r) => {
                 r.encode_cycle(setpoints, &mut self.frames)
                     .map_err(rejected)?;
-                send_cycle(self.tx.as_mut(), &self.frames)
+                let total = r.saturated;
+                let o = send_cycle(self.tx.as_mut(), &self.frames);
+                self.note_saturation(total);
+                o
             }
         };
         match outcome.first_error {
@@ -75,13 +115,24 @@ impl SetpointSink for CanSink {
             Some(_) => Err(SinkError::QueueFull),
         }
     }
+
+    fn quick_stop(&mut self) {
+        // The raw profile has no controlword: its setpoints are held (see SetpointSink).
+        if let Encoder::Csp(c) = &mut self.encoder {
+            c.quick_stop();
+        }
+    }
 }
 
 /// The off-RT side of a running link; [`CanLink::finish`] stops it and reports.
 pub struct CanLink {
     pub name: String,
     pub fault: Arc<FaultFlag>,
+    /// The drives' actual positions at boot in actuator units (canopen-csp; the raw
+    /// profile reads nothing back).
+    pub actual: Option<Actuators>,
     stats: Arc<bus::BusStats>,
+    saturated: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     monitor: Option<JoinHandle<Vec<String>>>,
     candump: Option<CandumpWriter>,
@@ -91,6 +142,8 @@ pub struct CanLink {
 #[derive(Debug, Clone)]
 pub struct LinkReport {
     pub stats: BusStatsSnapshot,
+    /// Setpoints clamped to the drive counts' range (i32 for canopen-csp, i16 for raw).
+    pub saturated: u64,
     /// One line per fault the monitor raised (node, code, meaning).
     pub faults: Vec<String>,
     /// candump lines written and entries dropped, when logging.
@@ -99,10 +152,12 @@ pub struct LinkReport {
 
 impl CanLink {
     /// Opens `cfg`'s backend, boots the drives for a `cycle_ns` loop and starts the
-    /// monitor. `on_fault` runs on the monitor thread for each fault (once per fault).
+    /// monitor. `on_fault` runs on the monitor thread for each fault (once per fault),
+    /// after the fault raised `latch`.
     pub fn start(
         cfg: &CanConfig,
         cycle_ns: u64,
+        latch: Arc<Latch>,
         on_fault: impl Fn(&FaultReport) + Send + 'static,
     ) -> Result<(CanSink, CanLink), LinkError> {
         let clock = bus::monotonic_clock();
@@ -148,8 +203,15 @@ impl CanLink {
             Some(b) => Encoder::Csp(CspCycle::new(&cfg.canopen_csp, cycle_ns, b, fault.clone())),
             None => Encoder::Raw(RawEncoder::new(&cfg.raw)),
         };
+        let actual = match (&encoder, &booted) {
+            (Encoder::Csp(c), Some(b)) => {
+                Some(std::array::from_fn(|i| c.to_units(i, b.actual_counts[i])))
+            }
+            _ => None,
+        };
         let monitor = booted.map(|_| Monitor::new(&cfg.canopen_csp, fault.clone(), clock()));
         let stop = Arc::new(AtomicBool::new(false));
+        let sink_latch = latch.clone();
         let handle = {
             let stop = stop.clone();
             let watched = Watched {
@@ -158,20 +220,54 @@ impl CanLink {
             };
             std::thread::Builder::new()
                 .name("can-monitor".into())
-                .spawn(move || watch(rx, rx_tap, monitor, watched, &stop, &clock, on_fault))
+                .spawn(move || {
+                    let hb =
+                        latch.heartbeat(Source::CanMonitor, MONITOR_HEARTBEAT_TIMEOUT_NS, clock());
+                    let lines = crate::safety::guard(&latch, Source::CanMonitor, || {
+                        watch(
+                            rx,
+                            rx_tap,
+                            monitor,
+                            watched,
+                            Supervision {
+                                stop: &stop,
+                                latch: &latch,
+                                heartbeat: hb.as_ref(),
+                            },
+                            &clock,
+                            on_fault,
+                        )
+                    })
+                    .unwrap_or_else(|| {
+                        vec![
+                            "CAN fault: the CAN monitor thread panicked; quick stop to every drive"
+                                .into(),
+                        ]
+                    });
+                    if let Some(h) = hb {
+                        h.retire();
+                    }
+                    lines
+                })
                 .map_err(LinkError::Thread)?
         };
+        let saturated = Arc::new(AtomicU64::new(0));
         let sink = CanSink {
             tx,
             encoder,
             frames: CycleFrames::default(),
+            saturated: saturated.clone(),
+            saturated_cycles: 0,
+            latch: sink_latch,
         };
         Ok((
             sink,
             CanLink {
                 name: opened.name,
                 fault,
+                actual,
                 stats: opened.stats,
+                saturated,
                 stop,
                 monitor: Some(handle),
                 candump,
@@ -193,6 +289,7 @@ impl CanLink {
         });
         LinkReport {
             stats: self.stats.snapshot(),
+            saturated: self.saturated.load(Ordering::Relaxed),
             faults,
             candump,
         }
@@ -212,16 +309,24 @@ impl Watched {
     }
 }
 
+/// What the monitor thread reports to: its stop request, the latch and its heartbeat.
+struct Supervision<'a> {
+    stop: &'a AtomicBool,
+    latch: &'a Latch,
+    heartbeat: Option<&'a crate::safety::Heartbeat<'a>>,
+}
+
 /// The monitor thread: receives every frame (which also drives the sim bus), logs it,
 /// and watches heartbeats, EMCY and statuswords, and the faults the RT send path
 /// latches (a persistently full transmit queue, bus-off), so that every fault stops the
-/// platform loop through `on_fault`.
+/// platform loop through the latch and `on_fault`. A receive failure (backend closed, an
+/// slcan peer gone, its reader or writer failing) is a fault too, and ends the watch.
 fn watch(
     mut rx: Box<dyn CanRx>,
     mut tap: Option<super::candump::CandumpTap>,
     mut monitor: Option<Monitor>,
     watched: Watched,
-    stop: &AtomicBool,
+    sup: Supervision<'_>,
     clock: &bus::Clock,
     on_fault: impl Fn(&FaultReport),
 ) -> Vec<String> {
@@ -230,11 +335,15 @@ fn watch(
     let mut report = |r: Option<FaultReport>| {
         if let Some(r) = r {
             reported.set(true);
+            sup.latch.raise(Source::CanMonitor, r.kind.reason());
             on_fault(&r);
             lines.push(r.line);
         }
     };
-    while !stop.load(Ordering::Acquire) {
+    while !sup.stop.load(Ordering::Acquire) {
+        if let Some(hb) = sup.heartbeat {
+            hb.beat(clock());
+        }
         match rx.recv(MONITOR_POLL) {
             Ok(Some(event)) => {
                 if let (Some(tap), BusEvent::Frame { t_ns, frame }) = (tap.as_mut(), &event) {
@@ -244,7 +353,14 @@ fn watch(
             }
             Ok(None) => {}
             Err(e) => {
-                lines.push(format!("CAN receive failed: {e}"));
+                watched.fault.raise(master::FaultKind::RxFailed);
+                reported.set(true);
+                report(Some(FaultReport {
+                    kind: master::FaultKind::RxFailed,
+                    node: None,
+                    code: None,
+                    line: format!("CAN fault: {e}; quick stop to every drive"),
+                }));
                 break;
             }
         }

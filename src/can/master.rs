@@ -19,7 +19,7 @@ use crate::can::config::CspConfig;
 use crate::can::cycle::{CycleEncoder, CycleError, CycleFrames, SendOutcome, send_cycle};
 use crate::can::frame::Frame;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 
@@ -33,6 +33,8 @@ pub enum FaultKind {
     BusOff = 4,
     TxFailed = 5,
     NmtStateChange = 6,
+    /// The monitor could not receive (backend closed, I/O error, adapter peer gone).
+    RxFailed = 7,
 }
 
 impl FaultKind {
@@ -44,31 +46,58 @@ impl FaultKind {
             4 => Self::BusOff,
             5 => Self::TxFailed,
             6 => Self::NmtStateChange,
+            7 => Self::RxFailed,
             _ => return None,
         })
+    }
+
+    /// The reason the safety latch records for this fault.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Self::DriveFault => "a drive left Operation enabled (statusword)",
+            Self::Emcy => "EMCY from a drive",
+            Self::HeartbeatLost => "a drive's heartbeat was lost",
+            Self::BusOff => "CAN controller bus-off",
+            Self::TxFailed => "CAN transmit queue full or closed for consecutive cycles",
+            Self::NmtStateChange => "a drive left NMT Operational",
+            Self::RxFailed => "CAN receive failed (backend closed or I/O error)",
+        }
     }
 }
 
 /// The shared fault flag: written by the monitor (or the RT send path), read lock-free
-/// by the platform loop. The first fault wins until `clear`.
+/// by the platform loop. The first fault wins until `clear`. It also records that quick
+/// stop was commanded without a CAN fault (a second stop request, a safety trip), so that
+/// the monitor expects the drives' Quick stop active.
 #[derive(Debug, Default)]
-pub struct FaultFlag(AtomicU8);
+pub struct FaultFlag {
+    kind: AtomicU8,
+    quick_stop: AtomicBool,
+}
 
 impl FaultFlag {
     /// Raises `kind` unless a fault is already latched; true when this call latched it.
     pub fn raise(&self, kind: FaultKind) -> bool {
-        self.0
+        self.kind
             .compare_exchange(0, kind as u8, Ordering::AcqRel, Ordering::Acquire)
             .is_ok()
     }
     pub fn get(&self) -> Option<FaultKind> {
-        FaultKind::from_u8(self.0.load(Ordering::Acquire))
+        FaultKind::from_u8(self.kind.load(Ordering::Acquire))
     }
     pub fn is_set(&self) -> bool {
-        self.0.load(Ordering::Acquire) != 0
+        self.kind.load(Ordering::Acquire) != 0
     }
     pub fn clear(&self) {
-        self.0.store(0, Ordering::Release);
+        self.kind.store(0, Ordering::Release);
+    }
+    /// Quick stop is commanded from now on (no CAN fault).
+    pub fn command_quick_stop(&self) {
+        self.quick_stop.store(true, Ordering::Release);
+    }
+    /// A fault is latched or quick stop was commanded: the RPDOs carry Quick stop.
+    pub fn quick_stopping(&self) -> bool {
+        self.is_set() || self.quick_stop.load(Ordering::Acquire)
     }
 }
 
@@ -522,6 +551,17 @@ impl CspCycle {
         self.targets
     }
 
+    /// From now on every RPDO commands Quick stop and holds the last targets, as after a
+    /// fault (a second stop request, a trip of the safety latch).
+    pub fn quick_stop(&self) {
+        self.fault.command_quick_stop();
+    }
+
+    /// Converts drive counts back to actuator units (the inverse of `to_counts`).
+    pub fn to_units(&self, axis: usize, counts: i32) -> f64 {
+        (i64::from(counts) - i64::from(self.offset[axis])) as f64 / self.scale[axis]
+    }
+
     /// Converts a setpoint in actuator units to drive counts, saturating.
     pub fn to_counts(&mut self, axis: usize, sp: f64) -> i32 {
         let v = (sp * self.scale[axis]).round() + f64::from(self.offset[axis]);
@@ -578,7 +618,7 @@ impl CycleEncoder for CspCycle {
             None
         };
         out.push(canopen::sync(counter));
-        let faulted = self.fault.is_set();
+        let faulted = self.fault.quick_stopping();
         for (axis, &sp) in setpoints.iter().enumerate() {
             let (word, target) = if faulted {
                 (cw::QUICK_STOP, self.targets[axis])
@@ -731,7 +771,7 @@ impl Monitor {
                 self.feedback[i] = Some((statusword, position));
                 match State::from_statusword(statusword) {
                     Some(State::OperationEnabled) => None,
-                    Some(State::QuickStopActive) if self.fault.is_set() => None,
+                    Some(State::QuickStopActive) if self.fault.quick_stopping() => None,
                     s => self.trip(
                         FaultKind::DriveFault,
                         Some(node),

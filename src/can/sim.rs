@@ -10,7 +10,7 @@ use crate::can::bus::{Bus, BusError, BusEvent, BusStats, CanRx, CanTx, Clock, Rx
 use crate::can::canopen::cob;
 use crate::can::config::{CspConfig, SimConfig, SimFault, SimInjection};
 use crate::can::frame::Frame;
-use crate::can::sim_drive::{DriveParams, InjectedFault, SimNetwork};
+use crate::can::sim_drive::{DriveParams, InjectedFault, SimDrive, SimNetwork};
 use crate::rt::clock::s_to_ns;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
@@ -26,10 +26,36 @@ pub const TX_RING: usize = 1024;
 pub struct SimTx {
     prod: HeapProd<Frame>,
     stats: Arc<BusStats>,
+    /// An injected `rt-panic`: (seconds after the first SYNC sent, the clock).
+    panic_at: Option<(f64, Clock)>,
+    first_sync_ns: Option<u64>,
+}
+
+impl SimTx {
+    /// An injected panic of the sending (RT) thread, when due.
+    fn panic_if_due(&mut self, frame: &Frame) {
+        let Some((at_s, clock)) = &self.panic_at else {
+            return;
+        };
+        let now = clock();
+        if self.first_sync_ns.is_none()
+            && !frame.extended()
+            && frame.raw_id() == u32::from(cob::SYNC)
+        {
+            self.first_sync_ns = Some(now);
+        }
+        if let Some(t0) = self.first_sync_ns
+            && now >= t0.saturating_add(s_to_ns(*at_s))
+        {
+            self.panic_at = None;
+            panic!("injected rt-panic ([can.sim] inject)");
+        }
+    }
 }
 
 impl CanTx for SimTx {
     fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+        self.panic_if_due(frame);
         let r = if self.stats.is_bus_off() {
             Err(TxError::BusOff)
         } else if !self.prod.read_is_held() {
@@ -100,6 +126,7 @@ impl Injections {
                     );
                     continue;
                 }
+                SimFault::RtPanic => continue, // the transmit half does it
                 SimFault::Emcy => InjectedFault::Emcy(inj.code.unwrap_or(DEFAULT_INJECTED_EMCY)),
                 SimFault::HeartbeatStop => InjectedFault::StopHeartbeat,
                 SimFault::Stall => InjectedFault::Stall,
@@ -205,15 +232,22 @@ pub fn open_parts(
     params: DriveParams,
     clock: Clock,
 ) -> (SimTx, SimRx, Arc<BusStats>) {
+    open_network(SimNetwork::new(&cfg.node_ids, params), clock)
+}
+
+/// The simulated bus over the drives of `net`.
+fn open_network(net: SimNetwork, clock: Clock) -> (SimTx, SimRx, Arc<BusStats>) {
     let stats = Arc::new(BusStats::default());
     let (prod, cons) = HeapRb::<Frame>::new(TX_RING).split();
     let tx = SimTx {
         prod,
         stats: stats.clone(),
+        panic_at: None,
+        first_sync_ns: None,
     };
     let rx = SimRx {
         cons,
-        net: SimNetwork::new(&cfg.node_ids, params),
+        net,
         clock,
         stats: stats.clone(),
         queue: VecDeque::new(),
@@ -226,8 +260,21 @@ pub fn open_parts(
 
 /// The simulated bus as a generic `Bus`, with `sim`'s drive model and faults.
 pub fn open(cfg: &CspConfig, sim: &SimConfig, clock: Clock) -> Bus {
-    let (tx, mut rx, stats) = open_parts(cfg, sim.drive.params(0), clock);
+    let net = SimNetwork {
+        drives: cfg
+            .node_ids
+            .iter()
+            .zip(sim.drive.initial_position_counts)
+            .map(|(&node, at)| SimDrive::new(node, sim.drive.params(at)))
+            .collect(),
+    };
+    let (mut tx, mut rx, stats) = open_network(net, clock.clone());
     rx.set_injections(&sim.inject);
+    tx.panic_at = sim
+        .inject
+        .iter()
+        .find(|i| i.fault == SimFault::RtPanic)
+        .map(|i| (i.at_s, clock));
     Bus {
         tx: Box::new(tx),
         rx: Box::new(rx),

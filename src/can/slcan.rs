@@ -233,16 +233,28 @@ pub fn from_fd(fd: OwnedFd, name: &str, clock: Clock) -> std::io::Result<Bus> {
     let stats = Arc::new(BusStats::default());
     let (prod, cons) = HeapRb::<Frame>::new(TX_RING).split();
     let (ev_tx, ev_rx) = sync_channel(RX_QUEUE);
-    let (wfd, wstats) = (fd.clone(), stats.clone());
+    let (wfd, wstats, wevents) = (fd.clone(), stats.clone(), ev_tx.clone());
     std::thread::Builder::new()
         .name("slcan-writer".into())
-        .spawn(move || writer(wfd, cons, wstats))?;
+        .spawn(move || {
+            let failed = wevents.clone();
+            if caught(|| writer(wfd, cons, wstats, wevents)) {
+                let _ = failed.send(Err("slcan writer thread panicked".into()));
+            }
+        })?;
     let (rfd, rstats) = (fd.clone(), stats.clone());
     let alive = Arc::new(AtomicBool::new(true));
     let ralive = alive.clone();
+    let critical_drop = Arc::new(AtomicBool::new(false));
+    let rcritical = critical_drop.clone();
     std::thread::Builder::new()
         .name("slcan-reader".into())
-        .spawn(move || reader(rfd, ev_tx, rstats, clock, ralive))?;
+        .spawn(move || {
+            let failed = ev_tx.clone();
+            if caught(|| reader(rfd, ev_tx, rstats, clock, ralive, rcritical)) {
+                let _ = failed.send(Err("slcan reader thread panicked".into()));
+            }
+        })?;
     Ok(Bus {
         tx: Box::new(SlcanTx {
             prod,
@@ -252,15 +264,34 @@ pub fn from_fd(fd: OwnedFd, name: &str, clock: Clock) -> std::io::Result<Bus> {
             events: ev_rx,
             name: name.to_string(),
             alive,
+            critical_drop,
         }),
         stats,
         name: "slcan0".into(),
     })
 }
 
+/// Whether `body` panicked (the panic is caught and reported by the caller).
+fn caught(body: impl FnOnce()) -> bool {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(body)).is_err()
+}
+
+/// Whether losing `f` loses supervision: an EMCY or a TPDO (statusword and position).
+fn is_critical(f: &Frame) -> bool {
+    let id = f.raw_id();
+    !f.extended() && ((0x81..=0xFF).contains(&id) || (0x181..=0x1FF).contains(&id))
+}
+
 /// Writer thread: drains the ring in batches into one write per batch; exits once the
-/// RT producer is dropped and the ring is empty.
-fn writer(fd: Arc<OwnedFd>, mut cons: HeapCons<Frame>, stats: Arc<BusStats>) {
+/// RT producer is dropped and the ring is empty, or on the first failed write (reported
+/// to the monitor as a receive-side error, so that it raises the fault; the RT side then
+/// sees its frames refused as closed).
+fn writer(
+    fd: Arc<OwnedFd>,
+    mut cons: HeapCons<Frame>,
+    stats: Arc<BusStats>,
+    events: SyncSender<RxItem>,
+) {
     let mut out = Vec::with_capacity(64 * MAX_LINE);
     let mut line = [0u8; MAX_LINE];
     loop {
@@ -277,8 +308,10 @@ fn writer(fd: Arc<OwnedFd>, mut cons: HeapCons<Frame>, stats: Arc<BusStats>) {
             std::thread::sleep(Duration::from_micros(100));
             continue;
         }
-        if write_all(&fd, &out).is_err() {
+        if let Err(e) = write_all(&fd, &out) {
             stats.tx_errors.fetch_add(1, Ordering::Relaxed);
+            let _ = events.send(Err(format!("writer: write failed: {e}")));
+            return;
         }
     }
 }
@@ -292,6 +325,7 @@ fn reader(
     stats: Arc<BusStats>,
     clock: Clock,
     alive: Arc<AtomicBool>,
+    critical_drop: Arc<AtomicBool>,
 ) {
     let mut parser = LineParser::new();
     let mut buf = [0u8; 4096];
@@ -331,6 +365,9 @@ fn reader(
                         Ok(()) => {}
                         Err(TrySendError::Full(_)) => {
                             stats.rx_dropped.fetch_add(1, Ordering::Relaxed);
+                            if is_critical(&frame) {
+                                critical_drop.store(true, Ordering::Release);
+                            }
                         }
                         Err(TrySendError::Disconnected(_)) => return,
                     }
@@ -367,6 +404,8 @@ struct SlcanRx {
     events: Receiver<RxItem>,
     name: String,
     alive: Arc<AtomicBool>,
+    /// Set by the reader when a full queue dropped an EMCY or a TPDO.
+    critical_drop: Arc<AtomicBool>,
 }
 
 impl Drop for SlcanRx {
@@ -377,6 +416,12 @@ impl Drop for SlcanRx {
 
 impl CanRx for SlcanRx {
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, RxError> {
+        if self.critical_drop.load(Ordering::Acquire) {
+            return Err(RxError::Closed {
+                backend: format!("slcan:{}", self.name),
+                reason: "receive queue full: an EMCY or TPDO frame was dropped".into(),
+            });
+        }
         match self.events.recv_timeout(timeout) {
             Ok(Ok(ev)) => Ok(Some(ev)),
             Ok(Err(reason)) => Err(RxError::Closed {

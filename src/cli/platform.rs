@@ -15,6 +15,8 @@ use crate::rt::periodic::{LoopCounters, LoopEnd, StopSignal};
 use crate::rt::runner::{PlatformRun, RunSummary};
 use crate::rt::setup::{DmaLatencyGuard, RtSettings};
 use crate::rt::signals::install_stop_handlers;
+use crate::safety::{ExitStatus, Latch, Trip};
+use std::sync::Arc;
 
 /// How far ahead an endless profile is checked against the platform before it starts.
 const CHECK_HORIZON_S: f64 = 300.0;
@@ -93,11 +95,53 @@ pub(super) fn checked_profile(
     Ok(profile)
 }
 
-/// What a platform run produced: the loop's summary and the CAN link's report.
+/// What a platform run produced: the loop's summary, the CAN link's report and the
+/// safety latch's trip, if any.
 pub(super) struct PlatformOutcome {
     pub run: RunSummary,
     pub can: LinkReport,
     pub can_name: String,
+    pub trip: Option<Trip>,
+    /// Raises of the latch after the first (ignored, counted).
+    pub later_trips: u64,
+}
+
+impl PlatformOutcome {
+    /// What happened at the end, in words: how the platform stopped and why.
+    pub fn end_line(&self) -> String {
+        let trip = self
+            .trip
+            .map_or_else(|| "no fault latched".to_string(), |t| t.line());
+        match self.run.end {
+            LoopEnd::Completed => "completed, ramped home".into(),
+            LoopEnd::Stopped(StopReason::Requested) => "stopped on request, ramped home".into(),
+            LoopEnd::Stopped(StopReason::Immediate) => {
+                "quick-stopped (second stop request), not ramped".into()
+            }
+            LoopEnd::Stopped(StopReason::PersistentIkFault) => {
+                "stopped: IK kept failing, ramped home".into()
+            }
+            LoopEnd::Stopped(StopReason::DriveFault) => format!("quick-stopped: {trip}"),
+            LoopEnd::Stopped(StopReason::SafetyFault) => format!("stopped: {trip}; ramped home"),
+        }
+    }
+
+    /// The documented exit status (SAFETY.md, "Supervisor") and its one-line reason, when
+    /// the run must fail.
+    pub fn failure(&self) -> Option<Failure> {
+        let status = match self.run.end {
+            LoopEnd::Completed
+            | LoopEnd::Stopped(StopReason::Requested | StopReason::Immediate) => return None,
+            LoopEnd::Stopped(StopReason::PersistentIkFault | StopReason::SafetyFault) => {
+                ExitStatus::FaultRampedHome
+            }
+            LoopEnd::Stopped(StopReason::DriveFault) => ExitStatus::FaultQuickStop,
+        };
+        Some(Failure {
+            status: status as u8,
+            message: format!("platform stopped on a fault: {}", self.end_line()),
+        })
+    }
 }
 
 /// Runs the platform loop with its CAN link until the profile ends or a stop request (a
@@ -111,6 +155,7 @@ pub(super) fn run_loop(
     period_ns: u64,
     max_latency_us: usize,
     counters: &LoopCounters,
+    latch: Arc<Latch>,
 ) -> Result<PlatformOutcome, Failure> {
     let timing = ControllerTiming::of(&cfg.rt, period_ns);
     let duration_ns = profile.duration_s().map(s_to_ns);
@@ -124,11 +169,24 @@ pub(super) fn run_loop(
     if let Some(backend) = can {
         can_cfg.backend = backend.clone();
     }
-    let (sink, link) = CanLink::start(&can_cfg, period_ns, move |fault| {
+    let (sink, link) = CanLink::start(&can_cfg, period_ns, latch.clone(), |fault| {
         eprintln!("{}", fault.line);
-        stop.drive_fault();
     })
     .map_err(Failure::system)?;
+    // Boot read each drive's actual position: the loop ramps from there to home.
+    let controller = match link.actual {
+        Some(actual) => match controller.starting_at(&actual) {
+            Ok(c) => c,
+            Err(e) => {
+                drop(sink);
+                link.finish();
+                return Err(Failure::system(format!(
+                    "platform start refused: {e} (the drives hold their positions)"
+                )));
+            }
+        },
+        None => controller,
+    };
     let run = PlatformRun {
         clock: &MonotonicClock,
         settings,
@@ -136,6 +194,8 @@ pub(super) fn run_loop(
         duration_ns,
         stop,
         counters,
+        latch: &latch,
+        quick_stop_cycles: (cfg.rt.stop_ramp_s * 1e9 / period_ns as f64).ceil() as u64,
         max_latency_us,
     };
     let result = run.run(controller, sink, |line| eprintln!("{line}"));
@@ -145,6 +205,8 @@ pub(super) fn run_loop(
         run: result.map_err(Failure::system)?,
         can,
         can_name,
+        trip: latch.state(),
+        later_trips: latch.later_raises(),
     })
 }
 
@@ -169,32 +231,28 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
         cfg.rt.period_ns(),
         MAX_LATENCY_US,
         &LoopCounters::default(),
+        Arc::new(Latch::new()),
     )?;
-    print!("{}", summary_text(&outcome.run));
+    print!("{}", summary_text(&outcome));
     println!("{}", can_text(&outcome));
-    match outcome.run.end {
-        LoopEnd::Completed | LoopEnd::Stopped(StopReason::Requested | StopReason::Immediate) => {
-            Ok(())
-        }
-        LoopEnd::Stopped(reason) => Err(Failure::system(format!(
-            "platform stopped on a fault: {reason:?}"
-        ))),
-    }
+    outcome.failure().map_or(Ok(()), Err)
 }
 
 /// The CAN link's counters and the faults it raised.
 pub(super) fn can_text(o: &PlatformOutcome) -> String {
     let c = &o.can.stats;
     let mut s = format!(
-        "CAN {}: tx {} frames, queue full {}, tx errors {}, bus off {}, rx {} frames, malformed {}, bus errors {}",
+        "CAN {}: tx {} frames, queue full {}, tx errors {}, bus off {}, rx {} frames, rx dropped {}, malformed {}, bus errors {}, saturated setpoints {}",
         o.can_name,
         c.tx_frames,
         c.tx_queue_full,
         c.tx_errors,
         c.bus_off,
         c.rx_frames,
+        c.rx_dropped,
         c.rx_malformed,
-        c.bus_errors
+        c.bus_errors,
+        o.can.saturated
     );
     if let Some((lines, dropped)) = o.can.candump {
         s.push_str(&format!("; candump {lines} lines, {dropped} dropped"));
@@ -205,20 +263,21 @@ pub(super) fn can_text(o: &PlatformOutcome) -> String {
     s
 }
 
-/// The end-of-run summary: cycles, missed deadlines, clamps, faults, latency percentiles.
-pub(super) fn summary_text(s: &RunSummary) -> String {
+/// The end-of-run summary: how it ended, cycles, missed deadlines, clamps, faults,
+/// latency percentiles.
+pub(super) fn summary_text(o: &PlatformOutcome) -> String {
+    let s = &o.run;
     let us = |ns: u64| ns as f64 / 1e3;
     let l = &s.stats.latency;
     let c = &s.counters;
-    let end = match s.end {
-        LoopEnd::Completed => "completed, ramped home",
-        LoopEnd::Stopped(StopReason::Requested) => "stopped on request, ramped home",
-        LoopEnd::Stopped(StopReason::Immediate) => "stopped at once (second request)",
-        LoopEnd::Stopped(StopReason::PersistentIkFault) => "stopped: IK kept failing, ramped home",
-        LoopEnd::Stopped(StopReason::DriveFault) => "stopped: drive fault, ramped home",
+    let end = o.end_line();
+    let later = if o.later_trips > 0 {
+        format!(" ({} later safety raises ignored)", o.later_trips)
+    } else {
+        String::new()
     };
     format!(
-        "platform: {end}\n\
+        "platform: {end}{later}\n\
          cycles {}, missed deadlines {}, clamps {}, IK faults {}, TX queue full {}, bus off {}, rejected {}, samples dropped {}\n\
          wake-up latency: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs\n\
          {}\n",
@@ -269,6 +328,7 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         period_ns,
         max_us,
         &LoopCounters::default(),
+        Arc::new(Latch::new()),
     )?;
     let summary = &outcome.run;
     println!(

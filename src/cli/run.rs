@@ -27,6 +27,7 @@ use crate::rt::clock::{Clock, MonotonicClock, ns_to_s};
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
+use crate::safety::Latch;
 use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox};
 use crate::session::scoring::CutLine;
 use crate::sim::camera;
@@ -127,7 +128,10 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let truth = Arc::new(cfg.motion.build(None, None).map_err(Failure::input)?);
     let counters = LoopCounters::default();
     let settings = rt_settings(&cfg, args.require_rt);
-    let summary = std::thread::scope(|scope| {
+    // The process's one safety latch: the platform loop stops on it (ramp home, or quick
+    // stop for a drive-side source); the trial stops on it too.
+    let latch = Arc::new(Latch::new());
+    let (summary, platform_failure) = std::thread::scope(|scope| {
         let platform = scope.spawn(|| {
             run_loop(
                 &cfg,
@@ -137,6 +141,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
                 cfg.rt.period_ns(),
                 MAX_LATENCY_US,
                 &counters,
+                latch.clone(),
             )
         });
         let started = Instant::now();
@@ -150,15 +155,16 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         let trial = if start_ns == 0 {
             Err(Failure::system("the platform loop did not start"))
         } else {
-            cutting_trial(&cfg, args, &truth, settings, start_ns)
+            cutting_trial(&cfg, args, &truth, settings, start_ns, &latch)
         };
-        PROCESS_STOP.request();
+        // The trial is over: ramp home. Never a second request, which would quick-stop.
+        PROCESS_STOP.request_ramp();
         let outcome = platform
             .join()
             .map_err(|_| Failure::system("the platform thread panicked"))??;
-        eprint!("{}", summary_text(&outcome.run));
+        eprint!("{}", summary_text(&outcome));
         eprintln!("{}", can_text(&outcome));
-        trial
+        trial.map(|t| (t, outcome.failure()))
     })?;
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&summary).map_err(Failure::system)?;
@@ -166,7 +172,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             .map_err(|e| Failure::system(format!("{}: {e}", path.display())))?;
     }
     print!("{}", summary_lines(&summary));
-    Ok(())
+    platform_failure.map_or(Ok(()), Err)
 }
 
 fn summary_lines(s: &RunSummary) -> String {
@@ -237,6 +243,7 @@ fn cutting_trial(
     truth: &Arc<crate::motion::Ramped>,
     platform_rt: RtSettings,
     start_ns: u64,
+    latch: &Latch,
 ) -> Result<RunSummary, Failure> {
     let now = || MonotonicClock.now_ns();
     let pose_at = |t_ns: u64| truth.pose_at(ns_to_s(t_ns.saturating_sub(start_ns)));
@@ -384,8 +391,8 @@ fn cutting_trial(
         }
         if release.is_finished() {
             stopped = Some("the release thread ended early".into());
-        } else if PROCESS_STOP.has_drive_fault() {
-            stopped = Some("the platform stopped on a drive fault (see the CAN fault line)".into());
+        } else if let Some(trip) = latch.state() {
+            stopped = Some(format!("the platform stopped: {}", trip.line()));
         } else if PROCESS_STOP.level() > 0 {
             stopped = Some("stop requested".into());
         }

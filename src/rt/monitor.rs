@@ -1,5 +1,9 @@
 //! The monitor thread: drains the RT thread's samples into histograms and logs a short
 //! status line once a second. Everything that allocates or prints lives here, not in the loop.
+//! It is also the supervisor's watch on the threads' heartbeats: a lost one raises the
+//! safety latch, and an RT thread that does not end within [`STALL_GRACE`] after its own
+//! heartbeat was lost ends the process (exit status 4; the drives fault on the master's
+//! missing heartbeat), so that nothing waits forever on a dead loop.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -9,6 +13,10 @@ use ringbuf::traits::Consumer;
 
 use super::periodic::LoopCounters;
 use super::stats::{CycleSample, LatencyStats};
+use crate::safety::{ExitStatus, Latch, Source};
+
+/// How long the RT thread may go on without a heartbeat, once lost, before the process ends.
+pub const STALL_GRACE: Duration = Duration::from_secs(1);
 
 /// How often the monitor wakes to drain the ring (the ring holds well over this much).
 const DRAIN_INTERVAL: Duration = Duration::from_millis(20);
@@ -20,8 +28,11 @@ pub fn monitor(
     counters: &LoopCounters,
     done: &AtomicBool,
     max_latency_us: usize,
+    latch: &Latch,
+    now_ns: impl Fn() -> u64,
     mut log: impl FnMut(&str),
 ) -> LatencyStats {
+    let mut rt_lost: Option<Instant> = None;
     let mut total = LatencyStats::new(max_latency_us);
     let mut second = LatencyStats::new(max_latency_us);
     let mut next_status = Instant::now() + STATUS_INTERVAL;
@@ -34,6 +45,17 @@ pub fn monitor(
         }
         if finished {
             return total;
+        }
+        if latch.check_heartbeats(now_ns()) == Some(Source::RtLoop) && rt_lost.is_none() {
+            rt_lost = Some(Instant::now());
+            log("safety fault (RT loop): heartbeat lost (thread dead or stalled)");
+        }
+        if rt_lost.is_some_and(|t| t.elapsed() >= STALL_GRACE) {
+            log(&format!(
+                "intersync: the RT loop is stalled; exiting with status {} (the drives fault on the missing master heartbeat)",
+                ExitStatus::FaultQuickStop as u8
+            ));
+            std::process::exit(i32::from(ExitStatus::FaultQuickStop as u8));
         }
         if Instant::now() >= next_status {
             let c = counters.snapshot();

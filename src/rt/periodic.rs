@@ -15,6 +15,7 @@ use super::controller::{LoopState, PlatformController, StopReason};
 use super::sink::{SetpointSink, SinkError};
 use super::stats::CycleSample;
 use crate::kinematics::Pose;
+use crate::safety::{Heartbeat, Latch, Source};
 
 /// Counters the RT thread publishes every cycle and anyone may read at any time.
 #[derive(Debug, Default)]
@@ -61,22 +62,21 @@ impl LoopCounters {
     }
 }
 
-/// Stop requests raised from outside the loop: signals, the CLI, a drive-fault monitor.
+/// Stop requests raised from outside the loop: signals, the CLI. Faults go through the
+/// safety latch ([`crate::safety::Latch`]) instead.
 #[derive(Debug, Default)]
 pub struct StopSignal {
     requests: AtomicU8,
-    drive_fault: AtomicU8,
 }
 
 impl StopSignal {
     pub const fn new() -> StopSignal {
         StopSignal {
             requests: AtomicU8::new(0),
-            drive_fault: AtomicU8::new(0),
         }
     }
 
-    /// One more request: the first ramps home, the second stops at once.
+    /// One more request (a signal): the first ramps home, the second quick-stops.
     pub fn request(&self) {
         let _ = self
             .requests
@@ -85,17 +85,16 @@ impl StopSignal {
             });
     }
 
+    /// A ramp home unless a stop is already requested: never escalates to a quick stop
+    /// (the CLI's own stop after a trial).
+    pub fn request_ramp(&self) {
+        let _ = self
+            .requests
+            .compare_exchange(0, 1, Ordering::SeqCst, Ordering::SeqCst);
+    }
+
     pub fn level(&self) -> u8 {
         self.requests.load(Ordering::SeqCst)
-    }
-
-    /// The drives are faulted: the loop ramps home (the drives themselves are in quick stop).
-    pub fn drive_fault(&self) {
-        self.drive_fault.store(1, Ordering::SeqCst);
-    }
-
-    pub fn has_drive_fault(&self) -> bool {
-        self.drive_fault.load(Ordering::SeqCst) != 0
     }
 }
 
@@ -113,34 +112,60 @@ pub struct PeriodicLoop<'a, C: Clock, S: SetpointSink> {
     pub samples: &'a mut HeapProd<CycleSample>,
     pub counters: &'a LoopCounters,
     pub stop: &'a StopSignal,
+    /// The safety latch, read every cycle; a raise stops the loop (ramp or quick stop).
+    pub latch: &'a Latch,
+    /// Beaten every cycle, for the supervisor's dead/stalled-thread check.
+    pub heartbeat: Option<&'a Heartbeat<'a>>,
     pub period_ns: u64,
 }
 
 impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
     /// Runs `controller` from the next period boundary until it stops; after `duration_ns`
-    /// of motion (if given) it ramps home.
+    /// of motion from the profile's start (if given) it ramps home.
     pub fn run<M: Fn(f64) -> Pose>(
         &mut self,
         controller: &mut PlatformController<M>,
         duration_ns: Option<u64>,
     ) -> LoopEnd {
-        let start_ns = self.clock.now_ns() + self.period_ns;
-        self.counters.start_ns.store(start_ns, Ordering::Release);
-        let mut deadline = start_ns;
+        let loop_start_ns = self.clock.now_ns() + self.period_ns;
+        let mut deadline = loop_start_ns;
         let mut duration_elapsed = false;
+        let mut start_published = false;
+        let mut latch_seen = false;
         loop {
             self.clock.sleep_until(deadline);
             let woke = self.clock.now_ns();
-            let t_ns = deadline - start_ns;
-            let t_s = super::clock::ns_to_s(t_ns);
-            if !duration_elapsed && duration_ns.is_some_and(|d| t_ns >= d) {
-                duration_elapsed = true;
-                controller.stop(t_s, StopReason::Requested);
+            if let Some(hb) = self.heartbeat {
+                hb.beat(woke);
             }
-            if self.stop.has_drive_fault() {
-                controller.stop(t_s, StopReason::DriveFault);
+            let t_ns = deadline - loop_start_ns;
+            let t_s = super::clock::ns_to_s(t_ns);
+            if let Some(p) = controller.profile_start_ns() {
+                if !start_published {
+                    start_published = true;
+                    self.counters
+                        .start_ns
+                        .store(loop_start_ns + p, Ordering::Release);
+                }
+                if !duration_elapsed && duration_ns.is_some_and(|d| t_ns >= p + d) {
+                    duration_elapsed = true;
+                    controller.stop(t_s, StopReason::Requested);
+                }
+            }
+            if !latch_seen && self.latch.is_raised() {
+                latch_seen = true;
+                let healthy = self.latch.source().is_some_and(Source::drives_healthy);
+                let reason = if healthy {
+                    StopReason::SafetyFault
+                } else {
+                    StopReason::DriveFault
+                };
+                controller.stop(t_s, reason);
             }
             if let Some(setpoints) = controller.step(t_ns, self.stop.level()) {
+                if controller.state().quick_stop() {
+                    self.sink.quick_stop();
+                }
                 match self.sink.write(deadline, &setpoints) {
                     Ok(()) => {}
                     Err(SinkError::QueueFull) => {
@@ -148,7 +173,8 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
                     }
                     Err(SinkError::BusOff) => {
                         self.counters.bus_off.fetch_add(1, Ordering::Relaxed);
-                        self.stop.drive_fault();
+                        self.latch
+                            .raise(Source::RtLoop, "CAN controller bus-off (transmit refused)");
                     }
                     Err(SinkError::Rejected) => {
                         _ = self.counters.rejected.fetch_add(1, Ordering::Relaxed)
@@ -179,6 +205,18 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
                     _ => LoopEnd::Stopped(reason),
                 };
             }
+        }
+    }
+
+    /// After the loop failed (a caught panic): `cycles` more cycles of quick stop holding
+    /// `hold`, so the drives stop under control rather than on a lost master heartbeat.
+    pub fn quick_stop_for(&mut self, hold: &crate::kinematics::Actuators, cycles: u64) {
+        let mut deadline = self.clock.now_ns() + self.period_ns;
+        self.sink.quick_stop();
+        for _ in 0..cycles {
+            self.clock.sleep_until(deadline);
+            let _ = self.sink.write(deadline, hold);
+            deadline += self.period_ns;
         }
     }
 

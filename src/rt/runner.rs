@@ -8,15 +8,20 @@ use ringbuf::traits::Split;
 
 use super::clock::Clock;
 use super::controller::PlatformController;
+use super::controller::StopReason;
 use super::monitor::monitor;
 use super::periodic::{CounterSnapshot, LoopCounters, LoopEnd, PeriodicLoop, StopSignal};
 use super::setup::{RtReport, RtSettings, RtSetupError, make_current_thread_realtime};
 use super::sink::SetpointSink;
 use super::stats::{CycleSample, LatencyStats};
 use crate::kinematics::Pose;
+use crate::safety::{self, Latch, Source};
 
 /// Samples the ring can hold: five seconds at 1 kHz, far beyond the monitor's drain interval.
 const SAMPLE_RING: usize = 5_000;
+/// The RT loop's heartbeat timeout: far above any scheduling hiccup of a shared machine,
+/// below the drives' master-heartbeat timeouts on the box.
+const RT_HEARTBEAT_TIMEOUT_NS: u64 = 1_000_000_000;
 
 pub struct RunSummary {
     pub end: LoopEnd,
@@ -32,6 +37,10 @@ pub struct PlatformRun<'a, C: Clock> {
     pub duration_ns: Option<u64>,
     pub stop: &'a StopSignal,
     pub counters: &'a LoopCounters,
+    /// The process's safety latch: read by the loop, raised on a panic or a lost heartbeat.
+    pub latch: &'a Latch,
+    /// Cycles of quick stop sent after a caught panic of the loop.
+    pub quick_stop_cycles: u64,
     /// Histogram range for wake-up latency, in µs.
     pub max_latency_us: usize,
 }
@@ -60,17 +69,33 @@ impl<C: Clock> PlatformRun<'_, C> {
                     let ready = report.is_ok();
                     let _ = setup_tx.send(report);
                     // The loop starts only after setup; the report went out before it.
+                    let heartbeat = self.latch.heartbeat(
+                        Source::RtLoop,
+                        RT_HEARTBEAT_TIMEOUT_NS,
+                        self.clock.now_ns(),
+                    );
                     let end = ready.then(|| {
-                        PeriodicLoop {
+                        let mut periodic = PeriodicLoop {
                             clock: self.clock,
                             sink: &mut sink,
                             samples: &mut producer,
                             counters: self.counters,
                             stop: self.stop,
+                            latch: self.latch,
+                            heartbeat: heartbeat.as_ref(),
                             period_ns: self.period_ns,
-                        }
-                        .run(&mut controller, self.duration_ns)
+                        };
+                        let ran = safety::guard(self.latch, Source::RtLoop, || {
+                            periodic.run(&mut controller, self.duration_ns)
+                        });
+                        ran.unwrap_or_else(|| {
+                            periodic.quick_stop_for(controller.last(), self.quick_stop_cycles);
+                            LoopEnd::Stopped(StopReason::DriveFault)
+                        })
                     });
+                    if let Some(h) = heartbeat {
+                        h.retire();
+                    }
                     done.store(true, Ordering::Release);
                     end
                 })
@@ -91,6 +116,8 @@ impl<C: Clock> PlatformRun<'_, C> {
                 self.counters,
                 &done,
                 self.max_latency_us,
+                self.latch,
+                || self.clock.now_ns(),
                 &mut log,
             );
             let end = rt

@@ -19,6 +19,10 @@ pub enum SinkError {
 /// Takes one cycle's setpoints without blocking, allocating or locking.
 pub trait SetpointSink {
     fn write(&mut self, t_ns: u64, setpoints: &Actuators) -> Result<(), SinkError>;
+
+    /// From now on every write commands quick stop (holding its targets) where the
+    /// protocol has one (CiA 402); a sink without one keeps holding the setpoints.
+    fn quick_stop(&mut self) {}
 }
 
 /// Keeps the last setpoints and how many were written.
