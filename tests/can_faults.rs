@@ -273,7 +273,7 @@ fn a_stalled_bus_fills_the_tx_queue_and_is_counted() {
     assert_eq!(r.run.status.code(), Some(4), "{out}\n{err}");
     assert!(
         out.contains(
-            "platform: quick-stopped: safety fault (CAN monitor): CAN transmit queue full"
+            "platform: quick-stopped: safety fault (CAN monitor): CAN frames could not be queued"
         ),
         "{out}"
     );

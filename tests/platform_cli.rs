@@ -21,7 +21,7 @@ fn short_ramp_config(name: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("box.toml");
     let cfg = include_str!("../firmware_cfg/default.toml")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.4");
+        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5");
     std::fs::write(&path, cfg).unwrap();
     path
 }

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 fn short_config(dir: &std::path::Path, port: u16) -> std::path::PathBuf {
     let base = include_str!("../firmware_cfg/default.toml")
         .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.3")
+        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
         .replace("length_m = 0.05 ", "length_m = 0.01 ")
         .replace(
             "[estimator]\n",

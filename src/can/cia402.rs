@@ -8,6 +8,8 @@
 pub mod obj {
     pub const CONTROLWORD: u16 = 0x6040;
     pub const STATUSWORD: u16 = 0x6041;
+    /// CiA 402 error code: the last fault's EMCY code, 0 when none.
+    pub const ERROR_CODE: u16 = 0x603F;
     pub const MODES_OF_OPERATION: u16 = 0x6060;
     pub const MODES_DISPLAY: u16 = 0x6061;
     pub const POSITION_ACTUAL: u16 = 0x6064;

@@ -139,6 +139,9 @@ pub struct CspConfig {
     pub sdo_timeout_s: f64,
     /// Consecutive cycles whose frames could not all be queued before a fault.
     pub max_tx_fail_cycles: u32,
+    /// Fault-reset drives found in Fault at boot (each is reported with its 0x603F error
+    /// code either way); false refuses to start. `--clear-faults` sets it for one run.
+    pub clear_faults_at_boot: bool,
 }
 
 impl Default for CspConfig {
@@ -154,6 +157,7 @@ impl Default for CspConfig {
             boot_timeout_s: 5.0,
             sdo_timeout_s: 0.1,
             max_tx_fail_cycles: 3,
+            clear_faults_at_boot: false,
         }
     }
 }
@@ -385,6 +389,42 @@ impl CanConfig {
         self.validate_sim()
     }
 
+    /// The active profile's scale against the actuator `range`: every setpoint in range
+    /// must fit the drive's counts (int16 for `raw`, i32 for `canopen-csp`), else it
+    /// would saturate.
+    pub fn validate_range(&self, range: [f64; 2]) -> Result<(), (String, String)> {
+        let (key, scale, offset, max) = match self.profile {
+            ProfileKind::Raw => (
+                "raw.counts_per_unit",
+                self.raw.counts_per_unit,
+                [0; 6],
+                f64::from(i16::MAX),
+            ),
+            ProfileKind::CanopenCsp => (
+                "canopen_csp.counts_per_unit",
+                self.canopen_csp.counts_per_unit,
+                self.canopen_csp.offset_counts,
+                f64::from(i32::MAX),
+            ),
+        };
+        for i in 0..6 {
+            let worst = range
+                .iter()
+                .map(|q| (q * scale[i] + f64::from(offset[i])).abs())
+                .fold(0.0, f64::max);
+            if worst > max {
+                return Err((
+                    format!("{key}[{i}]"),
+                    format!(
+                        "{} counts per unit saturates at ±{max} counts: the actuator range [{}, {}] reaches {worst:.0} counts",
+                        scale[i], range[0], range[1]
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     fn validate_sim(&self) -> Result<(), (String, String)> {
         let d = &self.sim.drive;
         positive_up_to("sim.drive.time_constant_s", d.time_constant_s, 10.0)?;
@@ -468,6 +508,27 @@ fn check_scale(key: &str, s: &[f64; 6]) -> Result<(), (String, String)> {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_scale_that_saturates_within_the_actuator_range_is_refused() {
+        let mut c = CanConfig {
+            profile: ProfileKind::Raw,
+            ..Default::default()
+        };
+        // the default 1e6 counts per rad saturates int16 beyond 32.8 mrad
+        let (key, reason) = c.validate_range([-1.5, 1.5]).unwrap_err();
+        assert_eq!(key, "raw.counts_per_unit[0]");
+        assert!(reason.contains("saturates at ±32767 counts"), "{reason}");
+        c.raw.counts_per_unit = [20_000.0; 6];
+        assert_eq!(c.validate_range([-1.5, 1.5]), Ok(()));
+        c.profile = ProfileKind::CanopenCsp;
+        c.canopen_csp.offset_counts[3] = i32::MAX - 10;
+        assert_eq!(
+            c.validate_range([-1.5, 1.5]).unwrap_err().0,
+            "canopen_csp.counts_per_unit[3]"
+        );
+    }
+
     use super::*;
 
     #[test]

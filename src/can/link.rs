@@ -131,6 +131,9 @@ pub struct CanLink {
     /// The drives' actual positions at boot in actuator units (canopen-csp; the raw
     /// profile reads nothing back).
     pub actual: Option<Actuators>,
+    /// Drives found in Fault at boot and reset because clearing was allowed: (node,
+    /// 0x603F error code).
+    pub cleared_faults: Vec<(u8, u16)>,
     stats: Arc<bus::BusStats>,
     saturated: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
@@ -209,6 +212,14 @@ impl CanLink {
             }
             _ => None,
         };
+        let cleared_faults = booted.as_ref().map_or_else(Vec::new, |b| {
+            cfg.canopen_csp
+                .node_ids
+                .iter()
+                .zip(b.cleared_faults)
+                .filter_map(|(&n, c)| Some((n, c?)))
+                .collect()
+        });
         let monitor = booted.map(|_| Monitor::new(&cfg.canopen_csp, fault.clone(), clock()));
         let stop = Arc::new(AtomicBool::new(false));
         let sink_latch = latch.clone();
@@ -266,6 +277,7 @@ impl CanLink {
                 name: opened.name,
                 fault,
                 actual,
+                cleared_faults,
                 stats: opened.stats,
                 saturated,
                 stop,
@@ -372,4 +384,64 @@ fn watch(
         }
     }
     lines
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can::bus::RxError;
+    use crate::can::config::CspConfig;
+
+    /// A backend whose receive side fails at once, as an slcan reader does when its peer
+    /// closes.
+    struct Closed;
+
+    impl CanRx for Closed {
+        fn recv(&mut self, _: Duration) -> Result<Option<BusEvent>, RxError> {
+            Err(RxError::Closed {
+                backend: "slcan:/dev/pts/9".into(),
+                reason: "end of file (peer closed)".into(),
+            })
+        }
+    }
+
+    #[test]
+    fn a_receive_error_raises_the_latch() {
+        let cfg = CspConfig::default();
+        let fault = Arc::new(FaultFlag::default());
+        let latch = Latch::new();
+        let stop = AtomicBool::new(false);
+        let seen = std::cell::RefCell::new(Vec::new());
+        let lines = watch(
+            Box::new(Closed),
+            None,
+            Some(Monitor::new(&cfg, fault.clone(), 0)),
+            Watched {
+                fault: fault.clone(),
+                max_tx_fail_cycles: 3,
+            },
+            Supervision {
+                stop: &stop,
+                latch: &latch,
+                heartbeat: None,
+            },
+            &bus::monotonic_clock(),
+            |r: &FaultReport| seen.borrow_mut().push(r.kind),
+        );
+        let want = "CAN fault: CAN backend slcan:/dev/pts/9: receive side closed: end of file (peer closed); quick stop to every drive";
+        assert_eq!(
+            lines,
+            vec![want.to_string()],
+            "the watch ends with one fault line"
+        );
+        assert_eq!(*seen.borrow(), vec![master::FaultKind::RxFailed]);
+        assert_eq!(fault.get(), Some(master::FaultKind::RxFailed));
+        let trip = latch.state().expect("latched");
+        assert_eq!(trip.source, Source::CanMonitor);
+        assert_eq!(
+            trip.reason,
+            "CAN receive failed (backend closed or I/O error)"
+        );
+        assert!(!trip.source.drives_healthy(), "quick stop");
+    }
 }

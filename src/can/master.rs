@@ -58,7 +58,7 @@ impl FaultKind {
             Self::Emcy => "EMCY from a drive",
             Self::HeartbeatLost => "a drive's heartbeat was lost",
             Self::BusOff => "CAN controller bus-off",
-            Self::TxFailed => "CAN transmit queue full or closed for consecutive cycles",
+            Self::TxFailed => "CAN frames could not be queued for consecutive cycles",
             Self::NmtStateChange => "a drive left NMT Operational",
             Self::RxFailed => "CAN receive failed (backend closed or I/O error)",
         }
@@ -117,6 +117,9 @@ pub fn interpolation_period(cycle_ns: u64) -> (u8, i8) {
 pub struct Booted {
     /// Drive positions (counts) when they were enabled; the targets were set to these.
     pub actual_counts: [i32; 6],
+    /// Per drive, the error code (0x603F) of a Fault it was in at boot and that was
+    /// cleared because `clear_faults_at_boot` (or `--clear-faults`) allowed it.
+    pub cleared_faults: [Option<u16>; 6],
 }
 
 /// Why boot failed, naming the node(s) and the step.
@@ -136,10 +139,24 @@ pub enum BootError {
         state: &'static str,
         steps: u32,
     },
+    #[error(
+        "drive(s) in Fault at boot: {}; not cleared (clear with --clear-faults or can.canopen_csp.clear_faults_at_boot = true)",
+        fault_list(.0)
+    )]
+    Faulted(Vec<(u8, u16)>),
     #[error("sending boot frames: {0}")]
     Tx(TxError),
     #[error("receiving during boot: {0}")]
     Rx(String),
+}
+
+/// "node 3: 0x2310 (continuous over-current), node 5: …".
+fn fault_list(faults: &[(u8, u16)]) -> String {
+    faults
+        .iter()
+        .map(|&(n, c)| format!("node {n}: 0x{c:04X} ({})", emcy_meaning(c)))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -162,6 +179,12 @@ enum Op {
     Walk {
         node: usize,
     },
+    /// Reads the statusword and, in Fault, the error code (0x603F).
+    CheckFault {
+        node: usize,
+    },
+    /// Refuses the boot when drives were faulted and clearing is not allowed.
+    FaultVerdict,
 }
 
 /// Most controlwords the walk may send to one drive.
@@ -183,6 +206,8 @@ pub struct Boot {
     last_cw: [u16; 6],
     walk_steps: u32,
     walk_reading: bool,
+    clear_faults: bool,
+    faulted: [Option<u16>; 6],
 }
 
 impl Boot {
@@ -233,6 +258,8 @@ impl Boot {
             ]);
         }
         ops.push(Op::Nmt(NmtCommand::Start));
+        ops.extend((0..6).map(|node| Op::CheckFault { node }));
+        ops.push(Op::FaultVerdict);
         for i in 0..6 {
             ops.extend([
                 Op::ReadActual { node: i },
@@ -258,6 +285,8 @@ impl Boot {
             last_cw: [0; 6],
             walk_steps: 0,
             walk_reading: false,
+            clear_faults: cfg.clear_faults_at_boot,
+            faulted: [None; 6],
         }
     }
 
@@ -278,6 +307,7 @@ impl Boot {
             let Some(&op) = self.ops.get(self.pos) else {
                 return Ok(Some(Booted {
                     actual_counts: self.actual,
+                    cleared_faults: self.faulted,
                 }));
             };
             let rx = if self.started { rx } else { None };
@@ -388,6 +418,38 @@ impl Boot {
                 }
             }
             Op::Walk { node } => self.walk(node, now_ns, rx, out)?,
+            Op::CheckFault { node } => {
+                if !self.started {
+                    self.started = true;
+                    self.walk_reading = true;
+                    out.push(self.clients[node].upload(obj::STATUSWORD, 0, now_ns)?);
+                } else if let Some(SdoDone::Uploaded { value, .. }) =
+                    self.sdo_result(node, now_ns, rx)?
+                {
+                    if !self.walk_reading {
+                        // the error code of a faulted drive
+                        self.faulted[node] = Some(value as u16);
+                        self.advance();
+                    } else if State::from_statusword(value as u16) == Some(State::Fault) {
+                        self.walk_reading = false;
+                        out.push(self.clients[node].upload(obj::ERROR_CODE, 0, now_ns)?);
+                    } else {
+                        self.advance();
+                    }
+                }
+            }
+            Op::FaultVerdict => {
+                let faults: Vec<(u8, u16)> = self
+                    .nodes
+                    .iter()
+                    .zip(self.faulted)
+                    .filter_map(|(&n, c)| Some((n, c?)))
+                    .collect();
+                if !faults.is_empty() && !self.clear_faults {
+                    return Err(BootError::Faulted(faults));
+                }
+                self.advance();
+            }
         }
         Ok(())
     }
@@ -864,7 +926,9 @@ mod tests {
         let cfg = CspConfig::default();
         let mut net = SimNetwork::new(&cfg.node_ids, params(1234));
         let (r, _) = boot_sim(&cfg, &mut net);
-        assert_eq!(r.unwrap().actual_counts, [1234; 6]);
+        let r = r.unwrap();
+        assert_eq!(r.actual_counts, [1234; 6]);
+        assert_eq!(r.cleared_faults, [None; 6]);
         for (i, d) in net.drives.iter().enumerate() {
             assert_eq!(d.state(), State::OperationEnabled);
             assert_eq!(d.nmt(), NmtState::Operational);
@@ -956,17 +1020,38 @@ mod tests {
     }
 
     #[test]
-    fn walk_resets_a_faulted_drive() {
+    fn a_faulted_drive_is_reported_and_reset_only_when_allowed() {
+        let faulted_net = |cfg: &CspConfig| {
+            let mut net = SimNetwork::new(&cfg.node_ids, params(0));
+            let mut scratch = Vec::new();
+            net.tick(0, &mut scratch);
+            for (node, code) in [(4, 0x2310), (6, 0x8611)] {
+                net.drive_mut(node)
+                    .unwrap()
+                    .inject(InjectedFault::Emcy(code), 0, &mut scratch);
+            }
+            net
+        };
         let cfg = CspConfig::default();
-        let mut net = SimNetwork::new(&cfg.node_ids, params(0));
-        let mut scratch = Vec::new();
-        net.tick(0, &mut scratch);
-        net.drive_mut(4)
-            .unwrap()
-            .inject(InjectedFault::Emcy(0x2310), 0, &mut scratch);
-        assert_eq!(net.drive_mut(4).unwrap().state(), State::Fault);
+        let mut net = faulted_net(&cfg);
+        let e = boot_sim(&cfg, &mut net).0.unwrap_err();
+        assert_eq!(e, BootError::Faulted(vec![(4, 0x2310), (6, 0x8611)]));
+        assert_eq!(
+            e.to_string(),
+            "drive(s) in Fault at boot: node 4: 0x2310 (continuous over-current), node 6: 0x8611 (following error); not cleared (clear with --clear-faults or can.canopen_csp.clear_faults_at_boot = true)"
+        );
+        assert_eq!(net.drive_mut(4).unwrap().state(), State::Fault, "not reset");
+
+        let cfg = CspConfig {
+            clear_faults_at_boot: true,
+            ..Default::default()
+        };
+        let mut net = faulted_net(&cfg);
         let (r, _) = boot_sim(&cfg, &mut net);
-        r.unwrap();
+        assert_eq!(
+            r.unwrap().cleared_faults,
+            [None, None, None, Some(0x2310), None, Some(0x8611)]
+        );
         assert!(
             net.drives
                 .iter()
@@ -1023,6 +1108,7 @@ mod tests {
         };
         let b = Booted {
             actual_counts: [0; 6],
+            cleared_faults: [None; 6],
         };
         let mut c = CspCycle::new(&cfg, CYCLE, &b, Arc::new(FaultFlag::default()));
         let mut out = CycleFrames::default();
@@ -1222,6 +1308,7 @@ mod tests {
                 CYCLE,
                 &Booted {
                     actual_counts: [0; 6],
+                    cleared_faults: [None; 6],
                 },
                 fault.clone(),
             );

@@ -85,6 +85,8 @@ pub struct SimDrive {
     heartbeat_stopped: bool,
     stalled: bool,
     following_error: bool,
+    /// 0x603F: the last fault's code, 0 after a fault reset (kept over NMT resets).
+    error_code: u16,
     /// RPDOs rejected for their length (also reported by EMCY 0x8210).
     pub rpdo_length_errors: u64,
 }
@@ -110,6 +112,7 @@ impl SimDrive {
             heartbeat_stopped: false,
             stalled: false,
             following_error: false,
+            error_code: 0,
             rpdo_length_errors: 0,
         };
         d.reset_od();
@@ -138,6 +141,7 @@ impl SimDrive {
             e(0x1A00, 2, 4, true, 0),
             e(obj::CONTROLWORD, 0, 2, true, 0),
             e(obj::STATUSWORD, 0, 2, false, 0),
+            e(obj::ERROR_CODE, 0, 2, false, 0),
             e(obj::MODES_OF_OPERATION, 0, 1, true, 0),
             e(obj::MODES_DISPLAY, 0, 1, false, 0),
             e(obj::POSITION_ACTUAL, 0, 4, false, 0),
@@ -203,6 +207,7 @@ impl SimDrive {
     fn refresh_ro(&mut self) {
         let sw = u32::from(self.statusword());
         self.set(obj::STATUSWORD, 0, sw);
+        self.set(obj::ERROR_CODE, 0, u32::from(self.error_code));
         self.set(obj::POSITION_ACTUAL, 0, self.position.round() as i32 as u32);
         let mode = self.read(obj::MODES_OF_OPERATION, 0).unwrap_or(0);
         self.set(obj::MODES_DISPLAY, 0, mode);
@@ -228,6 +233,7 @@ impl SimDrive {
             .frame(),
         );
         self.state = State::Fault;
+        self.error_code = code;
         self.demand = self.position;
         self.refresh_ro();
     }
@@ -238,6 +244,7 @@ impl SimDrive {
         self.last_cw = cw;
         if before == State::Fault && self.state != State::Fault {
             self.following_error = false;
+            self.error_code = 0;
             self.stalled = false;
             out.push(
                 canopen::Emcy {

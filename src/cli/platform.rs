@@ -45,6 +45,10 @@ pub struct PlatformArgs {
     /// CAN backend: socketcan:IFACE, slcan:PATH or sim (default: can.backend).
     #[arg(long, value_name = "BACKEND")]
     can: Option<Backend>,
+    /// Fault-reset drives found in Fault at boot (each is reported with its error code);
+    /// without it (or can.canopen_csp.clear_faults_at_boot) boot refuses to start.
+    #[arg(long)]
+    clear_faults: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -173,6 +177,12 @@ pub(super) fn run_loop(
         eprintln!("{}", fault.line);
     })
     .map_err(Failure::system)?;
+    for (node, code) in &link.cleared_faults {
+        eprintln!(
+            "warning: CAN node {node} was in Fault at boot with 0x{code:04X} ({}); fault-reset as allowed (--clear-faults / can.canopen_csp.clear_faults_at_boot)",
+            crate::can::canopen::emcy_meaning(*code)
+        );
+    }
     // Boot read each drive's actual position: the loop ramps from there to home.
     let controller = match link.actual {
         Some(actual) => match controller.starting_at(&actual) {
@@ -221,6 +231,7 @@ pub(super) fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings 
 pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     let mut cfg = load_config(args.config.as_deref())?;
     args.motion.apply(&mut cfg);
+    cfg.can.canopen_csp.clear_faults_at_boot |= args.clear_faults;
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     let settings = rt_settings(&cfg, args.require_rt);
     let outcome = run_loop(

@@ -60,6 +60,9 @@ pub struct RunArgs {
     /// Refuse to start without SCHED_FIFO and mlockall.
     #[arg(long)]
     require_rt: bool,
+    /// Fault-reset drives found in Fault at boot (reported with their error codes).
+    #[arg(long)]
+    clear_faults: bool,
     #[command(flatten)]
     motion: MotionArgs,
 }
@@ -113,6 +116,7 @@ pub struct RunSummary {
 pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let mut cfg = load_config(args.config.as_deref())?;
     args.motion.apply(&mut cfg);
+    cfg.can.canopen_csp.clear_faults_at_boot |= args.clear_faults;
     if let Some(mode) = args.mode {
         cfg.sync.mode = mode;
     }
@@ -310,9 +314,14 @@ fn cutting_trial(
         client,
         rotation: ready.pose.rotation,
     };
-    // Just below the platform loop, on its CPU.
+    // Just below the platform loop, off its CPU (issue 13 §8: the RT CPU carries only the
+    // RT loop), where another CPU exists.
+    let online = std::thread::available_parallelism().map_or(1, |n| n.get());
     let release_rt = RtSettings {
         priority: (platform_rt.priority - 1).max(1),
+        cpu: platform_rt
+            .cpu
+            .map(|c| if online > 1 { (c + 1) % online } else { c }),
         ..platform_rt
     };
     let release = ReleaseLoop::new(scheduler, inputs, port, event_tx, cfg.sync.poll_period_s)

@@ -122,8 +122,10 @@ impl FirmwareConfig {
             checked.map_err(|(p, r)| at(&format!("{name}.{p}"), r))
         };
         section("rt", raw.rt.validate())?;
+        section("rt", raw.rt.validate_against(&platform, &limits))?;
         section("motion", raw.motion.validate())?;
         section("can", raw.can.validate())?;
+        section("can", raw.can.validate_range(platform.actuator.range()))?;
         let bus_load = crate::can::busload::compute(&raw.can, raw.rt.rate_hz)
             .map_err(|e| at("can", e.to_string()))?;
         section("vision", raw.vision.validate())?;

@@ -73,4 +73,56 @@ impl RtConfig {
         }
         Ok(())
     }
+
+    /// `stop_ramp_s` against the limits: a ramp home from anywhere in the actuator range
+    /// (the far end from home) stays within the velocity and acceleration limits. Home is
+    /// `platform`'s IK of the zero pose (a failing IK is reported by the platform check).
+    pub fn validate_against(
+        &self,
+        platform: &crate::kinematics::Platform,
+        limits: &crate::config::ActuatorLimits,
+    ) -> Result<(), (String, String)> {
+        let Ok(home) = platform.inverse(&crate::kinematics::Pose::ZERO) else {
+            return Ok(());
+        };
+        let [lo, hi] = platform.actuator.range();
+        let far = home
+            .iter()
+            .map(|h| (hi - h).max(h - lo))
+            .fold(0.0, f64::max);
+        let needed = super::controller::smootherstep_duration(far, limits);
+        if self.stop_ramp_s < needed {
+            return Err((
+                "stop_ramp_s".into(),
+                format!(
+                    "{} s is too short: a ramp home from the far end of the actuator range ({far:.4} from home) needs at least {needed:.3} s within the limits' velocity and acceleration",
+                    self.stop_ramp_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::FirmwareConfig;
+
+    const DEFAULT: &str = include_str!("../../firmware_cfg/default.toml");
+
+    #[test]
+    fn a_stop_ramp_too_short_for_the_limits_is_refused() {
+        let short = DEFAULT.replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.3");
+        let e = FirmwareConfig::parse("short.toml", &short)
+            .err()
+            .expect("0.3 s cannot cover 1.58 rad at 6 rad/s")
+            .to_string();
+        assert!(
+            e.contains("rt.stop_ramp_s: 0.3 s is too short")
+                && e.contains("needs at least 0.495 s"),
+            "{e}"
+        );
+        let enough = DEFAULT.replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5");
+        assert!(FirmwareConfig::parse("enough.toml", &enough).is_ok());
+    }
 }
