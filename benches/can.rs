@@ -17,6 +17,7 @@ fn encode(c: &mut Criterion) {
         1_000_000,
         &Booted {
             actual_counts: [0; 6],
+            cleared_faults: [None; 6],
         },
         Arc::new(FaultFlag::default()),
     );

@@ -91,6 +91,13 @@ fn platform_away_from_home(tag: &str, cfg_text: &str, initial: Option<[i32; 6]>)
     if let Some(at) = initial {
         let v = toml::Value::Array(at.iter().map(|&c| i64::from(c).into()).collect());
         set(&mut t, "can.sim.drive.initial_position_counts", v);
+        // servos that can follow what [limits] allows (6 rad/s at 1e6 counts/rad; the sim
+        // drive's default is 2e6 counts/s): the ramp in may use it
+        set(
+            &mut t,
+            "can.sim.drive.max_velocity_counts_per_s",
+            8.0e6.into(),
+        );
     }
     let cfg = write_config(&dir, "fw.toml", &t);
     let r = intersync(

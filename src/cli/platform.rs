@@ -99,6 +99,13 @@ pub(super) fn checked_profile(
     Ok(profile)
 }
 
+/// What the loop shares with the rest of the process while it runs: its counters
+/// (`start_ns` is the profile's t = 0) and the process's safety latch.
+pub(super) struct Shared<'a> {
+    pub counters: &'a LoopCounters,
+    pub latch: Arc<Latch>,
+}
+
 /// What a platform run produced: the loop's summary, the CAN link's report and the
 /// safety latch's trip, if any.
 pub(super) struct PlatformOutcome {
@@ -158,9 +165,9 @@ pub(super) fn run_loop(
     settings: RtSettings,
     period_ns: u64,
     max_latency_us: usize,
-    counters: &LoopCounters,
-    latch: Arc<Latch>,
+    shared: Shared<'_>,
 ) -> Result<PlatformOutcome, Failure> {
+    let Shared { counters, latch } = shared;
     let timing = ControllerTiming::of(&cfg.rt, period_ns);
     let duration_ns = profile.duration_s().map(s_to_ns);
     let controller = PlatformController::new(cfg.platform.clone(), cfg.limits, timing, move |t| {
@@ -241,8 +248,10 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
         settings,
         cfg.rt.period_ns(),
         MAX_LATENCY_US,
-        &LoopCounters::default(),
-        Arc::new(Latch::new()),
+        Shared {
+            counters: &LoopCounters::default(),
+            latch: Arc::new(Latch::new()),
+        },
     )?;
     print!("{}", summary_text(&outcome));
     println!("{}", can_text(&outcome));
@@ -338,8 +347,10 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         settings,
         period_ns,
         max_us,
-        &LoopCounters::default(),
-        Arc::new(Latch::new()),
+        Shared {
+            counters: &LoopCounters::default(),
+            latch: Arc::new(Latch::new()),
+        },
     )?;
     let summary = &outcome.run;
     println!(

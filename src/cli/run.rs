@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use super::motion::MotionArgs;
 use super::platform::{
-    MAX_LATENCY_US, can_text, checked_profile, rt_settings, run_loop, summary_text,
+    MAX_LATENCY_US, Shared, can_text, checked_profile, rt_settings, run_loop, summary_text,
 };
 use super::{Failure, load_config};
 use crate::can::Backend;
@@ -144,8 +144,10 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
                 settings,
                 cfg.rt.period_ns(),
                 MAX_LATENCY_US,
-                &counters,
-                latch.clone(),
+                Shared {
+                    counters: &counters,
+                    latch: latch.clone(),
+                },
             )
         });
         let started = Instant::now();

@@ -114,8 +114,7 @@ mod tests {
     fn a_stop_ramp_too_short_for_the_limits_is_refused() {
         let short = DEFAULT.replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.3");
         let e = FirmwareConfig::parse("short.toml", &short)
-            .err()
-            .expect("0.3 s cannot cover 1.58 rad at 6 rad/s")
+            .expect_err("0.3 s cannot cover 1.58 rad at 6 rad/s")
             .to_string();
         assert!(
             e.contains("rt.stop_ramp_s: 0.3 s is too short")
