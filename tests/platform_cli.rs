@@ -21,7 +21,7 @@ fn short_ramp_config(name: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("box.toml");
     let cfg = include_str!("../firmware_cfg/default.toml")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.4");
+        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5");
     std::fs::write(&path, cfg).unwrap();
     path
 }
@@ -108,7 +108,7 @@ fn a_second_signal_stops_at_once() {
     let o = wait(child, Duration::from_secs(20));
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(
-        text(&o.stdout).starts_with("platform: stopped at once (second request)\n"),
+        text(&o.stdout).starts_with("platform: quick-stopped (second stop request), not ramped\n"),
         "{}",
         text(&o.stdout)
     );

@@ -19,7 +19,7 @@ use crate::can::config::CspConfig;
 use crate::can::cycle::{CycleEncoder, CycleError, CycleFrames, SendOutcome, send_cycle};
 use crate::can::frame::Frame;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 
@@ -33,6 +33,8 @@ pub enum FaultKind {
     BusOff = 4,
     TxFailed = 5,
     NmtStateChange = 6,
+    /// The monitor could not receive (backend closed, I/O error, adapter peer gone).
+    RxFailed = 7,
 }
 
 impl FaultKind {
@@ -44,31 +46,58 @@ impl FaultKind {
             4 => Self::BusOff,
             5 => Self::TxFailed,
             6 => Self::NmtStateChange,
+            7 => Self::RxFailed,
             _ => return None,
         })
+    }
+
+    /// The reason the safety latch records for this fault.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Self::DriveFault => "a drive left Operation enabled (statusword)",
+            Self::Emcy => "EMCY from a drive",
+            Self::HeartbeatLost => "a drive's heartbeat was lost",
+            Self::BusOff => "CAN controller bus-off",
+            Self::TxFailed => "CAN frames could not be queued for consecutive cycles",
+            Self::NmtStateChange => "a drive left NMT Operational",
+            Self::RxFailed => "CAN receive failed (backend closed or I/O error)",
+        }
     }
 }
 
 /// The shared fault flag: written by the monitor (or the RT send path), read lock-free
-/// by the platform loop. The first fault wins until `clear`.
+/// by the platform loop. The first fault wins until `clear`. It also records that quick
+/// stop was commanded without a CAN fault (a second stop request, a safety trip), so that
+/// the monitor expects the drives' Quick stop active.
 #[derive(Debug, Default)]
-pub struct FaultFlag(AtomicU8);
+pub struct FaultFlag {
+    kind: AtomicU8,
+    quick_stop: AtomicBool,
+}
 
 impl FaultFlag {
     /// Raises `kind` unless a fault is already latched; true when this call latched it.
     pub fn raise(&self, kind: FaultKind) -> bool {
-        self.0
+        self.kind
             .compare_exchange(0, kind as u8, Ordering::AcqRel, Ordering::Acquire)
             .is_ok()
     }
     pub fn get(&self) -> Option<FaultKind> {
-        FaultKind::from_u8(self.0.load(Ordering::Acquire))
+        FaultKind::from_u8(self.kind.load(Ordering::Acquire))
     }
     pub fn is_set(&self) -> bool {
-        self.0.load(Ordering::Acquire) != 0
+        self.kind.load(Ordering::Acquire) != 0
     }
     pub fn clear(&self) {
-        self.0.store(0, Ordering::Release);
+        self.kind.store(0, Ordering::Release);
+    }
+    /// Quick stop is commanded from now on (no CAN fault).
+    pub fn command_quick_stop(&self) {
+        self.quick_stop.store(true, Ordering::Release);
+    }
+    /// A fault is latched or quick stop was commanded: the RPDOs carry Quick stop.
+    pub fn quick_stopping(&self) -> bool {
+        self.is_set() || self.quick_stop.load(Ordering::Acquire)
     }
 }
 
@@ -88,6 +117,9 @@ pub fn interpolation_period(cycle_ns: u64) -> (u8, i8) {
 pub struct Booted {
     /// Drive positions (counts) when they were enabled; the targets were set to these.
     pub actual_counts: [i32; 6],
+    /// Per drive, the error code (0x603F) of a Fault it was in at boot and that was
+    /// cleared because `clear_faults_at_boot` (or `--clear-faults`) allowed it.
+    pub cleared_faults: [Option<u16>; 6],
 }
 
 /// Why boot failed, naming the node(s) and the step.
@@ -107,10 +139,24 @@ pub enum BootError {
         state: &'static str,
         steps: u32,
     },
+    #[error(
+        "drive(s) in Fault at boot: {}; not cleared (clear with --clear-faults or can.canopen_csp.clear_faults_at_boot = true)",
+        fault_list(.0)
+    )]
+    Faulted(Vec<(u8, u16)>),
     #[error("sending boot frames: {0}")]
     Tx(TxError),
     #[error("receiving during boot: {0}")]
     Rx(String),
+}
+
+/// "node 3: 0x2310 (continuous over-current), node 5: …".
+fn fault_list(faults: &[(u8, u16)]) -> String {
+    faults
+        .iter()
+        .map(|&(n, c)| format!("node {n}: 0x{c:04X} ({})", emcy_meaning(c)))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -133,6 +179,12 @@ enum Op {
     Walk {
         node: usize,
     },
+    /// Reads the statusword and, in Fault, the error code (0x603F).
+    CheckFault {
+        node: usize,
+    },
+    /// Refuses the boot when drives were faulted and clearing is not allowed.
+    FaultVerdict,
 }
 
 /// Most controlwords the walk may send to one drive.
@@ -154,6 +206,8 @@ pub struct Boot {
     last_cw: [u16; 6],
     walk_steps: u32,
     walk_reading: bool,
+    clear_faults: bool,
+    faulted: [Option<u16>; 6],
 }
 
 impl Boot {
@@ -204,6 +258,8 @@ impl Boot {
             ]);
         }
         ops.push(Op::Nmt(NmtCommand::Start));
+        ops.extend((0..6).map(|node| Op::CheckFault { node }));
+        ops.push(Op::FaultVerdict);
         for i in 0..6 {
             ops.extend([
                 Op::ReadActual { node: i },
@@ -229,6 +285,8 @@ impl Boot {
             last_cw: [0; 6],
             walk_steps: 0,
             walk_reading: false,
+            clear_faults: cfg.clear_faults_at_boot,
+            faulted: [None; 6],
         }
     }
 
@@ -249,6 +307,7 @@ impl Boot {
             let Some(&op) = self.ops.get(self.pos) else {
                 return Ok(Some(Booted {
                     actual_counts: self.actual,
+                    cleared_faults: self.faulted,
                 }));
             };
             let rx = if self.started { rx } else { None };
@@ -359,6 +418,38 @@ impl Boot {
                 }
             }
             Op::Walk { node } => self.walk(node, now_ns, rx, out)?,
+            Op::CheckFault { node } => {
+                if !self.started {
+                    self.started = true;
+                    self.walk_reading = true;
+                    out.push(self.clients[node].upload(obj::STATUSWORD, 0, now_ns)?);
+                } else if let Some(SdoDone::Uploaded { value, .. }) =
+                    self.sdo_result(node, now_ns, rx)?
+                {
+                    if !self.walk_reading {
+                        // the error code of a faulted drive
+                        self.faulted[node] = Some(value as u16);
+                        self.advance();
+                    } else if State::from_statusword(value as u16) == Some(State::Fault) {
+                        self.walk_reading = false;
+                        out.push(self.clients[node].upload(obj::ERROR_CODE, 0, now_ns)?);
+                    } else {
+                        self.advance();
+                    }
+                }
+            }
+            Op::FaultVerdict => {
+                let faults: Vec<(u8, u16)> = self
+                    .nodes
+                    .iter()
+                    .zip(self.faulted)
+                    .filter_map(|(&n, c)| Some((n, c?)))
+                    .collect();
+                if !faults.is_empty() && !self.clear_faults {
+                    return Err(BootError::Faulted(faults));
+                }
+                self.advance();
+            }
         }
         Ok(())
     }
@@ -522,6 +613,17 @@ impl CspCycle {
         self.targets
     }
 
+    /// From now on every RPDO commands Quick stop and holds the last targets, as after a
+    /// fault (a second stop request, a trip of the safety latch).
+    pub fn quick_stop(&self) {
+        self.fault.command_quick_stop();
+    }
+
+    /// Converts drive counts back to actuator units (the inverse of `to_counts`).
+    pub fn to_units(&self, axis: usize, counts: i32) -> f64 {
+        (i64::from(counts) - i64::from(self.offset[axis])) as f64 / self.scale[axis]
+    }
+
     /// Converts a setpoint in actuator units to drive counts, saturating.
     pub fn to_counts(&mut self, axis: usize, sp: f64) -> i32 {
         let v = (sp * self.scale[axis]).round() + f64::from(self.offset[axis]);
@@ -578,7 +680,7 @@ impl CycleEncoder for CspCycle {
             None
         };
         out.push(canopen::sync(counter));
-        let faulted = self.fault.is_set();
+        let faulted = self.fault.quick_stopping();
         for (axis, &sp) in setpoints.iter().enumerate() {
             let (word, target) = if faulted {
                 (cw::QUICK_STOP, self.targets[axis])
@@ -731,7 +833,7 @@ impl Monitor {
                 self.feedback[i] = Some((statusword, position));
                 match State::from_statusword(statusword) {
                     Some(State::OperationEnabled) => None,
-                    Some(State::QuickStopActive) if self.fault.is_set() => None,
+                    Some(State::QuickStopActive) if self.fault.quick_stopping() => None,
                     s => self.trip(
                         FaultKind::DriveFault,
                         Some(node),
@@ -824,7 +926,9 @@ mod tests {
         let cfg = CspConfig::default();
         let mut net = SimNetwork::new(&cfg.node_ids, params(1234));
         let (r, _) = boot_sim(&cfg, &mut net);
-        assert_eq!(r.unwrap().actual_counts, [1234; 6]);
+        let r = r.unwrap();
+        assert_eq!(r.actual_counts, [1234; 6]);
+        assert_eq!(r.cleared_faults, [None; 6]);
         for (i, d) in net.drives.iter().enumerate() {
             assert_eq!(d.state(), State::OperationEnabled);
             assert_eq!(d.nmt(), NmtState::Operational);
@@ -916,17 +1020,38 @@ mod tests {
     }
 
     #[test]
-    fn walk_resets_a_faulted_drive() {
+    fn a_faulted_drive_is_reported_and_reset_only_when_allowed() {
+        let faulted_net = |cfg: &CspConfig| {
+            let mut net = SimNetwork::new(&cfg.node_ids, params(0));
+            let mut scratch = Vec::new();
+            net.tick(0, &mut scratch);
+            for (node, code) in [(4, 0x2310), (6, 0x8611)] {
+                net.drive_mut(node)
+                    .unwrap()
+                    .inject(InjectedFault::Emcy(code), 0, &mut scratch);
+            }
+            net
+        };
         let cfg = CspConfig::default();
-        let mut net = SimNetwork::new(&cfg.node_ids, params(0));
-        let mut scratch = Vec::new();
-        net.tick(0, &mut scratch);
-        net.drive_mut(4)
-            .unwrap()
-            .inject(InjectedFault::Emcy(0x2310), 0, &mut scratch);
-        assert_eq!(net.drive_mut(4).unwrap().state(), State::Fault);
+        let mut net = faulted_net(&cfg);
+        let e = boot_sim(&cfg, &mut net).0.unwrap_err();
+        assert_eq!(e, BootError::Faulted(vec![(4, 0x2310), (6, 0x8611)]));
+        assert_eq!(
+            e.to_string(),
+            "drive(s) in Fault at boot: node 4: 0x2310 (continuous over-current), node 6: 0x8611 (following error); not cleared (clear with --clear-faults or can.canopen_csp.clear_faults_at_boot = true)"
+        );
+        assert_eq!(net.drive_mut(4).unwrap().state(), State::Fault, "not reset");
+
+        let cfg = CspConfig {
+            clear_faults_at_boot: true,
+            ..Default::default()
+        };
+        let mut net = faulted_net(&cfg);
         let (r, _) = boot_sim(&cfg, &mut net);
-        r.unwrap();
+        assert_eq!(
+            r.unwrap().cleared_faults,
+            [None, None, None, Some(0x2310), None, Some(0x8611)]
+        );
         assert!(
             net.drives
                 .iter()
@@ -983,6 +1108,7 @@ mod tests {
         };
         let b = Booted {
             actual_counts: [0; 6],
+            cleared_faults: [None; 6],
         };
         let mut c = CspCycle::new(&cfg, CYCLE, &b, Arc::new(FaultFlag::default()));
         let mut out = CycleFrames::default();
@@ -1182,6 +1308,7 @@ mod tests {
                 CYCLE,
                 &Booted {
                     actual_counts: [0; 6],
+                    cleared_faults: [None; 6],
                 },
                 fault.clone(),
             );

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use super::motion::MotionArgs;
 use super::platform::{
-    MAX_LATENCY_US, can_text, checked_profile, rt_settings, run_loop, summary_text,
+    MAX_LATENCY_US, Shared, can_text, checked_profile, rt_settings, run_loop, summary_text,
 };
 use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
@@ -27,6 +27,7 @@ use crate::rt::clock::{Clock, MonotonicClock, ns_to_s};
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
+use crate::safety::Latch;
 use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox};
 use crate::session::scoring::CutLine;
 use crate::sim::camera;
@@ -59,6 +60,9 @@ pub struct RunArgs {
     /// Refuse to start without SCHED_FIFO and mlockall.
     #[arg(long)]
     require_rt: bool,
+    /// Fault-reset drives found in Fault at boot (reported with their error codes).
+    #[arg(long)]
+    clear_faults: bool,
     #[command(flatten)]
     motion: MotionArgs,
 }
@@ -123,6 +127,7 @@ pub struct DvrkSummary {
 pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let mut cfg = load_config(args.config.as_deref())?;
     args.motion.apply(&mut cfg);
+    cfg.can.canopen_csp.clear_faults_at_boot |= args.clear_faults;
     if let Some(mode) = args.mode {
         cfg.sync.mode = mode;
     }
@@ -139,7 +144,10 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let truth = Arc::new(cfg.motion.build(None, None).map_err(Failure::input)?);
     let counters = LoopCounters::default();
     let settings = rt_settings(&cfg, args.require_rt);
-    let summary = std::thread::scope(|scope| {
+    // The process's one safety latch: the platform loop stops on it (ramp home, or quick
+    // stop for a drive-side source); the trial stops on it too.
+    let latch = Arc::new(Latch::new());
+    let (summary, platform_failure) = std::thread::scope(|scope| {
         let platform = scope.spawn(|| {
             run_loop(
                 &cfg,
@@ -148,7 +156,10 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
                 settings,
                 cfg.rt.period_ns(),
                 MAX_LATENCY_US,
-                &counters,
+                Shared {
+                    counters: &counters,
+                    latch: latch.clone(),
+                },
             )
         });
         let started = Instant::now();
@@ -162,15 +173,16 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         let trial = if start_ns == 0 {
             Err(Failure::system("the platform loop did not start"))
         } else {
-            cutting_trial(&cfg, args, &truth, settings, start_ns)
+            cutting_trial(&cfg, args, &truth, settings, start_ns, &latch)
         };
-        PROCESS_STOP.request();
+        // The trial is over: ramp home. Never a second request, which would quick-stop.
+        PROCESS_STOP.request_ramp();
         let outcome = platform
             .join()
             .map_err(|_| Failure::system("the platform thread panicked"))??;
-        eprint!("{}", summary_text(&outcome.run));
+        eprint!("{}", summary_text(&outcome));
         eprintln!("{}", can_text(&outcome));
-        trial
+        trial.map(|t| (t, outcome.failure()))
     })?;
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&summary).map_err(Failure::system)?;
@@ -178,7 +190,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             .map_err(|e| Failure::system(format!("{}: {e}", path.display())))?;
     }
     print!("{}", summary_lines(&summary));
-    Ok(())
+    platform_failure.map_or(Ok(()), Err)
 }
 
 fn summary_lines(s: &RunSummary) -> String {
@@ -279,6 +291,7 @@ fn cutting_trial(
     truth: &Arc<crate::motion::Ramped>,
     platform_rt: RtSettings,
     start_ns: u64,
+    latch: &Latch,
 ) -> Result<RunSummary, Failure> {
     let now = || MonotonicClock.now_ns();
     let pose_at = |t_ns: u64| truth.pose_at(ns_to_s(t_ns.saturating_sub(start_ns)));
@@ -346,9 +359,14 @@ fn cutting_trial(
         client,
         rotation: ready.pose.rotation,
     };
-    // Just below the platform loop, on its CPU.
+    // Just below the platform loop, off its CPU (issue 13 §8: the RT CPU carries only the
+    // RT loop), where another CPU exists.
+    let online = std::thread::available_parallelism().map_or(1, |n| n.get());
     let release_rt = RtSettings {
         priority: (platform_rt.priority - 1).max(1),
+        cpu: platform_rt
+            .cpu
+            .map(|c| if online > 1 { (c + 1) % online } else { c }),
         ..platform_rt
     };
     let release = ReleaseLoop::new(scheduler, inputs, port, event_tx, cfg.sync.poll_period_s)
@@ -430,8 +448,8 @@ fn cutting_trial(
         }
         if release.is_finished() {
             stopped = Some("the release thread ended early".into());
-        } else if PROCESS_STOP.has_drive_fault() {
-            stopped = Some("the platform stopped on a drive fault (see the CAN fault line)".into());
+        } else if let Some(trip) = latch.state() {
+            stopped = Some(format!("the platform stopped: {}", trip.line()));
         } else if PROCESS_STOP.level() > 0 {
             stopped = Some("stop requested".into());
         }
