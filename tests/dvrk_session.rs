@@ -72,13 +72,9 @@ fn move_cp_completes_at_busy_to_idle_after_latency_and_profile() {
     let mut link = start(&cfg);
     let start_pose = link.client.state().pose;
     let goal = offset(&start_pose, 0.01);
-    let limits = intersync::dvrk::CartesianLimits {
-        velocity_m_per_s: cfg.sim.max_velocity_m_per_s,
-        acceleration_m_per_s2: cfg.sim.max_acceleration_m_per_s2,
-        angular_velocity_rad_per_s: cfg.sim.max_angular_velocity_rad_per_s,
-        angular_acceleration_rad_per_s2: cfg.sim.max_angular_acceleration_rad_per_s2,
-    };
-    let expected_ns = 200 * MS + (move_duration_s(&start_pose, &goal, &limits) * 1e9) as u64;
+    let limits = intersync::dvrk::JointLimits::from_config(&cfg.sim);
+    let duration_s = move_duration_s(&start_pose, &goal, &limits).expect("in reach");
+    let expected_ns = 200 * MS + (duration_s * 1e9) as u64;
 
     let sent_at = now();
     let id = link.client.move_cp(&goal, sent_at).expect("sent");

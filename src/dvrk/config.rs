@@ -120,7 +120,9 @@ impl LatencyConfig {
     }
 }
 
-/// The simulated arm: a Cartesian trapezoidal-profile model behind the streamer protocol.
+/// The simulated arm: a PSM (yaw, pitch, insertion about the remote centre of motion, a wrist
+/// and a jaw) on joint-space trapezoidal trajectories, behind the streamer protocol. The motion
+/// limits default to the real PSM's trajectory limits (`mtsIntuitiveResearchKitPSM.cpp`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimArmConfig {
@@ -131,12 +133,25 @@ pub struct SimArmConfig {
     /// Periodic `measured_cp`, `operating_state`, `jaw/measured_js` rate (the streamer's
     /// `Period` is 1 / rate).
     pub rate_hz: f64,
-    pub max_velocity_m_per_s: f64,
-    pub max_acceleration_m_per_s2: f64,
+    /// Joints 1–2 (yaw, pitch about the remote centre): the PSM's 90°/s and 90°/s².
+    pub joint_max_velocity_rad_per_s: f64,
+    pub joint_max_acceleration_rad_per_s2: f64,
+    /// Joint 3 (insertion): 0.2 m/s and 0.2 m/s².
+    pub insertion_max_velocity_m_per_s: f64,
+    pub insertion_max_acceleration_m_per_s2: f64,
+    /// The wrist's rotation (joints 4–6): 3×360°/s and 2×360°/s².
     pub max_angular_velocity_rad_per_s: f64,
     pub max_angular_acceleration_rad_per_s2: f64,
+    /// The jaw: 3×360°/s and 2×360°/s² (closing from 0.6 rad takes 0.44 s).
     pub jaw_max_velocity_rad_per_s: f64,
     pub jaw_max_acceleration_rad_per_s2: f64,
+    /// Range of yaw and pitch, ± rad (the PSM's 91° and 53°). A goal outside has no
+    /// inverse-kinematics solution.
+    pub yaw_limit_rad: f64,
+    pub pitch_limit_rad: f64,
+    /// Insertion range, m: shallower goals are clamped to the lower end (the real inverse
+    /// kinematics keeps 40 mm from the remote centre), deeper ones have no solution.
+    pub insertion_limit_m: [f64; 2],
     /// First-order lag of `servo_cp` tracking.
     pub servo_time_constant_s: f64,
     /// Pose at start (identity rotation), m.
@@ -163,12 +178,17 @@ impl Default for SimArmConfig {
             enabled: true,
             seed: 1,
             rate_hz: 100.0,
-            max_velocity_m_per_s: 0.05,
-            max_acceleration_m_per_s2: 0.25,
-            max_angular_velocity_rad_per_s: 1.0,
-            max_angular_acceleration_rad_per_s2: 5.0,
-            jaw_max_velocity_rad_per_s: 6.0,
-            jaw_max_acceleration_rad_per_s2: 60.0,
+            joint_max_velocity_rad_per_s: 90f64.to_radians(),
+            joint_max_acceleration_rad_per_s2: 90f64.to_radians(),
+            insertion_max_velocity_m_per_s: 0.2,
+            insertion_max_acceleration_m_per_s2: 0.2,
+            max_angular_velocity_rad_per_s: 1080f64.to_radians(),
+            max_angular_acceleration_rad_per_s2: 720f64.to_radians(),
+            jaw_max_velocity_rad_per_s: 1080f64.to_radians(),
+            jaw_max_acceleration_rad_per_s2: 720f64.to_radians(),
+            yaw_limit_rad: 91f64.to_radians(),
+            pitch_limit_rad: 53f64.to_radians(),
+            insertion_limit_m: [0.04, 0.24],
             servo_time_constant_s: 0.02,
             initial_translation_m: [0.0, 0.0, -0.12],
             initial_jaw_rad: 0.0,
@@ -194,10 +214,24 @@ impl SimArmConfig {
     /// Check every key; (key path relative to `sim`, reason).
     pub fn validate(&self) -> Result<(), (String, String)> {
         positive_up_to("rate_hz", self.rate_hz, 1000.0)?;
-        positive_up_to("max_velocity_m_per_s", self.max_velocity_m_per_s, 10.0)?;
         positive_up_to(
-            "max_acceleration_m_per_s2",
-            self.max_acceleration_m_per_s2,
+            "joint_max_velocity_rad_per_s",
+            self.joint_max_velocity_rad_per_s,
+            100.0,
+        )?;
+        positive_up_to(
+            "joint_max_acceleration_rad_per_s2",
+            self.joint_max_acceleration_rad_per_s2,
+            10_000.0,
+        )?;
+        positive_up_to(
+            "insertion_max_velocity_m_per_s",
+            self.insertion_max_velocity_m_per_s,
+            10.0,
+        )?;
+        positive_up_to(
+            "insertion_max_acceleration_m_per_s2",
+            self.insertion_max_acceleration_m_per_s2,
             1000.0,
         )?;
         positive_up_to(
@@ -221,6 +255,19 @@ impl SimArmConfig {
             10_000.0,
         )?;
         positive_up_to("servo_time_constant_s", self.servo_time_constant_s, 10.0)?;
+        positive_up_to("yaw_limit_rad", self.yaw_limit_rad, std::f64::consts::PI)?;
+        positive_up_to(
+            "pitch_limit_rad",
+            self.pitch_limit_rad,
+            std::f64::consts::FRAC_PI_2,
+        )?;
+        let [lo, hi] = self.insertion_limit_m;
+        if !(lo > 0.0 && lo < hi && hi <= 2.0) {
+            return Err((
+                "insertion_limit_m".into(),
+                format!("[{lo}, {hi}] must satisfy 0 < low < high <= 2 m"),
+            ));
+        }
         for (i, v) in self.initial_translation_m.iter().enumerate() {
             if v.is_nan() || v.abs() > 2.0 {
                 return Err((
@@ -228,6 +275,21 @@ impl SimArmConfig {
                     format!("{v} is outside [-2, 2] m"),
                 ));
             }
+        }
+        if super::sim_model::move_duration_s(
+            &super::message::Frame::from_translation(self.initial_translation_m),
+            &super::message::Frame::from_translation(self.initial_translation_m),
+            &super::sim_model::JointLimits::from_config(self),
+        )
+        .is_err()
+        {
+            return Err((
+                "initial_translation_m".into(),
+                format!(
+                    "{:?} is out of the arm's reach (yaw, pitch, insertion limits)",
+                    self.initial_translation_m
+                ),
+            ));
         }
         if !self.initial_jaw_rad.is_finite() {
             return Err(("initial_jaw_rad".into(), "is not finite".into()));
@@ -369,10 +431,23 @@ mod tests {
         };
         assert_eq!(c.validate().unwrap_err().0, "sim.latency.max_s");
         c.sim = SimArmConfig {
-            max_velocity_m_per_s: f64::NAN,
+            joint_max_velocity_rad_per_s: f64::NAN,
             ..SimArmConfig::default()
         };
-        assert_eq!(c.validate().unwrap_err().0, "sim.max_velocity_m_per_s");
+        assert_eq!(
+            c.validate().unwrap_err().0,
+            "sim.joint_max_velocity_rad_per_s"
+        );
+        c.sim = SimArmConfig {
+            initial_translation_m: [0.0, 0.0, 0.1],
+            ..SimArmConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().0, "sim.initial_translation_m");
+        c.sim = SimArmConfig {
+            insertion_limit_m: [0.1, 0.05],
+            ..SimArmConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().0, "sim.insertion_limit_m");
         c.sim = SimArmConfig::default();
         c.arm = "PSM 1".into();
         assert_eq!(c.validate().unwrap_err().0, "arm");

@@ -65,7 +65,7 @@ pub use error::{ArmError, CommandFailure, StartError};
 pub use link::{ArmState, Completion, CompletionEvent, LinkCounters};
 pub use message::{ArmMode, Command, CommandKind, Frame, OperatingState};
 pub use sim::{SimArmHandle, SimCounters};
-pub use sim_model::{CartesianLimits, SimArmModel, move_duration_s};
+pub use sim_model::{JointLimits, SimArmModel, move_duration_s};
 
 /// A running link: the client and, with `dvrk.sim.enabled`, the simulated arm behind it.
 #[derive(Debug)]

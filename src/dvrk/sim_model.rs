@@ -1,13 +1,30 @@
 //! The simulated arm's motion model: a pure, time-parameterised core that the UDP shell
 //! ([`super::sim`]) and a simulator on simulated time drive alike.
 //!
-//! Owns the arm's behaviour, not its transport: `move_cp` and `jaw/move_jp` start after a
-//! seeded random command latency and follow a trapezoidal velocity profile under velocity and
-//! acceleration limits (Cartesian: translation along the straight line, rotation about the
-//! fixed axis of R₀ᵀR₁, one normalised profile so both end together and neither exceeds its
-//! limits); `servo_cp` takes effect after its own seeded latency (in the order sent) and is
-//! then tracked with a first-order lag; `hold` stops where the arm is. IsBusy rises when a move starts and falls when it ends (or is stopped). Faults are
-//! injected by value or scheduled at a time.
+//! Owns the arm's behaviour, not its transport. Modelled on the dVRK PSM
+//! (sawIntuitiveResearchKit `mtsIntuitiveResearchKitArm.cpp`, `mtsIntuitiveResearchKitPSM.cpp`):
+//!
+//! - Kinematics: the first three joints are yaw and pitch about the remote centre of motion
+//!   (the base frame's origin) and the insertion along the shaft; the tip is
+//!   `insertion · (sin y cos p, −sin p, −cos y cos p)`, so the tool points down −z at zero.
+//!   The orientation is the wrist's, moved about a fixed axis as one more joint.
+//! - `move_cp`: as the real arm plans it, inverse kinematics of the goal, then a joint-space
+//!   trajectory from where the arm is, every joint under its own velocity and acceleration
+//!   limits and all ending together (one normalised trapezoid, the time-synchronised plan of
+//!   the arm's trajectory generator). An unreachable goal (outside the yaw/pitch/insertion
+//!   limits) raises no busy at all: only busy = false and the arm's error text. An insertion
+//!   below its lower limit is clamped to it, as the real inverse kinematics does (40 mm).
+//! - `jaw/move_jp`: the jaw on the same kind of trajectory under the jaw's limits; busy at its
+//!   start, idle at its end.
+//! - `servo_cp`: the arm's position mode. Taking effect, it cancels any running trajectory
+//!   (IsBusy clears, the arm stops where it was) and the arm tracks the set-point with a
+//!   first-order lag (in joint space). An unreachable set-point is refused with the error.
+//! - `hold`: stop where the arm is, dropping every command still waiting.
+//!
+//! Commands take effect after a seeded random latency, per kind, and always in the order they
+//! were received (one command path: a later command never overtakes an earlier one). A
+//! trajectory command that takes effect while another runs replaces it, from where the arm is
+//! (counted as superseded). Faults are injected by value or scheduled at a time.
 //!
 //! Life of a model: [`SimArmModel::advance`] to the current time, repeatedly, until it
 //! returns `None` (each call stops at one transition, returned so the caller can report
@@ -21,6 +38,9 @@ use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 
 const NS_PER_S: f64 = 1e9;
+
+/// The real arm's text when a Cartesian goal has no joint solution.
+pub const IK_FAILURE: &str = "unable to solve inverse kinematics";
 
 fn s_to_ns(s: f64) -> u64 {
     (s * NS_PER_S).round().clamp(0.0, u64::MAX as f64) as u64
@@ -92,94 +112,149 @@ impl Trapezoid {
     }
 }
 
-/// Cartesian limits of the simulated arm.
+/// The PSM's joint limits as the model uses them: velocity and acceleration of yaw, pitch
+/// (rad/s, rad/s²), insertion (m/s, m/s²) and the wrist's rotation (rad/s, rad/s²), and the
+/// range of yaw and pitch (±, rad) and of the insertion (m).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CartesianLimits {
-    pub velocity_m_per_s: f64,
-    pub acceleration_m_per_s2: f64,
-    pub angular_velocity_rad_per_s: f64,
-    pub angular_acceleration_rad_per_s2: f64,
+pub struct JointLimits {
+    pub velocity: [f64; 4],
+    pub acceleration: [f64; 4],
+    pub yaw_rad: f64,
+    pub pitch_rad: f64,
+    pub insertion_m: [f64; 2],
 }
 
-/// Rotation and translation as nalgebra values.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Pose {
-    p: Vector3<f64>,
-    q: UnitQuaternion<f64>,
-}
-
-impl Pose {
-    fn from_frame(f: &Frame) -> Pose {
-        let r = &f.rotation;
-        let m = Matrix3::new(
-            r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
-        );
-        Pose {
-            p: Vector3::from(f.translation),
-            q: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m)),
+impl JointLimits {
+    /// The limits `cfg` configures.
+    pub fn from_config(cfg: &SimArmConfig) -> JointLimits {
+        JointLimits {
+            velocity: [
+                cfg.joint_max_velocity_rad_per_s,
+                cfg.joint_max_velocity_rad_per_s,
+                cfg.insertion_max_velocity_m_per_s,
+                cfg.max_angular_velocity_rad_per_s,
+            ],
+            acceleration: [
+                cfg.joint_max_acceleration_rad_per_s2,
+                cfg.joint_max_acceleration_rad_per_s2,
+                cfg.insertion_max_acceleration_m_per_s2,
+                cfg.max_angular_acceleration_rad_per_s2,
+            ],
+            yaw_rad: cfg.yaw_limit_rad,
+            pitch_rad: cfg.pitch_limit_rad,
+            insertion_m: cfg.insertion_limit_m,
         }
     }
+}
 
-    fn to_frame(self) -> Frame {
-        let m = self.q.to_rotation_matrix();
+/// The tip for yaw, pitch and insertion `q` (base frame = remote centre of motion).
+fn forward(q: &[f64; 3]) -> Vector3<f64> {
+    let [y, p, d] = *q;
+    Vector3::new(y.sin() * p.cos(), -p.sin(), -y.cos() * p.cos()) * d
+}
+
+/// Yaw, pitch and insertion that put the tip at `tip`; the insertion clamped up to its lower
+/// limit, as the real arm does; `Err` outside the limits.
+fn inverse(tip: &Vector3<f64>, lim: &JointLimits) -> Result<[f64; 3], &'static str> {
+    let d = tip.norm();
+    if !(d.is_finite() && d > 1e-9) || d > lim.insertion_m[1] {
+        return Err(IK_FAILURE);
+    }
+    let pitch = (-tip.y / d).clamp(-1.0, 1.0).asin();
+    let yaw = tip.x.atan2(-tip.z);
+    if yaw.abs() > lim.yaw_rad || pitch.abs() > lim.pitch_rad {
+        return Err(IK_FAILURE);
+    }
+    Ok([yaw, pitch, d.max(lim.insertion_m[0])])
+}
+
+/// The arm's configuration: the first three joints and the wrist's orientation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Joints {
+    q: [f64; 3],
+    r: UnitQuaternion<f64>,
+}
+
+fn rotation_of(f: &Frame) -> UnitQuaternion<f64> {
+    let r = &f.rotation;
+    let m = Matrix3::new(
+        r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
+    );
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
+}
+
+impl Joints {
+    /// The joint solution of `goal`.
+    fn solve(goal: &Frame, lim: &JointLimits) -> Result<Joints, &'static str> {
+        Ok(Joints {
+            q: inverse(&Vector3::from(goal.translation), lim)?,
+            r: rotation_of(goal),
+        })
+    }
+
+    fn frame(&self) -> Frame {
+        let m = self.r.to_rotation_matrix();
         let m = m.matrix();
+        let p = forward(&self.q);
         Frame {
             rotation: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)])),
-            translation: [self.p.x, self.p.y, self.p.z],
+            translation: [p.x, p.y, p.z],
         }
     }
 
-    /// Move a fraction `s` of the way to `to` (straight line, rotation about a fixed axis).
-    fn toward(&self, to: &Pose, s: f64) -> Pose {
-        let delta = to.q * self.q.inverse();
-        let q = match delta.axis_angle() {
-            Some((axis, angle)) => UnitQuaternion::from_axis_angle(&axis, angle * s) * self.q,
-            None => self.q,
+    /// A fraction `s` of the way to `to` in joint space (the wrist about a fixed axis).
+    fn toward(&self, to: &Joints, s: f64) -> Joints {
+        let delta = to.r * self.r.inverse();
+        let r = match delta.axis_angle() {
+            Some((axis, angle)) => UnitQuaternion::from_axis_angle(&axis, angle * s) * self.r,
+            None => self.r,
         };
-        Pose {
-            p: self.p + (to.p - self.p) * s,
-            q,
+        Joints {
+            q: std::array::from_fn(|i| self.q[i] + (to.q[i] - self.q[i]) * s),
+            r,
         }
+    }
+
+    /// How far each joint moves to `to`: yaw, pitch, insertion, wrist angle.
+    fn distances(&self, to: &Joints) -> [f64; 4] {
+        [
+            (to.q[0] - self.q[0]).abs(),
+            (to.q[1] - self.q[1]).abs(),
+            (to.q[2] - self.q[2]).abs(),
+            self.r.angle_to(&to.r),
+        ]
     }
 }
 
-/// A planned Cartesian move.
+/// A planned joint-space move.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct CartesianMove {
-    from: Pose,
-    to: Pose,
+struct JointMove {
+    from: Joints,
+    to: Joints,
     /// `None`: already there (zero duration).
     profile: Option<Trapezoid>,
 }
 
-impl CartesianMove {
-    fn plan(from: Pose, to: Pose, lim: &CartesianLimits) -> CartesianMove {
-        let d = (to.p - from.p).norm();
-        let theta = from.q.angle_to(&to.q);
-        // The normalised profile's limits are the tightest of the two axes that move.
+impl JointMove {
+    /// Every joint under its limits, all ending together: one trapezoid over the normalised
+    /// distance, its limits the tightest of the joints that move.
+    fn plan(from: Joints, to: Joints, lim: &JointLimits) -> JointMove {
         let (mut vn, mut an) = (f64::INFINITY, f64::INFINITY);
-        for (dist, v, a) in [
-            (d, lim.velocity_m_per_s, lim.acceleration_m_per_s2),
-            (
-                theta,
-                lim.angular_velocity_rad_per_s,
-                lim.angular_acceleration_rad_per_s2,
-            ),
-        ] {
+        for (i, dist) in from.distances(&to).into_iter().enumerate() {
             if dist > 1e-12 {
-                vn = vn.min(v / dist);
-                an = an.min(a / dist);
+                vn = vn.min(lim.velocity[i] / dist);
+                an = an.min(lim.acceleration[i] / dist);
             }
         }
         let profile = vn.is_finite().then(|| Trapezoid::unit(vn, an));
-        CartesianMove { from, to, profile }
+        JointMove { from, to, profile }
     }
 
     fn duration_ns(&self) -> u64 {
         self.profile.map_or(0, |p| s_to_ns(p.duration_s()))
     }
 
-    fn at(&self, t_s: f64) -> Pose {
+    fn at(&self, t_s: f64) -> Joints {
         match self.profile {
             Some(p) => self.from.toward(&self.to, p.position(t_s)),
             None => self.to,
@@ -187,11 +262,19 @@ impl CartesianMove {
     }
 }
 
-/// Duration in s of a `move_cp` from `from` to `to` under `limits` (excluding latency).
-pub fn move_duration_s(from: &Frame, to: &Frame, limits: &CartesianLimits) -> f64 {
-    CartesianMove::plan(Pose::from_frame(from), Pose::from_frame(to), limits)
-        .profile
-        .map_or(0.0, |p| p.duration_s())
+/// Duration in s of a `move_cp` from `from` to `to` under `limits` (excluding latency);
+/// `Err` with the arm's text when either pose is out of reach.
+pub fn move_duration_s(
+    from: &Frame,
+    to: &Frame,
+    limits: &JointLimits,
+) -> Result<f64, &'static str> {
+    let plan = JointMove::plan(
+        Joints::solve(from, limits)?,
+        Joints::solve(to, limits)?,
+        limits,
+    );
+    Ok(plan.profile.map_or(0.0, |p| p.duration_s()))
 }
 
 /// Seeded draws of the command latency.
@@ -259,8 +342,13 @@ pub struct ModelCounters {
     pub refused: u64,
     /// Commands ignored while silenced.
     pub ignored_silent: u64,
-    /// Moves still waiting out their latency when a newer command replaced them.
+    /// Trajectories replaced by a newer trajectory command, and trajectory commands still
+    /// waiting when a `hold` or a fault dropped them.
     pub superseded: u64,
+    /// Trajectories a `servo_cp` cancelled.
+    pub cancelled: u64,
+    /// `move_cp` and `servo_cp` goals out of reach (the arm's inverse-kinematics error).
+    pub unreachable: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -268,7 +356,7 @@ enum Activity {
     Idle,
     Move {
         start_ns: u64,
-        plan: CartesianMove,
+        plan: JointMove,
     },
     Jaw {
         start_ns: u64,
@@ -281,7 +369,7 @@ enum Activity {
 /// The simulated arm.
 #[derive(Debug, Clone)]
 pub struct SimArmModel {
-    limits: CartesianLimits,
+    limits: JointLimits,
     jaw_velocity: f64,
     jaw_acceleration: f64,
     servo_tau_s: f64,
@@ -289,19 +377,18 @@ pub struct SimArmModel {
     jaw_latency: LatencySampler,
     servo_latency: LatencySampler,
     t_ns: u64,
-    pose: Pose,
+    joints: Joints,
     jaw: f64,
     jaw_rate: f64,
     mode: ArmMode,
     homed: bool,
     answering: bool,
     busy: bool,
-    queued: Option<(Command, u64)>,
-    /// The latest `servo_cp` goal in effect, tracked with a first-order lag.
-    servo_target: Option<Pose>,
-    /// `servo_cp` goals received and still waiting out their latency, with their due times
-    /// (non-decreasing: corrections take effect in the order sent).
-    servo_pending: VecDeque<(Pose, u64)>,
+    /// Commands received and still waiting out their latency, with their due times
+    /// (non-decreasing: commands take effect in the order received).
+    pending: VecDeque<(Command, u64)>,
+    /// The `servo_cp` set-point in effect (joint solution), tracked with a first-order lag.
+    servo_target: Option<Joints>,
     activity: Activity,
     scheduled_fault: Option<(SimFault, u64)>,
     counters: ModelCounters,
@@ -309,17 +396,19 @@ pub struct SimArmModel {
 
 impl SimArmModel {
     /// An enabled, homed, idle arm at the configured initial pose at `t0_ns`. `cfg` must have
-    /// passed [`SimArmConfig::validate`].
+    /// passed [`SimArmConfig::validate`] (which checks the initial pose is reachable).
     pub fn new(cfg: &SimArmConfig, t0_ns: u64) -> SimArmModel {
         let scheduled_fault = (cfg.fault != SimFault::None)
             .then(|| (cfg.fault, t0_ns.saturating_add(s_to_ns(cfg.fault_after_s))));
+        let limits = JointLimits::from_config(cfg);
+        let start = Frame::from_translation(cfg.initial_translation_m);
+        // A validated configuration starts in reach; the fallback keeps the model total.
+        let joints = Joints::solve(&start, &limits).unwrap_or(Joints {
+            q: [0.0, 0.0, limits.insertion_m[0]],
+            r: rotation_of(&start),
+        });
         SimArmModel {
-            limits: CartesianLimits {
-                velocity_m_per_s: cfg.max_velocity_m_per_s,
-                acceleration_m_per_s2: cfg.max_acceleration_m_per_s2,
-                angular_velocity_rad_per_s: cfg.max_angular_velocity_rad_per_s,
-                angular_acceleration_rad_per_s2: cfg.max_angular_acceleration_rad_per_s2,
-            },
+            limits,
             jaw_velocity: cfg.jaw_max_velocity_rad_per_s,
             jaw_acceleration: cfg.jaw_max_acceleration_rad_per_s2,
             servo_tau_s: cfg.servo_time_constant_s,
@@ -327,23 +416,22 @@ impl SimArmModel {
             jaw_latency: LatencySampler::new(cfg.jaw_latency, cfg.seed.wrapping_add(1)),
             servo_latency: LatencySampler::new(cfg.servo_latency, cfg.seed.wrapping_add(2)),
             t_ns: t0_ns,
-            pose: Pose::from_frame(&Frame::from_translation(cfg.initial_translation_m)),
+            joints,
             jaw: cfg.initial_jaw_rad,
             jaw_rate: 0.0,
             mode: ArmMode::Enabled,
             homed: true,
             answering: true,
             busy: false,
-            queued: None,
+            pending: VecDeque::new(),
             servo_target: None,
-            servo_pending: VecDeque::new(),
             activity: Activity::Idle,
             scheduled_fault,
             counters: ModelCounters::default(),
         }
     }
 
-    pub fn limits(&self) -> &CartesianLimits {
+    pub fn limits(&self) -> &JointLimits {
         &self.limits
     }
 
@@ -352,7 +440,7 @@ impl SimArmModel {
     }
 
     pub fn measured_cp(&self) -> Frame {
-        self.pose.to_frame()
+        self.joints.frame()
     }
 
     pub fn jaw_rad(&self) -> f64 {
@@ -390,12 +478,13 @@ impl SimArmModel {
         }
     }
 
-    /// When the next transition happens on its own (end of a move, start of a queued one,
-    /// a scheduled fault), if any.
+    /// When the next event happens on its own (end of a trajectory, a command taking effect,
+    /// a scheduled fault), if any. Not every event is a transition: a `servo_cp` that takes
+    /// effect with nothing to cancel changes no state.
     pub fn next_transition_ns(&self) -> Option<u64> {
         [
             self.activity_end_ns(),
-            self.queued.map(|(_, due)| due),
+            self.pending.front().map(|&(_, due)| due),
             self.scheduled_fault.map(|(_, at)| at),
         ]
         .into_iter()
@@ -407,39 +496,43 @@ impl SimArmModel {
     /// again). `None`: the model is at `t_ns` (or later) with nothing left to report.
     pub fn advance(&mut self, t_ns: u64) -> Option<Transition> {
         let t_ns = t_ns.max(self.t_ns);
-        match self.next_transition_ns() {
-            Some(at) if at <= t_ns => {
-                let at = at.max(self.t_ns);
-                self.integrate_to(at);
-                Some(self.fire(at))
+        while let Some(at) = self.next_transition_ns().filter(|&at| at <= t_ns) {
+            let at = at.max(self.t_ns);
+            self.integrate_to(at);
+            if let Some(tr) = self.fire(at) {
+                return Some(tr);
             }
-            _ => {
-                self.integrate_to(t_ns);
-                None
-            }
+        }
+        self.integrate_to(t_ns);
+        None
+    }
+
+    fn transition(&self, error: Option<&'static str>) -> Transition {
+        Transition {
+            at_ns: self.t_ns,
+            state: self.operating_state(),
+            error,
         }
     }
 
-    fn fire(&mut self, at: u64) -> Transition {
+    fn fire(&mut self, at: u64) -> Option<Transition> {
         if self.activity_end_ns() == Some(at) {
             self.finish_activity();
+            Some(self.transition(None))
         } else if self.scheduled_fault.is_some_and(|(_, f_at)| f_at == at) {
             if let Some((fault, _)) = self.scheduled_fault.take() {
                 self.apply_fault(fault);
             }
-        } else if let Some((cmd, _)) = self.queued.take() {
-            self.start(cmd, at);
-        }
-        Transition {
-            at_ns: at,
-            state: self.operating_state(),
-            error: None,
+            Some(self.transition(None))
+        } else {
+            let (cmd, _) = self.pending.pop_front()?;
+            self.take_effect(cmd)
         }
     }
 
     fn finish_activity(&mut self) {
         match self.activity {
-            Activity::Move { plan, .. } => self.pose = plan.to,
+            Activity::Move { plan, .. } => self.joints = plan.to,
             Activity::Jaw { to, .. } => {
                 self.jaw = to;
                 self.jaw_rate = 0.0;
@@ -450,14 +543,43 @@ impl SimArmModel {
         self.busy = false;
     }
 
-    fn start(&mut self, cmd: Command, at: u64) {
+    /// Stop the running trajectory where the arm is; whether one was running.
+    fn stop_activity(&mut self) -> bool {
+        self.jaw_rate = 0.0;
+        let was = self.activity != Activity::Idle;
+        self.activity = Activity::Idle;
+        was
+    }
+
+    /// The command `cmd` takes effect now; the transition to report, if any.
+    fn take_effect(&mut self, cmd: Command) -> Option<Transition> {
+        let at = self.t_ns;
         match cmd {
-            Command::MoveCp(goal) => {
-                self.servo_target = None;
-                let plan = CartesianMove::plan(self.pose, Pose::from_frame(&goal), &self.limits);
-                self.activity = Activity::Move { start_ns: at, plan };
-            }
+            Command::MoveCp(goal) => match Joints::solve(&goal, &self.limits) {
+                Ok(to) => {
+                    if self.stop_activity() {
+                        self.counters.superseded += 1;
+                    }
+                    self.servo_target = None;
+                    let plan = JointMove::plan(self.joints, to, &self.limits);
+                    self.activity = Activity::Move { start_ns: at, plan };
+                    self.busy = true;
+                    Some(self.transition(None))
+                }
+                Err(why) => {
+                    // No trajectory: the arm stays where it is, never busy.
+                    self.counters.unreachable += 1;
+                    self.stop_activity();
+                    self.servo_target = None;
+                    self.busy = false;
+                    Some(self.transition(Some(why)))
+                }
+            },
             Command::JawMoveJp(to) => {
+                if self.stop_activity() {
+                    self.counters.superseded += 1;
+                }
+                self.servo_target = None;
                 let d = (to - self.jaw).abs();
                 let profile = (d > 1e-12)
                     .then(|| Trapezoid::unit(self.jaw_velocity / d, self.jaw_acceleration / d));
@@ -467,33 +589,34 @@ impl SimArmModel {
                     to,
                     profile,
                 };
+                self.busy = true;
+                Some(self.transition(None))
             }
-            // Only moves are queued.
-            Command::ServoCp(_) | Command::Hold => return,
+            Command::ServoCp(goal) => match Joints::solve(&goal, &self.limits) {
+                Ok(target) => {
+                    self.servo_target = Some(target);
+                    if self.stop_activity() {
+                        self.counters.cancelled += 1;
+                    }
+                    std::mem::replace(&mut self.busy, false).then(|| self.transition(None))
+                }
+                Err(why) => {
+                    self.counters.unreachable += 1;
+                    Some(self.transition(Some(why)))
+                }
+            },
+            // Hold acts at once (see `command`).
+            Command::Hold => None,
         }
-        self.busy = true;
     }
 
-    /// Integrate to `t_ns`, putting each pending `servo_cp` goal into effect at its due time.
     fn integrate_to(&mut self, t_ns: u64) {
-        while let Some(&(goal, due)) = self.servo_pending.front() {
-            if due > t_ns {
-                break;
-            }
-            self.integrate_segment(due);
-            self.servo_target = Some(goal);
-            self.servo_pending.pop_front();
-        }
-        self.integrate_segment(t_ns);
-    }
-
-    fn integrate_segment(&mut self, t_ns: u64) {
         if t_ns <= self.t_ns {
             return;
         }
         match self.activity {
             Activity::Move { start_ns, plan } => {
-                self.pose = plan.at((t_ns.saturating_sub(start_ns)) as f64 / NS_PER_S);
+                self.joints = plan.at((t_ns.saturating_sub(start_ns)) as f64 / NS_PER_S);
             }
             Activity::Jaw {
                 start_ns,
@@ -507,29 +630,27 @@ impl SimArmModel {
                     self.jaw_rate = (to - from) * p.velocity(t);
                 }
             }
-            Activity::Idle => {}
-        }
-        // servo_cp tracks whenever no move_cp owns the Cartesian pose (also while the jaw moves).
-        if let (Some(target), false) = (
-            self.servo_target,
-            matches!(self.activity, Activity::Move { .. }),
-        ) {
-            let dt = (t_ns - self.t_ns) as f64 / NS_PER_S;
-            let s = 1.0 - (-dt / self.servo_tau_s).exp();
-            self.pose = self.pose.toward(&target, s);
+            Activity::Idle => {
+                if let Some(target) = self.servo_target {
+                    let dt = (t_ns - self.t_ns) as f64 / NS_PER_S;
+                    let s = 1.0 - (-dt / self.servo_tau_s).exp();
+                    self.joints = self.joints.toward(&target, s);
+                }
+            }
         }
         self.t_ns = t_ns;
     }
 
-    /// Stop all motion where the arm is; the transition if it was busy.
+    /// Stop all motion where the arm is and drop every waiting command; whether it was busy.
     fn stop_motion(&mut self) -> bool {
-        if self.queued.take().is_some() {
-            self.counters.superseded += 1;
-        }
+        let dropped = self
+            .pending
+            .drain(..)
+            .filter(|(c, _)| !matches!(c, Command::ServoCp(_)))
+            .count();
+        self.counters.superseded += dropped as u64;
         self.servo_target = None;
-        self.servo_pending.clear();
-        self.activity = Activity::Idle;
-        self.jaw_rate = 0.0;
+        self.stop_activity();
         std::mem::replace(&mut self.busy, false)
     }
 
@@ -548,38 +669,19 @@ impl SimArmModel {
             self.counters.refused += 1;
             return Err(Refusal::NotReady);
         }
-        let changed = match cmd {
-            Command::MoveCp(_) | Command::JawMoveJp(_) => {
-                if self.queued.is_some() {
-                    self.counters.superseded += 1;
-                }
-                let delay = match cmd {
-                    Command::JawMoveJp(_) => self.jaw_latency.sample_ns(),
-                    _ => self.latency.sample_ns(),
-                };
-                let due = t_ns.saturating_add(delay);
-                self.queued = Some((cmd, due));
-                false
+        let delay = match cmd {
+            Command::MoveCp(_) => self.latency.sample_ns(),
+            Command::JawMoveJp(_) => self.jaw_latency.sample_ns(),
+            Command::ServoCp(_) => self.servo_latency.sample_ns(),
+            Command::Hold => {
+                let changed = self.stop_motion();
+                return Ok(changed.then(|| self.transition(None)));
             }
-            // A correction: in effect after its latency (never before an earlier one), then
-            // tracked unless a move_cp owns the pose, and from the move's end if one does. It
-            // never cancels a queued or running move or jaw, so their completions stand.
-            Command::ServoCp(goal) => {
-                let after = t_ns.saturating_add(self.servo_latency.sample_ns());
-                let due = self
-                    .servo_pending
-                    .back()
-                    .map_or(after, |&(_, d)| d.max(after));
-                self.servo_pending.push_back((Pose::from_frame(&goal), due));
-                false
-            }
-            Command::Hold => self.stop_motion(),
         };
-        Ok(changed.then(|| Transition {
-            at_ns: t_ns,
-            state: self.operating_state(),
-            error: None,
-        }))
+        let after = t_ns.saturating_add(delay);
+        let due = self.pending.back().map_or(after, |&(_, d)| d.max(after));
+        self.pending.push_back((cmd, due));
+        Ok(None)
     }
 
     fn apply_fault(&mut self, fault: SimFault) {
@@ -610,11 +712,7 @@ impl SimArmModel {
     pub fn inject(&mut self, fault: SimFault, t_ns: u64) -> Transition {
         self.integrate_to(t_ns);
         self.apply_fault(fault);
-        Transition {
-            at_ns: self.t_ns,
-            state: self.operating_state(),
-            error: None,
-        }
+        self.transition(None)
     }
 }
 
@@ -627,6 +725,7 @@ mod tests {
     fn cfg(latency_s: f64) -> SimArmConfig {
         SimArmConfig {
             latency: LatencyConfig::Fixed { latency_s },
+            jaw_latency: LatencyConfig::Fixed { latency_s },
             servo_latency: LatencyConfig::Fixed { latency_s },
             ..SimArmConfig::default()
         }
@@ -634,6 +733,14 @@ mod tests {
 
     fn drain(m: &mut SimArmModel, t: u64) -> Vec<Transition> {
         std::iter::from_fn(|| m.advance(t)).collect()
+    }
+
+    fn shifted(f: &Frame, d: [f64; 3]) -> Frame {
+        let mut g = *f;
+        for i in 0..3 {
+            g.translation[i] += d[i];
+        }
+        g
     }
 
     #[test]
@@ -660,110 +767,211 @@ mod tests {
     }
 
     #[test]
-    fn move_waits_its_latency_then_runs_its_profile_within_limits() {
+    fn kinematics_round_trip_about_the_remote_centre() {
+        let lim = JointLimits::from_config(&SimArmConfig::default());
+        for q in [[0.0, 0.0, 0.12], [0.4, -0.3, 0.15], [-1.2, 0.8, 0.05]] {
+            let back = inverse(&forward(&q), &lim).unwrap();
+            for i in 0..3 {
+                assert!((back[i] - q[i]).abs() < 1e-12, "{q:?} -> {back:?}");
+            }
+        }
+        // The default start, 12 cm straight down, is joint zero.
+        let q = inverse(&Vector3::new(0.0, 0.0, -0.12), &lim).unwrap();
+        assert!(q[0].abs() < 1e-12 && q[1].abs() < 1e-12 && (q[2] - 0.12).abs() < 1e-12);
+        // Beyond the insertion range, or pointing up past the yaw limit: no solution.
+        assert_eq!(
+            inverse(&Vector3::new(0.0, 0.0, -0.3), &lim),
+            Err(IK_FAILURE)
+        );
+        assert_eq!(inverse(&Vector3::new(0.0, 0.0, 0.1), &lim), Err(IK_FAILURE));
+        assert_eq!(inverse(&Vector3::new(0.0, 0.0, 0.0), &lim), Err(IK_FAILURE));
+        // Too shallow: clamped to 40 mm along the same direction, as the real arm does.
+        let q = inverse(&Vector3::new(0.0, 0.0, -0.01), &lim).unwrap();
+        assert!((q[2] - 0.04).abs() < 1e-12);
+    }
+
+    #[test]
+    fn move_waits_its_latency_then_runs_in_joint_space_within_every_joint_limit() {
         let mut m = SimArmModel::new(&cfg(0.2), 0);
         let start = m.measured_cp();
-        let mut goal = start;
-        goal.translation[0] += 0.02;
+        let mut goal = shifted(&start, [0.03, -0.01, 0.02]);
         let (s, c) = (0.5f64.sin(), 0.5f64.cos());
         goal.rotation = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]];
-        let dur = move_duration_s(&start, &goal, m.limits());
+        let lim = *m.limits();
+        let dur = move_duration_s(&start, &goal, &lim).unwrap();
+        // The slowest joint sets the duration: no joint could do it faster alone.
+        let (j0, j1) = (
+            Joints::solve(&start, &lim).unwrap(),
+            Joints::solve(&goal, &lim).unwrap(),
+        );
+        let alone = j0
+            .distances(&j1)
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| **d > 0.0)
+            .map(|(i, d)| {
+                Trapezoid::unit(lim.velocity[i] / d, lim.acceleration[i] / d).duration_s()
+            })
+            .fold(0.0, f64::max);
+        assert!((dur - alone).abs() < 1e-9, "{dur} vs {alone}");
         assert_eq!(m.command(Command::MoveCp(goal), 0), Ok(None));
         assert!(drain(&mut m, 199 * MS).is_empty());
         assert!(!m.operating_state().is_busy);
         let tr = drain(&mut m, 200 * MS);
         assert_eq!(tr.len(), 1);
-        assert!(tr[0].state.is_busy);
-        // Sample the motion: speed never above the limits.
-        let lim = *m.limits();
-        let mut prev = m.measured_cp();
-        let step = MS;
+        assert!(tr[0].state.is_busy && tr[0].error.is_none());
+        // Sample the motion: no joint faster than its limit.
+        let mut prev = m.joints;
         let end = 200 * MS + s_to_ns(dur);
         let mut t = 200 * MS;
-        while t + step < end {
-            t += step;
+        while t + MS < end {
+            t += MS;
             assert!(drain(&mut m, t).is_empty());
-            let now = m.measured_cp();
-            let dp = (now.translation[0] - prev.translation[0]).abs() / 1e-3;
-            assert!(dp <= lim.velocity_m_per_s * 1.001, "{dp}");
-            prev = now;
+            for (i, d) in prev.distances(&m.joints).iter().enumerate() {
+                assert!(
+                    d / 1e-3 <= lim.velocity[i] * 1.001,
+                    "joint {i}: {}",
+                    d / 1e-3
+                );
+            }
+            prev = m.joints;
         }
         let tr = drain(&mut m, end);
         assert_eq!(tr.len(), 1);
         assert_eq!(tr[0].at_ns, end);
         assert!(!tr[0].state.is_busy);
         let f = m.measured_cp();
-        assert!((f.translation[0] - goal.translation[0]).abs() < 1e-12);
+        for i in 0..3 {
+            assert!((f.translation[i] - goal.translation[i]).abs() < 1e-12);
+        }
         assert!((f.rotation[1][0] - s).abs() < 1e-9);
     }
 
     #[test]
-    fn hold_stops_short_and_servo_tracks_with_lag() {
-        let mut m = SimArmModel::new(&cfg(0.0), 0);
-        let mut goal = m.measured_cp();
-        goal.translation[2] += 0.05;
-        m.command(Command::MoveCp(goal), 0).unwrap();
-        assert_eq!(drain(&mut m, 0).len(), 1);
-        assert!(drain(&mut m, 300 * MS).is_empty());
-        let tr = m.command(Command::Hold, 300 * MS).unwrap().unwrap();
-        assert!(!tr.state.is_busy);
-        let z = m.measured_cp().translation[2];
-        assert!(drain(&mut m, 2_000 * MS).is_empty());
-        assert_eq!(m.measured_cp().translation[2], z, "held");
-        assert!(z < goal.translation[2]);
-
-        let mut target = m.measured_cp();
-        target.translation[1] = 0.01;
-        assert_eq!(m.command(Command::ServoCp(target), 2_000 * MS), Ok(None));
-        drain(&mut m, 2_020 * MS); // one time constant
-        let y = m.measured_cp().translation[1];
-        assert!((y - 0.01 * (1.0 - (-1.0f64).exp())).abs() < 1e-9, "{y}");
-        assert!(!m.operating_state().is_busy);
+    fn real_jaw_limits_close_from_0_6_rad_in_0_44_s_busy_throughout() {
+        let mut c = cfg(0.0);
+        c.initial_jaw_rad = 0.6;
+        let mut m = SimArmModel::new(&c, 0);
+        m.command(Command::JawMoveJp(0.0), 0).unwrap();
+        let tr = drain(&mut m, 0);
+        assert_eq!(tr.len(), 1);
+        assert!(tr[0].state.is_busy);
+        assert!(drain(&mut m, 430 * MS).is_empty());
+        assert!(m.operating_state().is_busy && m.jaw_rad() > 0.0);
+        let tr = drain(&mut m, 500 * MS);
+        assert_eq!(tr.len(), 1);
+        // Triangular at 2×360°/s²: 2·sqrt(0.6 / 4π) = 0.437 s.
+        let expected = 2.0 * (0.6 / (4.0 * std::f64::consts::PI)).sqrt();
+        assert!(
+            (tr[0].at_ns as f64 * 1e-9 - expected).abs() < 1e-6,
+            "{:?}",
+            tr[0]
+        );
+        assert!(!tr[0].state.is_busy);
+        assert_eq!(m.jaw_rad(), 0.0);
     }
 
     #[test]
-    fn servo_goals_take_effect_after_their_latency_in_the_order_sent() {
+    fn servo_cp_cancels_a_running_move_or_jaw_and_tracks_with_lag() {
+        let mut m = SimArmModel::new(&cfg(0.0), 0);
+        let start = m.measured_cp();
+        let goal = shifted(&start, [0.0, 0.0, 0.05]);
+        m.command(Command::MoveCp(goal), 0).unwrap();
+        assert!(drain(&mut m, 0)[0].state.is_busy);
+        assert!(drain(&mut m, 100 * MS).is_empty());
+        let here = m.measured_cp();
+        let target = shifted(&here, [0.0, 0.01, 0.0]);
+        m.command(Command::ServoCp(target), 100 * MS).unwrap();
+        let tr = drain(&mut m, 100 * MS);
+        assert_eq!(tr.len(), 1, "the cancel is reported");
+        assert!(!tr[0].state.is_busy);
+        assert_eq!(m.counters().cancelled, 1);
+        // Tracking: one time constant covers 1 − 1/e of the way, in joint space.
+        drain(&mut m, 120 * MS);
+        let y = m.measured_cp().translation[1] - here.translation[1];
+        assert!((y - 0.01 * (1.0 - (-1.0f64).exp())).abs() < 3e-4, "{y}");
+        drain(&mut m, 1_000 * MS);
+        let f = m.measured_cp();
+        assert!((f.translation[1] - target.translation[1]).abs() < 1e-9);
+        assert!(
+            f.translation[2] < goal.translation[2] - 0.01,
+            "the move did not resume"
+        );
+        // A jaw move is a trajectory too.
+        m.command(Command::JawMoveJp(0.6), 1_000 * MS).unwrap();
+        assert!(drain(&mut m, 1_000 * MS)[0].state.is_busy);
+        drain(&mut m, 1_100 * MS);
+        m.command(Command::ServoCp(f), 1_100 * MS).unwrap();
+        let tr = drain(&mut m, 1_100 * MS);
+        assert!(tr.len() == 1 && !tr[0].state.is_busy);
+        assert!(m.jaw_rad() < 0.6 && m.jaw_velocity_rad_per_s() == 0.0);
+        // Streaming while idle changes no state: nothing to report.
+        m.command(Command::ServoCp(f), 1_200 * MS).unwrap();
+        assert!(drain(&mut m, 1_300 * MS).is_empty());
+    }
+
+    #[test]
+    fn an_unreachable_goal_gives_only_idle_and_the_arms_error() {
+        let mut m = SimArmModel::new(&cfg(0.1), 0);
+        let far = shifted(&m.measured_cp(), [0.0, 0.0, -0.2]);
+        m.command(Command::MoveCp(far), 0).unwrap();
+        let tr = drain(&mut m, 1_000 * MS);
+        assert_eq!(tr.len(), 1);
+        assert_eq!(tr[0].at_ns, 100 * MS);
+        assert!(!tr[0].state.is_busy);
+        assert_eq!(tr[0].error, Some(IK_FAILURE));
+        assert_eq!(m.measured_cp().translation, [0.0, 0.0, -0.12]);
+        m.command(Command::ServoCp(far), 1_000 * MS).unwrap();
+        let tr = drain(&mut m, 2_000 * MS);
+        assert!(tr.len() == 1 && tr[0].error == Some(IK_FAILURE) && !tr[0].state.is_busy);
+        assert_eq!(m.counters().unreachable, 2);
+    }
+
+    #[test]
+    fn commands_take_effect_in_the_order_received() {
         let mut c = cfg(0.0);
         c.servo_latency = LatencyConfig::Uniform {
             min_s: 0.05,
             max_s: 0.6,
         };
+        c.jaw_latency = LatencyConfig::Fixed { latency_s: 0.02 };
         let mut m = SimArmModel::new(&c, 0);
         let y0 = m.measured_cp().translation[1];
-        // Ten corrections 10 ms apart, each 1 mm further along y.
+        // Ten set-points 10 ms apart, each 1 mm further along y, then a jaw move.
         for k in 1..=10u64 {
-            let mut goal = m.measured_cp();
+            let goal = shifted(&m.measured_cp(), [0.0, 0.0, 0.0]);
+            let mut goal = goal;
             goal.translation[1] = y0 + 0.001 * k as f64;
             drain(&mut m, 10 * k * MS);
             m.command(Command::ServoCp(goal), 10 * k * MS).unwrap();
         }
+        m.command(Command::JawMoveJp(0.3), 100 * MS).unwrap();
         assert!(drain(&mut m, 59 * MS).is_empty());
-        assert_eq!(
-            m.measured_cp().translation[1],
-            y0,
-            "nothing before the 50 ms minimum"
-        );
-        // Due times never decrease, so the arm never heads back to an older goal.
+        assert_eq!(m.measured_cp().translation[1], y0, "nothing before 50 ms");
+        // The arm never heads back to an older set-point, and the jaw waits for all of them.
         let mut last = y0;
         let mut t = 60 * MS;
-        while t < 1_500 * MS {
-            drain(&mut m, t);
+        let mut jaw_started = None;
+        while t < 2_000 * MS {
+            for tr in drain(&mut m, t) {
+                if tr.state.is_busy {
+                    jaw_started = Some(tr.at_ns);
+                }
+            }
             let y = m.measured_cp().translation[1];
             assert!(y >= last - 1e-12, "went back at {t}: {y} < {last}");
             last = y;
             t += MS;
         }
-        assert!(
-            (last - (y0 + 0.01)).abs() < 1e-6,
-            "settles on the last goal: {last}"
-        );
-        // A hold drops the corrections still in flight.
-        let mut goal = m.measured_cp();
-        goal.translation[1] = y0;
-        m.command(Command::ServoCp(goal), 1_500 * MS).unwrap();
-        m.command(Command::Hold, 1_500 * MS).unwrap();
+        let due = jaw_started.expect("the jaw moved");
+        assert!(m.pending.is_empty() && due >= 120 * MS, "{due}");
+        assert_eq!(m.jaw_rad(), 0.3);
+        // A hold drops what is still waiting.
+        m.command(Command::JawMoveJp(0.0), 2_000 * MS).unwrap();
+        m.command(Command::Hold, 2_000 * MS).unwrap();
         drain(&mut m, 3_000 * MS);
-        assert!((m.measured_cp().translation[1] - (y0 + 0.01)).abs() < 1e-6);
+        assert_eq!(m.jaw_rad(), 0.3);
+        assert_eq!(m.counters().superseded, 1);
     }
 
     #[test]

@@ -220,6 +220,8 @@ struct SimArm {
     /// completion, and its arrival time.
     done: Vec<(u64, [f64; 3], u64)>,
     encode_error: Option<EncodeError>,
+    /// The first error the arm raised (the streamer forwards it; the task stops on it).
+    arm_error: Option<&'static str>,
 }
 
 impl SimArm {
@@ -267,6 +269,9 @@ impl SimArm {
     fn report_transition(&mut self, tr: &Transition) {
         if !self.model.is_answering() {
             return;
+        }
+        if let Some(why) = tr.error {
+            self.arm_error.get_or_insert(why);
         }
         self.report_pose(tr.at_ns);
         let n = encode_operating_state(&tr.state, self.stamp(tr.at_ns), &mut self.buf);
@@ -487,6 +492,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         completions: completion_tx,
         done: Vec::with_capacity(16),
         encode_error: None,
+        arm_error: None,
     });
     let ready = {
         let mut a = arm.borrow_mut();
@@ -596,6 +602,11 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         stopped = completions(&arm, driver.as_mut(), &pose_at);
         if let Some(f) = failures.try_pop() {
             stopped.get_or_insert(Stopped::ArmFailure(f.cause.to_string()));
+        }
+        if let Some(why) = arm.borrow().arm_error {
+            stopped.get_or_insert(Stopped::ArmFailure(format!(
+                "the arm raised an error: {why}"
+            )));
         }
         if let Some(fault) = platform.borrow().first_fault() {
             stopped.get_or_insert(Stopped::PlatformFault(fault.line.clone()));
