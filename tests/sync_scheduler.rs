@@ -3,8 +3,8 @@
 
 use intersync::estimator::{ExtremumKind, LatestObservation};
 use intersync::sync::{
-    ArmCommand, Completion, Decision, DeferReason, LatencyConfig, Mode, MotionForecast, Scheduler,
-    SineForecast, Step, SyncConfig, SyncEvent,
+    ArmCommand, Completion, Decision, DeferReason, GoalRefusal, LatencyConfig, Mode,
+    MotionForecast, Scheduler, SineForecast, Step, SyncConfig, SyncEvent,
 };
 
 const S: u64 = 1_000_000_000;
@@ -25,12 +25,27 @@ fn sine(now: u64) -> SineForecast {
     SineForecast::new(now, 0, 0.01, 0.25, 0.0, 0, 0.001, 6)
 }
 
+/// The defaults, with a 0.2 s jaw prior.
 fn cfg(mode: Mode) -> SyncConfig {
     SyncConfig {
         mode,
+        latency: LatencyConfig {
+            initial_jaw_s: 0.2,
+            ..LatencyConfig::default()
+        },
         ..SyncConfig::default()
     }
 }
+
+/// The error model's slack for `sine` (10 mm at 0.25 Hz) at the default 2 mm tolerance: the
+/// point stays within 2 mm of its extremum for acos(1 − 0.2)/(π/2) s after it.
+fn sine_slack_ns() -> u64 {
+    let tol = SyncConfig::default().action_tolerance_m;
+    ((1.0 - tol / 0.01f64).acos() / (std::f64::consts::PI / 2.0) * 1e9) as u64
+}
+
+/// The scheduler finds the slack by bisection to 5 ms.
+const SLACK_RESOLUTION: u64 = 5 * MS;
 
 fn sched(mode: Mode) -> Scheduler {
     Scheduler::new(&cfg(mode), TARGET, TARGET).unwrap()
@@ -121,11 +136,14 @@ fn a_release_later_than_the_slack_is_deferred_to_the_next_extremum() {
     let e = f.extrema()[0];
     let release = e.t_ns - 500 * MS;
     assert_eq!(poll(&mut s, 0, &f, true).0, Decision::WaitUntil(release));
-    let slack = e.window_ns[1] - e.t_ns;
-    // Late by exactly the slack: still sent (it arrives at the window's end).
+    // The slack is the error model's (the point within 2 mm of its extremum), not the
+    // estimator's window (1 mm here): longer.
+    let slack = sine_slack_ns();
+    assert!(slack > e.window_ns[1] - e.t_ns + 100 * MS);
+    // Late by (nearly) the slack: still sent.
     let mut late_ok = s.clone();
     assert!(matches!(
-        poll(&mut late_ok, release + slack, &f, true).0,
+        poll(&mut late_ok, release + slack - SLACK_RESOLUTION - 1, &f, true).0,
         Decision::Send { due_ns, .. } if due_ns == release
     ));
     // One nanosecond more: deferred, and the next extremum (the minimum at 3 s) is planned.
@@ -148,9 +166,9 @@ fn a_release_later_than_the_slack_is_deferred_to_the_next_extremum() {
     );
     // An extremum out of reach when the step is loaded is skipped, not counted as late.
     let mut s2 = sched(Mode::Intermittent);
-    s2.load(MOVE, 900 * MS).unwrap();
+    s2.load(MOVE, 950 * MS).unwrap();
     assert_eq!(
-        poll(&mut s2, 900 * MS, &sine(900 * MS), true).0,
+        poll(&mut s2, 950 * MS, &sine(950 * MS), true).0,
         Decision::WaitUntil(3 * S - 500 * MS)
     );
     assert_eq!(s2.counters().skipped_unreachable, 1);
@@ -168,15 +186,20 @@ fn execution_time_is_learned_per_length_bin_at_the_configured_quantile() {
         },
         ..SyncConfig::default()
     };
-    let mut s = Scheduler::new(&c, [0.0; 3], [0.0; 3]).unwrap();
+    let mut s = Scheduler::new(&c, [0.0, 0.0, -0.1], [0.0, 0.0, -0.1]).unwrap();
     let f = sine(0);
     let mut now = 0;
     // Short hops (2 mm, bin 0) take 200..=399 ms; long ones (22 mm, bin 4) 600..=999 ms.
     for i in 0..2000u64 {
+        // Back and forth, so the tool stays in the workspace box.
+        let sign = if (i / 2) % 2 == 0 { 1.0 } else { -1.0 };
         let (delta, dur) = if i % 2 == 0 {
-            ([0.002, 0.0, 0.0], 200 * MS + (i * 7919 % 200) * MS)
+            ([0.002 * sign, 0.0, 0.0], 200 * MS + (i * 7919 % 200) * MS)
         } else {
-            ([0.0, 0.022, 0.0], 600 * MS + (i * 104_729 % 400) * MS)
+            (
+                [0.0, 0.022 * sign, 0.0],
+                600 * MS + (i * 104_729 % 400) * MS,
+            )
         };
         s.load(Step::Offset { delta }, now).unwrap();
         let (cmd, _) = send_now(&mut s, now, &f);
@@ -266,7 +289,7 @@ fn nothing_is_released_unless_locked_fresh_and_the_arm_is_ready() {
 }
 
 #[test]
-fn the_action_happens_inside_the_window_or_the_move_is_redone() {
+fn the_jaw_closes_at_the_extremum_or_late_within_the_error_model_or_the_move_is_redone() {
     let jaw_config = |initial_jaw_s| SyncConfig {
         latency: LatencyConfig {
             initial_jaw_s,
@@ -303,7 +326,7 @@ fn the_action_happens_inside_the_window_or_the_move_is_redone() {
     assert!(ev.is_empty(), "{ev:?}");
     // A wider window (δ = 2 mm): half-window ≈ 410 ms, opening at ≈ 590 ms.
     let f = SineForecast::new(0, 0, 0.01, 0.25, 0.0, 0, 0.002, 6);
-    let mut s = sched(Mode::Intermittent);
+    let mut s = Scheduler::new(&jaw_config(0.2), TARGET, TARGET).unwrap();
     s.load(CUT, 0).unwrap();
     let e = f.extrema()[0];
     let (cmd, _) = send_now(&mut s, 500 * MS, &f);
@@ -324,11 +347,34 @@ fn the_action_happens_inside_the_window_or_the_move_is_redone() {
         }
         d => panic!("{d:?}"),
     }
-    // A move that lands too late for the jaw goes back to planning at the next extremum.
-    let mut s = sched(Mode::Intermittent);
+    // A move that lands late: the jaw still goes when the error model predicts the point
+    // within the tolerance when the jaw has closed, past the window's end...
+    let mut spill = Scheduler::new(&jaw_config(0.2), TARGET, TARGET).unwrap();
+    spill.load(CUT, 0).unwrap();
+    let (cmd, _) = send_now(&mut spill, 500 * MS, &f);
+    let landed = e.t_ns + sine_slack_ns() - 200 * MS - SLACK_RESOLUTION - MS;
+    complete(&mut spill, cmd.id().unwrap(), 500 * MS, landed);
+    let (d, ev) = poll(&mut spill, landed, &f, true);
+    assert!(
+        matches!(
+            d,
+            Decision::Send {
+                cmd: ArmCommand::Jaw { .. },
+                ..
+            }
+        ),
+        "{d:?} {ev:?}"
+    );
+    let narrow = SineForecast::new(0, 0, 0.01, 0.25, 0.0, 0, 0.001, 6);
+    assert!(
+        landed + 200 * MS > narrow.extrema()[0].window_ns[1],
+        "the jaw closes after the 1 mm window"
+    );
+    // ...and goes back to planning at the next extremum when it would close too late.
+    let mut s = Scheduler::new(&jaw_config(0.2), TARGET, TARGET).unwrap();
     s.load(CUT, 0).unwrap();
     let (cmd, _) = send_now(&mut s, 500 * MS, &f);
-    let late = e.window_ns[1] - 150 * MS;
+    let late = e.t_ns + sine_slack_ns() - 200 * MS + MS;
     complete(&mut s, cmd.id().unwrap(), 500 * MS, late);
     let (d, ev) = poll(&mut s, late, &f, true);
     assert_eq!(d, Decision::Wait);
@@ -349,77 +395,106 @@ fn the_action_happens_inside_the_window_or_the_move_is_redone() {
 }
 
 #[test]
-fn full_mode_offsets_by_the_predicted_motion_and_streams_servo_corrections() {
+fn full_mode_tracks_with_a_servo_ramp_and_never_a_move_cp() {
     let mut s = sched(Mode::Full);
     let f = sine(0);
     let t = 200 * MS;
-    s.load(CUT, t).unwrap();
-    let (cmd, due) = send_now(&mut s, t, &f);
-    assert_eq!(due, t);
-    // u = g − C[τ] with τ = now + L̂ (prior 0.5 s) = 0.7 s.
-    let want = add(TARGET, f.displacement(t + 500 * MS).unwrap());
-    let ArmCommand::MoveCp { goal, id } = cmd else {
-        panic!("{cmd:?}")
-    };
-    assert_eq!(goal, want);
-    // Corrections every 10 ms, aimed `servo_lookahead_s` ahead.
+    s.load(MOVE, t).unwrap();
+    // The ramp starts at the last goal (TARGET) and ends on the target carried by the motion
+    // one servo delay ahead; set-points every 10 ms, none of them a move_cp.
     let ahead = (cfg(Mode::Full).servo_lookahead_s * 1e9).round() as u64;
-    assert_eq!(
-        poll(&mut s, t + MS, &f, true).0,
-        Decision::WaitUntil(t + 10 * MS)
-    );
-    let mut ticks = 0;
-    let mut now = t + 10 * MS;
-    while now < t + 400 * MS {
-        match poll(&mut s, now, &f, true).0 {
+    let mut now = t;
+    let mut sent = Vec::new();
+    let done_at = loop {
+        let (d, ev) = poll(&mut s, now, &f, true);
+        if let Some(SyncEvent::StepDone { t_ns, .. }) = ev.last() {
+            break *t_ns;
+        }
+        match d {
             Decision::Send {
                 cmd: ArmCommand::ServoCp { goal, .. },
                 due_ns,
                 timed,
             } => {
-                assert_eq!(due_ns, now);
-                assert!(timed);
-                assert_eq!(goal, add(TARGET, f.displacement(now + ahead).unwrap()));
+                assert!(timed && due_ns == now, "{d:?}");
                 s.sent(now, &mut |_| {});
-                ticks += 1;
+                sent.push((now, goal));
+                now += 10 * MS;
             }
+            Decision::WaitUntil(next) => now = next,
+            d => panic!("{d:?} at {now}"),
+        }
+        assert!(now < t + 10 * S, "never settled");
+    };
+    // The first set-point is the start (zero ramp speed), the last ones on the track.
+    assert!((sent[0].1[0] - TARGET[0]).abs() < 1e-9, "{:?}", sent[0]);
+    let (t_last, last) = *sent.last().unwrap();
+    let track = add(TARGET, f.displacement(t_last + ahead).unwrap());
+    assert!((last[0] - track[0]).abs() < 1e-9, "{last:?} vs {track:?}");
+    // Each step of the ramp stays under the servo speed limit plus the target's own speed
+    // (10 mm·π/2 s⁻¹).
+    let v = cfg(Mode::Full).servo_speed_m_per_s + 0.01 * std::f64::consts::FRAC_PI_2;
+    for w in sent.windows(2) {
+        let dx = (w[1].1[0] - w[0].1[0]).abs() / 0.01;
+        assert!(dx <= v * 1.01, "{dx} m/s");
+    }
+    // A servo_cp has no completion: the step ends one servo delay after the ramp.
+    assert!(
+        done_at >= t_last && done_at <= t_last + 10 * MS + ahead,
+        "{done_at}"
+    );
+    assert_eq!(s.counters().servo_sent, sent.len() as u64);
+    assert_eq!(s.counters().completions, 0);
+
+    // A cut: the same ramp, aimed at where the point will be when the jaw has closed (the
+    // arm stops tracking when the jaw takes over), then the jaw; no set-point while it acts.
+    s.load(CUT, now).unwrap();
+    // Nothing learned yet: the lead is the jaw's prior plus the servo delay.
+    let lead = s.latency().predict_ns(s.latency().jaw_bin()) + ahead;
+    let mut cut_points = Vec::new();
+    let jaw = loop {
+        match poll(&mut s, now, &f, true).0 {
+            Decision::Send {
+                cmd: ArmCommand::ServoCp { goal, .. },
+                ..
+            } => {
+                s.sent(now, &mut |_| {});
+                cut_points.push((now, goal));
+            }
+            Decision::Send { cmd, .. } => {
+                s.sent(now, &mut |_| {});
+                break cmd;
+            }
+            Decision::WaitUntil(next) => now = next,
             d => panic!("{d:?}"),
         }
-        now += 10 * MS;
-    }
-    assert_eq!(ticks, 39);
-    // Move done: the jaw goes at once, and the streaming goes on during the action.
-    complete(&mut s, id, t, now);
-    let (jaw, _) = send_now(&mut s, now, &f);
-    assert!(matches!(jaw, ArmCommand::Jaw { .. }));
-    assert!(matches!(
-        poll(&mut s, now + 1, &f, true).0,
-        Decision::Send { cmd: ArmCommand::ServoCp { .. }, due_ns, .. } if due_ns == now
-    ));
-    s.sent(now + 1, &mut |_| {});
-    assert_eq!(
-        poll(&mut s, now + 2, &f, true).0,
-        Decision::WaitUntil(now + 10 * MS)
+    };
+    assert!(
+        matches!(jaw, ArmCommand::Jaw { angle_rad: 0.0, .. }),
+        "{jaw:?}"
     );
-    // Lock lost: ticks are skipped, nothing is sent.
+    let (t_last, last) = *cut_points.last().unwrap();
+    let at_close = add(TARGET, f.displacement(t_last + lead).unwrap());
+    assert!(
+        (last[0] - at_close[0]).abs() < 1e-9,
+        "{last:?} vs {at_close:?}"
+    );
+    assert!(
+        now >= cut_points[0].0 + ahead,
+        "the jaw goes once the arm is on the track"
+    );
+    assert_eq!(poll(&mut s, now + 10 * MS, &f, true).0, Decision::Wait);
+    let ev = complete(&mut s, jaw.id().unwrap(), now, now + 800 * MS);
+    assert!(
+        matches!(ev[1], SyncEvent::StepDone { step: 1, .. }),
+        "{ev:?}"
+    );
+    // Lock lost while tracking: ticks are skipped, nothing is sent.
+    s.load(MOVE, now + S).unwrap();
     let mut unlocked = f;
     unlocked.locked = false;
-    assert_eq!(
-        poll(&mut s, now + 10 * MS, &unlocked, true).0,
-        Decision::WaitUntil(now + 20 * MS)
-    );
-    assert_eq!(s.counters().servo_skipped, 1);
-    // Action done: the step ends and the streaming with it.
-    let ev = complete(&mut s, jaw.id().unwrap(), now, now + 50 * MS);
-    assert!(matches!(
-        ev[..],
-        [
-            SyncEvent::Completed { .. },
-            SyncEvent::StepDone { step: 0, .. }
-        ]
-    ));
-    assert_eq!(poll(&mut s, now + 60 * MS, &f, true).0, Decision::Wait);
-    assert_eq!(s.counters().servo_sent, 40);
+    let (d, _) = poll(&mut s, now + S, &unlocked, true);
+    assert_eq!(d, Decision::Wait);
 }
 
 #[test]
@@ -535,9 +610,12 @@ fn the_gate_holds_an_action_whose_target_moved_and_defers_it_when_the_window_end
     seen[1] += 0.006;
     let (mut s, f, now) = cut_awaiting_the_jaw(seen);
     let (d, ev) = poll(&mut s, now, &f, true);
-    // Held until the last moment the 0.2 s jaw still fits the window.
-    let w1 = f.extrema()[0].window_ns[1];
-    assert_eq!(d, Decision::WaitUntil(w1 - 200 * MS + 1), "{ev:?}");
+    // Held until the last moment the 0.2 s jaw still closes within the error model's slack.
+    let last = S + sine_slack_ns() - 200 * MS;
+    assert!(
+        matches!(d, Decision::WaitUntil(t) if t <= last + 1 && t + SLACK_RESOLUTION >= last),
+        "{d:?} {ev:?}"
+    );
     match ev.as_slice() {
         [
             SyncEvent::Held {
@@ -558,8 +636,8 @@ fn the_gate_holds_an_action_whose_target_moved_and_defers_it_when_the_window_end
         "{d:?} {ev:?}"
     );
     assert_eq!(s.counters().holds, 1);
-    // The window can no longer hold the action: back to planning, for the next extremum.
-    let (_, ev) = poll(&mut s, 1_100 * MS, &f, true);
+    // The slack can no longer hold the action: back to planning, for the next extremum.
+    let (_, ev) = poll(&mut s, last + 1, &f, true);
     assert!(
         ev.iter().any(|e| matches!(
             e,
@@ -574,6 +652,97 @@ fn the_gate_holds_an_action_whose_target_moved_and_defers_it_when_the_window_end
     assert_eq!(s.counters().deferrals(DeferReason::GateHeld), 1);
     // The measured target back where it belongs (a later observation): the next window's
     // move is planned as usual.
-    let (d, _) = poll(&mut s, 1_200 * MS, &sine(1_200 * MS), true);
+    let (d, _) = poll(&mut s, last + 100 * MS, &sine(last + 100 * MS), true);
     assert!(matches!(d, Decision::WaitUntil(t) if t > 2 * S), "{d:?}");
+}
+
+/// Polls `s` until it sends or refuses, for up to 10 s; every set-point sent is committed.
+fn until_refused(s: &mut Scheduler, mut now: u64, f: &SineForecast) -> (u64, Vec<SyncEvent>) {
+    for _ in 0..10_000 {
+        let (d, ev) = poll(s, now, f, true);
+        if ev
+            .iter()
+            .any(|e| matches!(e, SyncEvent::GoalRefused { .. }))
+        {
+            assert_eq!(d, Decision::Wait, "nothing is sent with a refusal");
+            return (now, ev);
+        }
+        match d {
+            Decision::Send {
+                cmd: ArmCommand::ServoCp { .. },
+                ..
+            } => {
+                s.sent(now, &mut |_| {});
+                now += 10 * MS;
+            }
+            Decision::WaitUntil(next) => now = next,
+            d => panic!("{d:?} at {now}"),
+        }
+    }
+    panic!("never refused");
+}
+
+#[test]
+fn a_goal_beyond_the_maximum_correction_or_the_workspace_is_refused_before_sending() {
+    // The 10 mm motion needs a 10 mm correction at the maximum: beyond a 5 mm bound.
+    let bounded = |mode| SyncConfig {
+        max_correction_m: 0.005,
+        ..cfg(mode)
+    };
+    for mode in [Mode::Intermittent, Mode::Full] {
+        let mut s = Scheduler::new(&bounded(mode), TARGET, TARGET).unwrap();
+        s.load(MOVE, 0).unwrap();
+        let (at, ev) = until_refused(&mut s, 0, &sine(0));
+        let refused = ev
+            .iter()
+            .find(|e| matches!(e, SyncEvent::GoalRefused { .. }))
+            .unwrap();
+        let SyncEvent::GoalRefused {
+            correction_m,
+            reason,
+            ..
+        } = *refused
+        else {
+            unreachable!()
+        };
+        assert_eq!(reason, GoalRefusal::CorrectionTooLarge, "{mode:?}");
+        assert!(correction_m > 0.005, "{mode:?}: {correction_m}");
+        let line = refused.refusal_line().unwrap();
+        assert!(line.contains("max_correction_m"), "{line}");
+        assert!(s.is_halted() && s.counters().goals_refused == 1);
+        // Halted: nothing more goes out, whatever the inputs.
+        assert_eq!(poll(&mut s, at + S, &sine(at + S), true).0, Decision::Wait);
+        assert_eq!(
+            poll(&mut s, at + 3 * S, &sine(at + 3 * S), true).0,
+            Decision::Wait
+        );
+    }
+    // A fixed goal outside the workspace box.
+    let mut s = sched(Mode::Intermittent);
+    s.load(
+        Step::Fixed {
+            goal: [0.0, 0.0, -0.01],
+        },
+        0,
+    )
+    .unwrap();
+    let (d, ev) = poll(&mut s, 0, &sine(0), true);
+    assert_eq!(d, Decision::Wait);
+    assert!(
+        matches!(
+            ev[..],
+            [SyncEvent::GoalRefused {
+                reason: GoalRefusal::OutsideWorkspace,
+                ..
+            }]
+        ),
+        "{ev:?}"
+    );
+    // Inside both bounds: sent as usual.
+    let mut s = sched(Mode::Intermittent);
+    s.load(Step::Fixed { goal: TARGET }, 0).unwrap();
+    assert!(matches!(
+        poll(&mut s, 0, &sine(0), true).0,
+        Decision::Send { .. }
+    ));
 }

@@ -369,6 +369,9 @@ fn cutting_trial(
                 SyncEvent::StepDone { step, .. } if step == last_step => {
                     finished = stopped.is_none()
                 }
+                SyncEvent::GoalRefused { .. } => {
+                    stopped = event.refusal_line();
+                }
                 SyncEvent::NoWindow { .. } if !no_window_said => {
                     no_window_said = true;
                     if let Some(line) = event.no_window_line() {

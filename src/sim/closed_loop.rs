@@ -122,6 +122,8 @@ pub enum Stopped {
     Disengaged { increment: usize, error_mm: f64 },
     /// The arm failed a command (fault, not homed, not enabled, timeout).
     ArmFailure(String),
+    /// The scheduler refused a goal (workspace box or maximum correction) before sending it.
+    GoalRefused(String),
     /// The platform stopped on a drive fault (the CAN monitor's line).
     PlatformFault(String),
     /// The trial's time limit passed.
@@ -139,6 +141,7 @@ impl std::fmt::Display for Stopped {
                 "cut {increment} was {error_mm:.1} mm from the line: the scissors left the gauze"
             ),
             Stopped::ArmFailure(why) => write!(f, "arm: {why}"),
+            Stopped::GoalRefused(line) => write!(f, "{line}"),
             Stopped::PlatformFault(line) => write!(f, "platform: {line}"),
             Stopped::TimeLimit => write!(f, "time limit reached"),
         }
@@ -593,13 +596,19 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
             match event {
                 SyncEvent::Sent { cmd, .. } => driver.on_sent(&cmd),
                 SyncEvent::StepDone { step, .. } => done |= driver.on_step_done(step, &mut step_tx),
+                SyncEvent::GoalRefused { .. } => {
+                    if let Some(line) = event.refusal_line() {
+                        stopped.get_or_insert(Stopped::GoalRefused(line));
+                    }
+                }
                 SyncEvent::NoWindow { .. } if no_window.is_none() => {
                     no_window = event.no_window_line();
                 }
                 _ => {}
             }
         }
-        stopped = completions(&arm, driver.as_mut(), &pose_at);
+        let done_now = completions(&arm, driver.as_mut(), &pose_at);
+        stopped = stopped.or(done_now);
         if let Some(f) = failures.try_pop() {
             stopped.get_or_insert(Stopped::ArmFailure(f.cause.to_string()));
         }

@@ -72,7 +72,7 @@ pub struct LatencyConfig {
     pub memory: u32,
     /// Prior execution time of a move, s.
     pub initial_move_s: f64,
-    /// Prior execution time of a jaw command, s.
+    /// Prior execution time of a jaw command, s (the PSM jaw closes 0.6 rad in 0.44 s).
     pub initial_jaw_s: f64,
 }
 
@@ -86,7 +86,7 @@ impl Default for LatencyConfig {
             min_samples: 3,
             memory: 200,
             initial_move_s: 0.5,
-            initial_jaw_s: 0.2,
+            initial_jaw_s: 0.5,
         }
     }
 }
@@ -108,6 +108,11 @@ pub struct SyncConfig {
     /// mean servo-path delay. The default, 0.358 s, is the simulated arm's mean `servo_cp`
     /// latency (0.338 s) plus its 20 ms tracking lag.
     pub servo_lookahead_s: f64,
+    /// Full mode: the `servo_cp` path toward the tracked target keeps its own speed and
+    /// acceleration below these (a smooth ramp the arm's position mode can follow; the
+    /// target's motion comes on top), m/s and m/s².
+    pub servo_speed_m_per_s: f64,
+    pub servo_acceleration_m_per_s2: f64,
     /// Capacity of the release thread's input and event rings.
     pub queue_capacity: usize,
     /// The marker frame's origin in the arm base frame with the motion at its zero pose, m:
@@ -137,6 +142,17 @@ pub struct SyncConfig {
     /// Acting on the measured target: the jaw acts when the measured target is within this
     /// of the goal (else the move is redone), m.
     pub observed_tolerance_m: f64,
+    /// Intermittent: the error model's bound. The jaw acts when the tissue point is predicted
+    /// within this of the goal at the moment the jaw has closed (the cut), wherever that
+    /// falls in the estimator's window; a move may arrive as late as this allows. m.
+    pub action_tolerance_m: f64,
+    /// The arm's workspace box in its base frame, m: every goal sent (`move_cp`, `servo_cp`)
+    /// must lie inside it, or the task stops before it is sent.
+    pub workspace_min_m: [f64; 3],
+    pub workspace_max_m: [f64; 3],
+    /// The largest motion correction, m: a goal farther than this from the step's target (the
+    /// point as the task gave it) is refused and the task stops before it is sent.
+    pub max_correction_m: f64,
     pub latency: LatencyConfig,
 }
 
@@ -149,6 +165,8 @@ impl Default for SyncConfig {
             max_estimate_age_s: 2.0,
             servo_rate_hz: 100.0,
             servo_lookahead_s: 0.358,
+            servo_speed_m_per_s: 0.05,
+            servo_acceleration_m_per_s2: 0.25,
             queue_capacity: 256,
             marker_origin_m: None,
             target_reference: TargetReference::Home,
@@ -157,6 +175,10 @@ impl Default for SyncConfig {
             observed_after_s: 30.0,
             slow_speed_m_per_s: 0.003,
             observed_tolerance_m: 0.0015,
+            action_tolerance_m: 0.002,
+            workspace_min_m: [-0.1, -0.1, -0.22],
+            workspace_max_m: [0.1, 0.1, -0.04],
+            max_correction_m: 0.05,
             latency: LatencyConfig::default(),
         }
     }
@@ -228,6 +250,26 @@ impl SyncConfig {
         within("observed_after_s", self.observed_after_s, 0.0, 86_400.0)?;
         within("slow_speed_m_per_s", self.slow_speed_m_per_s, 0.0, 1.0)?;
         within("observed_tolerance_m", self.observed_tolerance_m, 0.0, 0.1)?;
+        within("servo_speed_m_per_s", self.servo_speed_m_per_s, 1e-4, 1.0)?;
+        within(
+            "servo_acceleration_m_per_s2",
+            self.servo_acceleration_m_per_s2,
+            1e-4,
+            10.0,
+        )?;
+        within("action_tolerance_m", self.action_tolerance_m, 1e-5, 0.1)?;
+        within("max_correction_m", self.max_correction_m, 0.0, 1.0)?;
+        for i in 0..3 {
+            let (lo, hi) = (self.workspace_min_m[i], self.workspace_max_m[i]);
+            within(&format!("workspace_min_m[{i}]"), lo, -2.0, 2.0)?;
+            within(&format!("workspace_max_m[{i}]"), hi, -2.0, 2.0)?;
+            if lo >= hi {
+                return Err((
+                    format!("workspace_max_m[{i}]"),
+                    format!("{hi} is not above workspace_min_m[{i}] = {lo}"),
+                ));
+            }
+        }
         self.latency.validate()
     }
 
@@ -271,6 +313,16 @@ mod tests {
             ..SyncConfig::default()
         };
         assert_eq!(bad.validate().unwrap_err().0, "latency.memory");
+        let bad = SyncConfig {
+            workspace_max_m: [0.1, -0.2, 0.0],
+            ..SyncConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "workspace_max_m[1]");
+        let bad = SyncConfig {
+            max_correction_m: f64::NAN,
+            ..SyncConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "max_correction_m");
     }
 
     #[test]

@@ -76,6 +76,11 @@ impl LatencyModel {
             .unwrap_or(self.prior_move_ns)
     }
 
+    /// Whether `bin` answers from its measurements (not the prior).
+    pub fn is_learned(&self, bin: usize) -> bool {
+        self.samples(bin) >= self.min_samples
+    }
+
     /// Durations recorded in `bin` (after halvings).
     pub fn samples(&self, bin: usize) -> u32 {
         self.totals.get(bin).copied().unwrap_or(0)

@@ -22,7 +22,8 @@ pub use config::{ExtremaUsed, LatencyConfig, Mode, SyncConfig, TargetReference};
 pub use forecast::{MotionForecast, SineForecast, TissueMotion};
 pub use latency::LatencyModel;
 pub use scheduler::{
-    Decision, DeferReason, LoadError, Scheduler, SyncConfigError, SyncCounters, SyncEvent,
+    Decision, DeferReason, GoalRefusal, LoadError, Scheduler, SyncConfigError, SyncCounters,
+    SyncEvent,
 };
 pub use step::Step;
 pub use thread::{Inbox, LatenessSummary, ReleaseInputs, ReleaseLoop, ReleaseReport};

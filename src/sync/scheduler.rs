@@ -167,6 +167,16 @@ pub enum SyncEvent {
         miss_m: f64,
         t_ns: u64,
     },
+    /// A goal of `step` was refused before it was sent: outside the workspace box, or
+    /// `correction_m` from the step's target (beyond `max_correction_m`). The scheduler sends
+    /// nothing more; whoever drives the task stops it with [`SyncEvent::refusal_line`].
+    GoalRefused {
+        step: u64,
+        goal: [f64; 3],
+        correction_m: f64,
+        reason: GoalRefusal,
+        t_ns: u64,
+    },
     /// The synchronised `step`, ready since `since_ns`, has found no window it could use for
     /// `no_window_report_s`; `reason` is the last one it was held back for (`None`: the
     /// forecast predicted no extremum ahead). Once per step.
@@ -178,7 +188,44 @@ pub enum SyncEvent {
     },
 }
 
+/// Why a goal was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GoalRefusal {
+    /// Outside `[sync] workspace_min_m` .. `workspace_max_m`.
+    OutsideWorkspace,
+    /// Farther from the step's target than `[sync] max_correction_m`.
+    CorrectionTooLarge,
+}
+
 impl SyncEvent {
+    /// The one-line reason of a [`SyncEvent::GoalRefused`] (`None` for other events).
+    pub fn refusal_line(&self) -> Option<String> {
+        let SyncEvent::GoalRefused {
+            step,
+            goal,
+            correction_m,
+            reason,
+            ..
+        } = *self
+        else {
+            return None;
+        };
+        let g = goal.map(|v| v * 1e3);
+        let why = match reason {
+            GoalRefusal::OutsideWorkspace => {
+                "outside the arm workspace (sync.workspace_min_m/max_m)"
+            }
+            GoalRefusal::CorrectionTooLarge => "a correction beyond sync.max_correction_m",
+        };
+        Some(format!(
+            "step {step}: goal ({:.1}, {:.1}, {:.1}) mm refused before sending: {why} (correction {:.1} mm)",
+            g[0],
+            g[1],
+            g[2],
+            correction_m * 1e3
+        ))
+    }
+
     /// The one-line explanation of a [`SyncEvent::NoWindow`] (`None` for other events).
     pub fn no_window_line(&self) -> Option<String> {
         let SyncEvent::NoWindow {
@@ -222,6 +269,8 @@ pub struct SyncCounters {
     pub holds: u64,
     /// Steps reported as finding no window (`SyncEvent::NoWindow`).
     pub no_window: u64,
+    /// Goals refused before sending (`SyncEvent::GoalRefused`): the scheduler then halts.
+    pub goals_refused: u64,
     deferrals: [u64; 6],
 }
 
@@ -243,6 +292,18 @@ enum Phase {
         id: u64,
         bin: usize,
         window: Option<Extremum>,
+    },
+    /// Full mode: streaming `servo_cp` set-points along a ramp from `from` onto the tracked
+    /// target; on it from `settled_ns` (the ramp's end plus the servo path's delay).
+    Tracking {
+        since_ns: u64,
+        from: [f64; 3],
+        ramp_ns: u64,
+        settled_ns: u64,
+        /// How far ahead the set-points aim: the servo delay, or for a step that acts, the
+        /// jaw's execution time (the arm stops tracking when the jaw takes over, so it waits
+        /// where the tissue point will be when the jaw has closed).
+        lead_ns: u64,
     },
     /// The move is done; the jaw action is next.
     ActionReady {
@@ -315,6 +376,15 @@ pub struct Scheduler {
     max_age_ns: u64,
     servo_period_ns: u64,
     lookahead_ns: u64,
+    servo_speed: f64,
+    servo_accel: f64,
+    action_tolerance_m: f64,
+    workspace: [[f64; 3]; 2],
+    max_correction_m: f64,
+    /// A goal was refused: nothing more is sent.
+    halted: bool,
+    /// The refusal still to be reported by the current poll.
+    refusal: Option<(GoalRefusal, [f64; 3], f64)>,
     /// The marker frame's origin at the zero pose (the 6-D correction's pivot), m.
     pivot: [f64; 3],
     reference: TargetReference,
@@ -436,6 +506,16 @@ impl Seen {
     }
 }
 
+/// The error model's search: the longest slack considered, and its resolution, ns.
+const SLACK_MAX_NS: u64 = 1_000_000_000;
+const SLACK_RESOLUTION_NS: u64 = 5_000_000;
+
+/// Duration of a smoothstep ramp (3u² − 2u³) over `d` m whose peak speed (1.5 d/T) and
+/// peak acceleration (6 d/T²) stay within `v` and `a`, s.
+fn ramp_duration_s(d: f64, v: f64, a: f64) -> f64 {
+    (1.5 * d / v).max((6.0 * d / a).sqrt())
+}
+
 fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
@@ -476,6 +556,13 @@ impl Scheduler {
             max_age_ns: s_to_ns(cfg.max_estimate_age_s),
             servo_period_ns: cfg.servo_period_ns(),
             lookahead_ns: s_to_ns(cfg.servo_lookahead_s),
+            servo_speed: cfg.servo_speed_m_per_s,
+            servo_accel: cfg.servo_acceleration_m_per_s2,
+            action_tolerance_m: cfg.action_tolerance_m,
+            workspace: [cfg.workspace_min_m, cfg.workspace_max_m],
+            max_correction_m: cfg.max_correction_m,
+            halted: false,
+            refusal: None,
             pivot: cfg.pivot(task_centre),
             reference: cfg.target_reference,
             gate_m: cfg.gate_tolerance_m,
@@ -621,9 +708,35 @@ impl Scheduler {
     /// `timed`: the thread had the chance to sleep until `due_ns` (it lay ahead at the
     /// previous poll), so its lateness measures the release timing. A release that
     /// re-planning moved into the past is sent at once and not counted as late.
+    /// A goal outside the workspace box, or a correction beyond the maximum, is refused
+    /// (the scheduler halts) instead.
     fn send(&mut self, cmd: ArmCommand, due_ns: u64, timed: bool, kind: PendingKind) -> Decision {
+        if let PendingKind::Move { goal, .. } | PendingKind::Servo { goal } = kind {
+            let target = self.active.map_or(goal, |a| a.goal);
+            let correction = distance(&goal, &target);
+            let [lo, hi] = self.workspace;
+            let inside = (0..3).all(|i| goal[i] >= lo[i] && goal[i] <= hi[i]);
+            let reason = if !inside {
+                Some(GoalRefusal::OutsideWorkspace)
+            } else if !(correction <= self.max_correction_m) {
+                Some(GoalRefusal::CorrectionTooLarge)
+            } else {
+                None
+            };
+            if let Some(reason) = reason {
+                self.halted = true;
+                self.counters.goals_refused += 1;
+                self.refusal = Some((reason, goal, correction));
+                return Decision::Wait;
+            }
+        }
         self.pending = Some(Pending { cmd, due_ns, kind });
         Decision::Send { cmd, due_ns, timed }
+    }
+
+    /// Whether a goal was refused (nothing more is sent).
+    pub fn is_halted(&self) -> bool {
+        self.halted
     }
 
     /// A `move_cp` to `goal`, its execution time learned into `bin`.
@@ -657,6 +770,30 @@ impl Scheduler {
     /// Decides what is due at `now_ns`. Call it whenever an input arrives and at the time the
     /// previous decision named.
     pub fn poll<F: MotionForecast>(
+        &mut self,
+        now_ns: u64,
+        forecast: Option<&F>,
+        arm_ready: bool,
+        events: &mut impl FnMut(SyncEvent),
+    ) -> Decision {
+        if self.halted {
+            self.pending = None;
+            return Decision::Wait;
+        }
+        let d = self.decide(now_ns, forecast, arm_ready, events);
+        if let Some((reason, goal, correction_m)) = self.refusal.take() {
+            events(SyncEvent::GoalRefused {
+                step: self.step_index,
+                goal,
+                correction_m,
+                reason,
+                t_ns: now_ns,
+            });
+        }
+        d
+    }
+
+    fn decide<F: MotionForecast>(
         &mut self,
         now_ns: u64,
         forecast: Option<&F>,
@@ -705,18 +842,36 @@ impl Scheduler {
                         self.block(DeferReason::ArmNotReady, now_ns, events);
                         return Decision::Wait;
                     }
-                    // u = g − C[now + L̂], with L̂ taken for the length of the corrected move.
-                    let mut goal = a.goal;
-                    for _ in 0..2 {
-                        let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
-                        let tau = now_ns.saturating_add(self.latency.predict_ns(bin));
-                        let Some(m) = f.motion(&self.reference_pose(f), tau) else {
-                            return Decision::Wait;
+                    // Track: a ramp of servo_cp set-points from the last goal onto the target
+                    // carried by the motion predicted one servo delay ahead.
+                    let lead_ns = match a.step.action_jaw_rad() {
+                        Some(_) => self.action_lead_ns(),
+                        None => self.lookahead_ns,
+                    };
+                    let Some(track) = self.carried(f, &a.goal, now_ns.saturating_add(lead_ns))
+                    else {
+                        return Decision::Wait;
+                    };
+                    let ramp_ns = s_to_ns(ramp_duration_s(
+                        distance(&track, &self.last_goal),
+                        self.servo_speed,
+                        self.servo_accel,
+                    ));
+                    let settled_ns = now_ns
+                        .saturating_add(ramp_ns)
+                        .saturating_add(self.lookahead_ns);
+                    if let Some(act) = self.active.as_mut() {
+                        act.phase = Phase::Tracking {
+                            since_ns: now_ns,
+                            from: self.last_goal,
+                            ramp_ns,
+                            settled_ns,
+                            lead_ns,
                         };
-                        goal = m.carry(&a.goal, &self.pivot);
+                        act.servo_next_ns = Some(now_ns);
                     }
-                    let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
-                    self.send_move(goal, bin, now_ns, false, None)
+                    self.counters.releases += 1;
+                    self.servo(now_ns, forecast, arm_ready, events)
                 }
                 (Step::Jaw { angle_rad }, _) => {
                     if !arm_ready {
@@ -747,10 +902,16 @@ impl Scheduler {
                                 return Decision::Wait;
                             }
                         };
+                        // The jaw closes at the extremum; it may start later as long as the
+                        // error model keeps the closing moment within the tolerance.
                         let action_ns = self.latency.predict_ns(self.latency.jaw_bin());
                         let start = w.t_ns.saturating_sub(action_ns);
                         let due = now_ns.max(start);
-                        if due.saturating_add(action_ns) > w.window_ns[1] {
+                        let last_start = w
+                            .t_ns
+                            .saturating_add(self.slack_ns(f, &a.goal, w.t_ns))
+                            .saturating_sub(action_ns);
+                        if due > last_start {
                             let reason = if held {
                                 DeferReason::GateHeld
                             } else {
@@ -771,9 +932,7 @@ impl Scheduler {
                             if !held {
                                 self.hold(&w, since_ns, miss_m, now_ns, events);
                             }
-                            return Decision::WaitUntil(
-                                w.window_ns[1].saturating_sub(action_ns).saturating_add(1),
-                            );
+                            return Decision::WaitUntil(last_start.saturating_add(1));
                         }
                         // An action the gate held goes when the gate opens: not a timed
                         // release, so its delay is not counted as lateness.
@@ -784,13 +943,14 @@ impl Scheduler {
                     _ => {
                         if !arm_ready {
                             self.block(DeferReason::ArmNotReady, now_ns, events);
-                            return self.servo(now_ns, forecast, arm_ready);
+                            return Decision::Wait;
                         }
                         self.send_jaw(angle_rad, now_ns, false, window)
                     }
                 }
             }
-            Phase::Moving { .. } | Phase::Acting { .. } => self.servo(now_ns, forecast, arm_ready),
+            Phase::Tracking { .. } => self.servo(now_ns, forecast, arm_ready, events),
+            Phase::Moving { .. } | Phase::Acting { .. } => Decision::Wait,
         }
     }
 
@@ -811,29 +971,76 @@ impl Scheduler {
         self.send_move(goal, bin, now_ns, false, None)
     }
 
-    /// Full mode: the next `servo_cp` correction of the active tissue step, if due.
+    /// Full mode: how long a jaw command sent at the end of a servo stream takes to close,
+    /// as learned (the stream still in flight included), or before anything is learned, the
+    /// servo delay plus the jaw's prior.
+    fn action_lead_ns(&self) -> u64 {
+        let bin = self.latency.jaw_bin();
+        let jaw = self.latency.predict_ns(bin);
+        if self.latency.is_learned(bin) {
+            jaw
+        } else {
+            jaw.saturating_add(self.lookahead_ns)
+        }
+    }
+
+    /// Full mode, tracking: the next `servo_cp` set-point, if due; once on the target (a
+    /// servo_cp has no completion: the ramp's end plus the servo delay), the jaw action, or
+    /// the step is done.
     fn servo<F: MotionForecast>(
         &mut self,
         now_ns: u64,
         forecast: Option<&F>,
         arm_ready: bool,
+        events: &mut impl FnMut(SyncEvent),
     ) -> Decision {
         let Some(a) = self.active else {
+            return Decision::Wait;
+        };
+        let Phase::Tracking {
+            since_ns,
+            from,
+            ramp_ns,
+            settled_ns,
+            lead_ns,
+        } = a.phase
+        else {
             return Decision::Wait;
         };
         let Some(next) = a.servo_next_ns else {
             return Decision::Wait;
         };
+        if now_ns >= settled_ns {
+            if let Some(act) = self.active.as_mut() {
+                act.servo_next_ns = None;
+                act.phase = Phase::ActionReady {
+                    window: None,
+                    since_ns: now_ns,
+                    held: false,
+                };
+            }
+            if a.step.action_jaw_rad().is_some() {
+                return self.decide(now_ns, forecast, arm_ready, events);
+            }
+            self.finish_step(now_ns, events);
+            return Decision::Wait;
+        }
         if now_ns < next {
-            return Decision::WaitUntil(next);
+            return Decision::WaitUntil(next.min(settled_ns));
         }
         let goal = match self.usable(forecast, now_ns) {
-            Ok(f) if arm_ready => f
-                .motion(
-                    &self.reference_pose(f),
-                    now_ns.saturating_add(self.lookahead_ns),
-                )
-                .map(|m| m.carry(&a.goal, &self.pivot)),
+            Ok(f) if arm_ready => self
+                .carried(f, &a.goal, now_ns.saturating_add(lead_ns))
+                .map(|track| {
+                    let u = if ramp_ns == 0 {
+                        1.0
+                    } else {
+                        (now_ns.saturating_sub(since_ns) as f64 / ramp_ns as f64).min(1.0)
+                    };
+                    // Smoothstep: zero speed at both ends of the ramp.
+                    let s = u * u * (3.0 - 2.0 * u);
+                    add(&from, &sub(&track, &from).map(|d| d * s))
+                }),
             _ => None,
         };
         match goal {
@@ -852,9 +1059,43 @@ impl Scheduler {
                 if let Some(a) = self.active.as_mut() {
                     a.servo_next_ns = Some(following);
                 }
-                Decision::WaitUntil(following)
+                Decision::WaitUntil(following.min(settled_ns))
             }
         }
+    }
+
+    /// The tissue point `target` carried by the motion predicted at `t_ns`.
+    fn carried<F: MotionForecast>(&self, f: &F, target: &[f64; 3], t_ns: u64) -> Option<[f64; 3]> {
+        Some(
+            f.motion(&self.reference_pose(f), t_ns)?
+                .carry(target, &self.pivot),
+        )
+    }
+
+    /// The error model: how long after the extremum at `s_ns` the tissue point `target` stays
+    /// within `action_tolerance_m` of where it is at `s_ns` (so the jaw may close that late),
+    /// found by bisection to [`SLACK_RESOLUTION_NS`] up to [`SLACK_MAX_NS`].
+    fn slack_ns<F: MotionForecast>(&self, f: &F, target: &[f64; 3], s_ns: u64) -> u64 {
+        let Some(u) = self.carried(f, target, s_ns) else {
+            return 0;
+        };
+        let within = |dt: u64| {
+            self.carried(f, target, s_ns.saturating_add(dt))
+                .is_some_and(|p| distance(&p, &u) <= self.action_tolerance_m)
+        };
+        if within(SLACK_MAX_NS) {
+            return SLACK_MAX_NS;
+        }
+        let (mut lo, mut hi) = (0, SLACK_MAX_NS);
+        while hi - lo > SLACK_RESOLUTION_NS {
+            let mid = lo + (hi - lo) / 2;
+            if within(mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
     }
 
     /// The first tick after `now_ns` on the grid of `due_ns`; ticks passed over are skipped.
@@ -1121,7 +1362,7 @@ impl Scheduler {
             // the slack and the jaw still close inside the window.
             let arrival = e.t_ns.saturating_sub(action_ns);
             let release = arrival.saturating_sub(self.latency.predict_ns(bin));
-            let slack = e.window_ns[1].saturating_sub(e.t_ns);
+            let slack = self.slack_ns(f, &a.goal, e.t_ns);
             if let Some(act) = self.active.as_mut() {
                 act.planned = Some((e, release));
             }
@@ -1158,8 +1399,6 @@ impl Scheduler {
             return;
         };
         let step = self.step_index;
-        let mode = self.mode;
-        let period = self.servo_period_ns;
         let Some(mut a) = self.active else {
             return;
         };
@@ -1176,9 +1415,6 @@ impl Scheduler {
                 self.last_goal = goal;
                 if a.step.is_synchronised() {
                     self.counters.releases += 1;
-                    if mode == Mode::Full {
-                        a.servo_next_ns = Some(sent_ns.saturating_add(period));
-                    }
                 } else {
                     self.counters.unsynchronised += 1;
                 }
@@ -1259,11 +1495,17 @@ impl Scheduler {
             };
             self.active = Some(a);
         } else {
-            self.active = None;
-            self.pending = None;
-            self.counters.steps_done += 1;
-            self.step_index += 1;
-            events(SyncEvent::StepDone { step, t_ns: now_ns });
+            self.finish_step(now_ns, events);
         }
+    }
+
+    /// The active step is done.
+    fn finish_step(&mut self, now_ns: u64, events: &mut impl FnMut(SyncEvent)) {
+        let step = self.step_index;
+        self.active = None;
+        self.pending = None;
+        self.counters.steps_done += 1;
+        self.step_index += 1;
+        events(SyncEvent::StepDone { step, t_ns: now_ns });
     }
 }
