@@ -88,6 +88,39 @@ fn a_short_intermittent_trial_finishes_with_small_errors() {
 }
 
 #[test]
+fn a_goal_beyond_the_maximum_correction_stops_the_run_before_it_is_sent() {
+    let dir = temp_dir("bounded");
+    let cfg = short_config(&dir);
+    let bounded = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("[sync]\n", "[sync]\nmax_correction_m = 0.002\n");
+    std::fs::write(&cfg, bounded).unwrap();
+    let json = dir.join("summary.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+            "--time-limit",
+            "60",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("refused before sending") && stdout.contains("max_correction_m"),
+        "{stdout}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["finished"], false, "{v}");
+    assert_eq!(v["releases"], 0, "nothing synchronised was sent: {v}");
+    assert_eq!(v["goals_refused"], 1, "{v}");
+}
+
+#[test]
 fn a_bad_mode_is_refused() {
     let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
         .args(["run", "--mode", "sideways"])

@@ -229,3 +229,38 @@ fn intermittent_makes_progress_on_a_lung_trace_with_large_rotations() {
     assert_eq!(r.cuts.len(), 10, "{r:?}");
     assert!(r.time_s < 200.0, "{r:?}");
 }
+
+#[test]
+fn a_goal_beyond_the_maximum_correction_stops_the_trial_before_it_is_sent() {
+    let mut cfg = FirmwareConfig::embedded_default().unwrap();
+    // The 25 mm motion needs more than a 2 mm correction.
+    cfg.sync.max_correction_m = 0.002;
+    for mode in [Mode::Intermittent, Mode::Full] {
+        let r = run(&cfg, Task::Cutting, mode, 1);
+        assert!(!r.finished && r.cuts.is_empty(), "{mode:?}: {r:?}");
+        match &r.stopped {
+            Some(Stopped::GoalRefused(line)) => {
+                assert!(line.contains("max_correction_m"), "{line}")
+            }
+            other => panic!("{mode:?}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn an_unreachable_cut_line_stops_the_trial_with_the_arms_error() {
+    let mut cfg = FirmwareConfig::embedded_default().unwrap();
+    // Inside the workspace box, but 60° of pitch from the remote centre: beyond the PSM's 53°.
+    cfg.tasks.cutting.start_m = [0.0, 0.07, -0.045];
+    cfg.tasks.cutting.length_m = 0.01;
+    let r = run(&cfg, Task::Cutting, Mode::None, 1);
+    assert!(!r.finished, "{r:?}");
+    match &r.stopped {
+        Some(Stopped::ArmFailure(why)) => {
+            assert!(why.contains("unable to solve inverse kinematics"), "{why}")
+        }
+        other => panic!("{other:?}"),
+    }
+    // Stopped at the arm's first answer, not at a command timeout.
+    assert!(r.time_s < 5.0, "{r:?}");
+}

@@ -104,6 +104,8 @@ pub struct RunSummary {
     pub deferred: u64,
     /// Actions the gate held (beam hold).
     pub holds: u64,
+    /// Arm goals refused before sending (workspace box, maximum correction).
+    pub goals_refused: u64,
     pub release_lateness_ms: LatenessMs,
     /// The vision ingest counters (every drop reason, the pinned and first other sender).
     pub vision: DropCounters,
@@ -436,6 +438,7 @@ fn cutting_trial(
         releases: report.counters.releases,
         deferred: report.counters.total_deferrals(),
         holds: report.counters.holds,
+        goals_refused: report.counters.goals_refused,
         release_lateness_ms: LatenessMs {
             p50: ms(report.lateness.p50_ns),
             p99: ms(report.lateness.p99_ns),
