@@ -10,14 +10,29 @@
 //! Intermittent mode, for a tissue step with target g: for each upcoming extremum s (in time
 //! order, of the configured kinds, with window [w0, w1]) the goal is u = g − C[s] (see
 //! [`forecast`](super::forecast)), L̂ the learned execution time of a move of |u − last goal|,
-//! the arrival a = s − L̂_jaw (the jaw closes at the extremum), the release time a − L̂, and
-//! the slack w1 − s (the time the move may arrive late and the jaw still close inside the
-//! window; windows of any length are usable). The first extremum whose release is still
-//! ahead, or behind by no more than its slack, is chosen; a release found behind by more than
-//! its slack is deferred to the next extremum, never sent. After the move completes, the jaw
-//! command is sent at max(now, s − L̂_jaw) if it is predicted to close by w1; otherwise the
-//! step goes back to planning and the move is redone at a later extremum. Nothing synchronised is sent unless the forecast is locked and fresh, and nothing
-//! at all unless the arm is ready.
+//! the arrival a = s − L̂_jaw (the jaw has closed at the extremum), the release time a − L̂,
+//! and the slack: the error model's, how long after s the predicted tissue point stays
+//! within `action_tolerance_m` of where it is at s (the jaw may close that late; closing and
+//! opening may spill outside the estimator's window). The first extremum whose release is
+//! still ahead, or behind by no more than its slack, is chosen; a release found behind by
+//! more than its slack is deferred to the next extremum, never sent. After the move
+//! completes, the jaw command is sent at max(now, s − L̂_jaw) if it is predicted to close
+//! within the slack; otherwise the step goes back to planning and the move is redone at a
+//! later extremum. Nothing synchronised is sent unless the forecast is locked and fresh, and
+//! nothing at all unless the arm is ready.
+//!
+//! Full mode, for a tissue step: tracking in the arm's position mode, never a `move_cp` that
+//! corrections would cancel. `servo_cp` set-points every servo period along a smoothstep
+//! ramp (speed and acceleration bounded) from the last goal onto the target carried by the
+//! motion predicted `lead` ahead: the servo delay (`servo_lookahead_s`), or for a step that
+//! acts, the jaw's execution time (the jaw's trajectory takes over from position mode, so the
+//! arm waits where the point will be when the jaw has closed). A servo_cp has no completion:
+//! the step is on the target one servo delay after the ramp; then the jaw is sent (no
+//! set-point while it moves) or the step is done.
+//!
+//! Bounds: every `move_cp` and `servo_cp` goal must lie in the workspace box and within
+//! `max_correction_m` of the step's target; otherwise it is refused before it is sent
+//! ([`SyncEvent::GoalRefused`], counted) and the scheduler halts.
 //!
 //! Goals are 6-D: u is the target carried by the predicted tissue motion (rotation included)
 //! about the pivot, `[sync] marker_origin_m` or the task's centre (see
@@ -385,6 +400,8 @@ pub struct Scheduler {
     halted: bool,
     /// The refusal still to be reported by the current poll.
     refusal: Option<(GoalRefusal, [f64; 3], f64)>,
+    /// The last slack found: (step, forecast made, extremum) and the slack, ns.
+    slack_cache: Option<((u64, u64, u64), u64)>,
     /// The marker frame's origin at the zero pose (the 6-D correction's pivot), m.
     pivot: [f64; 3],
     reference: TargetReference,
@@ -563,6 +580,7 @@ impl Scheduler {
             max_correction_m: cfg.max_correction_m,
             halted: false,
             refusal: None,
+            slack_cache: None,
             pivot: cfg.pivot(task_centre),
             reference: cfg.target_reference,
             gate_m: cfg.gate_tolerance_m,
@@ -1075,7 +1093,20 @@ impl Scheduler {
     /// The error model: how long after the extremum at `s_ns` the tissue point `target` stays
     /// within `action_tolerance_m` of where it is at `s_ns` (so the jaw may close that late),
     /// found by bisection to [`SLACK_RESOLUTION_NS`] up to [`SLACK_MAX_NS`].
-    fn slack_ns<F: MotionForecast>(&self, f: &F, target: &[f64; 3], s_ns: u64) -> u64 {
+    /// Cached per (step, forecast, extremum): polls between estimates reuse it.
+    fn slack_ns<F: MotionForecast>(&mut self, f: &F, target: &[f64; 3], s_ns: u64) -> u64 {
+        let key = (self.step_index, f.made_ns(), s_ns);
+        if let Some((k, slack)) = self.slack_cache
+            && k == key
+        {
+            return slack;
+        }
+        let slack = self.find_slack_ns(f, target, s_ns);
+        self.slack_cache = Some((key, slack));
+        slack
+    }
+
+    fn find_slack_ns<F: MotionForecast>(&self, f: &F, target: &[f64; 3], s_ns: u64) -> u64 {
         let Some(u) = self.carried(f, target, s_ns) else {
             return 0;
         };
