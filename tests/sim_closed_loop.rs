@@ -147,28 +147,18 @@ fn without_registration_error_or_motion_every_grasp_holds() {
 }
 
 #[test]
-fn full_synchronisation_suffers_from_the_servo_latency_spread() {
-    use intersync::dvrk::config::LatencyConfig;
-    use intersync::sync::TargetReference;
-    // Targets at the fitted mean pose (the paper's convention, exact for this sine about
-    // home), so that only the servo latency differs between the two runs.
-    let mut spread = FirmwareConfig::embedded_default().unwrap();
-    spread.sync.target_reference = TargetReference::Mean;
-    let mut steady = spread.clone();
-    steady.dvrk.sim.servo_latency = LatencyConfig::Fixed { latency_s: 0.338 };
-    let max = |cfg: &FirmwareConfig| {
-        (1..=3)
-            .map(|seed| {
-                run(cfg, Task::Cutting, Mode::Full, seed)
-                    .max_error_mm
-                    .unwrap()
-            })
-            .fold(0.0, f64::max)
-    };
-    let (a, b) = (max(&steady), max(&spread));
-    // The lookahead matches the mean latency, so only the spread is left to hurt.
-    assert!(a < 3.0, "fixed servo latency: {a} mm");
-    assert!(b > 2.0 * a, "uniform servo latency: {b} mm vs fixed {a} mm");
+fn full_synchronisation_tracks_with_servo_cp_and_finishes_every_cut() {
+    // On an arm where servo_cp cancels trajectories and the jaw takes 0.44 s: before full
+    // mode tracked with servo_cp alone, its first cut was 17.6 mm off (the move cancelled,
+    // the jaw closing behind the stream).
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    for seed in 1..=3 {
+        let r = run(&cfg, Task::Cutting, Mode::Full, seed);
+        assert!(r.finished && r.stopped.is_none(), "seed {seed}: {r:?}");
+        assert_eq!(r.cuts.len(), 10, "seed {seed}");
+        let max = r.max_error_mm.unwrap();
+        assert!(max < 6.0, "seed {seed}: max error {max} mm");
+    }
 }
 
 #[test]

@@ -67,8 +67,11 @@ fn the_release_loop_does_not_allocate() {
         let steps = cutting_steps(&CuttingConfig::default());
         let mut results = Vec::with_capacity(3);
         for mode in [Mode::Intermittent, Mode::Full, Mode::None] {
+            // The marker rests 0.1 m below home here, so every goal is corrected by that much:
+            // beyond the default bound, which is not under test.
             let cfg = SyncConfig {
                 mode,
+                max_correction_m: 0.15,
                 ..SyncConfig::default()
             };
             let clock = Arc::new(SimClock::starting_at(snaps[0].t_ns));

@@ -737,8 +737,8 @@ mod tests {
 
     fn shifted(f: &Frame, d: [f64; 3]) -> Frame {
         let mut g = *f;
-        for i in 0..3 {
-            g.translation[i] += d[i];
+        for (t, d) in g.translation.iter_mut().zip(d) {
+            *t += d;
         }
         g
     }
@@ -771,9 +771,10 @@ mod tests {
         let lim = JointLimits::from_config(&SimArmConfig::default());
         for q in [[0.0, 0.0, 0.12], [0.4, -0.3, 0.15], [-1.2, 0.8, 0.05]] {
             let back = inverse(&forward(&q), &lim).unwrap();
-            for i in 0..3 {
-                assert!((back[i] - q[i]).abs() < 1e-12, "{q:?} -> {back:?}");
-            }
+            assert!(
+                back.iter().zip(&q).all(|(b, q)| (b - q).abs() < 1e-12),
+                "{q:?} -> {back:?}"
+            );
         }
         // The default start, 12 cm straight down, is joint zero.
         let q = inverse(&Vector3::new(0.0, 0.0, -0.12), &lim).unwrap();
@@ -841,9 +842,8 @@ mod tests {
         assert_eq!(tr[0].at_ns, end);
         assert!(!tr[0].state.is_busy);
         let f = m.measured_cp();
-        for i in 0..3 {
-            assert!((f.translation[i] - goal.translation[i]).abs() < 1e-12);
-        }
+        let reached = f.translation.iter().zip(&goal.translation);
+        assert!(reached.into_iter().all(|(a, b)| (a - b).abs() < 1e-12));
         assert!((f.rotation[1][0] - s).abs() < 1e-9);
     }
 
@@ -939,8 +939,7 @@ mod tests {
         let y0 = m.measured_cp().translation[1];
         // Ten set-points 10 ms apart, each 1 mm further along y, then a jaw move.
         for k in 1..=10u64 {
-            let goal = shifted(&m.measured_cp(), [0.0, 0.0, 0.0]);
-            let mut goal = goal;
+            let mut goal = m.measured_cp();
             goal.translation[1] = y0 + 0.001 * k as f64;
             drain(&mut m, 10 * k * MS);
             m.command(Command::ServoCp(goal), 10 * k * MS).unwrap();

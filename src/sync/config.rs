@@ -259,8 +259,8 @@ impl SyncConfig {
         )?;
         within("action_tolerance_m", self.action_tolerance_m, 1e-5, 0.1)?;
         within("max_correction_m", self.max_correction_m, 0.0, 1.0)?;
-        for i in 0..3 {
-            let (lo, hi) = (self.workspace_min_m[i], self.workspace_max_m[i]);
+        let corners = self.workspace_min_m.iter().zip(&self.workspace_max_m);
+        for (i, (&lo, &hi)) in corners.enumerate() {
             within(&format!("workspace_min_m[{i}]"), lo, -2.0, 2.0)?;
             within(&format!("workspace_max_m[{i}]"), hi, -2.0, 2.0)?;
             if lo >= hi {

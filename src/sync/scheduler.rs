@@ -736,7 +736,7 @@ impl Scheduler {
             let inside = (0..3).all(|i| goal[i] >= lo[i] && goal[i] <= hi[i]);
             let reason = if !inside {
                 Some(GoalRefusal::OutsideWorkspace)
-            } else if !(correction <= self.max_correction_m) {
+            } else if correction.is_nan() || correction > self.max_correction_m {
                 Some(GoalRefusal::CorrectionTooLarge)
             } else {
                 None
