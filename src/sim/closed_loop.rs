@@ -638,7 +638,8 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         grasps: Vec::new(),
         inclusions: 0,
         removed: 0,
-        time_s: ns_to_s(clock.now_ns() - START_NS),
+        // The last sleep may pass the limit by up to one wake period.
+        time_s: ns_to_s(clock.now_ns().min(limit_ns) - START_NS),
         holds: release.scheduler().counters().holds,
         no_window,
     };
