@@ -6,8 +6,8 @@ mod sync_common;
 use intersync::estimator::{Estimator, EstimatorConfig, LockState};
 use intersync::rt::clock::{Clock, SimClock};
 use intersync::sync::{
-    ArmCommand, ArmPort, ArmSendError, Completion, Decision, Mode, MotionForecast, ReleaseInputs,
-    ReleaseLoop, Scheduler, SineForecast, Step, SyncConfig, SyncEvent,
+    ArmCommand, ArmPort, ArmSendError, Completion, Decision, LatencyConfig, Mode, MotionForecast,
+    ReleaseInputs, ReleaseLoop, Scheduler, SineForecast, Step, SyncConfig, SyncEvent,
 };
 use intersync::tasks::{CuttingConfig, cutting_steps};
 use ringbuf::HeapRb;
@@ -39,7 +39,14 @@ impl ArmPort for RecordingArm {
 #[test]
 fn the_shell_runs_a_cutting_trial_releasing_on_time_and_cutting_inside_windows() {
     let clock = Arc::new(SimClock::starting_at(0));
-    let cfg = SyncConfig::default();
+    // The jaw here takes 100 ms: so does its prior.
+    let cfg = SyncConfig {
+        latency: LatencyConfig {
+            initial_jaw_s: 0.1,
+            ..LatencyConfig::default()
+        },
+        ..SyncConfig::default()
+    };
     let cut = CuttingConfig {
         length_m: 0.01,
         ..CuttingConfig::default()
@@ -182,6 +189,8 @@ fn intermittent_plans_on_a_real_estimate() {
     let mut s = Scheduler::new(
         &SyncConfig {
             mode: Mode::Intermittent,
+            // The marker rests 0.1 m below home: a correction beyond the default bound.
+            max_correction_m: 0.15,
             ..SyncConfig::default()
         },
         [0.0, 0.0, -0.1],

@@ -154,7 +154,7 @@ mod tests {
         let bin = m.move_bin(0.003);
         assert_eq!(bin, 0);
         assert_eq!(m.predict_ns(bin), 500_000_000);
-        assert_eq!(m.predict_ns(m.jaw_bin()), 200_000_000);
+        assert_eq!(m.predict_ns(m.jaw_bin()), 500_000_000);
         m.record(bin, 200_000_000);
         m.record(bin, 200_000_000);
         assert_eq!(m.predict_ns(bin), 500_000_000);
