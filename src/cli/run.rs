@@ -108,6 +108,8 @@ pub struct RunSummary {
     pub deferred: u64,
     /// Actions the gate held (beam hold).
     pub holds: u64,
+    /// Arm goals refused before sending (workspace box, maximum correction).
+    pub goals_refused: u64,
     pub release_lateness_ms: LatenessMs,
     /// The vision ingest counters (every drop reason, the pinned and first other sender).
     pub vision: DropCounters,
@@ -433,6 +435,9 @@ fn cutting_trial(
                 SyncEvent::StepDone { step, .. } if step == last_step => {
                     finished = stopped.is_none()
                 }
+                SyncEvent::GoalRefused { .. } => {
+                    stopped = event.refusal_line();
+                }
                 SyncEvent::NoWindow { .. } if !no_window_said => {
                     no_window_said = true;
                     if let Some(line) = event.no_window_line() {
@@ -502,6 +507,7 @@ fn cutting_trial(
         releases: report.counters.releases,
         deferred: report.counters.total_deferrals(),
         holds: report.counters.holds,
+        goals_refused: report.counters.goals_refused,
         release_lateness_ms: LatenessMs {
             p50: ms(report.lateness.p50_ns),
             p99: ms(report.lateness.p99_ns),

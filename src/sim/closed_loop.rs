@@ -122,6 +122,8 @@ pub enum Stopped {
     Disengaged { increment: usize, error_mm: f64 },
     /// The arm failed a command (fault, not homed, not enabled, timeout).
     ArmFailure(String),
+    /// The scheduler refused a goal (workspace box or maximum correction) before sending it.
+    GoalRefused(String),
     /// The platform stopped on a drive fault (the CAN monitor's line).
     PlatformFault(String),
     /// The trial's time limit passed.
@@ -139,6 +141,7 @@ impl std::fmt::Display for Stopped {
                 "cut {increment} was {error_mm:.1} mm from the line: the scissors left the gauze"
             ),
             Stopped::ArmFailure(why) => write!(f, "arm: {why}"),
+            Stopped::GoalRefused(line) => write!(f, "{line}"),
             Stopped::PlatformFault(line) => write!(f, "platform: {line}"),
             Stopped::TimeLimit => write!(f, "time limit reached"),
         }
@@ -220,6 +223,8 @@ struct SimArm {
     /// completion, and its arrival time.
     done: Vec<(u64, [f64; 3], u64)>,
     encode_error: Option<EncodeError>,
+    /// The first error the arm raised (the streamer forwards it; the task stops on it).
+    arm_error: Option<&'static str>,
 }
 
 impl SimArm {
@@ -267,6 +272,9 @@ impl SimArm {
     fn report_transition(&mut self, tr: &Transition) {
         if !self.model.is_answering() {
             return;
+        }
+        if let Some(why) = tr.error {
+            self.arm_error.get_or_insert(why);
         }
         self.report_pose(tr.at_ns);
         let n = encode_operating_state(&tr.state, self.stamp(tr.at_ns), &mut self.buf);
@@ -484,6 +492,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         completions: completion_tx,
         done: Vec::with_capacity(16),
         encode_error: None,
+        arm_error: None,
     });
     let ready = {
         let mut a = arm.borrow_mut();
@@ -584,15 +593,26 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
             match event {
                 SyncEvent::Sent { cmd, .. } => driver.on_sent(&cmd),
                 SyncEvent::StepDone { step, .. } => done |= driver.on_step_done(step, &mut step_tx),
+                SyncEvent::GoalRefused { .. } => {
+                    if let Some(line) = event.refusal_line() {
+                        stopped.get_or_insert(Stopped::GoalRefused(line));
+                    }
+                }
                 SyncEvent::NoWindow { .. } if no_window.is_none() => {
                     no_window = event.no_window_line();
                 }
                 _ => {}
             }
         }
-        stopped = completions(&arm, driver.as_mut(), &pose_at);
+        let done_now = completions(&arm, driver.as_mut(), &pose_at);
+        stopped = stopped.or(done_now);
         if let Some(f) = failures.try_pop() {
             stopped.get_or_insert(Stopped::ArmFailure(f.cause.to_string()));
+        }
+        if let Some(why) = arm.borrow().arm_error {
+            stopped.get_or_insert(Stopped::ArmFailure(format!(
+                "the arm raised an error: {why}"
+            )));
         }
         if let Some(fault) = platform.borrow().first_fault() {
             stopped.get_or_insert(Stopped::PlatformFault(fault.line.clone()));
@@ -615,7 +635,8 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         grasps: Vec::new(),
         inclusions: 0,
         removed: 0,
-        time_s: ns_to_s(clock.now_ns() - START_NS),
+        // The last sleep may pass the limit by up to one wake period.
+        time_s: ns_to_s(clock.now_ns().min(limit_ns) - START_NS),
         holds: release.scheduler().counters().holds,
         no_window,
     };

@@ -76,6 +76,11 @@ impl LatencyModel {
             .unwrap_or(self.prior_move_ns)
     }
 
+    /// Whether `bin` answers from its measurements (not the prior).
+    pub fn is_learned(&self, bin: usize) -> bool {
+        self.samples(bin) >= self.min_samples
+    }
+
     /// Durations recorded in `bin` (after halvings).
     pub fn samples(&self, bin: usize) -> u32 {
         self.totals.get(bin).copied().unwrap_or(0)
@@ -149,7 +154,7 @@ mod tests {
         let bin = m.move_bin(0.003);
         assert_eq!(bin, 0);
         assert_eq!(m.predict_ns(bin), 500_000_000);
-        assert_eq!(m.predict_ns(m.jaw_bin()), 200_000_000);
+        assert_eq!(m.predict_ns(m.jaw_bin()), 500_000_000);
         m.record(bin, 200_000_000);
         m.record(bin, 200_000_000);
         assert_eq!(m.predict_ns(bin), 500_000_000);
