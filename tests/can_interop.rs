@@ -257,25 +257,76 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
         })
         .collect();
     let profile = cfg.motion.build(Some(PROFILE), Some(DURATION_S)).unwrap();
-    let mut worst = 0i64;
-    for (c, &kj) in cyc.iter().zip(&k) {
-        let t_s = ns_to_s(kj * period_ns);
+    let counts_of = |t_s: f64| -> Vec<i64> {
         let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
-        for (i, qi) in q.iter().enumerate() {
-            let want =
-                (qi * csp.counts_per_unit[i]).round() as i64 + i64::from(csp.offset_counts[i]);
+        q.iter()
+            .enumerate()
+            .map(|(i, qi)| {
+                (qi * csp.counts_per_unit[i]).round() as i64 + i64::from(csp.offset_counts[i])
+            })
+            .collect()
+    };
+    let sent = |c: &Cycle, i: usize| i64::from(c.rpdo[i].unwrap().1);
+    // The drives power on at INITIAL_POSITION, away from home: the loop first ramps them
+    // home within the limits, then starts the profile (at rest at home). The profile's
+    // t = 0 is the first cycle at home or one of the next two, whichever matches the IK.
+    let home = counts_of(0.0);
+    let at_home = cyc
+        .iter()
+        .position(|c| (0..6).all(|i| (sent(c, i) - home[i]).abs() <= 1))
+        .expect("the targets never reach home");
+    let step_max = (cfg.limits.max_velocity_per_s * ns_to_s(period_ns) * csp.counts_per_unit[0])
+        .ceil() as i64
+        + 1;
+    let mut previous = vec![INITIAL_POSITION; 6];
+    for (j, c) in cyc[..at_home].iter().enumerate() {
+        for (i, p) in previous.iter_mut().enumerate() {
+            let step = (sent(c, i) - *p).abs();
+            assert!(
+                step <= step_max,
+                "ramp-in cycle {j}, axis {i}: a step of {step} counts (limit {step_max})"
+            );
+            *p = sent(c, i);
+        }
+    }
+    assert!(
+        at_home > 0,
+        "the drives started at {INITIAL_POSITION} counts, home is {home:?}: no ramp-in"
+    );
+    let worst_from = |j0: usize| -> i64 {
+        cyc[j0..]
+            .iter()
+            .zip(&k[j0..])
+            .flat_map(|(c, &kj)| {
+                let want = counts_of(ns_to_s((kj - k[j0]) * period_ns));
+                (0..6)
+                    .map(move |i| (sent(c, i) - want[i]).abs())
+                    .collect::<Vec<_>>()
+            })
+            .max()
+            .unwrap_or(0)
+    };
+    let j0 = (at_home..(at_home + 3).min(n))
+        .min_by_key(|&j| worst_from(j))
+        .unwrap();
+    let mut worst = 0i64;
+    for (c, &kj) in cyc[j0..].iter().zip(&k[j0..]) {
+        let t_s = ns_to_s((kj - k[j0]) * period_ns);
+        let want = counts_of(t_s);
+        for i in 0..6 {
             let (word, got) = c.rpdo[i].unwrap();
             assert_eq!(
                 word,
                 cw::ENABLE_OPERATION,
                 "cycle at {t_s} s, axis {i}: controlword"
             );
-            let d = (i64::from(got) - want).abs();
+            let d = (i64::from(got) - want[i]).abs();
             worst = worst.max(d);
             assert!(
                 d <= 1,
-                "cycle at {t_s} s, axis {i} (node {}): sent {got}, IK gives {want}",
-                csp.node_ids[i]
+                "cycle at {t_s} s, axis {i} (node {}): sent {got}, IK gives {}",
+                csp.node_ids[i],
+                want[i]
             );
         }
     }
