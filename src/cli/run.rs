@@ -27,7 +27,7 @@ use crate::rt::clock::{Clock, MonotonicClock, ns_to_s};
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
-use crate::safety::Latch;
+use crate::safety::{Latch, Source};
 use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox};
 use crate::session::scoring::CutLine;
 use crate::sim::camera;
@@ -394,12 +394,14 @@ fn cutting_trial(
             let health = dvrk::link::health(&state, t, link_timeout_ns);
             arm_ready.store(health.is_ok(), Ordering::Release);
             // A FAULT, an arm error or an impossible pose stops the task, command in flight
-            // or not.
+            // or not, and trips the latch: the platform ramps home.
             if let Err(e @ (dvrk::ArmError::Fault | dvrk::ArmError::Latched(_))) = health {
+                latch.raise(Source::Dvrk, "arm fault or dVRK link fault");
                 stopped.get_or_insert_with(|| format!("arm: {e}"));
             }
         }
         if let Some(f) = failures.try_pop() {
+            latch.raise(Source::Dvrk, "a dVRK command failed");
             stopped.get_or_insert_with(|| format!("arm: {}", f.cause));
         }
         while let Some(event) = events.try_pop() {
@@ -436,7 +438,8 @@ fn cutting_trial(
                     finished = stopped.is_none()
                 }
                 SyncEvent::GoalRefused { .. } => {
-                    stopped = event.refusal_line();
+                    latch.raise(Source::Release, "an arm goal was refused");
+                    stopped = stopped.or_else(|| event.refusal_line());
                 }
                 SyncEvent::NoWindow { .. } if !no_window_said => {
                     no_window_said = true;
@@ -449,14 +452,28 @@ fn cutting_trial(
         }
         let elapsed = began.elapsed().as_secs_f64();
         if elapsed > args.time_limit {
-            stopped = Some(format!("time limit of {} s reached", args.time_limit));
+            stopped.get_or_insert_with(|| format!("time limit of {} s reached", args.time_limit));
         }
+        // A thread of the pipeline that died (a panic: none ends on its own) trips the latch.
         if release.is_finished() {
-            stopped = Some("the release thread ended early".into());
-        } else if let Some(trip) = latch.state() {
-            stopped = Some(format!("the platform stopped: {}", trip.line()));
+            latch.raise(Source::Release, "the release thread ended early");
+            stopped.get_or_insert_with(|| "the release thread ended early".into());
+        }
+        if let Some(thread) = service.ended_thread() {
+            latch.raise(Source::Estimator, "an estimator-service thread ended early");
+            stopped.get_or_insert_with(|| format!("the {thread} thread ended early"));
+        }
+        if camera
+            .as_ref()
+            .is_some_and(camera::CameraThread::is_finished)
+        {
+            latch.raise(Source::Camera, "the simulated camera ended early");
+            stopped.get_or_insert_with(|| "the simulated camera ended early".into());
+        }
+        if let Some(trip) = latch.state() {
+            stopped.get_or_insert_with(|| format!("the platform stopped: {}", trip.line()));
         } else if PROCESS_STOP.level() > 0 {
-            stopped = Some("stop requested".into());
+            stopped.get_or_insert_with(|| "stop requested".into());
         }
         if Instant::now() >= next_status {
             let lock = service

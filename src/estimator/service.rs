@@ -304,6 +304,18 @@ impl EstimatorService {
         })
     }
 
+    /// The thread of the service that has ended before `stop`, if any: `"estimator"` or
+    /// `"vision ingest"` (neither ends on its own but by panicking).
+    pub fn ended_thread(&self) -> Option<&'static str> {
+        if self.thread.as_ref().is_none_or(JoinHandle::is_finished) {
+            Some("estimator")
+        } else if self.ingest.as_ref().is_none_or(IngestHandle::is_finished) {
+            Some("vision ingest")
+        } else {
+            None
+        }
+    }
+
     /// The ingest socket's address (useful with port 0).
     pub fn local_addr(&self) -> Option<SocketAddr> {
         self.ingest.as_ref().map(IngestHandle::local_addr)

@@ -190,6 +190,11 @@ pub struct CameraThread {
 }
 
 impl CameraThread {
+    /// Whether the thread has ended (it only ends on `stop` or a socket error).
+    pub fn is_finished(&self) -> bool {
+        self.handle.is_finished()
+    }
+
     /// Stops the camera; returns how many datagrams it sent.
     pub fn stop(self) -> std::io::Result<u64> {
         self.stop.store(true, Ordering::Release);

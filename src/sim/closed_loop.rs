@@ -63,6 +63,7 @@ use crate::sync::{
 };
 use crate::tasks::{self, CuttingConfig, DebridementConfig, cut_count, cutting_steps};
 use crate::vision::Observation;
+use crate::vision::registration::Registration;
 
 /// Simulated time of the profile's t = 0 (not 0: a zero arrival time means "never" to the
 /// link).
@@ -392,8 +393,10 @@ struct Vision<'a> {
     start_ns: u64,
     latency_ns: u64,
     next_frame: u64,
-    /// The next observation to arrive, and when.
+    /// The next observation to arrive (in the camera's frame), and when.
     pending: (u64, Observation),
+    /// The ingest's camera-to-arm registration, applied on arrival as in `run`.
+    registration: Registration,
     estimator: Estimator,
     idle_ns: u64,
     last_update_ns: u64,
@@ -434,7 +437,11 @@ impl Vision<'_> {
                 return Ok(());
             }
             if arrival <= idle_at {
-                self.estimator.push(&self.pending.1)?;
+                // The ingest drops (and counts) what the registration cannot map; the
+                // simulated camera reports every axis, so this never drops here.
+                if let Ok(obs) = self.registration.apply(self.pending.1) {
+                    self.estimator.push(&obs)?;
+                }
                 self.update(arrival);
                 self.pending = Self::next_observation(
                     &mut self.camera,
@@ -523,6 +530,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         latency_ns,
         next_frame,
         pending,
+        registration: cfg.vision.registration,
         estimator: Estimator::new(cfg.estimator.clone())
             .map_err(|e| SimError::config("estimator", e))?,
         idle_ns: s_to_ns(cfg.estimator.missing_timeout_s / 4.0).max(1),

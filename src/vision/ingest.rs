@@ -169,6 +169,11 @@ pub struct IngestHandle {
 }
 
 impl IngestHandle {
+    /// Whether the thread has ended before `stop` (it only ends on `stop`, or by panicking).
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(JoinHandle::is_finished)
+    }
+
     /// The bound address (useful with port 0).
     pub fn local_addr(&self) -> SocketAddr {
         self.local_addr
