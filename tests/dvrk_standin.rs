@@ -44,12 +44,15 @@ fn free_port() -> u16 {
 }
 
 /// The embedded default, the real arm link on `port`, a short trial (two 5 mm cuts on a
-/// 20 mm, 0.25 Hz motion) with `cutting` keys added to `[tasks.cutting]`.
+/// 20 mm, 0.25 Hz motion) with `cutting` keys added to `[tasks.cutting]` (and `[sync]` keys
+/// after a line `[sync]` in it).
 fn config(dir: &Path, port: u16, cutting: &str) -> PathBuf {
+    let (cutting, sync) = cutting.split_once("[sync]\n").unwrap_or((cutting, ""));
     let base = include_str!("../firmware_cfg/default.toml")
         .replace("[tasks.cutting]\n", &format!("[tasks.cutting]\n{cutting}"))
+        .replace("[sync]\n", &format!("[sync]\n{sync}"))
         .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.3")
+        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
         .replace("length_m = 0.05 ", "length_m = 0.01 ")
         .replace(
             "[estimator]\n",
@@ -89,6 +92,7 @@ fn standin(port: u16, args: &[&str]) -> Child {
 
 struct Outcome {
     ok: bool,
+    status: Option<i32>,
     stdout: String,
     stderr: String,
     summary: Value,
@@ -123,6 +127,7 @@ fn run(tag: &str, mode: &str, cutting: &str, args: &[&str]) -> Outcome {
         .unwrap_or(Value::Null);
     Outcome {
         ok: out.status.success(),
+        status: out.status.code(),
         stdout: String::from_utf8_lossy(&out.stdout).into(),
         stderr: String::from_utf8_lossy(&out.stderr).into(),
         summary,
@@ -219,12 +224,26 @@ fn an_arm_fault_stops_the_task() {
     let why = o.summary["stopped"].as_str().unwrap_or("");
     assert!(why.contains("FAULT"), "{}", o.context());
     assert_eq!(o.summary["finished"], false);
+    // The supervisor's latch: the platform ramped home, exit status 3 with the reason.
+    assert_eq!(o.status, Some(3), "{}", o.context());
+    assert!(
+        o.stderr
+            .contains("safety fault (dVRK link): arm fault or dVRK link fault"),
+        "{}",
+        o.context()
+    );
 }
 
 #[test]
 fn an_unreachable_goal_stops_the_task_with_the_arms_error_not_a_timeout() {
-    // The line 300 mm deep: beyond the PSM's 240 mm insertion, so the IK fails.
-    let o = run("ik", "intermittent", "start_m = [0.0, -0.005, -0.3]\n", &[]);
+    // The line 300 mm deep: beyond the PSM's 240 mm insertion, so the IK fails (the arm
+    // workspace bound, which would refuse it before sending, is widened to let it through).
+    let o = run(
+        "ik",
+        "intermittent",
+        "start_m = [0.0, -0.005, -0.3]\n[sync]\nworkspace_min_m = [-0.1, -0.1, -0.4]\n",
+        &[],
+    );
     let why = o.summary["stopped"].as_str().unwrap_or("");
     assert!(
         why.contains("dVRK arm error: PSM1: unable to solve inverse kinematics"),

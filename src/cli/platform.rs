@@ -238,10 +238,10 @@ pub(super) fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings 
 pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     let mut cfg = load_config(args.config.as_deref())?;
     args.motion.apply(&mut cfg);
-    // The platform job uses only the CAN part.
-    announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     cfg.can.canopen_csp.clear_faults_at_boot |= args.clear_faults;
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
+    // The platform job uses only the CAN part.
+    announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let settings = rt_settings(&cfg, args.require_rt);
     let outcome = run_loop(
         &cfg,

@@ -133,7 +133,6 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     if let Some(mode) = args.mode {
         cfg.sync.mode = mode;
     }
-    announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
     if !(args.time_limit.is_finite() && args.time_limit > 0.0) {
         return Err(Failure::input(format!(
             "--time-limit must be greater than 0 s, got {}",
@@ -141,6 +140,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         )));
     }
     let profile = checked_profile(&cfg, None, None)?;
+    announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
     // The commanded motion, for scoring and for the simulated camera (the builds are
     // deterministic: the same profile the platform runs).
     let truth = Arc::new(cfg.motion.build(None, None).map_err(Failure::input)?);
