@@ -278,7 +278,7 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
     let step_max = (cfg.limits.max_velocity_per_s * ns_to_s(period_ns) * csp.counts_per_unit[0])
         .ceil() as i64
         + 1;
-    let mut previous = vec![INITIAL_POSITION; 6];
+    let mut previous = [INITIAL_POSITION; 6];
     for (j, c) in cyc[..at_home].iter().enumerate() {
         for (i, p) in previous.iter_mut().enumerate() {
             let step = (sent(c, i) - *p).abs();
@@ -313,20 +313,19 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
     for (c, &kj) in cyc[j0..].iter().zip(&k[j0..]) {
         let t_s = ns_to_s((kj - k[j0]) * period_ns);
         let want = counts_of(t_s);
-        for i in 0..6 {
+        for (i, &want_i) in want.iter().enumerate() {
             let (word, got) = c.rpdo[i].unwrap();
             assert_eq!(
                 word,
                 cw::ENABLE_OPERATION,
                 "cycle at {t_s} s, axis {i}: controlword"
             );
-            let d = (i64::from(got) - want[i]).abs();
+            let d = (i64::from(got) - want_i).abs();
             worst = worst.max(d);
             assert!(
                 d <= 1,
-                "cycle at {t_s} s, axis {i} (node {}): sent {got}, IK gives {}",
-                csp.node_ids[i],
-                want[i]
+                "cycle at {t_s} s, axis {i} (node {}): sent {got}, IK gives {want_i}",
+                csp.node_ids[i]
             );
         }
     }
