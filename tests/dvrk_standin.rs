@@ -151,6 +151,28 @@ impl Outcome {
 }
 
 #[test]
+fn a_full_trial_tracks_with_servo_cp_and_finishes_against_the_real_streamer_semantics() {
+    // servo_cp cancels a trajectory on the real arm, so full mode streams servo_cp only and
+    // never has a move_cp cancelled under it. The stand-in applies a servo_cp as it arrives:
+    // the lookahead is its tracking delay, not the paper's 0.338 s command latency.
+    let o = run("full", "full", "[sync]\nservo_lookahead_s = 0.03\n", &[]);
+    assert!(o.ok, "{}", o.context());
+    let s = &o.summary;
+    assert_eq!(s["finished"], true, "{}", o.context());
+    assert_eq!(s["increments"], 2);
+    // Full mode's cut error is the spread of the jaw's 0.44 s close while the arm waits at
+    // the predicted point: on the gauze (the 10 mm disengage limit), not intermittent's mm.
+    assert!(
+        s["max_error_mm"].as_f64().unwrap() < 10.0,
+        "{}",
+        o.context()
+    );
+    // No move was cancelled by the stream, and none completed off its goal.
+    assert_eq!(o.link("idle_off_goal"), 0, "{}", o.context());
+    assert_eq!(o.standin["redirected"], 0, "{}", o.context());
+}
+
+#[test]
 fn an_intermittent_trial_finishes_against_the_real_streamer_semantics() {
     // The real PSM limits, State written as an integer (cisst 1.2.x).
     let o = run(
