@@ -19,7 +19,7 @@
 //! by error as in expert-weighting schemes. Pure, no allocation.
 
 use super::linalg::MAX_M;
-use super::model::{PhaseModel, shape, shape_and_slope};
+use super::model::PhaseModel;
 use super::window::SampleWindow;
 use std::f64::consts::{PI, TAU};
 
@@ -96,13 +96,152 @@ pub(super) struct Ensemble {
     pub(super) origins: usize,
 }
 
+/// Values per prefix row for `m` basis functions: the upper triangle of their Gram matrix,
+/// their products with the channel, the channel squared.
+const fn stride(m: usize) -> usize {
+    m * (m + 1) / 2 + m + 1
+}
+
+/// Prefix sums, over the latest samples of the window, of the products of the harmonic basis
+/// `[1, cos θ, sin θ, cos 2θ, …]` (θ the batch phase law) with itself and with the channel.
+/// Every member's fit and every backtest error is then a difference of two rows and a few
+/// small matrix products: one pass over the data per recompute instead of one per member,
+/// step and origin. Allocated once, for the configured number of harmonics.
+#[derive(Debug, Clone)]
+pub(super) struct Sums {
+    m: usize,
+    /// Window index of the first summed sample; rows in use.
+    first: usize,
+    len: usize,
+    /// The channel is summed relative to this (the batch offset), against cancellation.
+    y_ref: f64,
+    rows: Vec<f64>,
+}
+
+/// One span's sums: basis Gram matrix, basis · (y − y_ref), Σ (y − y_ref)².
+struct Moments {
+    g: [[f64; MAX_M]; MAX_M],
+    by: [f64; MAX_M],
+    yy: f64,
+}
+
+impl Sums {
+    /// For a window of `capacity` samples and a shape of `terms` harmonics.
+    pub(super) fn new(capacity: usize, terms: usize) -> Self {
+        let m = (1 + 2 * terms).min(MAX_M);
+        Sums {
+            m,
+            first: 0,
+            len: 0,
+            y_ref: 0.0,
+            rows: vec![0.0; (capacity + 1) * stride(m)],
+        }
+    }
+
+    /// Sum the window's samples from index `from` on.
+    fn load(&mut self, s: &Shape, win: &SampleWindow, from: usize) {
+                let w = stride(self.m);
+        let n = win.len().saturating_sub(from).min(self.rows.len() / w - 1);
+        self.first = from;
+        self.len = n + 1;
+        self.y_ref = s.coef[0];
+        self.rows[..w].fill(0.0);
+        for k in 0..n {
+            let (prev, cur) = (k * w, (k + 1) * w);
+            self.rows.copy_within(prev..cur, cur);
+            let Some((t, y)) = s.channel(win, from + k) else {
+                continue;
+            };
+            let b = basis(s.theta(t), s.terms);
+            let y = y - self.y_ref;
+            let row = &mut self.rows[cur..cur + w];
+            let mut idx = 0;
+            for j in 0..self.m {
+                for l in j..self.m {
+                    row[idx] += b[j] * b[l];
+                    idx += 1;
+                }
+            }
+            for j in 0..self.m {
+                row[idx + j] += b[j] * y;
+            }
+            row[idx + self.m] += y * y;
+        }
+    }
+
+    /// The sums over window indices `i0..i1` (clamped to the summed samples).
+    fn moments(&self, i0: usize, i1: usize) -> Moments {
+        let last = self.first + self.len - 1;
+        let (i0, i1) = (i0.clamp(self.first, last), i1.clamp(self.first, last));
+        let w = stride(self.m);
+        let (r0, r1) = ((i0 - self.first) * w, (i1.max(i0) - self.first) * w);
+        let d = |k: usize| self.rows[r1 + k] - self.rows[r0 + k];
+        let mut mo = Moments {
+            g: [[0.0; MAX_M]; MAX_M],
+            by: [0.0; MAX_M],
+            yy: 0.0,
+        };
+        let mut idx = 0;
+        for j in 0..self.m {
+            for l in j..self.m {
+                mo.g[j][l] = d(idx);
+                mo.g[l][j] = mo.g[j][l];
+                idx += 1;
+            }
+        }
+        for j in 0..self.m {
+            mo.by[j] = d(idx + j);
+        }
+        mo.yy = d(idx + self.m);
+        mo
+    }
+}
+
+impl Moments {
+    fn count(&self) -> f64 {
+        self.g[0][0]
+    }
+
+    /// uᵀ G v.
+    fn form(&self, u: &[f64; MAX_M], v: &[f64; MAX_M]) -> f64 {
+        let mut s = 0.0;
+        for j in 0..MAX_M {
+            if u[j] != 0.0 {
+                s += u[j] * (0..MAX_M).map(|l| self.g[j][l] * v[l]).sum::<f64>();
+            }
+        }
+        s
+    }
+
+    fn dot_y(&self, u: &[f64; MAX_M]) -> f64 {
+        (0..MAX_M).map(|j| u[j] * self.by[j]).sum()
+    }
+
+    /// Σ (y − β·basis)² for the basis coefficients β (in y − y_ref).
+    fn sse(&self, beta: &[f64; MAX_M]) -> f64 {
+        (self.yy - 2.0 * self.dot_y(beta) + self.form(beta, beta)).max(0.0)
+    }
+}
+
+/// `[1, cos θ, sin θ, cos 2θ, sin 2θ, …]` up to harmonic `terms`.
+fn basis(theta: f64, terms: usize) -> [f64; MAX_M] {
+    let mut b = [0.0; MAX_M];
+    b[0] = 1.0;
+    let (s1, c1) = theta.sin_cos();
+    let (mut ch, mut sh) = (c1, s1);
+    for h in 0..terms {
+        b[1 + 2 * h] = ch;
+        b[2 + 2 * h] = sh;
+        let nc = ch * c1 - sh * s1;
+        sh = sh * c1 + ch * s1;
+        ch = nc;
+    }
+    b
+}
+
 impl Shape {
     fn theta(&self, t_ns: u64) -> f64 {
         self.phase.psi(super::fit::rel_s(t_ns, self.phase.t0_ns)) - self.phi_c
-    }
-
-    fn value(&self, l: &Local, t_ns: u64) -> f64 {
-        l.c + l.a * shape(&self.coef, self.terms, self.theta(t_ns) + l.delta)
     }
 
     fn period_ns(&self) -> f64 {
@@ -114,71 +253,70 @@ impl Shape {
         (valid & self.mask == self.mask).then(|| (t, (0..6).map(|a| self.weights[a] * y[a]).sum()))
     }
 
+    /// The basis coefficients of f(θ + δ) and of its slope f′(θ + δ).
+    fn rotated(&self, delta: f64) -> ([f64; MAX_M], [f64; MAX_M]) {
+        let (mut f, mut d) = ([0.0; MAX_M], [0.0; MAX_M]);
+        for h in 0..self.terms {
+            let k = (h + 1) as f64;
+            let (sn, cs) = (k * delta).sin_cos();
+            let (p, q) = (self.coef[1 + 2 * h], self.coef[2 + 2 * h]);
+            f[1 + 2 * h] = p * cs + q * sn;
+            f[2 + 2 * h] = q * cs - p * sn;
+            let (dp, dq) = (k * q, -k * p);
+            d[1 + 2 * h] = dp * cs + dq * sn;
+            d[2 + 2 * h] = dq * cs - dp * sn;
+        }
+        (f, d)
+    }
+
+    /// The basis coefficients (in y − y_ref) of a member's prediction.
+    fn beta(&self, l: &Local, y_ref: f64) -> [f64; MAX_M] {
+        let (f, _) = self.rotated(l.delta);
+        let mut b = f.map(|v| l.a * v);
+        b[0] = l.c - y_ref;
+        b
+    }
+
     /// Fit `c + a·f(θ + δ)` to the samples with t in (t0, t1].
-    fn fit(&self, win: &SampleWindow, t0: u64, t1: u64, refine: bool) -> Option<Local> {
-        let (i0, i1) = (
+    fn fit(&self, win: &SampleWindow, sums: &Sums, t0: u64, t1: u64, refine: bool) -> Option<Local> {
+        let mo = sums.moments(
             lower_bound(win, t0.saturating_add(1)),
             lower_bound(win, t1.saturating_add(1)),
         );
-        if i1 < i0 + MIN_SAMPLES {
+        if mo.count() < MIN_SAMPLES as f64 - 0.5 {
             return None;
         }
         // Start from the fundamental alone, whose phase is unambiguous at any shift: the
         // data's c + P cos θ + Q sin θ against the shape's p₁ cos θ + q₁ sin θ.
+        let n: [[f64; 3]; 3] = std::array::from_fn(|j| std::array::from_fn(|k| mo.g[j][k]));
+        let x = solve3(n, [mo.by[0], mo.by[1], mo.by[2]])?;
+        let (p1, q1) = (self.coef[1], self.coef[2]);
+        let alpha = p1.hypot(q1);
+        if !(alpha > 0.0) {
+            return None;
+        }
         let mut l = Local {
-            delta: 0.0,
-            c: self.coef[0],
-            a: 1.0,
+            delta: wrap(x[1].atan2(x[2]) - p1.atan2(q1)),
+            c: x[0] + sums.y_ref,
+            a: x[1].hypot(x[2]) / alpha,
         };
-        for step in 0..=if refine { STEPS } else { 0 } {
-            // Normal equations of y ≈ c + a·f + b·f′ at θ + δ (step 0: y ≈ c + P cos + Q sin).
-            let mut n = [[0.0f64; 3]; 3];
-            let mut r = [0.0f64; 3];
-            let mut count = 0;
-            for i in i0..i1 {
-                let Some((t, y)) = self.channel(win, i) else {
-                    continue;
-                };
-                let th = self.theta(t) + l.delta;
-                let g = if step == 0 {
-                    let (sn, cs) = th.sin_cos();
-                    [1.0, cs, sn]
-                } else {
-                    let (f, d) = shape_and_slope(&self.coef, self.terms, th);
-                    [1.0, f, d]
-                };
-                for j in 0..3 {
-                    r[j] += g[j] * y;
-                    for k in 0..3 {
-                        n[j][k] += g[j] * g[k];
-                    }
-                }
-                count += 1;
-            }
-            if count < MIN_SAMPLES {
-                return None;
-            }
-            if step == 0 {
-                let x = solve3(n, r)?;
-                let (p1, q1) = (self.coef[1], self.coef[2]);
-                let alpha = p1.hypot(q1);
-                if !(alpha > 0.0) {
-                    return None;
-                }
-                l.delta = wrap(x[1].atan2(x[2]) - p1.atan2(q1));
-                l.a = x[1].hypot(x[2]) / alpha;
-                l.c = x[0];
-                continue;
-            }
+        for _ in 0..if refine { STEPS } else { 0 } {
+            // Normal equations of y ≈ c + a·f + b·f′ at θ + δ.
+            let (f, d) = self.rotated(l.delta);
+            let mut e0 = [0.0; MAX_M];
+            e0[0] = 1.0;
+            let g = [&e0, &f, &d];
+            let n: [[f64; 3]; 3] =
+                std::array::from_fn(|j| std::array::from_fn(|k| mo.form(g[j], g[k])));
+            let x = solve3(n, std::array::from_fn(|j| mo.dot_y(g[j])))?;
             // a·f + b·f′ ≈ √(a² + b²)·f(θ + atan2(b, a)), exact for a sine.
-            let x = solve3(n, r)?;
             let a = x[1].hypot(x[2]);
             if !(x[1] > 0.0 && a > DEPTH_RANGE.0 && a < DEPTH_RANGE.1) {
                 return None;
             }
             l = Local {
                 delta: l.delta + x[2].atan2(x[1]),
-                c: x[0],
+                c: x[0] + sums.y_ref,
                 a,
             };
         }
@@ -186,12 +324,12 @@ impl Shape {
     }
 
     /// The members fitted on the data up to `t_ns` (`None`: not enough data).
-    fn members(&self, win: &SampleWindow, t_ns: u64) -> [Option<Local>; MEMBERS] {
+    fn members(&self, win: &SampleWindow, sums: &Sums, t_ns: u64) -> [Option<Local>; MEMBERS] {
         let p = self.period_ns();
         let mut m = [None; MEMBERS];
         for (k, &(span, refine)) in SPANS.iter().enumerate() {
             let t0 = t_ns.saturating_sub((span * p) as u64);
-            m[k] = self.fit(win, t0, t_ns, refine);
+            m[k] = self.fit(win, sums, t0, t_ns, refine);
         }
         m[SPANS.len()] = Some(Local {
             delta: 0.0,
@@ -286,9 +424,19 @@ fn combine(
 
 /// The ensemble at `now_ns` on the window's data: backtests, weights, the combined fit.
 /// `None` when not one backtest origin has enough data.
-pub(super) fn predict(s: &Shape, win: &SampleWindow, now_ns: u64) -> Option<Ensemble> {
+pub(super) fn predict(
+    s: &Shape,
+    win: &SampleWindow,
+    sums: &mut Sums,
+    now_ns: u64,
+) -> Option<Ensemble> {
     let p = s.period_ns();
     let h = (HORIZON * p) as u64;
+    let span_max = SPANS.iter().map(|x| x.0).fold(0.0, f64::max);
+    let oldest = now_ns
+        .saturating_sub(h + ((ORIGINS - 1) as f64 * ORIGIN_STEP * p) as u64)
+        .saturating_sub((span_max * p) as u64);
+    sums.load(s, win, lower_bound(win, oldest.saturating_add(1)));
     // Per origin: each member's fit and squared errors over the horizon, and the phase the
     // data showed over that horizon.
     let mut sse = [0.0f64; MEMBERS];
@@ -304,28 +452,22 @@ pub(super) fn predict(s: &Shape, win: &SampleWindow, now_ns: u64) -> Option<Ense
         let Some(t0) = now_ns.checked_sub(back) else {
             break;
         };
-        let m = s.members(win, t0);
+        let m = s.members(win, sums, t0);
         if m[..SPANS.len()].iter().all(Option::is_none) {
             continue;
         }
-        let (i0, i1) = (
+        let ahead = sums.moments(
             lower_bound(win, t0.saturating_add(1)),
             lower_bound(win, t0 + h + 1),
         );
         let w = DECAY.powi(j as i32);
-        for i in i0..i1 {
-            let Some((t, y)) = s.channel(win, i) else {
-                continue;
-            };
-            for k in 0..MEMBERS {
-                if let Some(l) = &m[k] {
-                    let e = y - s.value(l, t);
-                    sse[k] += w * e * e;
-                    cnt[k] += w;
-                }
+        for k in 0..MEMBERS {
+            if let Some(l) = &m[k] {
+                sse[k] += w * ahead.sse(&s.beta(l, sums.y_ref));
+                cnt[k] += w * ahead.count();
             }
         }
-        let r = s.fit(win, t0, t0 + h, true).map(|l| l.delta);
+        let r = s.fit(win, sums, t0, t0 + h, true).map(|l| l.delta);
         if let Some(r) = r {
             for k in 0..MEMBERS {
                 if let Some(l) = &m[k] {
@@ -357,7 +499,7 @@ pub(super) fn predict(s: &Shape, win: &SampleWindow, now_ns: u64) -> Option<Ense
     let value_mse = (0..MEMBERS)
         .map(|k| weights[k] * if cnt[k] > 0.0 { sse[k] / cnt[k] } else { 0.0 })
         .sum::<f64>();
-    let fit = combine(&s.members(win, now_ns), &phase_weights, &weights)?;
+    let fit = combine(&s.members(win, sums, now_ns), &phase_weights, &weights)?;
     // Irregular cycles move their turning points beyond what a phase shift of the shape
     // shows: the value error's phase equivalent (error / fundamental amplitude) adds to the
     // phase error measured directly.
@@ -399,6 +541,7 @@ impl Ensemble {
 
 #[cfg(test)]
 mod tests {
+    use super::super::model::shape;
     use super::*;
 
     fn sine_shape(omega: f64) -> Shape {
@@ -443,7 +586,8 @@ mod tests {
             win.push((t * 1e9) as u64, [0.0, 0.0, y(t), 0.0, 0.0, 0.0], 0b100);
         }
         let now = win.newest_t().unwrap();
-        let e = predict(&s, &win, now).unwrap();
+        let mut sums = Sums::new(win.capacity(), s.terms);
+        let e = predict(&s, &win, &mut sums, now).unwrap();
         assert!((e.fit.delta - 0.6).abs() < 1e-3, "{e:?}");
         assert!(
             (e.fit.a - 1.2).abs() < 1e-3 && (e.fit.c - 0.002).abs() < 1e-5,

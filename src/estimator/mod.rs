@@ -113,6 +113,7 @@ pub struct Estimator {
     use_tracker: bool,
     shape: Option<ensemble::Shape>,
     ensemble: Option<ensemble::Ensemble>,
+    sums: ensemble::Sums,
     batch_nis: f64,
     last_t_ns: Option<u64>,
     last_seen_ns: Option<u64>,
@@ -150,6 +151,7 @@ impl Estimator {
             window: SampleWindow::new(cap),
             data: FitData::new(cap),
             pgram: PeriodogramScratch::new(cap),
+            sums: ensemble::Sums::new(cap, 1 + cfg.harmonics),
             cfg,
             fit: None,
             batch: None,
@@ -529,7 +531,7 @@ impl Estimator {
             .ensemble
             .is_some_and(|en| now >= en.t_ns && ((now - en.t_ns) as f64) < ENSEMBLE_PERIOD_S * 1e9);
         if !fresh {
-            self.ensemble = ensemble::predict(&shape, &self.window, now);
+            self.ensemble = ensemble::predict(&shape, &self.window, &mut self.sums, now);
         }
     }
 

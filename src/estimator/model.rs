@@ -119,21 +119,6 @@ pub(super) fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
     v
 }
 
-/// `shape` and `shape_slope` in one pass.
-pub(super) fn shape_and_slope(c: &Coefs, terms: usize, theta: f64) -> (f64, f64) {
-    let (s1, c1) = theta.sin_cos();
-    let (mut ch, mut sh) = (c1, s1);
-    let (mut v, mut d) = (0.0, 0.0);
-    for h in 0..terms {
-        v += c[1 + 2 * h] * ch + c[2 + 2 * h] * sh;
-        d += (h + 1) as f64 * (c[2 + 2 * h] * ch - c[1 + 2 * h] * sh);
-        let nc = ch * c1 - sh * s1;
-        sh = sh * c1 + ch * s1;
-        ch = nc;
-    }
-    (v, d)
-}
-
 pub(super) fn shape_slope(c: &Coefs, terms: usize, theta: f64) -> f64 {
     let (s1, c1) = theta.sin_cos();
     let (mut ch, mut sh) = (c1, s1);
