@@ -119,6 +119,22 @@ pub(super) fn shape(c: &Coefs, terms: usize, theta: f64) -> f64 {
     v
 }
 
+/// The expected shape value at θ + ε for a phase error ε ~ N(0, `var`): harmonic h is
+/// damped by exp(−h²·var/2), the characteristic function of the normal law.
+pub(super) fn expected_shape(c: &Coefs, terms: usize, theta: f64, var: f64) -> f64 {
+    let (s1, c1) = theta.sin_cos();
+    let (mut ch, mut sh) = (c1, s1);
+    let mut v = 0.0;
+    for h in 0..terms {
+        let k = (h + 1) as f64;
+        v += (-0.5 * k * k * var).exp() * (c[1 + 2 * h] * ch + c[2 + 2 * h] * sh);
+        let nc = ch * c1 - sh * s1;
+        sh = sh * c1 + ch * s1;
+        ch = nc;
+    }
+    v
+}
+
 pub(super) fn shape_slope(c: &Coefs, terms: usize, theta: f64) -> f64 {
     let (s1, c1) = theta.sin_cos();
     let (mut ch, mut sh) = (c1, s1);
@@ -234,8 +250,9 @@ pub struct Extremum {
     /// Predicted time, ns CLOCK_MONOTONIC.
     pub t_ns: u64,
     pub kind: ExtremumKind,
-    /// The target point along the dominant direction at the extremum, m (for a rotation-only
-    /// motion: the channel's value, rad).
+    /// The target point along the dominant direction expected at `t_ns`, m (for a
+    /// rotation-only motion: the channel's value, rad): the turning point's value, drawn
+    /// towards the mean by the phase uncertainty (see `expected_shape`).
     pub position: f64,
     /// Standard deviation of the predicted time, s (parameter covariance propagated, plus the
     /// tracker's phase diffusion up to that time).
@@ -409,11 +426,16 @@ impl MotionModel {
                 guess = dt;
                 let t_lo = self.phase.time_of(target - half[i][0], dt);
                 let t_hi = self.phase.time_of(target + half[i][1], dt);
-                let std = self.phase.psi_var(dt).sqrt() / self.phase.rate(dt).max(1e-9);
+                let var = self.phase.psi_var(dt);
+                let std = var.sqrt() / self.phase.rate(dt).max(1e-9);
+                // Where the target is expected at that time, given the phase uncertainty:
+                // the turning point's value when the phase is certain, nearer the mean when
+                // not (the least-squares prediction of the position the tool meets).
+                let th = ex.psi[i] - self.phi_c;
                 out[count] = Extremum {
                     t_ns: ns_at(self.phase.t0_ns, dt),
                     kind: ex.kind[i],
-                    position: offset + self.scale * ex.value[i],
+                    position: offset + self.scale * expected_shape(&cc, self.terms, th, var),
                     t_std_s: std,
                     window_ns: [ns_at(self.phase.t0_ns, t_lo), ns_at(self.phase.t0_ns, t_hi)],
                 };
@@ -444,6 +466,36 @@ mod tests {
             diffusion: 0.0,
         };
         MotionModel::new(1, coef, 0.0, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0], phase)
+    }
+
+    #[test]
+    fn the_expected_shape_averages_over_the_phase_error() {
+        // A fundamental and a second harmonic, averaged over a normal phase error by direct
+        // quadrature (±8σ, 4001 nodes): the damping exp(−h²σ²/2) per harmonic.
+        let mut c = [0.0; MAX_M];
+        (c[1], c[2], c[3], c[4]) = (0.004, 0.01, -0.002, 0.003);
+        for (theta, sd) in [(0.3, 0.0), (0.3, 0.4), (2.0, 1.1), (-1.0, 2.5)] {
+            let n = 4001;
+            let (mut num, mut den) = (0.0, 0.0);
+            for k in 0..n {
+                let e = if sd > 0.0 {
+                    8.0 * sd * (2.0 * k as f64 / (n - 1) as f64 - 1.0)
+                } else {
+                    0.0
+                };
+                let w = if sd > 0.0 {
+                    (-0.5 * (e / sd).powi(2)).exp()
+                } else {
+                    1.0
+                };
+                num += w * shape(&c, 2, theta + e);
+                den += w;
+            }
+            let got = expected_shape(&c, 2, theta, sd * sd);
+            assert!((got - num / den).abs() < 1e-12, "{theta} {sd}: {got} vs {}", num / den);
+        }
+        // No uncertainty: the shape itself.
+        assert_eq!(expected_shape(&c, 2, 0.7, 0.0), shape(&c, 2, 0.7));
     }
 
     #[test]
