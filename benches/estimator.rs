@@ -67,6 +67,18 @@ fn refit(c: &mut Criterion) {
                 )
             },
         );
+        // The same with the estimator dropped outside the timing (the row above also times
+        // the release of its buffers).
+        c.bench_function(
+            &format!("refit cold (periodogram) 900 samples {name}, drop untimed"),
+            |b| {
+                b.iter_batched_ref(
+                    || fresh.clone(),
+                    |e| black_box(e.update(now).frequency_hz),
+                    BatchSize::LargeInput,
+                )
+            },
+        );
     }
 }
 

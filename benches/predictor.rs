@@ -53,6 +53,17 @@ fn predictor(c: &mut Criterion) {
             BatchSize::LargeInput,
         )
     });
+    // The same with the estimator dropped outside the timing.
+    c.bench_function(
+        "ensemble: recompute between refits (60 s, 6 axes), drop untimed",
+        |b| {
+            b.iter_batched_ref(
+                || e.clone(),
+                |est| black_box(est.update(later).extrema_len),
+                BatchSize::LargeInput,
+            )
+        },
+    );
     let next = obs[at + 1..at + 16].to_vec();
     c.bench_function("ensemble: push one observation (locked)", |b| {
         b.iter_batched(

@@ -140,7 +140,7 @@ impl Sums {
 
     /// Sum the window's samples from index `from` on.
     fn load(&mut self, s: &Shape, win: &SampleWindow, from: usize) {
-                let w = stride(self.m);
+        let w = stride(self.m);
         let n = win.len().saturating_sub(from).min(self.rows.len() / w - 1);
         self.first = from;
         self.len = n + 1;
@@ -278,7 +278,14 @@ impl Shape {
     }
 
     /// Fit `c + a·f(θ + δ)` to the samples with t in (t0, t1].
-    fn fit(&self, win: &SampleWindow, sums: &Sums, t0: u64, t1: u64, refine: bool) -> Option<Local> {
+    fn fit(
+        &self,
+        win: &SampleWindow,
+        sums: &Sums,
+        t0: u64,
+        t1: u64,
+        refine: bool,
+    ) -> Option<Local> {
         let mo = sums.moments(
             lower_bound(win, t0.saturating_add(1)),
             lower_bound(win, t1.saturating_add(1)),

@@ -492,7 +492,11 @@ mod tests {
                 den += w;
             }
             let got = expected_shape(&c, 2, theta, sd * sd);
-            assert!((got - num / den).abs() < 1e-12, "{theta} {sd}: {got} vs {}", num / den);
+            assert!(
+                (got - num / den).abs() < 1e-12,
+                "{theta} {sd}: {got} vs {}",
+                num / den
+            );
         }
         // No uncertainty: the shape itself.
         assert_eq!(expected_shape(&c, 2, 0.7, 0.0), shape(&c, 2, 0.7));
@@ -515,7 +519,10 @@ mod tests {
         for (e, (t, k, p)) in out[..n].iter().zip(expect) {
             assert!((e.t_ns as f64 * 1e-9 - t).abs() < 1e-9, "{e:?}");
             assert_eq!(e.kind, k);
-            assert!((e.position - p).abs() < 1e-12);
+            // The turning point's value, damped by the phase uncertainty at that time.
+            let var = m.phase.psi_var(t - 1.0);
+            assert!(var > 0.0);
+            assert!((e.position - p * (-0.5 * var).exp()).abs() < 1e-12, "{e:?}");
             // |A cos(ω d)| … deviation from the peak is A(1 − cos ωd) = δ.
             let d = (1.0f64 - 0.1).acos() / w;
             assert!(((e.t_ns - e.window_ns[0]) as f64 * 1e-9 - d).abs() < 1e-6);

@@ -313,6 +313,12 @@ mod tests {
         read_interact(&path, text.as_bytes()).unwrap()
     }
 
+    /// The bench's figures for a vendored trace (default configuration, reference camera).
+    fn replay(name: &str, seed: u64) -> TraceReport {
+        let cfg = EstimatorConfig::default();
+        run_trace(name, &vendored(name), &cfg, &Camera::REFERENCE, seed).unwrap()
+    }
+
     #[test]
     fn the_dominant_direction_of_a_rotation_heavy_trace_is_its_translation_s() {
         // sabr-high-motion: ~21 mm SI and up to 15° of rotation (0.26 rad "beats" 0.021 m as
@@ -358,15 +364,7 @@ mod tests {
     fn on_a_patient_trace_the_predictor_beats_the_baselines() {
         // Measured (bench estimator --traces, seed 1): timing 0.382 s vs 0.570 fixed, 0.387
         // local; position 1.94 mm vs 3.56 fixed, 2.05 local (0.95×); σ ratio 0.72.
-        let tr = vendored("sabr-high-motion");
-        let r = run_trace(
-            "sabr",
-            &tr,
-            &EstimatorConfig::default(),
-            &Camera::REFERENCE,
-            1,
-        )
-        .unwrap();
+        let r = replay("sabr-high-motion", 1);
         assert!(r.locked_fraction > 0.8, "{r:?}");
         assert!(r.timing_rmse_s < 0.8 * r.fixed_timing_rmse_s, "{r:?}");
         assert!(r.timing_rmse_s < 1.05 * r.local_timing_rmse_s, "{r:?}");
@@ -381,15 +379,7 @@ mod tests {
         // Measured (bench estimator --traces, seed 1): timing 0.967 s vs 1.203 fixed, 1.036
         // local (0.93×); position 2.71 mm vs 4.39 fixed, 3.23 local (0.84×); σ ratio 0.54
         // (under-reported: the goal 0.7–1.4 is not met on this trace).
-        let tr = vendored("lark-mean-motion-2-111");
-        let r = run_trace(
-            "lark",
-            &tr,
-            &EstimatorConfig::default(),
-            &Camera::REFERENCE,
-            1,
-        )
-        .unwrap();
+        let r = replay("lark-mean-motion-2-111", 1);
         assert!(r.locked_fraction > 0.7, "{r:?}");
         assert!(r.timing_rmse_s < 0.97 * r.local_timing_rmse_s, "{r:?}");
         assert!(r.timing_rmse_s < 0.85 * r.fixed_timing_rmse_s, "{r:?}");
@@ -400,15 +390,7 @@ mod tests {
 
     #[test]
     fn motion_with_no_rhythm_is_never_locked() {
-        let tr = vendored("prostate-erratic");
-        let r = run_trace(
-            "prostate",
-            &tr,
-            &EstimatorConfig::default(),
-            &Camera::REFERENCE,
-            3,
-        )
-        .unwrap();
+        let r = replay("prostate-erratic", 3);
         assert!(r.predictions > 1000, "{r:?}");
         assert_eq!(r.locked_fraction, 0.0, "{r:?}");
     }
