@@ -1,6 +1,7 @@
 //! Proof that the release thread does not allocate: a counting global allocator watches the
 //! thread running the release loop on real `Estimate` snapshots, in all three modes, through
-//! cutting trials with completions, servo streaming and deferrals.
+//! cutting trials with completions, servo streaming (the servo delay learned from the measured
+//! pose of an arm that follows the set-points 80 ms late) and deferrals.
 
 mod alloc_counter;
 mod sync_common;
@@ -11,8 +12,8 @@ use std::sync::atomic::AtomicBool;
 use intersync::estimator::{Estimate, Estimator, EstimatorConfig, LockState};
 use intersync::rt::clock::{Clock, SimClock};
 use intersync::sync::{
-    ArmCommand, ArmPort, ArmSendError, Completion, Mode, ReleaseInputs, ReleaseLoop, Scheduler,
-    Step, SyncConfig, SyncEvent,
+    ArmCommand, ArmPort, ArmSendError, Completion, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
+    Scheduler, Step, SyncConfig, SyncEvent,
 };
 use intersync::tasks::{CuttingConfig, cutting_steps};
 use ringbuf::HeapRb;
@@ -22,17 +23,40 @@ use sync_common::noisy_marker;
 const MS: u64 = 1_000_000;
 const S: u64 = 1_000 * MS;
 
-/// The arm: remembers only the last command (no allocation).
+/// How late the arm's measured pose follows the servo set-points.
+const SERVO_DELAY_NS: u64 = 80 * MS;
+/// Set-points the arm keeps (more than the delay spans at 100 Hz).
+const KEPT: usize = 32;
+
+/// The arm: remembers the last command and its last servo set-points in a fixed ring (no
+/// allocation).
 struct FixedArm {
     clock: Arc<SimClock>,
     last: Option<(ArmCommand, u64)>,
     sent: u64,
+    servo: [(u64, [f64; 3]); KEPT],
+    next: usize,
+}
+
+impl FixedArm {
+    /// Where the arm is at `t_ns`: the newest set-point sent `SERVO_DELAY_NS` before.
+    fn position(&self, t_ns: u64) -> Option<[f64; 3]> {
+        (1..=KEPT)
+            .map(|k| self.servo[(self.next + KEPT - k) % KEPT])
+            .find(|&(t, _)| t > 0 && t + SERVO_DELAY_NS <= t_ns)
+            .map(|(_, p)| p)
+    }
 }
 
 impl ArmPort for FixedArm {
     fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
-        self.last = Some((*cmd, self.clock.now_ns()));
+        let now = self.clock.now_ns();
+        self.last = Some((*cmd, now));
         self.sent += 1;
+        if let ArmCommand::ServoCp { goal, .. } = *cmd {
+            self.servo[self.next] = (now, goal);
+            self.next = (self.next + 1) % KEPT;
+        }
         Ok(())
     }
 }
@@ -79,10 +103,12 @@ fn the_release_loop_does_not_allocate() {
             let (mut c_tx, c_rx) = HeapRb::<Completion>::new(16).split();
             let (mut s_tx, s_rx) = HeapRb::<Step>::new(64).split();
             let (e_tx, mut e_rx) = HeapRb::<SyncEvent>::new(256).split();
+            let (mut m_tx, m_rx) = HeapRb::<MeasuredPose>::new(16).split();
             let inputs = ReleaseInputs {
                 forecasts: f_rx,
                 completions: c_rx,
                 steps: s_rx,
+                measured: m_rx,
                 arm_ready: Arc::new(AtomicBool::new(true)),
                 stop: Arc::new(AtomicBool::new(false)),
             };
@@ -90,6 +116,8 @@ fn the_release_loop_does_not_allocate() {
                 clock: Arc::clone(&clock),
                 last: None,
                 sent: 0,
+                servo: [(0, [0.0; 3]); KEPT],
+                next: 0,
             };
             let sched = Scheduler::new(&cfg, [0.0, -0.025, -0.1], [0.0, 0.0, -0.1]).unwrap();
             let mut lp = ReleaseLoop::new(sched, inputs, arm, e_tx, cfg.poll_period_s);
@@ -97,6 +125,7 @@ fn the_release_loop_does_not_allocate() {
             let (mut next_snap, mut next_step, mut seen) = (0, 0, 0);
             let mut pending: Option<Completion> = None;
             let mut cycles = 0u64;
+            let mut next_report = 0u64;
 
             alloc_counter::watch();
             while clock.now_ns() < end {
@@ -108,6 +137,16 @@ fn the_release_loop_does_not_allocate() {
                 while s_tx.vacant_len() > 0 {
                     let _ = s_tx.try_push(steps[next_step % steps.len()]);
                     next_step += 1;
+                }
+                // The arm reports its pose every 10 ms.
+                if now >= next_report {
+                    next_report = now + 10 * MS;
+                    if let Some(position) = lp.port().position(now) {
+                        let _ = m_tx.try_push(MeasuredPose {
+                            t_ns: now,
+                            position,
+                        });
+                    }
                 }
                 lp.cycle(clock.as_ref());
                 cycles += 1;
@@ -150,7 +189,11 @@ fn the_release_loop_does_not_allocate() {
         assert!(c.completions > 10, "{mode:?}: {c:?}");
         match mode {
             Mode::Intermittent => assert!(c.releases >= 8 && c.actions >= 5, "{c:?}"),
-            Mode::Full => assert!(c.servo_sent > 1_000, "{c:?}"),
+            Mode::Full => {
+                assert!(c.servo_sent > 1_000, "{c:?}");
+                let d = report.servo_delay;
+                assert!(d.learned && (d.delay_s - 0.08).abs() < 0.015, "{d:?}");
+            }
             Mode::None => assert!(c.releases >= 20, "{c:?}"),
         }
     }

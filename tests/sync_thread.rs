@@ -6,8 +6,9 @@ mod sync_common;
 use intersync::estimator::{Estimator, EstimatorConfig, LockState};
 use intersync::rt::clock::{Clock, SimClock};
 use intersync::sync::{
-    ArmCommand, ArmPort, ArmSendError, Completion, Decision, LatencyConfig, Mode, MotionForecast,
-    ReleaseInputs, ReleaseLoop, Scheduler, SineForecast, Step, SyncConfig, SyncEvent,
+    ArmCommand, ArmPort, ArmSendError, Completion, Decision, LatencyConfig, MeasuredPose, Mode,
+    MotionForecast, ReleaseInputs, ReleaseLoop, Scheduler, SineForecast, Step, SyncConfig,
+    SyncEvent,
 };
 use intersync::tasks::{CuttingConfig, cutting_steps};
 use ringbuf::HeapRb;
@@ -66,6 +67,7 @@ fn the_shell_runs_a_cutting_trial_releasing_on_time_and_cutting_inside_windows()
         forecasts: f_rx,
         completions: c_rx,
         steps: s_rx,
+        measured: HeapRb::<MeasuredPose>::new(1).split().1,
         arm_ready: Arc::new(AtomicBool::new(true)),
         stop: Arc::new(AtomicBool::new(false)),
     };

@@ -28,10 +28,12 @@ use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
 use crate::safety::{Latch, Source};
-use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox};
+use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox, PoseInbox};
 use crate::session::scoring::CutLine;
 use crate::sim::camera;
-use crate::sync::{ArmCommand, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step, SyncEvent};
+use crate::sync::{
+    ArmCommand, Mode, ReleaseInputs, ReleaseLoop, Scheduler, ServoDelaySummary, Step, SyncEvent,
+};
 use crate::tasks::{cut_count, cutting_steps};
 use crate::vision::validate::DropCounters;
 
@@ -111,6 +113,8 @@ pub struct RunSummary {
     /// Arm goals refused before sending (workspace box, maximum correction).
     pub goals_refused: u64,
     pub release_lateness_ms: LatenessMs,
+    /// Full mode's servo delay at the end: learned from the measured pose, or the prior.
+    pub servo_delay: ServoDelaySummary,
     /// The vision ingest counters (every drop reason, the pinned and first other sender).
     pub vision: DropCounters,
     /// The dVRK link's counters (every drop reason, link faults, arm messages, sends).
@@ -218,6 +222,17 @@ fn summary_lines(s: &RunSummary) -> String {
     out.push_str(&format!(
         "run: {} releases, {} deferred, {} held at the gate; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
         s.releases, s.deferred, s.holds, l.p50, l.p99, l.max
+    ));
+    let d = s.servo_delay;
+    out.push_str(&format!(
+        "run: servo delay {:.3} s ({} from {} measured poses)\n",
+        d.delay_s,
+        if d.learned {
+            "learned"
+        } else {
+            "the prior, not learned"
+        },
+        d.samples
     ));
     out.push_str(&vision_lines(&s.vision));
     out.push_str(&dvrk_lines(&s.dvrk));
@@ -354,6 +369,10 @@ fn cutting_trial(
             failures_dropped: 0,
         },
         steps: step_rx,
+        measured: PoseInbox {
+            reader: client.state_reader(),
+            seen_ns: 0,
+        },
         arm_ready: arm_ready.clone(),
         stop: stop.clone(),
     };
@@ -530,6 +549,7 @@ fn cutting_trial(
             p99: ms(report.lateness.p99_ns),
             max: ms(report.lateness.max_ns),
         },
+        servo_delay: report.servo_delay,
         vision,
         dvrk,
     })

@@ -1,15 +1,17 @@
 //! The release loop's view of the dVRK client and of the estimator: an [`ArmPort`] over
-//! [`ArmClient`], and [`Inbox`]es for its completions and for new estimates. Each runs on
-//! the release thread and never allocates, locks or blocks.
+//! [`ArmClient`], and [`Inbox`]es for its completions, its measured poses and new estimates.
+//! Each runs on the release thread and never allocates, locks or blocks.
 
 use ringbuf::traits::{Consumer, Producer};
 use ringbuf::{HeapCons, HeapProd};
 
-use crate::dvrk::{ArmClient, ArmError, Command, CommandFailure, CompletionEvent, Frame};
+use crate::dvrk::{
+    ArmClient, ArmError, Command, CommandFailure, CompletionEvent, Frame, StateReader,
+};
 use crate::estimator::Estimate;
 use crate::estimator::service::EstimateReader;
 use crate::rt::clock::{Clock, MonotonicClock};
-use crate::sync::{ArmCommand, ArmPort, ArmSendError, Completion, Inbox};
+use crate::sync::{ArmCommand, ArmPort, ArmSendError, Completion, Inbox, MeasuredPose};
 
 /// Sends the scheduler's commands as CRTK commands with the scheduler's ids; Cartesian goals
 /// keep the tool orientation fixed at `rotation`.
@@ -91,5 +93,27 @@ impl Inbox<Estimate> for EstimateInbox {
         let published = self.reader.latest()?;
         self.seen = version;
         Some(published.estimate)
+    }
+}
+
+/// Each new `measured_cp` the client accepted (its arrival time and position), read from the
+/// client's lock-free arm state: the newest at each look, so a loop that looks less often than
+/// the streamer reports skips some (each carries its own time).
+pub struct PoseInbox {
+    pub reader: StateReader,
+    pub seen_ns: u64,
+}
+
+impl Inbox<MeasuredPose> for PoseInbox {
+    fn take(&mut self) -> Option<MeasuredPose> {
+        let state = self.reader.read()?;
+        if state.pose_ns == 0 || state.pose_ns == self.seen_ns {
+            return None;
+        }
+        self.seen_ns = state.pose_ns;
+        Some(MeasuredPose {
+            t_ns: state.pose_ns,
+            position: state.pose.translation,
+        })
     }
 }

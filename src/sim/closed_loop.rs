@@ -14,7 +14,8 @@
 //! [`SimClock`] with an in-process [`ArmPort`] that forwards each command to the model at the
 //! send time (with the client's health check and id bookkeeping), and its inputs are the
 //! latest estimate, the completion stream (through the same [`CompletionInbox`] as
-//! `intersync run`) and the task's steps.
+//! `intersync run`), the task's steps and the arm's measured pose as the receive core took it
+//! (full mode learns its servo delay from it).
 //!
 //! Time: the release loop owns the clock. Each [`ReleaseLoop::cycle`] either sends (no time
 //! passes) or sleeps to its next wake (a release or one poll period), exactly as the release
@@ -58,8 +59,8 @@ use crate::sim::camera::CameraModel;
 use crate::sim::grasp::{GraspConfig, Phantom};
 use crate::sim::platform::SimPlatform;
 use crate::sync::{
-    ArmCommand, ArmPort, ArmSendError, Inbox, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step,
-    SyncEvent,
+    ArmCommand, ArmPort, ArmSendError, Inbox, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
+    Scheduler, ServoDelaySummary, Step, SyncEvent,
 };
 use crate::tasks::{self, CuttingConfig, DebridementConfig, cut_count, cutting_steps};
 use crate::vision::Observation;
@@ -193,6 +194,9 @@ pub struct TrialResult {
     pub removed: usize,
     /// Simulated duration of the trial, s.
     pub time_s: f64,
+    /// Full mode's servo delay at the end (learned from the arm's measured pose, or the
+    /// prior).
+    pub servo_delay: ServoDelaySummary,
     /// Actions the gate held (`SyncCounters::holds`).
     pub holds: u64,
     /// The first step that found no usable window for `sync.no_window_report_s`, and why
@@ -375,6 +379,27 @@ struct InProcessPort<'a> {
 impl ArmPort for InProcessPort<'_> {
     fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
         self.arm.borrow_mut().send(cmd, self.clock.now_ns())
+    }
+}
+
+/// Each new measured pose the client's receive core accepted, at its arrival time (the
+/// client's arm state, in-process; as `session::adapters::PoseInbox`).
+struct LatestPose<'a> {
+    arm: &'a RefCell<SimArm>,
+    seen_ns: u64,
+}
+
+impl Inbox<MeasuredPose> for LatestPose<'_> {
+    fn take(&mut self) -> Option<MeasuredPose> {
+        let s = *self.arm.borrow().link.state();
+        if s.pose_ns == 0 || s.pose_ns == self.seen_ns {
+            return None;
+        }
+        self.seen_ns = s.pose_ns;
+        Some(MeasuredPose {
+            t_ns: s.pose_ns,
+            position: s.pose.translation,
+        })
     }
 }
 
@@ -563,6 +588,10 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
             failures_dropped: 0,
         },
         steps: step_rx,
+        measured: LatestPose {
+            arm: &arm,
+            seen_ns: 0,
+        },
         arm_ready: Arc::clone(&arm_ready),
         stop: Arc::new(AtomicBool::new(false)),
     };
@@ -645,6 +674,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         removed: 0,
         // The last sleep may pass the limit by up to one wake period.
         time_s: ns_to_s(clock.now_ns().min(limit_ns) - START_NS),
+        servo_delay: release.scheduler().servo_delay().summary(),
         holds: release.scheduler().counters().holds,
         no_window,
     };

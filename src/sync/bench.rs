@@ -10,6 +10,7 @@ use super::arm::{ArmCommand, ArmPort, ArmSendError, Completion};
 use super::config::{Mode, SyncConfig};
 use super::forecast::SineForecast;
 use super::scheduler::{Scheduler, SyncConfigError};
+use super::servo_delay::MeasuredPose;
 use super::step::Step;
 use super::thread::{ReleaseInputs, ReleaseLoop, ReleaseReport};
 use crate::rt::clock::{Clock, MonotonicClock, NS_PER_S};
@@ -215,6 +216,8 @@ pub fn run_lateness_bench(b: &LatenessBench) -> Result<LatenessBenchReport, Benc
         forecasts: f_rx,
         completions: c_rx,
         steps: s_rx,
+        // The loopback arm reports no pose: only the release timing is measured.
+        measured: HeapRb::<MeasuredPose>::new(1).split().1,
         arm_ready,
         stop: Arc::clone(&stop),
     };

@@ -104,10 +104,14 @@ pub struct SyncConfig {
     pub max_estimate_age_s: f64,
     /// Full mode: rate of the `servo_cp` corrections, Hz.
     pub servo_rate_hz: f64,
-    /// Full mode: each correction aims at the motion predicted this far ahead, s: the arm's
-    /// mean servo-path delay. The default, 0.358 s, is the simulated arm's mean `servo_cp`
-    /// latency (0.338 s) plus its 20 ms tracking lag.
+    /// Full mode: the prior of the servo delay, s: how long after a `servo_cp` is sent the
+    /// arm's measured pose is there (the command path plus the arm's tracking lag). Each
+    /// correction aims at the motion predicted this far ahead until the delay is learned from
+    /// the measured pose (`servo_delay`). The default, 0.358 s, is the simulated arm's mean
+    /// `servo_cp` latency (0.338 s) plus its 20 ms tracking lag.
     pub servo_lookahead_s: f64,
+    /// Full mode: learning the servo delay from the arm's measured pose.
+    pub servo_delay: ServoDelayConfig,
     /// Full mode: the `servo_cp` path toward the tracked target keeps its own speed and
     /// acceleration below these (a smooth ramp the arm's position mode can follow; the
     /// target's motion comes on top), m/s and m/s².
@@ -165,6 +169,7 @@ impl Default for SyncConfig {
             max_estimate_age_s: 2.0,
             servo_rate_hz: 100.0,
             servo_lookahead_s: 0.358,
+            servo_delay: ServoDelayConfig::default(),
             servo_speed_m_per_s: 0.05,
             servo_acceleration_m_per_s2: 0.25,
             queue_capacity: 256,
@@ -181,6 +186,91 @@ impl Default for SyncConfig {
             max_correction_m: 0.05,
             latency: LatencyConfig::default(),
         }
+    }
+}
+
+/// `[sync.servo_delay]`: full mode's servo delay, learned from the arm's measured pose
+/// (`sync::servo_delay`). The delay is the lag of the measured `measured_cp` behind the
+/// `servo_cp` stream sent, found in `[min_s, max_s]`; until `min_samples` informative
+/// samples fit it, `servo_lookahead_s` is used.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoDelayConfig {
+    /// Learn the delay (false: `servo_lookahead_s` always).
+    pub learn: bool,
+    /// The range the learned delay is searched and kept in, s (`servo_lookahead_s` must lie
+    /// in it).
+    pub min_s: f64,
+    pub max_s: f64,
+    /// Time constant over which older samples are forgotten, s.
+    pub window_s: f64,
+    /// Informative samples (taken while the commanded stream moved) before the learned value
+    /// is used.
+    pub min_samples: u32,
+    /// A measured sample is informative when the set-points it is compared with (one per
+    /// candidate delay) span at least this, m: without motion every delay fits alike.
+    pub min_motion_m: f64,
+}
+
+impl Default for ServoDelayConfig {
+    fn default() -> Self {
+        ServoDelayConfig {
+            learn: true,
+            min_s: 0.0,
+            max_s: 1.0,
+            window_s: 5.0,
+            min_samples: 50,
+            min_motion_m: 0.001,
+        }
+    }
+}
+
+/// Most `servo_cp` set-points the learner keeps: `servo_rate_hz × servo_delay.max_s` must fit.
+pub const SERVO_SETPOINTS: usize = 512;
+
+impl ServoDelayConfig {
+    /// Check every key against the servo rate and the prior; (key relative to `[sync]`,
+    /// reason) on failure.
+    pub fn validate(&self, servo_rate_hz: f64, prior_s: f64) -> Result<(), (String, String)> {
+        within("servo_delay.min_s", self.min_s, 0.0, 10.0)?;
+        within("servo_delay.max_s", self.max_s, 0.0, 10.0)?;
+        if self.max_s <= self.min_s {
+            return Err((
+                "servo_delay.max_s".into(),
+                format!(
+                    "{} is not above servo_delay.min_s = {}",
+                    self.max_s, self.min_s
+                ),
+            ));
+        }
+        let kept = servo_rate_hz * self.max_s + 2.0;
+        if kept > SERVO_SETPOINTS as f64 {
+            return Err((
+                "servo_delay.max_s".into(),
+                format!(
+                    "{} s at servo_rate_hz {servo_rate_hz} needs {kept:.0} set-points, more than the {SERVO_SETPOINTS} kept",
+                    self.max_s
+                ),
+            ));
+        }
+        if !(self.min_s..=self.max_s).contains(&prior_s) {
+            return Err((
+                "servo_lookahead_s".into(),
+                format!(
+                    "{prior_s} is outside servo_delay's range [{}, {}]",
+                    self.min_s, self.max_s
+                ),
+            ));
+        }
+        within("servo_delay.window_s", self.window_s, 0.01, 3600.0)?;
+        count_within(
+            "servo_delay.min_samples",
+            u64::from(self.min_samples),
+            1,
+            1_000_000,
+        )?;
+        within("servo_delay.min_motion_m", self.min_motion_m, 0.0, 0.1)?;
+        Ok(())
     }
 }
 
@@ -239,6 +329,8 @@ impl SyncConfig {
         within("max_estimate_age_s", self.max_estimate_age_s, 0.001, 3600.0)?;
         within("servo_rate_hz", self.servo_rate_hz, 1.0, 2000.0)?;
         within("servo_lookahead_s", self.servo_lookahead_s, 0.0, 1.0)?;
+        self.servo_delay
+            .validate(self.servo_rate_hz, self.servo_lookahead_s)?;
         count_within("queue_capacity", self.queue_capacity as u64, 4, 1 << 20)?;
         if let Some(o) = self.marker_origin_m
             && !o.iter().all(|v| v.is_finite())

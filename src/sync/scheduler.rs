@@ -24,11 +24,13 @@
 //! Full mode, for a tissue step: tracking in the arm's position mode, never a `move_cp` that
 //! corrections would cancel. `servo_cp` set-points every servo period along a smoothstep
 //! ramp (speed and acceleration bounded) from the last goal onto the target carried by the
-//! motion predicted `lead` ahead: the servo delay (`servo_lookahead_s`), or for a step that
-//! acts, the jaw's execution time (the jaw's trajectory takes over from position mode, so the
-//! arm waits where the point will be when the jaw has closed). A servo_cp has no completion:
-//! the step is on the target one servo delay after the ramp; then the jaw is sent (no
-//! set-point while it moves) or the step is done.
+//! motion predicted `lead` ahead: the servo delay, or for a step that acts, the jaw's
+//! execution time (the jaw's trajectory takes over from position mode, so the arm waits where
+//! the point will be when the jaw has closed). A servo_cp has no completion: the step is on
+//! the target one servo delay after the ramp; then the jaw is sent (no set-point while it
+//! moves) or the step is done. The servo delay is learned from the arm's measured pose
+//! against the set-points sent ([`ServoDelay`], fed by [`Scheduler::on_measured`]), with
+//! `servo_lookahead_s` as its prior; lead and settling follow the current estimate.
 //!
 //! Bounds: every `move_cp` and `servo_cp` goal must lie in the workspace box and within
 //! `max_correction_m` of the step's target; otherwise it is refused before it is sent
@@ -64,6 +66,7 @@ use super::arm::{ArmCommand, Completion};
 use super::config::{ExtremaUsed, Mode, SyncConfig, TargetReference};
 use super::forecast::{MotionForecast, TissueMotion};
 use super::latency::LatencyModel;
+use super::servo_delay::{MeasuredPose, ServoDelay};
 use super::step::Step;
 use crate::estimator::{Extremum, ExtremumKind, MAX_EXTREMA};
 use crate::rt::clock::s_to_ns;
@@ -309,16 +312,11 @@ enum Phase {
         window: Option<Extremum>,
     },
     /// Full mode: streaming `servo_cp` set-points along a ramp from `from` onto the tracked
-    /// target; on it from `settled_ns` (the ramp's end plus the servo path's delay).
+    /// target; on it one servo delay (as learned at each tick) after the ramp's end.
     Tracking {
         since_ns: u64,
         from: [f64; 3],
         ramp_ns: u64,
-        settled_ns: u64,
-        /// How far ahead the set-points aim: the servo delay, or for a step that acts, the
-        /// jaw's execution time (the arm stops tracking when the jaw takes over, so it waits
-        /// where the tissue point will be when the jaw has closed).
-        lead_ns: u64,
     },
     /// The move is done; the jaw action is next.
     ActionReady {
@@ -390,7 +388,8 @@ pub struct Scheduler {
     extrema_used: ExtremaUsed,
     max_age_ns: u64,
     servo_period_ns: u64,
-    lookahead_ns: u64,
+    /// Full mode's servo delay: learned from the measured pose, `servo_lookahead_s` before.
+    servo_delay: ServoDelay,
     servo_speed: f64,
     servo_accel: f64,
     action_tolerance_m: f64,
@@ -572,7 +571,11 @@ impl Scheduler {
             extrema_used: cfg.extrema,
             max_age_ns: s_to_ns(cfg.max_estimate_age_s),
             servo_period_ns: cfg.servo_period_ns(),
-            lookahead_ns: s_to_ns(cfg.servo_lookahead_s),
+            servo_delay: ServoDelay::new(
+                &cfg.servo_delay,
+                cfg.servo_lookahead_s,
+                cfg.servo_period_ns(),
+            ),
             servo_speed: cfg.servo_speed_m_per_s,
             servo_accel: cfg.servo_acceleration_m_per_s2,
             action_tolerance_m: cfg.action_tolerance_m,
@@ -617,6 +620,16 @@ impl Scheduler {
 
     pub fn latency(&self) -> &LatencyModel {
         &self.latency
+    }
+
+    /// Full mode's servo delay, learned or its prior.
+    pub fn servo_delay(&self) -> &ServoDelay {
+        &self.servo_delay
+    }
+
+    /// The arm's measured pose arrived: full mode learns its servo delay from it.
+    pub fn on_measured(&mut self, m: MeasuredPose) {
+        self.servo_delay.on_measured(m);
     }
 
     /// Whether no step is active (the next one may be loaded).
@@ -862,10 +875,7 @@ impl Scheduler {
                     }
                     // Track: a ramp of servo_cp set-points from the last goal onto the target
                     // carried by the motion predicted one servo delay ahead.
-                    let lead_ns = match a.step.action_jaw_rad() {
-                        Some(_) => self.action_lead_ns(),
-                        None => self.lookahead_ns,
-                    };
+                    let lead_ns = self.track_lead_ns(&a.step);
                     let Some(track) = self.carried(f, &a.goal, now_ns.saturating_add(lead_ns))
                     else {
                         return Decision::Wait;
@@ -875,16 +885,11 @@ impl Scheduler {
                         self.servo_speed,
                         self.servo_accel,
                     ));
-                    let settled_ns = now_ns
-                        .saturating_add(ramp_ns)
-                        .saturating_add(self.lookahead_ns);
                     if let Some(act) = self.active.as_mut() {
                         act.phase = Phase::Tracking {
                             since_ns: now_ns,
                             from: self.last_goal,
                             ramp_ns,
-                            settled_ns,
-                            lead_ns,
                         };
                         act.servo_next_ns = Some(now_ns);
                     }
@@ -998,7 +1003,17 @@ impl Scheduler {
         if self.latency.is_learned(bin) {
             jaw
         } else {
-            jaw.saturating_add(self.lookahead_ns)
+            jaw.saturating_add(self.servo_delay.delay_ns())
+        }
+    }
+
+    /// Full mode: how far ahead the set-points of `step` aim: the servo delay, or for a step
+    /// that acts, the jaw's execution time (the arm stops tracking when the jaw takes over,
+    /// so it waits where the tissue point will be when the jaw has closed).
+    fn track_lead_ns(&self, step: &Step) -> u64 {
+        match step.action_jaw_rad() {
+            Some(_) => self.action_lead_ns(),
+            None => self.servo_delay.delay_ns(),
         }
     }
 
@@ -1019,12 +1034,14 @@ impl Scheduler {
             since_ns,
             from,
             ramp_ns,
-            settled_ns,
-            lead_ns,
         } = a.phase
         else {
             return Decision::Wait;
         };
+        let settled_ns = since_ns
+            .saturating_add(ramp_ns)
+            .saturating_add(self.servo_delay.delay_ns());
+        let lead_ns = self.track_lead_ns(&a.step);
         let Some(next) = a.servo_next_ns else {
             return Decision::Wait;
         };
@@ -1442,6 +1459,7 @@ impl Scheduler {
             } => {
                 let id = p.cmd.id().unwrap_or(0);
                 a.phase = Phase::Moving { id, bin, window: w };
+                self.servo_delay.restart();
                 a.planned = None;
                 self.last_goal = goal;
                 if a.step.is_synchronised() {
@@ -1462,6 +1480,7 @@ impl Scheduler {
                 window = w;
             }
             PendingKind::Servo { goal } => {
+                self.servo_delay.on_setpoint(sent_ns, goal);
                 self.last_goal = goal;
                 self.counters.servo_sent += 1;
                 let next = self.next_tick(p.due_ns, sent_ns);

@@ -4,12 +4,14 @@
 //!
 //! Real-time rules on this thread: after [`ReleaseLoop::new`] nothing allocates, locks, prints
 //! or blocks except the deadline sleep and the port's non-blocking send. Inputs arrive through
-//! [`Inbox`]es (SPSC rings, or the estimator's seqlock through an adapter) and the ready and
+//! [`Inbox`]es (SPSC rings, or the estimator's and the arm state's seqlocks through adapters:
+//! forecasts, completions, steps and the arm's measured poses) and the ready and
 //! stop flags are atomics; events leave through an SPSC ring (dropped and counted when full).
 
 use super::arm::{ArmCommand, ArmPort, Completion};
 use super::forecast::MotionForecast;
 use super::scheduler::{Decision, LoadError, Scheduler, SyncCounters, SyncEvent};
+use super::servo_delay::{MeasuredPose, ServoDelaySummary};
 use super::step::Step;
 use crate::rt::clock::Clock;
 use crate::rt::setup::{RtReport, RtSettings, RtSetupError, make_current_thread_realtime};
@@ -36,11 +38,13 @@ impl<T> Inbox<T> for HeapCons<T> {
 }
 
 /// Everything the release thread reads.
-pub struct ReleaseInputs<E, C, S> {
+pub struct ReleaseInputs<E, C, S, M> {
     /// New forecasts (the latest one wins).
     pub forecasts: E,
     pub completions: C,
     pub steps: S,
+    /// The arm's measured poses (full mode learns its servo delay from them).
+    pub measured: M,
     /// Set by the arm client while the arm is enabled, homed and error-free.
     pub arm_ready: Arc<AtomicBool>,
     /// Set to end the thread; it sends `Hold` if a step is active.
@@ -69,12 +73,14 @@ pub struct ReleaseReport {
     pub steps_rejected: u64,
     /// Whether a step was still active when the thread stopped.
     pub stopped_mid_step: bool,
+    /// Full mode's servo delay at the end.
+    pub servo_delay: ServoDelaySummary,
 }
 
 /// The release thread's state; [`ReleaseLoop::run`] is its body.
-pub struct ReleaseLoop<F, E, C, S, P> {
+pub struct ReleaseLoop<F, E, C, S, M, P> {
     scheduler: Scheduler,
-    inputs: ReleaseInputs<E, C, S>,
+    inputs: ReleaseInputs<E, C, S, M>,
     port: P,
     events: HeapProd<SyncEvent>,
     forecast: Option<F>,
@@ -90,19 +96,20 @@ fn push_event(events: &mut HeapProd<SyncEvent>, dropped: &mut u64, e: SyncEvent)
     }
 }
 
-impl<F, E, C, S, P> ReleaseLoop<F, E, C, S, P>
+impl<F, E, C, S, M, P> ReleaseLoop<F, E, C, S, M, P>
 where
     F: MotionForecast + Copy,
     E: Inbox<F>,
     C: Inbox<Completion>,
     S: Inbox<Step>,
+    M: Inbox<MeasuredPose>,
     P: ArmPort,
 {
     /// Allocates everything the loop needs. `poll_period_s` bounds how long the thread sleeps
     /// before looking at its inputs again (the scheduler's config value).
     pub fn new(
         scheduler: Scheduler,
-        inputs: ReleaseInputs<E, C, S>,
+        inputs: ReleaseInputs<E, C, S, M>,
         port: P,
         events: HeapProd<SyncEvent>,
         poll_period_s: f64,
@@ -145,6 +152,9 @@ where
         let now = clock.now_ns();
         while let Some(f) = self.inputs.forecasts.take() {
             self.forecast = Some(f);
+        }
+        while let Some(m) = self.inputs.measured.take() {
+            self.scheduler.on_measured(m);
         }
         let (events, dropped) = (&mut self.events, &mut self.events_dropped);
         let mut sink = |e| push_event(events, dropped, e);
@@ -202,16 +212,18 @@ where
             events_dropped: self.events_dropped,
             steps_rejected: self.steps_rejected,
             stopped_mid_step,
+            servo_delay: self.scheduler.servo_delay().summary(),
         }
     }
 }
 
-impl<F, E, C, S, P> ReleaseLoop<F, E, C, S, P>
+impl<F, E, C, S, M, P> ReleaseLoop<F, E, C, S, M, P>
 where
     F: MotionForecast + Copy + Send + 'static,
     E: Inbox<F> + Send + 'static,
     C: Inbox<Completion> + Send + 'static,
     S: Inbox<Step> + Send + 'static,
+    M: Inbox<MeasuredPose> + Send + 'static,
     P: ArmPort + Send + 'static,
 {
     /// Starts the release thread: applies `rt` (affinity, mlockall, SCHED_FIFO) when given,

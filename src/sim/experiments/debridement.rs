@@ -243,6 +243,7 @@ mod tests {
             inclusions: 2,
             removed,
             time_s,
+            servo_delay: Default::default(),
             holds: 0,
             no_window: None,
         }

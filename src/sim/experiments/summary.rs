@@ -108,6 +108,7 @@ pub(super) mod tests {
             inclusions: 0,
             removed: 0,
             time_s,
+            servo_delay: Default::default(),
             holds: 0,
             no_window: None,
         }

@@ -1,0 +1,426 @@
+//! Full mode's servo delay, learned from the arm's measured pose: how long after a `servo_cp`
+//! set-point is sent the arm's reported `measured_cp` is there (the command path, the
+//! streamer's period and the arm's tracking lag together). A `servo_cp` has no completion,
+//! so this is the only way to learn it.
+//!
+//! The model: the measured position m(t) (stamped at its arrival) is the commanded stream
+//! c(t − d) plus a constant offset (tool calibration, sag) plus noise. c is the sent
+//! set-points, linearly interpolated between ticks, held over a gap (a jaw move: the arm
+//! stays at the last set-point), and held before the stream's first set-point (a stream
+//! starts where the arm rests; a `move_cp` restarts it). For each of [`CANDIDATES`] delays
+//! on a grid over `[min_s, max_s]` the learner keeps exponentially forgotten sums of the
+//! residual e = m(t) − c(t − d) and of |e|²; the candidate with the least residual variance
+//! (the offset removed) wins, refined by a parabola through its neighbours.
+//!
+//! Gates: a sample counts only when the set-points it is compared with span at least
+//! `min_motion_m` (without motion every delay fits alike) and every candidate can be
+//! evaluated (the kept set-points reach back `max_s`). The learned value is used once
+//! `min_samples` such samples were taken and the best candidate's residual variance is below
+//! [`CONTRAST`] of the measured pose's own variance (the stream explains the motion: an arm
+//! that does not follow its set-points is not fitted); until then, the configured prior. Pure: time is a parameter; the buffers are allocated in
+//! [`ServoDelay::new`] and never grow.
+
+use super::config::{SERVO_SETPOINTS, ServoDelayConfig};
+use crate::rt::clock::s_to_ns;
+
+/// Candidate delays on the grid over `[min_s, max_s]`.
+pub const CANDIDATES: usize = 101;
+/// The best candidate's residual variance must be below this fraction of the measured
+/// pose's variance for the fit to be used.
+pub const CONTRAST: f64 = 0.25;
+
+/// One `measured_cp` as the release loop gets it: its arrival time and the tip position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeasuredPose {
+    pub t_ns: u64,
+    pub position: [f64; 3],
+}
+
+/// What the learner holds, for reports (`intersync run`'s summary and `--json`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct ServoDelaySummary {
+    /// The delay in use, s: learned, or the prior.
+    pub delay_s: f64,
+    /// Whether `delay_s` is learned.
+    pub learned: bool,
+    /// Informative samples taken.
+    pub samples: u64,
+}
+
+/// The servo-delay learner. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct ServoDelay {
+    learn: bool,
+    prior_ns: u64,
+    min_ns: u64,
+    step_ns: u64,
+    /// Two set-points further apart than this bound a gap (held, not interpolated).
+    gap_ns: u64,
+    window_ns: f64,
+    min_samples: u64,
+    min_motion_m: f64,
+    /// Sent set-points (time, position), a ring: `len` entries ending before `next`.
+    setpoints: Box<[(u64, [f64; 3])]>,
+    len: usize,
+    next: usize,
+    /// The oldest kept set-point is the stream's first (nothing was overwritten since).
+    from_start: bool,
+    /// Per candidate: forgotten sums of the residual and of its square; their weight.
+    sum: Box<[[f64; 3]]>,
+    sum_sq: Box<[f64]>,
+    /// The same of the measured position itself.
+    measured_sum: [f64; 3],
+    measured_sum_sq: f64,
+    weight: f64,
+    last_sample_ns: u64,
+    /// c(t − d) of the sample being taken, per candidate (scratch).
+    commanded: Box<[[f64; 3]]>,
+    samples: u64,
+    learned_ns: Option<u64>,
+}
+
+impl ServoDelay {
+    /// A learner over `cfg`'s range with `prior_s` until learned; `servo_period_ns` is the
+    /// stream's tick. `cfg` must have passed [`ServoDelayConfig::validate`].
+    pub fn new(cfg: &ServoDelayConfig, prior_s: f64, servo_period_ns: u64) -> ServoDelay {
+        let min_ns = s_to_ns(cfg.min_s);
+        let span_ns = s_to_ns(cfg.max_s).saturating_sub(min_ns);
+        ServoDelay {
+            learn: cfg.learn,
+            prior_ns: s_to_ns(prior_s),
+            min_ns,
+            step_ns: (span_ns / (CANDIDATES as u64 - 1)).max(1),
+            gap_ns: servo_period_ns.saturating_mul(3),
+            window_ns: cfg.window_s * 1e9,
+            min_samples: u64::from(cfg.min_samples),
+            min_motion_m: cfg.min_motion_m,
+            setpoints: vec![(0, [0.0; 3]); SERVO_SETPOINTS].into_boxed_slice(),
+            len: 0,
+            next: 0,
+            from_start: false,
+            sum: vec![[0.0; 3]; CANDIDATES].into_boxed_slice(),
+            sum_sq: vec![0.0; CANDIDATES].into_boxed_slice(),
+            measured_sum: [0.0; 3],
+            measured_sum_sq: 0.0,
+            weight: 0.0,
+            last_sample_ns: 0,
+            commanded: vec![[0.0; 3]; CANDIDATES].into_boxed_slice(),
+            samples: 0,
+            learned_ns: None,
+        }
+    }
+
+    /// The delay to lead by, ns: learned, or the prior.
+    pub fn delay_ns(&self) -> u64 {
+        self.learned_ns.unwrap_or(self.prior_ns)
+    }
+
+    pub fn summary(&self) -> ServoDelaySummary {
+        ServoDelaySummary {
+            delay_s: self.delay_ns() as f64 * 1e-9,
+            learned: self.learned_ns.is_some(),
+            samples: self.samples,
+        }
+    }
+
+    /// A `servo_cp` to `position` left at `t_ns`.
+    pub fn on_setpoint(&mut self, t_ns: u64, position: [f64; 3]) {
+        if self.len > 0 && self.at(self.len - 1).0 > t_ns {
+            return;
+        }
+        if self.len == 0 {
+            self.from_start = true;
+        } else if self.len == self.setpoints.len() {
+            self.from_start = false;
+        }
+        self.setpoints[self.next] = (t_ns, position);
+        self.next = (self.next + 1) % self.setpoints.len();
+        self.len = (self.len + 1).min(self.setpoints.len());
+    }
+
+    /// The arm was sent a trajectory (`move_cp`): the next stream starts afresh.
+    pub fn restart(&mut self) {
+        self.len = 0;
+        self.from_start = false;
+    }
+
+    /// The `k`-th kept set-point, oldest first.
+    fn at(&self, k: usize) -> (u64, [f64; 3]) {
+        let n = self.setpoints.len();
+        self.setpoints[(self.next + n - self.len + k) % n]
+    }
+
+    /// The commanded position at `t_ns` from set-point index `j` (the newest at or before
+    /// `t_ns`; `None`: before the oldest kept).
+    fn commanded_at(&self, j: Option<usize>, t_ns: u64) -> Option<[f64; 3]> {
+        let Some(j) = j else {
+            return self.from_start.then(|| self.at(0).1);
+        };
+        let (t0, p0) = self.at(j);
+        if j + 1 == self.len {
+            return Some(p0);
+        }
+        let (t1, p1) = self.at(j + 1);
+        if t1 - t0 > self.gap_ns || t1 == t0 {
+            return Some(p0);
+        }
+        let u = (t_ns - t0) as f64 / (t1 - t0) as f64;
+        Some(std::array::from_fn(|i| p0[i] + (p1[i] - p0[i]) * u))
+    }
+
+    /// Learns from one measured pose.
+    pub fn on_measured(&mut self, m: MeasuredPose) {
+        if !self.learn || self.len == 0 || m.t_ns <= self.last_sample_ns {
+            return;
+        }
+        if !m.position.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        // c(t − d_k) for every candidate, walking the set-points back once (t − d_k falls).
+        let mut j = Some(self.len - 1);
+        for k in 0..CANDIDATES {
+            let d = self.min_ns + k as u64 * self.step_ns;
+            let Some(t) = m.t_ns.checked_sub(d) else {
+                return;
+            };
+            while let Some(i) = j {
+                if self.at(i).0 <= t {
+                    break;
+                }
+                j = i.checked_sub(1);
+            }
+            match self.commanded_at(j, t) {
+                Some(c) => self.commanded[k] = c,
+                None => return,
+            }
+        }
+        let c0 = self.commanded[0];
+        let motion = self
+            .commanded
+            .iter()
+            .map(|c| distance(c, &c0))
+            .fold(0.0, f64::max);
+        if motion < self.min_motion_m {
+            return;
+        }
+        let keep = if self.last_sample_ns == 0 {
+            0.0
+        } else {
+            (-((m.t_ns - self.last_sample_ns) as f64) / self.window_ns).exp()
+        };
+        self.last_sample_ns = m.t_ns;
+        self.weight = self.weight * keep + 1.0;
+        for (s, v) in self.measured_sum.iter_mut().zip(m.position) {
+            *s = *s * keep + v;
+        }
+        self.measured_sum_sq =
+            self.measured_sum_sq * keep + m.position.iter().map(|v| v * v).sum::<f64>();
+        for k in 0..CANDIDATES {
+            let e: [f64; 3] = std::array::from_fn(|i| m.position[i] - self.commanded[k][i]);
+            for (s, v) in self.sum[k].iter_mut().zip(e) {
+                *s = *s * keep + v;
+            }
+            self.sum_sq[k] = self.sum_sq[k] * keep + e.iter().map(|v| v * v).sum::<f64>();
+        }
+        self.samples += 1;
+        if self.samples >= self.min_samples {
+            self.refit();
+        }
+    }
+
+    /// The variance of what `sum` and `sum_sq` hold, m².
+    fn variance(&self, sum: &[f64; 3], sum_sq: f64) -> f64 {
+        let w = self.weight;
+        let mean_sq: f64 = sum.iter().map(|s| (s / w).powi(2)).sum();
+        (sum_sq / w - mean_sq).max(0.0)
+    }
+
+    /// Residual variance of candidate `k` (the offset removed), m².
+    fn residual(&self, k: usize) -> f64 {
+        self.variance(&self.sum[k], self.sum_sq[k])
+    }
+
+    fn refit(&mut self) {
+        let best = (0..CANDIDATES)
+            .min_by(|&a, &b| self.residual(a).total_cmp(&self.residual(b)))
+            .unwrap_or(0);
+        let r = self.residual(best);
+        if r > CONTRAST * self.variance(&self.measured_sum, self.measured_sum_sq) {
+            return;
+        }
+        // A parabola through the neighbours places the minimum between grid points.
+        let offset = if best > 0 && best + 1 < CANDIDATES {
+            let (a, c) = (self.residual(best - 1), self.residual(best + 1));
+            let curvature = a - 2.0 * r + c;
+            if curvature > 0.0 {
+                (0.5 * (a - c) / curvature).clamp(-0.5, 0.5)
+            } else {
+                0.0
+            }
+        } else {
+            0.0
+        };
+        let d = (self.min_ns + best as u64 * self.step_ns) as f64 + offset * self.step_ns as f64;
+        self.learned_ns = Some(d.max(self.min_ns as f64).round() as u64);
+    }
+}
+
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const PERIOD_NS: u64 = 10_000_000;
+
+    /// A 0.2 Hz, 25 mm lateral motion, as the tissue moves.
+    fn path(t_ns: u64) -> [f64; 3] {
+        let t = t_ns as f64 * 1e-9;
+        [
+            0.025 * (2.0 * std::f64::consts::PI * 0.2 * t).sin(),
+            0.0,
+            -0.1,
+        ]
+    }
+
+    /// Streams `path` at 100 Hz for `seconds` and reports the arm at `path(t − delay)` every
+    /// 10 ms (offset by 5 ms from the ticks) plus `noise_m` per axis and a fixed offset.
+    fn learn(delay_s: f64, noise_m: f64, seconds: f64, motion: bool) -> ServoDelay {
+        let cfg = ServoDelayConfig::default();
+        let mut l = ServoDelay::new(&cfg, 0.358, PERIOD_NS);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let start = 2_000_000_000u64;
+        let delay = s_to_ns(delay_s);
+        let ticks = (seconds / 0.01) as u64;
+        let at = |t: u64| if motion { path(t) } else { path(start) };
+        for i in 0..ticks {
+            let t = start + i * PERIOD_NS;
+            l.on_setpoint(t, at(t));
+            let tm = t + PERIOD_NS / 2;
+            let truth = if tm >= start + delay {
+                at(tm - delay)
+            } else {
+                at(start)
+            };
+            let mut p = truth;
+            for v in p.iter_mut() {
+                *v += 0.0005 + noise_m * (2.0 * rng.random::<f64>() - 1.0);
+            }
+            l.on_measured(MeasuredPose {
+                t_ns: tm,
+                position: p,
+            });
+        }
+        l
+    }
+
+    #[test]
+    fn a_known_delay_is_recovered() {
+        for delay_s in [0.03, 0.2, 0.358, 0.6, 0.9] {
+            let l = learn(delay_s, 0.0, 8.0, true);
+            let s = l.summary();
+            assert!(s.learned, "{delay_s}: {s:?}");
+            assert!((s.delay_s - delay_s).abs() < 0.004, "{delay_s}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn noise_moves_the_estimate_little() {
+        let l = learn(0.1, 0.001, 8.0, true);
+        let s = l.summary();
+        assert!(s.learned && (s.delay_s - 0.1).abs() < 0.01, "{s:?}");
+    }
+
+    #[test]
+    fn without_motion_it_stays_at_the_prior() {
+        let l = learn(0.1, 0.0002, 8.0, false);
+        let s = l.summary();
+        assert!(!s.learned && s.samples == 0, "{s:?}");
+        assert!((s.delay_s - 0.358).abs() < 1e-9, "{s:?}");
+    }
+
+    #[test]
+    fn an_arm_that_does_not_follow_is_not_fitted() {
+        // The measured pose is noise around a point: no delay explains it.
+        let cfg = ServoDelayConfig::default();
+        let mut l = ServoDelay::new(&cfg, 0.358, PERIOD_NS);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for i in 0..800u64 {
+            let t = 1_000_000_000 + i * PERIOD_NS;
+            l.on_setpoint(t, path(t));
+            let p = [0.005 * rng.random::<f64>(), 0.0, -0.1];
+            l.on_measured(MeasuredPose {
+                t_ns: t + 1,
+                position: p,
+            });
+        }
+        let s = l.summary();
+        assert!(s.samples > 50 && !s.learned, "{s:?}");
+    }
+
+    #[test]
+    fn the_estimate_is_bounded_to_the_range() {
+        // The arm lags 0.7 s but the range ends at 0.6 s: the best fit is the range's end.
+        let cfg = ServoDelayConfig {
+            max_s: 0.6,
+            ..ServoDelayConfig::default()
+        };
+        let mut l = ServoDelay::new(&cfg, 0.3, PERIOD_NS);
+        let start = 1_000_000_000;
+        for i in 0..800u64 {
+            let t = start + i * PERIOD_NS;
+            l.on_setpoint(t, path(t));
+            l.on_measured(MeasuredPose {
+                t_ns: t,
+                position: path(t.saturating_sub(700_000_000).max(start)),
+            });
+        }
+        let s = l.summary();
+        assert!(s.learned && (s.delay_s - 0.6).abs() < 1e-6, "{s:?}");
+    }
+
+    #[test]
+    fn a_gap_holds_the_last_set_point_and_a_move_restarts_the_stream() {
+        let cfg = ServoDelayConfig::default();
+        let mut l = ServoDelay::new(&cfg, 0.358, PERIOD_NS);
+        l.on_setpoint(100, [0.0; 3]);
+        l.on_setpoint(200, [1.0, 0.0, 0.0]);
+        l.on_setpoint(10_000_000_000, [5.0, 0.0, 0.0]);
+        assert_eq!(l.commanded_at(Some(0), 150), Some([0.5, 0.0, 0.0]));
+        assert_eq!(
+            l.commanded_at(Some(1), 5_000_000_000),
+            Some([1.0, 0.0, 0.0])
+        );
+        // Before the stream's first set-point: where the stream started.
+        assert_eq!(l.commanded_at(None, 50), Some([0.0; 3]));
+        l.restart();
+        l.on_measured(MeasuredPose {
+            t_ns: 20_000_000_000,
+            position: [9.0; 3],
+        });
+        assert_eq!(l.summary().samples, 0);
+    }
+
+    #[test]
+    fn learning_off_keeps_the_prior() {
+        let cfg = ServoDelayConfig {
+            learn: false,
+            ..ServoDelayConfig::default()
+        };
+        let mut l = ServoDelay::new(&cfg, 0.2, PERIOD_NS);
+        for i in 0..800u64 {
+            let t = 1_000_000_000 + i * PERIOD_NS;
+            l.on_setpoint(t, path(t));
+            l.on_measured(MeasuredPose {
+                t_ns: t,
+                position: path(t),
+            });
+        }
+        let s = l.summary();
+        assert!(!s.learned && (s.delay_s - 0.2).abs() < 1e-9, "{s:?}");
+    }
+}
