@@ -153,9 +153,10 @@ impl Outcome {
 #[test]
 fn a_full_trial_tracks_with_servo_cp_and_finishes_against_the_real_streamer_semantics() {
     // servo_cp cancels a trajectory on the real arm, so full mode streams servo_cp only and
-    // never has a move_cp cancelled under it. The stand-in applies a servo_cp as it arrives:
-    // the lookahead is its tracking delay, not the paper's 0.338 s command latency.
-    let o = run("full", "full", "[sync]\nservo_lookahead_s = 0.03\n", &[]);
+    // never has a move_cp cancelled under it. The stand-in applies a servo_cp as it arrives
+    // (about 0.03 s to the measured pose), far from the default prior (0.358 s, the simulated
+    // arm's): full mode learns the delay from the measured pose, on the default config.
+    let o = run("full", "full", "", &[]);
     assert!(o.ok, "{}", o.context());
     let s = &o.summary;
     assert_eq!(s["finished"], true, "{}", o.context());
@@ -167,6 +168,11 @@ fn a_full_trial_tracks_with_servo_cp_and_finishes_against_the_real_streamer_sema
         "{}",
         o.context()
     );
+    // The delay was learned from the measured pose, near the stand-in's, not the prior.
+    let d = &s["servo_delay"];
+    assert_eq!(d["learned"], true, "{}", o.context());
+    let delay = d["delay_s"].as_f64().unwrap();
+    assert!((0.0..0.15).contains(&delay), "{}", o.context());
     // No move was cancelled by the stream, and none completed off its goal.
     assert_eq!(o.link("idle_off_goal"), 0, "{}", o.context());
     assert_eq!(o.standin["redirected"], 0, "{}", o.context());
