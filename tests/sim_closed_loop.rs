@@ -4,6 +4,7 @@
 //! figure, for a bench or `intersync sim` to report, not for a test.)
 
 use intersync::config::FirmwareConfig;
+use intersync::dvrk::LatencyConfig;
 use intersync::motion::{PlaybackFormat, PlaybackSpec, ProfileSpec};
 use intersync::sim::closed_loop::{Stopped, Task, TrialResult, TrialSpec, run_trial};
 use intersync::sync::Mode;
@@ -158,6 +159,40 @@ fn full_synchronisation_tracks_with_servo_cp_and_finishes_every_cut() {
         assert_eq!(r.cuts.len(), 10, "seed {seed}");
         let max = r.max_error_mm.unwrap();
         assert!(max < 6.0, "seed {seed}: max error {max} mm");
+    }
+}
+
+#[test]
+fn full_mode_learns_its_servo_delay_when_the_prior_is_far_off() {
+    // The arm applies every servo_cp 0.1 s after it is sent and tracks it with a 20 ms lag;
+    // the prior says 0.9 s. Learned from the measured pose (within half a second of the first
+    // stream), full mode finishes on the line; held at the prior, it cuts worse (it left the
+    // gauze at the first cut, 17–19 mm, when this was written).
+    let mut cfg = FirmwareConfig::embedded_default().unwrap();
+    cfg.dvrk.sim.servo_latency = LatencyConfig::Fixed { latency_s: 0.1 };
+    cfg.sync.servo_lookahead_s = 0.9;
+    let truth_s = 0.1 + cfg.dvrk.sim.servo_time_constant_s;
+    let mut fixed = cfg.clone();
+    fixed.sync.servo_delay.learn = false;
+    for seed in 1..=2 {
+        let r = run(&cfg, Task::Cutting, Mode::Full, seed);
+        assert!(r.finished && r.stopped.is_none(), "seed {seed}: {r:?}");
+        let d = r.servo_delay;
+        assert!(
+            d.learned && (d.delay_s - truth_s).abs() < 0.03,
+            "seed {seed}: {d:?}"
+        );
+        // Once the jaw's time is learned too (the first cut is planned with its prior), the
+        // cuts are within 1.5 mm.
+        let later = r.cuts[1..].iter().map(|c| c.error_mm).fold(0.0, f64::max);
+        assert!(later < 1.5, "seed {seed}: {r:?}");
+        let max = r.max_error_mm.unwrap();
+        let prior = run(&fixed, Task::Cutting, Mode::Full, seed);
+        assert!(!prior.servo_delay.learned, "{prior:?}");
+        assert!(
+            !prior.finished || prior.max_error_mm.unwrap() > max,
+            "seed {seed}: learned {max} mm, at the prior {prior:?}"
+        );
     }
 }
 
