@@ -1,7 +1,9 @@
 //! Full against intermittent synchronisation as the arm's command latency varies more: a
-//! uniform latency of fixed mean (so full mode's lookahead stays right) and spreads from 0
-//! to beyond the paper's 0.576 s, on both the move and the servo path; the max cut error
-//! and the finish rate against the spread.
+//! uniform latency of fixed mean and spreads from 0 to beyond the paper's 0.576 s, on both
+//! the move and the servo path; the max cut error and the finish rate against the spread,
+//! and the servo delay full mode learned from the measured pose (the arm applies commands in
+//! the order sent, so a dense `servo_cp` stream settles near the longest latency, not the
+//! mean).
 //!
 //! The paper argues this (full synchronisation "assumes that commands can be sent with
 //! predictable latency") without a table of its own.
@@ -75,6 +77,9 @@ pub struct LatencyPoint {
     pub max_error_mm_mean: Option<f64>,
     pub max_error_mm_std: Option<f64>,
     pub time_s_mean: Option<f64>,
+    /// Full mode: the mean of the servo delay learned by the end of each trial, s (`null` for
+    /// intermittent, which streams no `servo_cp`, or when no trial learned it).
+    pub servo_delay_s_mean: Option<f64>,
 }
 
 /// `latency.json`: `{"mean_s": 0.338, "points": [LatencyPoint, …], "trials": [LatencyTrial,
@@ -100,6 +105,9 @@ pub fn render(
             format!("{who} Err (mm)"),
             format!("{who} Time (s)"),
         ]);
+        if mode == Mode::Full {
+            header.push(format!("{who} Delay (s)"));
+        }
     }
     let mut table = Table::new(header);
     let mut points = Vec::new();
@@ -127,6 +135,16 @@ pub fn render(
                 number(s.error_mean_mm, 2),
                 number(s.time_mean_s, 1),
             ]);
+            let learned: Vec<f64> = rs
+                .iter()
+                .filter(|r| r.servo_delay.learned)
+                .map(|r| r.servo_delay.delay_s)
+                .collect();
+            let servo_delay_s_mean = (cond.mode == Mode::Full && !learned.is_empty())
+                .then(|| learned.iter().sum::<f64>() / learned.len() as f64);
+            if cond.mode == Mode::Full {
+                row.push(number(servo_delay_s_mean, 3));
+            }
             points.push(LatencyPoint {
                 condition,
                 trials: s.trials,
@@ -135,6 +153,7 @@ pub fn render(
                 max_error_mm_mean: s.error_mean_mm.map(round3),
                 max_error_mm_std: s.error_std_mm.map(round3),
                 time_s_mean: s.time_mean_s.map(round3),
+                servo_delay_s_mean: servo_delay_s_mean.map(round3),
             });
             trials.extend(rs.iter().enumerate().map(|(i, r)| LatencyTrial {
                 condition,
@@ -158,7 +177,8 @@ pub fn render(
         .collect();
     let markdown = format!(
         "## {}: command latency uniform around {:.3} s, {:.1} mm lateral motion at {} Hz\n\n{}\n\
-         Err: mean max cut error of the finished trials; Time: mean over all trials.\n",
+         Err: mean max cut error of the finished trials; Time: mean over all trials; Delay: \
+         full mode's servo delay learned from the measured pose, mean over the trials.\n",
         Experiment::Latency.name(),
         e.mean_s,
         e.amplitude_m * 1e3,
@@ -188,6 +208,7 @@ pub fn render(
 mod tests {
     use super::*;
     use crate::sim::experiments::summary::tests::cutting_result;
+    use crate::sync::ServoDelaySummary;
 
     #[test]
     fn one_row_per_spread_two_controllers_each() {
@@ -199,12 +220,18 @@ mod tests {
         let results: Vec<Vec<TrialResult>> = conditions
             .iter()
             .map(|c| {
-                vec![cutting_result(
+                let mut r = cutting_result(
                     c.mode,
                     c.mode == Mode::Intermittent || c.param < 0.3,
                     1.0 + c.param,
                     100.0,
-                )]
+                );
+                r.servo_delay = ServoDelaySummary {
+                    delay_s: 0.3 + c.param,
+                    learned: c.mode == Mode::Full,
+                    samples: 100,
+                };
+                vec![r]
             })
             .collect();
         let out = render(&conditions, &results).unwrap();
@@ -220,6 +247,15 @@ mod tests {
             serde_json::Value::Null
         );
         assert_eq!(v["points"][12]["finish_rate"], 0.0);
+        // Full mode's learned delay; intermittent learns none.
+        assert_eq!(v["points"][12]["servo_delay_s_mean"], 0.876);
+        assert_eq!(
+            v["points"][13]["servo_delay_s_mean"],
+            serde_json::Value::Null
+        );
+        let row = out.markdown.lines().find(|l| l.starts_with("| 0.576")).unwrap();
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        assert_eq!(cells[3..7], ["0/1", "N/A", "100.0", "0.876"], "{row}");
         assert_eq!(v["trials"].as_array().unwrap().len(), 16);
         assert!(out.svg.contains("Full Sync") && out.svg.contains("Int. Sync"));
     }

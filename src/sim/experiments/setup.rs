@@ -52,15 +52,14 @@ pub fn all_axes(amplitude_m: f64, rotation_rad: f64, frequency_hz: f64) -> SineS
 }
 
 /// The command latency uniform over `mean_s ± spread_s / 2` on both the move and the servo
-/// path, with full mode's lookahead kept at that mean plus the arm's tracking lag (the
-/// `[sync]` default's rule), so only the variability changes.
+/// path. Full mode's servo delay keeps its configured prior: it is learned from the arm's
+/// measured pose, as on a real arm, not set to the condition's latency.
 pub fn with_latency(cfg: &FirmwareConfig, mean_s: f64, spread_s: f64) -> FirmwareConfig {
     let mut cfg = cfg.clone();
     let (min_s, max_s) = latency_range(mean_s, spread_s);
     let latency = LatencyConfig::Uniform { min_s, max_s };
     cfg.dvrk.sim.latency = latency;
     cfg.dvrk.sim.servo_latency = latency;
-    cfg.sync.servo_lookahead_s = mean_s + cfg.dvrk.sim.servo_time_constant_s;
     cfg
 }
 
@@ -103,8 +102,8 @@ mod tests {
         };
         assert!((min_s - 0.05).abs() < 1e-12 && (max_s - 0.626).abs() < 1e-12);
         assert_eq!(cfg.dvrk.sim.latency, cfg.dvrk.sim.servo_latency);
-        // At the default mean the lookahead is the [sync] default.
-        assert!((cfg.sync.servo_lookahead_s - base.sync.servo_lookahead_s).abs() < 1e-12);
+        // Only the arm changes: full mode learns its servo delay.
+        assert_eq!(cfg.sync, base.sync);
         let (min_s, max_s) = latency_range(0.2, 0.4);
         assert!((0.0..1e-12).contains(&min_s) && (max_s - 0.4).abs() < 1e-12);
     }
