@@ -253,7 +253,11 @@ mod tests {
             v["points"][13]["servo_delay_s_mean"],
             serde_json::Value::Null
         );
-        let row = out.markdown.lines().find(|l| l.starts_with("| 0.576")).unwrap();
+        let row = out
+            .markdown
+            .lines()
+            .find(|l| l.starts_with("| 0.576"))
+            .unwrap();
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         assert_eq!(cells[3..7], ["0/1", "N/A", "100.0", "0.876"], "{row}");
         assert_eq!(v["trials"].as_array().unwrap().len(), 16);
