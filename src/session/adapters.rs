@@ -6,7 +6,7 @@ use ringbuf::traits::{Consumer, Producer};
 use ringbuf::{HeapCons, HeapProd};
 
 use crate::dvrk::{
-    ArmClient, ArmError, Command, CommandFailure, CompletionEvent, Frame, StateReader,
+    ArmClient, ArmError, ArmState, Command, CommandFailure, CompletionEvent, Frame, StateReader,
 };
 use crate::estimator::Estimate;
 use crate::estimator::service::EstimateReader;
@@ -106,14 +106,18 @@ pub struct PoseInbox {
 
 impl Inbox<MeasuredPose> for PoseInbox {
     fn take(&mut self) -> Option<MeasuredPose> {
-        let state = self.reader.read()?;
-        if state.pose_ns == 0 || state.pose_ns == self.seen_ns {
-            return None;
-        }
-        self.seen_ns = state.pose_ns;
-        Some(MeasuredPose {
-            t_ns: state.pose_ns,
-            position: state.pose.translation,
-        })
+        newer_pose(&self.reader.read()?, &mut self.seen_ns)
     }
+}
+
+/// The measured pose of `state` if it arrived after `seen_ns` (which then moves to it).
+pub fn newer_pose(state: &ArmState, seen_ns: &mut u64) -> Option<MeasuredPose> {
+    if state.pose_ns == 0 || state.pose_ns == *seen_ns {
+        return None;
+    }
+    *seen_ns = state.pose_ns;
+    Some(MeasuredPose {
+        t_ns: state.pose_ns,
+        position: state.pose.translation,
+    })
 }

@@ -53,7 +53,7 @@ use crate::dvrk::{
 use crate::estimator::{Estimate, Estimator, PushError};
 use crate::kinematics::Pose;
 use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
-use crate::session::adapters::CompletionInbox;
+use crate::session::adapters::{CompletionInbox, newer_pose};
 use crate::session::scoring::{CutLine, in_tissue};
 use crate::sim::camera::CameraModel;
 use crate::sim::grasp::{GraspConfig, Phantom};
@@ -391,15 +391,7 @@ struct LatestPose<'a> {
 
 impl Inbox<MeasuredPose> for LatestPose<'_> {
     fn take(&mut self) -> Option<MeasuredPose> {
-        let s = *self.arm.borrow().link.state();
-        if s.pose_ns == 0 || s.pose_ns == self.seen_ns {
-            return None;
-        }
-        self.seen_ns = s.pose_ns;
-        Some(MeasuredPose {
-            t_ns: s.pose_ns,
-            position: s.pose.translation,
-        })
+        newer_pose(self.arm.borrow().link.state(), &mut self.seen_ns)
     }
 }
 
