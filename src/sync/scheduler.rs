@@ -118,16 +118,20 @@ pub enum DeferReason {
     /// The gate held the action (the measured target was off the goal) until the window
     /// ended.
     GateHeld,
+    /// The window's expected error (how far the predicted target moves from its extremum
+    /// position over the extremum time's uncertainty) exceeded `action_tolerance_m`.
+    Uncertain,
 }
 
 impl DeferReason {
-    pub const ALL: [DeferReason; 6] = [
+    pub const ALL: [DeferReason; 7] = [
         DeferReason::Late,
         DeferReason::NotLocked,
         DeferReason::StaleEstimate,
         DeferReason::ArmNotReady,
         DeferReason::ActionMissedWindow,
         DeferReason::GateHeld,
+        DeferReason::Uncertain,
     ];
 
     fn index(self) -> usize {
@@ -142,6 +146,7 @@ impl DeferReason {
             DeferReason::ArmNotReady => "arm_not_ready",
             DeferReason::ActionMissedWindow => "action_missed_window",
             DeferReason::GateHeld => "gate_held",
+            DeferReason::Uncertain => "uncertain_window",
         }
     }
 }
@@ -286,7 +291,7 @@ pub struct SyncCounters {
     pub no_window: u64,
     /// Goals refused before sending (`SyncEvent::GoalRefused`): the scheduler then halts.
     pub goals_refused: u64,
-    deferrals: [u64; 6],
+    deferrals: [u64; DeferReason::ALL.len()],
 }
 
 impl SyncCounters {
@@ -1129,6 +1134,31 @@ impl Scheduler {
         lo
     }
 
+    /// The window's expected error: how far the tissue point `target` is predicted to be from
+    /// where it is at the extremum `e`, one standard deviation of the extremum's time before
+    /// and after it (capped at [`SLACK_MAX_NS`]), m. Flat dwells score low, sharp peaks and
+    /// vague forecasts high; infinite without a prediction.
+    fn expected_error_m<F: MotionForecast>(&self, f: &F, target: &[f64; 3], e: &Extremum) -> f64 {
+        let sigma_ns = if e.t_std_s.is_finite() {
+            s_to_ns(e.t_std_s.max(0.0)).min(SLACK_MAX_NS)
+        } else {
+            SLACK_MAX_NS
+        };
+        let Some(u) = self.carried(f, target, e.t_ns) else {
+            return f64::INFINITY;
+        };
+        [
+            e.t_ns.saturating_sub(sigma_ns),
+            e.t_ns.saturating_add(sigma_ns),
+        ]
+        .iter()
+        .map(|&t| {
+            self.carried(f, target, t)
+                .map_or(f64::INFINITY, |p| distance(&p, &u))
+        })
+        .fold(0.0, f64::max)
+    }
+
     /// The first tick after `now_ns` on the grid of `due_ns`; ticks passed over are skipped.
     fn next_tick(&mut self, due_ns: u64, now_ns: u64) -> u64 {
         let p = self.servo_period_ns;
@@ -1413,6 +1443,15 @@ impl Scheduler {
                 } else {
                     self.defer(DeferReason::Late, Some(&e), now_ns, events);
                 }
+                continue;
+            }
+            // Ranked by expected error: a window whose extremum time is too uncertain for its
+            // shape (a sharp peak, a vague forecast) is passed over for a later one, until
+            // the step has waited `observed_after_s`.
+            if now_ns.saturating_sub(a.loaded_ns) < self.observed_after_ns
+                && self.expected_error_m(f, &a.goal, &e) > self.action_tolerance_m
+            {
+                self.defer(DeferReason::Uncertain, Some(&e), now_ns, events);
                 continue;
             }
             if !arm_ready {
