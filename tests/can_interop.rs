@@ -16,6 +16,7 @@ mod can_common;
 use can_common::*;
 use intersync::can::Frame;
 use intersync::can::cia402::{cw, obj};
+use intersync::can::config::DRIVE_VELOCITY_MARGIN;
 use intersync::config::FirmwareConfig;
 use intersync::motion::Profile;
 use intersync::rt::clock::ns_to_s;
@@ -392,6 +393,9 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
             })
             .collect();
         let id = i64::from(*node);
+        let range = cfg.platform.actuator.range();
+        let limit_counts =
+            |q: f64| (q * csp.counts_per_unit[i]).round() as i32 + csp.offset_counts[i];
         let every = i64::from(csp.tpdo_every_n_sync);
         let hb = i64::from(csp.producer_heartbeat_ms);
         let consumer = (i64::from(csp.master_node_id) << 16) | i64::from(csp.consumer_heartbeat_ms);
@@ -421,6 +425,19 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
             (0x1A00, 2, map(obj::POSITION_ACTUAL, 32)),
             (0x1A00, 0, 2),
             (0x1800, 1, 0x180 + id),
+            // the drive-side limits, from the config: the actuator range in counts, the
+            // following-error window, the velocity limit with its documented margin
+            (0x607D, 1, limit_counts(range[0]) as u32 as i64),
+            (0x607D, 2, limit_counts(range[1]) as u32 as i64),
+            (0x6065, 0, i64::from(csp.following_error_window_counts)),
+            (
+                0x607F,
+                0,
+                (cfg.limits.max_velocity_per_s
+                    * csp.counts_per_unit[i].abs()
+                    * DRIVE_VELOCITY_MARGIN)
+                    .round() as i64,
+            ),
         ];
         assert!(
             writes.len() > config.len(),
@@ -462,6 +479,13 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
             serde_json::json!(["OPERATIONAL", "OE"]),
             "node {node}: final state"
         );
+        // within its own limits the drive never clamped a target nor lagged beyond the window
+        assert!(
+            rec["limited"].get(&key).is_none(),
+            "node {node}: {}",
+            rec["limited"]
+        );
+        assert!(rec["following_errors"].get(&key).is_none(), "node {node}");
         // and the drives answered over the bus: their TPDO1s are in our log, carrying
         // the target they latched
         let tpdos: Vec<(u16, i32)> = log

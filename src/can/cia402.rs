@@ -15,6 +15,12 @@ pub mod obj {
     pub const POSITION_ACTUAL: u16 = 0x6064;
     pub const TARGET_POSITION: u16 = 0x607A;
     pub const INTERPOLATION_PERIOD: u16 = 0x60C2;
+    /// Software position limits: sub 1 min, sub 2 max (INTEGER32, position units).
+    pub const SOFTWARE_POSITION_LIMIT: u16 = 0x607D;
+    /// Following error window (UNSIGNED32, position units; 0xFFFF_FFFF switches it off).
+    pub const FOLLOWING_ERROR_WINDOW: u16 = 0x6065;
+    /// Max profile velocity (UNSIGNED32, velocity units: position units per second).
+    pub const MAX_PROFILE_VELOCITY: u16 = 0x607F;
     /// Cyclic synchronous position mode.
     pub const MODE_CSP: u8 = 8;
 }
@@ -95,6 +101,8 @@ impl State {
 pub const SW_TARGET_FOLLOWED: u16 = 1 << 12;
 /// Statusword bit 13 in CSP: following error.
 pub const SW_FOLLOWING_ERROR: u16 = 1 << 13;
+/// Statusword bit 11: internal limit active (here: the target was clamped to 0x607D).
+pub const SW_INTERNAL_LIMIT: u16 = 1 << 11;
 
 /// The master's next controlword to walk towards Operation enabled, given the drive's
 /// state and the controlword last sent (fault reset needs a 0→1 edge of bit 7).

@@ -142,6 +142,57 @@ pub struct CspConfig {
     /// Fault-reset drives found in Fault at boot (each is reported with its 0x603F error
     /// code either way); false refuses to start. `--clear-faults` sets it for one run.
     pub clear_faults_at_boot: bool,
+    /// Written to each drive's following-error window (0x6065) at boot, counts: the
+    /// drive faults by itself when its actual position lags the target by more.
+    pub following_error_window_counts: u32,
+}
+
+/// What the drives get to protect the mechanism by themselves, written by SDO at boot
+/// (CiA 402), per drive in counts: the actuator range as software position limits
+/// (0x607D), the following-error window (0x6065) and `[limits]`' velocity with
+/// [`DRIVE_VELOCITY_MARGIN`] as max profile velocity (0x607F, counts/s). 0x607F, not
+/// 0x6080 (max motor speed): 0x6080 is in motor rpm, which needs the gearing, while
+/// 0x607F is in the position units per second the master already commands; drives
+/// apply it in CSP as the velocity limit of the position loop (those that apply it to
+/// profile modes only still protect the mechanism by 0x607D and 0x6065).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DriveLimits {
+    /// (min, max) counts: the actuator range through `counts_per_unit` and `offset_counts`.
+    pub position_counts: [[i32; 2]; 6],
+    pub following_error_window_counts: u32,
+    pub max_velocity_counts_per_s: [u32; 6],
+}
+
+/// The drives' velocity limit over `[limits]`' (the platform's limiter never exceeds
+/// that one; the margin leaves room for the drive's own position loop to catch up).
+pub const DRIVE_VELOCITY_MARGIN: f64 = 1.2;
+
+impl CspConfig {
+    /// The drive-side limits for an actuator `range` (m or rad) and velocity limit (m/s or
+    /// rad/s). Values beyond the objects' types saturate: `CanConfig::validate_range`
+    /// refuses such configs at load.
+    pub fn drive_limits(&self, range: [f64; 2], max_velocity_per_s: f64) -> DriveLimits {
+        let counts = |i: usize, q: f64| {
+            ((q * self.counts_per_unit[i]).round() + f64::from(self.offset_counts[i]))
+                .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+        };
+        DriveLimits {
+            position_counts: std::array::from_fn(|i| {
+                let (a, b) = (counts(i, range[0]), counts(i, range[1]));
+                [a.min(b), a.max(b)]
+            }),
+            following_error_window_counts: self.following_error_window_counts,
+            max_velocity_counts_per_s: std::array::from_fn(|i| {
+                drive_velocity(max_velocity_per_s, self.counts_per_unit[i]).min(f64::from(u32::MAX))
+                    as u32
+            }),
+        }
+    }
+}
+
+/// 0x607F for a velocity limit and a scale, counts/s.
+fn drive_velocity(max_velocity_per_s: f64, counts_per_unit: f64) -> f64 {
+    (max_velocity_per_s * counts_per_unit.abs() * DRIVE_VELOCITY_MARGIN).round()
 }
 
 impl Default for CspConfig {
@@ -158,6 +209,7 @@ impl Default for CspConfig {
             sdo_timeout_s: 0.1,
             max_tx_fail_cycles: 3,
             clear_faults_at_boot: false,
+            following_error_window_counts: 50_000,
         }
     }
 }
@@ -372,6 +424,16 @@ impl CanConfig {
         if c.max_tx_fail_cycles == 0 {
             return e("canopen_csp.max_tx_fail_cycles", "must be ≥ 1".into());
         }
+        if c.following_error_window_counts == 0 || c.following_error_window_counts == u32::MAX {
+            return e(
+                "canopen_csp.following_error_window_counts",
+                format!(
+                    "{} must be in 1..={} (0xFFFFFFFF would switch the drives' check off)",
+                    c.following_error_window_counts,
+                    u32::MAX - 1
+                ),
+            );
+        }
         let r = &self.raw;
         let max = if r.extended_ids { 0x1FFF_FFFF } else { 0x7FF };
         for (i, &id) in r.frame_ids.iter().enumerate() {
@@ -391,8 +453,26 @@ impl CanConfig {
 
     /// The active profile's scale against the actuator `range`: every setpoint in range
     /// must fit the drive's counts (int16 for `raw`, i32 for `canopen-csp`), else it
-    /// would saturate.
-    pub fn validate_range(&self, range: [f64; 2]) -> Result<(), (String, String)> {
+    /// would saturate; for `canopen-csp` the drives' velocity limit (0x607F, from
+    /// `max_velocity_per_s`) must fit its UNSIGNED32.
+    pub fn validate_range(
+        &self,
+        range: [f64; 2],
+        max_velocity_per_s: f64,
+    ) -> Result<(), (String, String)> {
+        if self.profile == ProfileKind::CanopenCsp {
+            for (i, &scale) in self.canopen_csp.counts_per_unit.iter().enumerate() {
+                let v = drive_velocity(max_velocity_per_s, scale);
+                if v > f64::from(u32::MAX) {
+                    return Err((
+                        format!("canopen_csp.counts_per_unit[{i}]"),
+                        format!(
+                            "{scale} counts per unit makes the drives' velocity limit (0x607F, {DRIVE_VELOCITY_MARGIN} × the limits' {max_velocity_per_s}/s) {v:.0} counts/s, beyond UNSIGNED32"
+                        ),
+                    ));
+                }
+            }
+        }
         let (key, scale, offset, max) = match self.profile {
             ProfileKind::Raw => (
                 "raw.counts_per_unit",
@@ -516,20 +596,55 @@ mod tests {
             ..Default::default()
         };
         // the default 1e6 counts per rad saturates int16 beyond 32.8 mrad
-        let (key, reason) = c.validate_range([-1.5, 1.5]).unwrap_err();
+        let (key, reason) = c.validate_range([-1.5, 1.5], 6.0).unwrap_err();
         assert_eq!(key, "raw.counts_per_unit[0]");
         assert!(reason.contains("saturates at ±32767 counts"), "{reason}");
         c.raw.counts_per_unit = [20_000.0; 6];
-        assert_eq!(c.validate_range([-1.5, 1.5]), Ok(()));
+        assert_eq!(c.validate_range([-1.5, 1.5], 6.0), Ok(()));
         c.profile = ProfileKind::CanopenCsp;
         c.canopen_csp.offset_counts[3] = i32::MAX - 10;
         assert_eq!(
-            c.validate_range([-1.5, 1.5]).unwrap_err().0,
+            c.validate_range([-1.5, 1.5], 6.0).unwrap_err().0,
             "canopen_csp.counts_per_unit[3]"
         );
     }
 
     use super::*;
+
+    #[test]
+    fn drive_limits_are_the_actuator_range_the_window_and_the_velocity_in_counts() {
+        let mut c = CspConfig::default();
+        c.counts_per_unit[1] = -2.0e5;
+        c.offset_counts[1] = -250_000;
+        c.following_error_window_counts = 5000;
+        let l = c.drive_limits([0.25, 0.35], 0.1);
+        assert_eq!(l.position_counts[0], [250_000, 350_000]);
+        // a negative scale swaps the ends: 0.35 m is the lower count
+        assert_eq!(l.position_counts[1], [-320_000, -300_000]);
+        assert_eq!(l.following_error_window_counts, 5000);
+        assert_eq!(l.max_velocity_counts_per_s[0], 120_000);
+        assert_eq!(l.max_velocity_counts_per_s[1], 24_000);
+    }
+
+    #[test]
+    fn a_window_that_is_off_or_a_velocity_beyond_u32_is_refused() {
+        for bad in [0, u32::MAX] {
+            let mut c = CanConfig::default();
+            c.canopen_csp.following_error_window_counts = bad;
+            let (key, reason) = c.validate().unwrap_err();
+            assert_eq!(key, "canopen_csp.following_error_window_counts");
+            assert!(reason.contains("must be in 1..=4294967294"), "{reason}");
+        }
+        let mut c = CanConfig::default();
+        assert_eq!(c.validate_range([-1.5, 1.5], 6.0), Ok(()));
+        c.canopen_csp.counts_per_unit[4] = 1.0e9;
+        let (key, reason) = c.validate_range([-1.5, 1.5], 6.0).unwrap_err();
+        assert_eq!(key, "canopen_csp.counts_per_unit[4]");
+        assert!(
+            reason.contains("0x607F") && reason.contains("UNSIGNED32"),
+            "{reason}"
+        );
+    }
 
     #[test]
     fn defaults_are_sim_csp_nodes_1_to_6_at_1mbit_and_valid() {

@@ -17,7 +17,7 @@ use thiserror::Error;
 
 use super::bus::{self, BusEvent, BusStatsSnapshot, CanRx, CanTx, OpenError, TxError};
 use super::candump::{CandumpWriter, TappedTx, epoch_offset_ns};
-use super::config::{CanConfig, ProfileKind};
+use super::config::{CanConfig, DriveLimits, ProfileKind};
 use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
 use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
@@ -154,12 +154,13 @@ pub struct LinkReport {
 }
 
 impl CanLink {
-    /// Opens `cfg`'s backend, boots the drives for a `cycle_ns` loop and starts the
-    /// monitor. `on_fault` runs on the monitor thread for each fault (once per fault),
+    /// Opens `cfg`'s backend, boots the drives for a `cycle_ns` loop (writing `limits` to
+    /// them, canopen-csp) and starts the monitor. `on_fault` runs on the monitor thread for each fault (once per fault),
     /// after the fault raised `latch`.
     pub fn start(
         cfg: &CanConfig,
         cycle_ns: u64,
+        limits: &DriveLimits,
         latch: Arc<Latch>,
         on_fault: impl Fn(&FaultReport) + Send + 'static,
     ) -> Result<(CanSink, CanLink), LinkError> {
@@ -170,6 +171,7 @@ impl CanLink {
             ProfileKind::CanopenCsp => Some(master::boot(
                 &cfg.canopen_csp,
                 cycle_ns,
+                limits,
                 tx.as_mut(),
                 rx.as_mut(),
                 &clock,

@@ -2,7 +2,8 @@
 //! - `Boot`, a pure state machine run off the RT thread (`boot` is its blocking shell):
 //!   NMT reset-communication, boot-up wait naming missing nodes, SDO configuration of
 //!   every drive (CSP mode, interpolation and cycle period, heartbeats, RPDO1/TPDO1
-//!   mapping with staggered TPDO start values), NMT start, and the CiA 402 walk to
+//!   mapping with staggered TPDO start values, the drive-side limits 0x607D / 0x6065 /
+//!   0x607F), NMT start, and the CiA 402 walk to
 //!   Operation enabled after setting each target to the actual position.
 //! - `CspCycle`, the RT part: SYNC + 6 RPDOs (+ the master heartbeat when due) per
 //!   cycle into fixed storage, setpoints scaled to counts with saturation counted; when
@@ -15,7 +16,7 @@ use crate::can::canopen::{
     self, NmtCommand, NmtState, Received, SdoClient, SdoDone, SdoError, emcy_meaning,
 };
 use crate::can::cia402::{self, State, cw, obj};
-use crate::can::config::CspConfig;
+use crate::can::config::{CspConfig, DriveLimits};
 use crate::can::cycle::{CycleEncoder, CycleError, CycleFrames, SendOutcome, send_cycle};
 use crate::can::frame::Frame;
 use std::sync::Arc;
@@ -211,7 +212,8 @@ pub struct Boot {
 }
 
 impl Boot {
-    pub fn new(cfg: &CspConfig, cycle_ns: u64) -> Self {
+    /// The sequence for `cfg`'s drives on a `cycle_ns` loop, writing `limits` to them.
+    pub fn new(cfg: &CspConfig, cycle_ns: u64, limits: &DriveLimits) -> Self {
         let n = u32::from(cfg.tpdo_every_n_sync.max(1));
         let overflow = if n > 1 { n } else { 0 };
         let (ip_val, ip_exp) = interpolation_period(cycle_ns);
@@ -255,6 +257,31 @@ impl Boot {
                 w(0x1A00, 2, canopen::mapping(obj::POSITION_ACTUAL, 0, 32), 4),
                 w(0x1A00, 0, 2, 1),
                 w(0x1800, 1, 0x180 + id, 4),
+                // the drive protects the mechanism by itself too
+                w(
+                    obj::SOFTWARE_POSITION_LIMIT,
+                    1,
+                    limits.position_counts[i][0] as u32,
+                    4,
+                ),
+                w(
+                    obj::SOFTWARE_POSITION_LIMIT,
+                    2,
+                    limits.position_counts[i][1] as u32,
+                    4,
+                ),
+                w(
+                    obj::FOLLOWING_ERROR_WINDOW,
+                    0,
+                    limits.following_error_window_counts,
+                    4,
+                ),
+                w(
+                    obj::MAX_PROFILE_VELOCITY,
+                    0,
+                    limits.max_velocity_counts_per_s[i],
+                    4,
+                ),
             ]);
         }
         ops.push(Op::Nmt(NmtCommand::Start));
@@ -519,11 +546,12 @@ impl Boot {
 pub fn boot(
     cfg: &CspConfig,
     cycle_ns: u64,
+    limits: &DriveLimits,
     tx: &mut dyn CanTx,
     rx: &mut dyn CanRx,
     clock: &Clock,
 ) -> Result<Booted, BootError> {
-    let mut b = Boot::new(cfg, cycle_ns);
+    let mut b = Boot::new(cfg, cycle_ns, limits);
     let mut out = Vec::new();
     let mut frame: Option<Frame> = None;
     loop {
@@ -888,9 +916,22 @@ mod tests {
     const MS: u64 = 1_000_000;
     const CYCLE: u64 = MS;
 
+    /// The limits of the default rotary platform (±1.5 rad, 6 rad/s).
+    fn limits(cfg: &CspConfig) -> DriveLimits {
+        cfg.drive_limits([-1.5, 1.5], 6.0)
+    }
+
     /// Runs boot against simulated drives with simulated time (1 µs bus latency).
     fn boot_sim(cfg: &CspConfig, net: &mut SimNetwork) -> (Result<Booted, BootError>, u64) {
-        let mut b = Boot::new(cfg, CYCLE);
+        boot_sim_with(cfg, &limits(cfg), net)
+    }
+
+    fn boot_sim_with(
+        cfg: &CspConfig,
+        limits: &DriveLimits,
+        net: &mut SimNetwork,
+    ) -> (Result<Booted, BootError>, u64) {
+        let mut b = Boot::new(cfg, CYCLE, limits);
         let mut t = 0u64;
         let mut pending: std::collections::VecDeque<Frame> = Default::default();
         let mut out = Vec::new();
@@ -946,7 +987,31 @@ mod tests {
             assert_eq!(d.read(0x1800, 2), Some(20));
             assert_eq!(d.read(0x1800, 6), Some(1 + i as u32));
             assert_eq!(d.read(0x1400, 1), Some(0x201 + i as u32));
+            // the drive-side limits: ±1.5 rad × 1e6 counts/rad, 50 000 counts, 1.2 × 6 rad/s
+            assert_eq!(d.read(0x607D, 1), Some(-1_500_000i32 as u32));
+            assert_eq!(d.read(0x607D, 2), Some(1_500_000));
+            assert_eq!(d.read(0x6065, 0), Some(50_000));
+            assert_eq!(d.read(0x607F, 0), Some(7_200_000));
         }
+    }
+
+    #[test]
+    fn a_refused_limit_write_stops_boot_naming_the_drive_the_object_and_the_code() {
+        let cfg = CspConfig::default();
+        let mut bad = limits(&cfg);
+        bad.position_counts[2] = [10, -10];
+        let mut net = SimNetwork::new(&cfg.node_ids, params(0));
+        let e = boot_sim_with(&cfg, &bad, &mut net).0.unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "configuring drives: node 3: SDO 0x607D:02 aborted with 0x06090036 (maximum value is less than minimum value)"
+        );
+        assert!(
+            net.drives
+                .iter()
+                .all(|d| d.nmt() == NmtState::PreOperational),
+            "no drive was started"
+        );
     }
 
     #[test]
@@ -976,7 +1041,7 @@ mod tests {
     fn boot_reports_sdo_abort_and_timeout_with_node_and_object() {
         // a drive that does not answer SDOs: node 6 boots but is stopped by NMT first
         let cfg = CspConfig::default();
-        let mut b = Boot::new(&cfg, CYCLE);
+        let mut b = Boot::new(&cfg, CYCLE, &limits(&cfg));
         let mut out = Vec::new();
         b.step(0, None, &mut out).unwrap();
         assert_eq!(out, vec![canopen::nmt(NmtCommand::ResetCommunication, 0)]);
@@ -1000,7 +1065,7 @@ mod tests {
             e.to_string(),
             "configuring drives: node 1: SDO 0x6060:00 aborted with 0x06090030 (invalid value for parameter (download only))"
         );
-        let mut b = Boot::new(&cfg, CYCLE);
+        let mut b = Boot::new(&cfg, CYCLE, &limits(&cfg));
         b.step(0, None, &mut out).unwrap();
         for n in 1..=6 {
             b.step(1, Some(&canopen::heartbeat(n, NmtState::BootUp)), &mut out)

@@ -4,7 +4,10 @@
 //! NMT, a heartbeat producer and consumer, PDO mapping with synchronous RPDO latching
 //! (one cycle of latency) and TPDO every Nth SYNC with SYNC-counter start values, the
 //! CiA 402 power state machine, a first-order actuator with a velocity limit, a
-//! following-error fault, and injectable faults (EMCY, heartbeat stop, stall).
+//! following-error fault, the drive-side limits the master writes (software position
+//! limits 0x607D clamp the target and set statusword bit 11, the following-error window
+//! 0x6065, max profile velocity 0x607F caps the actuator's speed), and injectable faults
+//! (EMCY, heartbeat stop, stall).
 
 use crate::can::canopen::{self, NmtCommand, NmtState, cob};
 use crate::can::cia402::{self, State, obj};
@@ -15,9 +18,10 @@ use crate::can::frame::Frame;
 pub struct DriveParams {
     /// First-order time constant of the position response.
     pub tau_s: f64,
-    /// Velocity limit in counts/s.
+    /// The actuator's own velocity limit in counts/s (0x607F lowers it further).
     pub max_velocity: f64,
-    /// |demand − actual| above this (counts) is a following-error fault.
+    /// |demand − actual| above this (counts) is a following-error fault: the power-on
+    /// value of 0x6065, which the master overwrites at boot.
     pub following_error_window: f64,
     /// Position at power-on, counts.
     pub initial_position: i32,
@@ -27,7 +31,9 @@ impl Default for DriveParams {
     fn default() -> Self {
         Self {
             tau_s: 0.003,
-            max_velocity: 2.0e6,
+            // faster than the drive-side limit the master writes for the default platform
+            // (6 rad/s × 1e6 counts/rad × 1.2), so that 0x607F is the one that binds
+            max_velocity: 1.0e7,
             following_error_window: 50_000.0,
             initial_position: 0,
         }
@@ -85,6 +91,8 @@ pub struct SimDrive {
     heartbeat_stopped: bool,
     stalled: bool,
     following_error: bool,
+    /// The last target was clamped to the software position limits (statusword bit 11).
+    limit_active: bool,
     /// 0x603F: the last fault's code, 0 after a fault reset (kept over NMT resets).
     error_code: u16,
     /// RPDOs rejected for their length (also reported by EMCY 0x8210).
@@ -112,6 +120,7 @@ impl SimDrive {
             heartbeat_stopped: false,
             stalled: false,
             following_error: false,
+            limit_active: false,
             error_code: 0,
             rpdo_length_errors: 0,
         };
@@ -154,6 +163,25 @@ impl SimDrive {
             ),
             e(obj::INTERPOLATION_PERIOD, 1, 1, true, 1),
             e(obj::INTERPOLATION_PERIOD, 2, 1, true, (-3i8) as u8 as u32),
+            e(obj::SOFTWARE_POSITION_LIMIT, 0, 1, false, 2),
+            e(obj::SOFTWARE_POSITION_LIMIT, 1, 4, true, i32::MIN as u32),
+            e(obj::SOFTWARE_POSITION_LIMIT, 2, 4, true, i32::MAX as u32),
+            e(
+                obj::FOLLOWING_ERROR_WINDOW,
+                0,
+                4,
+                true,
+                self.params
+                    .following_error_window
+                    .clamp(0.0, f64::from(u32::MAX)) as u32,
+            ),
+            e(
+                obj::MAX_PROFILE_VELOCITY,
+                0,
+                4,
+                true,
+                self.params.max_velocity.clamp(0.0, f64::from(u32::MAX)) as u32,
+            ),
         ];
     }
 
@@ -200,6 +228,9 @@ impl SimDrive {
         }
         if self.following_error {
             sw |= cia402::SW_FOLLOWING_ERROR;
+        }
+        if self.limit_active {
+            sw |= cia402::SW_INTERNAL_LIMIT;
         }
         sw
     }
@@ -258,9 +289,26 @@ impl SimDrive {
         }
         if self.state == State::OperationEnabled && before != State::OperationEnabled {
             // CSP starts from the target the master set; following error is checked from here
-            self.demand = f64::from(self.read(obj::TARGET_POSITION, 0).unwrap_or(0) as i32);
+            self.demand = self.limited_target();
         }
         self.refresh_ro();
+    }
+
+    /// The target (0x607A) within the software position limits (0x607D); records whether
+    /// it had to be clamped.
+    fn limited_target(&mut self) -> f64 {
+        let target = self.read(obj::TARGET_POSITION, 0).unwrap_or(0) as i32;
+        let min = self.read(obj::SOFTWARE_POSITION_LIMIT, 1).unwrap_or(0) as i32;
+        let max = self.read(obj::SOFTWARE_POSITION_LIMIT, 2).unwrap_or(0) as i32;
+        let limited = target.clamp(min, max.max(min));
+        self.limit_active = limited != target;
+        f64::from(limited)
+    }
+
+    /// Velocity limit in force, counts/s: the actuator's own or 0x607F, the lower one.
+    fn velocity_limit(&self) -> f64 {
+        let written = self.read(obj::MAX_PROFILE_VELOCITY, 0).unwrap_or(u32::MAX);
+        self.params.max_velocity.min(f64::from(written))
     }
 
     /// Advances the actuator to `now_ns`.
@@ -272,7 +320,7 @@ impl SimDrive {
         }
         let err = self.demand - self.position;
         let step = err * (1.0 - (-dt / self.params.tau_s).exp());
-        let max = self.params.max_velocity * dt;
+        let max = self.velocity_limit() * dt;
         self.position += step.clamp(-max, max);
     }
 
@@ -401,8 +449,11 @@ impl SimDrive {
         }
         match self.state {
             State::OperationEnabled => {
-                self.demand = f64::from(self.read(obj::TARGET_POSITION, 0).unwrap_or(0) as i32);
-                if (self.demand - self.position).abs() > self.params.following_error_window {
+                self.demand = self.limited_target();
+                let window = self
+                    .read(obj::FOLLOWING_ERROR_WINDOW, 0)
+                    .unwrap_or(u32::MAX);
+                if window != u32::MAX && (self.demand - self.position).abs() > f64::from(window) {
                     self.following_error = true;
                     self.fault(0x8611, now_ns, out);
                 }
@@ -511,7 +562,11 @@ impl SimDrive {
     /// Value checks the standard puts on writes; Some(abort code) rejects.
     fn check_write(&self, index: u16, sub: u8, value: u32) -> Option<u32> {
         let pdo_valid = |comm: u16| self.read(comm, 1).is_some_and(|c| c & 0x8000_0000 == 0);
+        let limit = |sub| self.read(obj::SOFTWARE_POSITION_LIMIT, sub).unwrap_or(0) as i32;
         match (index, sub) {
+            // 0x06090036: maximum value is less than minimum value
+            (obj::SOFTWARE_POSITION_LIMIT, 1) if value as i32 > limit(2) => Some(0x0609_0036),
+            (obj::SOFTWARE_POSITION_LIMIT, 2) if (value as i32) < limit(1) => Some(0x0609_0036),
             (obj::MODES_OF_OPERATION, 0) if value != u32::from(obj::MODE_CSP) => Some(0x0609_0030),
             (0x1600 | 0x1A00, _) if pdo_valid(index - 0x200) => Some(0x0800_0022),
             (0x1600 | 0x1A00, 0) if value > 2 => Some(0x0604_0042),
@@ -724,6 +779,64 @@ mod tests {
         out.clear();
         d.tick(2000 * MS, &mut out);
         assert!(out.is_empty());
+    }
+
+    #[test]
+    fn the_drive_side_limits_clamp_the_target_cap_the_speed_and_fault_on_lag() {
+        let mut d = booted(1);
+        let mut c = SdoClient::new(1, 10 * MS);
+        let mut write = |d: &mut SimDrive, index, sub, value: i64, t| {
+            let size = if index == obj::CONTROLWORD { 2 } else { 4 };
+            let r = c.download(index, sub, value as u32, size, t).unwrap();
+            sdo(d, &mut c, r, t)
+        };
+        for (index, sub, value) in [
+            (obj::SOFTWARE_POSITION_LIMIT, 1, -1000),
+            (obj::SOFTWARE_POSITION_LIMIT, 2, 1000),
+            (obj::MAX_PROFILE_VELOCITY, 0, 100_000),
+            (obj::FOLLOWING_ERROR_WINDOW, 0, 2000),
+        ] {
+            assert_eq!(write(&mut d, index, sub, value, 0), Ok(SdoDone::Downloaded));
+        }
+        // a minimum above the maximum (and the reverse) is refused with 0x06090036
+        for (sub, value) in [(1, 2000), (2, -2000)] {
+            assert!(matches!(
+                write(&mut d, obj::SOFTWARE_POSITION_LIMIT, sub, value, 0),
+                Err(SdoError::Abort {
+                    index: obj::SOFTWARE_POSITION_LIMIT,
+                    code: 0x0609_0036,
+                    ..
+                })
+            ));
+        }
+        let mut out = Vec::new();
+        d.on_frame(&canopen::nmt(NmtCommand::Start, 0), 0, &mut out);
+        for cw in [0x06, 0x07, 0x0F] {
+            write(&mut d, obj::CONTROLWORD, 0, cw, 0).unwrap();
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        // a target beyond the maximum is clamped to it, and the statusword says so
+        write(&mut d, obj::TARGET_POSITION, 0, 5000, 0).unwrap();
+        d.on_frame(&canopen::sync(None), MS, &mut out);
+        assert_eq!(d.demand(), 1000.0);
+        let sw = d.read(obj::STATUSWORD, 0).unwrap() as u16;
+        assert_ne!(sw & cia402::SW_INTERNAL_LIMIT, 0, "statusword 0x{sw:04X}");
+        // the actuator (10^7 counts/s by itself) moves at 0x607F's 10^5 counts/s: 400 in 4 ms
+        d.tick(5 * MS, &mut out);
+        assert!((d.position() - 400.0).abs() < 1e-6, "{}", d.position());
+        assert!(
+            out.iter().all(|f| f.raw_id() != 0x81),
+            "no EMCY yet: {out:?}"
+        );
+        // a lag of 600 counts beyond a 100-count window faults with EMCY 0x8611
+        write(&mut d, obj::FOLLOWING_ERROR_WINDOW, 0, 100, 5 * MS).unwrap();
+        d.on_frame(&canopen::sync(None), 5 * MS, &mut out);
+        assert_eq!(d.state(), State::Fault);
+        assert!(
+            out.iter()
+                .any(|f| f.raw_id() == 0x81 && f.bytes()[..2] == 0x8611u16.to_le_bytes()),
+            "{out:?}"
+        );
     }
 
     #[test]

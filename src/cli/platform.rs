@@ -180,7 +180,10 @@ pub(super) fn run_loop(
     if let Some(backend) = can {
         can_cfg.backend = backend.clone();
     }
-    let (sink, link) = CanLink::start(&can_cfg, period_ns, latch.clone(), |fault| {
+    let drive_limits = can_cfg
+        .canopen_csp
+        .drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);
+    let (sink, link) = CanLink::start(&can_cfg, period_ns, &drive_limits, latch.clone(), |fault| {
         eprintln!("{}", fault.line);
     })
     .map_err(Failure::system)?;

@@ -138,7 +138,11 @@ impl FirmwareConfig {
         section("rt", raw.rt.validate_against(&platform, &limits))?;
         section("motion", raw.motion.validate())?;
         section("can", raw.can.validate())?;
-        section("can", raw.can.validate_range(platform.actuator.range()))?;
+        section(
+            "can",
+            raw.can
+                .validate_range(platform.actuator.range(), limits.max_velocity_per_s),
+        )?;
         let bus_load = crate::can::busload::compute(&raw.can, raw.rt.rate_hz)
             .map_err(|e| at("can", e.to_string()))?;
         section("vision", raw.vision.validate())?;

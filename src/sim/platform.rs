@@ -53,7 +53,7 @@ use thiserror::Error;
 use crate::can::bus::{BusEvent, CanTx, TxError};
 use crate::can::canopen::NmtState;
 use crate::can::cia402::State;
-use crate::can::config::{CspConfig, ProfileKind, SimDriveConfig};
+use crate::can::config::{CspConfig, DriveLimits, ProfileKind, SimDriveConfig};
 use crate::can::cycle::{CycleEncoder, CycleFrames};
 use crate::can::frame::Frame;
 use crate::can::master::{
@@ -277,10 +277,11 @@ struct BootRun {
 fn run_boot(
     csp: &CspConfig,
     cycle_ns: u64,
+    limits: &DriveLimits,
     net: &mut SimNetwork,
     t0_ns: u64,
 ) -> Result<BootRun, PlatformSimError> {
-    let mut boot = Boot::new(csp, cycle_ns);
+    let mut boot = Boot::new(csp, cycle_ns, limits);
     let mut pending = VecDeque::new();
     let mut out = Vec::new();
     let mut replies = Vec::new();
@@ -391,7 +392,14 @@ impl SimPlatform {
 
         // Boot is deterministic and independent of when it starts: a dry run measures it,
         // the real one ends one period before the first cycle.
-        let dry = run_boot(csp, period_ns, &mut network(csp, drive, initial), 0)?;
+        let limits = csp.drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);
+        let dry = run_boot(
+            csp,
+            period_ns,
+            &limits,
+            &mut network(csp, drive, initial),
+            0,
+        )?;
         let needed_ns = dry.end_ns + period_ns;
         if needed_ns > start_ns {
             return Err(PlatformSimError::BootTooLong {
@@ -402,7 +410,7 @@ impl SimPlatform {
         }
         let boot_start_ns = start_ns - needed_ns;
         let mut net = network(csp, drive, initial);
-        let run = run_boot(csp, period_ns, &mut net, boot_start_ns)?;
+        let run = run_boot(csp, period_ns, &limits, &mut net, boot_start_ns)?;
 
         let fault = Arc::new(FaultFlag::default());
         let csp_cycle = CspCycle::new(csp, period_ns, &run.booted, Arc::clone(&fault));

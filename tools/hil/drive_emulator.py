@@ -8,10 +8,15 @@ prints `PTY <path>` with intersync's end (use `--can slcan:<path>`).
 LocalNode does not consume SYNC nor send TPDOs, so this script subscribes to SYNC
 (0x080) and the RPDO1 ids, latches RPDOs on the next SYNC (CSP), sends TPDO1
 (statusword + position actual) every Nth SYNC per 0x1800:02 / :06 and the SYNC counter,
-and implements the CiA 402 power state machine on controlword writes. It records to
+and implements the CiA 402 power state machine on controlword writes. The drive-side
+limits the master writes are enforced: a latched target is clamped to the software
+position limits (0x607D, statusword bit 11), the position moves towards it by at most max
+profile velocity (0x607F) × the interpolation period (0x60C2) per SYNC, and a lag beyond
+the following-error window (0x6065) faults the drive with EMCY 0x8611. It records to
 --out as JSON: SYNC arrival times and counters, every RPDO (time, controlword, target),
 per node the NMT commands, the SDO writes it accepted ([index, sub, value]) and the SDO
-reads it answered ([index, sub]), and each drive's final NMT and CiA 402 state.
+reads it answered ([index, sub]), how many targets it clamped and how many following
+errors it raised, and each drive's final NMT and CiA 402 state.
 """
 import argparse
 import json
@@ -83,6 +88,9 @@ def make_od(node_id, initial_position):
     od.add_object(var("Position actual", 0x6064, 0, dt.INTEGER32, initial_position, "ro"))
     od.add_object(var("Target position", 0x607A, 0, dt.INTEGER32, initial_position))
     record(0x60C2, "Interpolation period", {1: ("value", dt.UNSIGNED8, 1), 2: ("index", dt.INTEGER8, -3)})
+    record(0x607D, "Software position limit", {0: ("n", dt.UNSIGNED8, 2), 1: ("min", dt.INTEGER32, -2**31), 2: ("max", dt.INTEGER32, 2**31 - 1)})
+    od.add_object(var("Following error window", 0x6065, 0, dt.UNSIGNED32, 0xFFFFFFFF))
+    od.add_object(var("Max profile velocity", 0x607F, 0, dt.UNSIGNED32, 0xFFFFFFFF))
     return od
 
 
@@ -94,6 +102,7 @@ class Drive:
         self.state, self.last_cw = "SOD", 0
         self.position = self.target = initial_position
         self.pending = None
+        self.limited = False
         self.tpdo_armed, self.syncs = False, 0
         self.node.add_read_callback(self.on_read)
         self.node.add_write_callback(self.on_write)
@@ -103,8 +112,28 @@ class Drive:
     def u(self, index, sub):
         return int.from_bytes(self.node.get_data(index, sub), "little", signed=False)
 
+    def i(self, index, sub):
+        return int.from_bytes(self.node.get_data(index, sub), "little", signed=True)
+
     def statusword(self):
-        return STATE_BITS[self.state] | 0x0200 | (0x1000 if self.state == "OE" else 0)
+        return (STATE_BITS[self.state] | 0x0200 | (0x1000 if self.state == "OE" else 0)
+                | (0x0800 if self.limited else 0))
+
+    def follow(self, target):
+        """One interpolation period of CSP under the drive-side limits."""
+        lo, hi = self.i(0x607D, 1), self.i(0x607D, 2)
+        self.target = min(max(target, lo), hi)
+        self.limited = self.target != target
+        if self.limited:
+            self.rec["limited"][str(self.id)] = self.rec["limited"].get(str(self.id), 0) + 1
+        period_s = self.u(0x60C2, 1) * 10.0 ** self.i(0x60C2, 2)
+        step = self.u(0x607F, 0) * period_s
+        self.position += int(max(-step, min(step, self.target - self.position)))
+        window = self.u(0x6065, 0)
+        if window != 0xFFFFFFFF and abs(self.target - self.position) > window:
+            self.rec["following_errors"][str(self.id)] = self.rec["following_errors"].get(str(self.id), 0) + 1
+            self.state = "FAULT"
+            self.net.send_message(0x80 + self.id, struct.pack("<HB5x", 0x8611, 0x01))
 
     def on_read(self, index, subindex, od):
         self.rec["sdo_reads"].setdefault(str(self.id), []).append([index, subindex])
@@ -118,6 +147,11 @@ class Drive:
         value = int.from_bytes(data, "little", signed=False)
         if index == 0x6060 and value != 8:
             raise SdoAbortedError(0x06090030)
+        signed = struct.unpack("<i", data)[0] if len(data) == 4 else value
+        if (index, subindex) == (0x607D, 1) and signed > self.i(0x607D, 2):
+            raise SdoAbortedError(0x06090036)  # max less than min
+        if (index, subindex) == (0x607D, 2) and signed < self.i(0x607D, 1):
+            raise SdoAbortedError(0x06090036)
         if index in (0x1600, 0x1A00) and self.u(index - 0x200, 1) & 0x80000000 == 0:
             raise SdoAbortedError(0x08000022)
         if index == 0x6040:
@@ -162,8 +196,7 @@ class Drive:
             self.pending = None
             self.apply_cw(cw)
             if self.state == "OE":
-                self.target = target
-                self.position = target  # an ideal drive: actual = latched demand
+                self.follow(target)
         cob, ttype, start = self.u(0x1800, 1), self.u(0x1800, 2), self.u(0x1800, 6)
         if cob & 0x80000000 or not 1 <= ttype <= 240:
             return
@@ -207,7 +240,8 @@ def main():
     stop = threading.Event()
     threading.Thread(target=relay, args=(ma, mb, stop), daemon=True).start()
 
-    rec = {"sync": [], "sync_counter": [], "rpdo": {}, "nodes": [], "nmt": {}, "sdo": {}, "sdo_reads": {}, "final": {}}
+    rec = {"sync": [], "sync_counter": [], "rpdo": {}, "nodes": [], "nmt": {}, "sdo": {}, "sdo_reads": {},
+           "limited": {}, "following_errors": {}, "final": {}}
     bus = can.Bus(interface="slcan", channel=os.ttyname(sa), sleep_after_open=0)
     network = canopen.Network(bus)
     network.notifier = can.Notifier(bus, network.listeners, 0.05)
