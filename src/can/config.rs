@@ -254,7 +254,10 @@ impl Default for RawConfig {
 /// with EMCY 0x8611; `bus-stall` (no `node`) stops the bus carrying frames for `for_s`
 /// seconds (default: for good), so the transmit queue fills up; `rt-panic` (no `node`)
 /// makes the RT thread panic inside its CAN send at that time (the bus's transmit half
-/// runs on it), to test that a panic on the RT thread is caught and turned into a fault.
+/// runs on it), to test that a panic on the RT thread is caught and turned into a fault;
+/// `rt-stall` (no `node`) blocks the RT thread there for `for_s` (default: for good) and
+/// `release-stall` (no `node`, `intersync run` only) blocks the release thread for `for_s`
+/// (default: for good), to test that a stalled thread's lost heartbeat stops the platform.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
@@ -278,6 +281,9 @@ pub struct SimDriveConfig {
     /// Where each drive powers on, counts (default: 0, the encoder's zero). Drives that
     /// power on away from home are ramped there at start, never stepped.
     pub initial_position_counts: [i32; 6],
+    /// Per drive, an error code (0x603F) it is in Fault with at power-on, 0 for none (sim
+    /// backend): boot then refuses to start unless faults may be cleared.
+    pub power_on_fault_codes: [u16; 6],
 }
 
 impl Default for SimDriveConfig {
@@ -288,6 +294,7 @@ impl Default for SimDriveConfig {
             max_velocity_counts_per_s: d.max_velocity,
             following_error_window_counts: d.following_error_window,
             initial_position_counts: [d.initial_position; 6],
+            power_on_fault_codes: [0; 6],
         }
     }
 }
@@ -331,6 +338,10 @@ pub enum SimFault {
     Stall,
     BusStall,
     RtPanic,
+    /// The RT thread blocks inside its CAN send for `for_s` (its heartbeat stops).
+    RtStall,
+    /// `intersync run`'s release thread blocks for `for_s` (its heartbeat stops).
+    ReleaseStall,
 }
 
 /// Bitrates an slcan adapter can be set to with `S0`..`S8`.
@@ -526,7 +537,10 @@ impl CanConfig {
                     format!("{} must be a finite number ≥ 0", inj.at_s),
                 ));
             }
-            let drive_fault = !matches!(inj.fault, SimFault::BusStall | SimFault::RtPanic);
+            let drive_fault = !matches!(
+                inj.fault,
+                SimFault::BusStall | SimFault::RtPanic | SimFault::RtStall | SimFault::ReleaseStall
+            );
             match inj.node {
                 None if drive_fault => {
                     return Err((
@@ -558,11 +572,11 @@ impl CanConfig {
                 return Err((key("code"), "0x0000 means error reset, not a fault".into()));
             }
             match inj.for_s {
-                Some(_) if drive_fault => {
-                    return Err((key("for_s"), "only a bus-stall takes for_s".into()));
-                }
-                Some(_) if inj.fault == SimFault::RtPanic => {
-                    return Err((key("for_s"), "only a bus-stall takes for_s".into()));
+                Some(_) if drive_fault || inj.fault == SimFault::RtPanic => {
+                    return Err((
+                        key("for_s"),
+                        "only a bus-stall, rt-stall or release-stall takes for_s".into(),
+                    ));
                 }
                 Some(d) if !(d.is_finite() && d > 0.0) => {
                     return Err((key("for_s"), format!("{d} must be a finite number > 0")));
@@ -810,5 +824,19 @@ mod tests {
             bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"stall\", for_s = 1 }]"),
             "sim.inject[0].for_s"
         );
+        assert_eq!(
+            bad("[sim]\ninject = [{ at_s = 1, fault = \"rt-panic\", for_s = 1 }]"),
+            "sim.inject[0].for_s"
+        );
+        assert_eq!(
+            bad("[sim]\ninject = [{ node = 2, at_s = 1, fault = \"release-stall\" }]"),
+            "sim.inject[0].node"
+        );
+        let c: CanConfig = toml::from_str(
+            "[sim]\ninject = [{ at_s = 1, fault = \"rt-stall\", for_s = 3 }, { at_s = 2, fault = \"release-stall\" }]",
+        )
+        .unwrap();
+        assert_eq!(c.validate(), Ok(()));
+        assert_eq!(c.sim.inject[1].fault, SimFault::ReleaseStall);
     }
 }

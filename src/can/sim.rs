@@ -19,6 +19,9 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+/// An `rt-stall` without `for_s` blocks the RT thread this long (for good, in effect).
+const STALL_FOR_GOOD_S: f64 = 3600.0;
+
 /// Frames the RT side may queue ahead of the simulation.
 pub const TX_RING: usize = 1024;
 
@@ -26,15 +29,18 @@ pub const TX_RING: usize = 1024;
 pub struct SimTx {
     prod: HeapProd<Frame>,
     stats: Arc<BusStats>,
-    /// An injected `rt-panic`: (seconds after the first SYNC sent, the clock).
-    panic_at: Option<(f64, Clock)>,
+    /// An injected `rt-panic` or `rt-stall` of the sending (RT) thread: (the fault,
+    /// seconds after the first SYNC sent, the clock).
+    rt_fault: Option<(SimFault, f64, Clock)>,
+    /// How long an `rt-stall` blocks the RT thread, s.
+    stall_s: f64,
     first_sync_ns: Option<u64>,
 }
 
 impl SimTx {
-    /// An injected panic of the sending (RT) thread, when due.
-    fn panic_if_due(&mut self, frame: &Frame) {
-        let Some((at_s, clock)) = &self.panic_at else {
+    /// An injected panic or stall of the sending (RT) thread, when due.
+    fn rt_fault_if_due(&mut self, frame: &Frame) {
+        let Some((fault, at_s, clock)) = &self.rt_fault else {
             return;
         };
         let now = clock();
@@ -47,15 +53,20 @@ impl SimTx {
         if let Some(t0) = self.first_sync_ns
             && now >= t0.saturating_add(s_to_ns(*at_s))
         {
-            self.panic_at = None;
-            panic!("injected rt-panic ([can.sim] inject)");
+            let fault = *fault;
+            self.rt_fault = None;
+            if fault == SimFault::RtStall {
+                std::thread::sleep(Duration::from_secs_f64(self.stall_s));
+            } else {
+                panic!("injected rt-panic ([can.sim] inject)");
+            }
         }
     }
 }
 
 impl CanTx for SimTx {
     fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
-        self.panic_if_due(frame);
+        self.rt_fault_if_due(frame);
         let r = if self.stats.is_bus_off() {
             Err(TxError::BusOff)
         } else if !self.prod.read_is_held() {
@@ -126,7 +137,8 @@ impl Injections {
                     );
                     continue;
                 }
-                SimFault::RtPanic => continue, // the transmit half does it
+                SimFault::RtPanic | SimFault::RtStall => continue, // the transmit half does it
+                SimFault::ReleaseStall => continue,                 // `run`'s release thread does it
                 SimFault::Emcy => InjectedFault::Emcy(inj.code.unwrap_or(DEFAULT_INJECTED_EMCY)),
                 SimFault::HeartbeatStop => InjectedFault::StopHeartbeat,
                 SimFault::Stall => InjectedFault::Stall,
@@ -242,7 +254,8 @@ fn open_network(net: SimNetwork, clock: Clock) -> (SimTx, SimRx, Arc<BusStats>) 
     let tx = SimTx {
         prod,
         stats: stats.clone(),
-        panic_at: None,
+        rt_fault: None,
+        stall_s: 0.0,
         first_sync_ns: None,
     };
     let rx = SimRx {
@@ -265,16 +278,27 @@ pub fn open(cfg: &CspConfig, sim: &SimConfig, clock: Clock) -> Bus {
             .node_ids
             .iter()
             .zip(sim.drive.initial_position_counts)
-            .map(|(&node, at)| SimDrive::new(node, sim.drive.params(at)))
+            .zip(sim.drive.power_on_fault_codes)
+            .map(|((&node, at), code)| {
+                let mut d = SimDrive::new(node, sim.drive.params(at));
+                if code != 0 {
+                    // found in Fault at boot; its power-on EMCY went to nobody
+                    d.inject(InjectedFault::Emcy(code), 0, &mut Vec::new());
+                }
+                d
+            })
             .collect(),
     };
     let (mut tx, mut rx, stats) = open_network(net, clock.clone());
     rx.set_injections(&sim.inject);
-    tx.panic_at = sim
+    if let Some(i) = sim
         .inject
         .iter()
-        .find(|i| i.fault == SimFault::RtPanic)
-        .map(|i| (i.at_s, clock));
+        .find(|i| matches!(i.fault, SimFault::RtPanic | SimFault::RtStall))
+    {
+        tx.rt_fault = Some((i.fault, i.at_s, clock));
+        tx.stall_s = i.for_s.unwrap_or(STALL_FOR_GOOD_S);
+    }
     Bus {
         tx: Box::new(tx),
         rx: Box::new(rx),

@@ -5,7 +5,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use ringbuf::HeapRb;
@@ -23,14 +23,16 @@ use crate::dvrk::{self, CommandFailure};
 use crate::estimator::LockState;
 use crate::estimator::service::EstimatorService;
 use crate::motion::Profile;
-use crate::rt::clock::{Clock, MonotonicClock, ns_to_s};
+use crate::can::config::SimFault;
+use crate::rt::clock::{Clock, MonotonicClock, ns_to_s, s_to_ns};
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
-use crate::safety::{Latch, Source};
+use crate::safety::{Latch, ProgressWatch, Source};
 use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox};
 use crate::session::scoring::CutLine;
 use crate::sim::camera;
+use crate::sync::thread::Inbox;
 use crate::sync::{ArmCommand, Mode, ReleaseInputs, ReleaseLoop, Scheduler, Step, SyncEvent};
 use crate::tasks::{cut_count, cutting_steps};
 use crate::vision::validate::DropCounters;
@@ -39,6 +41,35 @@ use crate::vision::validate::DropCounters;
 const DRIVER_PERIOD: Duration = Duration::from_millis(5);
 /// How long the loop may take to boot the drives and start.
 const PLATFORM_START_TIMEOUT: Duration = Duration::from_secs(15);
+/// The shortest heartbeat timeout of a pipeline thread; each gets at least four of its own
+/// iteration periods (SAFETY.md, "Supervisor").
+const MIN_STALL_TIMEOUT_S: f64 = 1.0;
+
+/// The release thread's forecast inbox, counting its polls: the release loop takes from it
+/// at least once per `sync.poll_period_s`, so the count is the thread's progress for the
+/// supervisor. An injected `release-stall` (`[can.sim] inject`, sim backend) blocks the
+/// thread here, from `at_s` after the profile's t = 0 for `for_s`, or until the trial stops.
+struct Polled<I> {
+    inner: I,
+    polls: Arc<AtomicU64>,
+    stall: Option<(u64, u64)>,
+    stop: Arc<AtomicBool>,
+}
+
+impl<F, I: Inbox<F>> Inbox<F> for Polled<I> {
+    fn take(&mut self) -> Option<F> {
+        self.polls.fetch_add(1, Ordering::Relaxed);
+        if let Some((from, until)) = self.stall
+            && MonotonicClock.now_ns() >= from
+        {
+            self.stall = None;
+            while MonotonicClock.now_ns() < until && !self.stop.load(Ordering::Acquire) {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        self.inner.take()
+    }
+}
 
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
@@ -285,6 +316,16 @@ fn vision_lines(v: &DropCounters) -> String {
     out
 }
 
+/// Whose progress counter a pipeline heartbeat follows.
+#[derive(Debug, Clone, Copy)]
+enum Progress {
+    Release,
+    Estimator,
+    Ingest,
+    DvrkReceiver,
+    Supervisor,
+}
+
 /// One cutting trial on a running platform (RT settings `platform_rt`) whose profile's t = 0
 /// is `start_ns`.
 fn cutting_trial(
@@ -343,10 +384,27 @@ fn cutting_trial(
         cfg.tasks.cutting.centre(),
     )
     .map_err(Failure::input)?;
+    let release_polls = Arc::new(AtomicU64::new(0));
+    let simulated_bus = *args.can.as_ref().unwrap_or(&cfg.can.backend) == Backend::Sim;
+    let release_stall = cfg
+        .can
+        .sim
+        .inject
+        .iter()
+        .find(|i| simulated_bus && i.fault == SimFault::ReleaseStall)
+        .map(|i| {
+            let from = start_ns.saturating_add(s_to_ns(i.at_s));
+            (from, i.for_s.map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))))
+        });
     let inputs = ReleaseInputs {
-        forecasts: EstimateInbox {
-            reader: service.reader(),
-            seen: 0,
+        forecasts: Polled {
+            inner: EstimateInbox {
+                reader: service.reader(),
+                seen: 0,
+            },
+            polls: release_polls.clone(),
+            stall: release_stall,
+            stop: stop.clone(),
         },
         completions: CompletionInbox {
             events: client.take_completions(),
@@ -377,6 +435,46 @@ fn cutting_trial(
     for step in steps.iter().copied() {
         let _ = step_tx.try_push(step);
     }
+    // Heartbeats of the pipeline threads, beaten here when a thread's progress counter
+    // moved; the platform's monitor checks them with the RT loop's and raises the latch for
+    // a thread that stalls (the platform ramps home, exit 3). The supervisor beats its own.
+    let stall_timeout = |period_s: f64| s_to_ns((4.0 * period_s).max(MIN_STALL_TIMEOUT_S));
+    let watch = |source, timeout_ns| {
+        ProgressWatch::new(latch, source, timeout_ns, now())
+            .ok_or_else(|| Failure::system("no free heartbeat slot in the safety latch"))
+    };
+    let mut watches = [
+        (
+            watch(Source::Release, stall_timeout(cfg.sync.poll_period_s))?,
+            Progress::Release,
+        ),
+        (
+            watch(
+                Source::Estimator,
+                stall_timeout(cfg.estimator.missing_timeout_s / 4.0),
+            )?,
+            Progress::Estimator,
+        ),
+        (
+            watch(
+                Source::Camera,
+                stall_timeout(cfg.vision.poll_interval_ms as f64 * 1e-3),
+            )?,
+            Progress::Ingest,
+        ),
+        (
+            watch(
+                Source::Dvrk,
+                stall_timeout(cfg.dvrk.poll_interval_ms as f64 * 1e-3),
+            )?,
+            Progress::DvrkReceiver,
+        ),
+        (
+            watch(Source::Supervisor, s_to_ns(MIN_STALL_TIMEOUT_S))?,
+            Progress::Supervisor,
+        ),
+    ];
+    let mut supervisor_iterations = 0u64;
 
     let line = CutLine::of(&cfg.tasks.cutting);
     let began = Instant::now();
@@ -390,6 +488,17 @@ fn cutting_trial(
     while stopped.is_none() && !finished {
         std::thread::sleep(DRIVER_PERIOD);
         let t = now();
+        supervisor_iterations += 1;
+        for (w, which) in &mut watches {
+            let progress = match which {
+                Progress::Release => release_polls.load(Ordering::Relaxed),
+                Progress::Estimator => service.reader().version(),
+                Progress::Ingest => service.ingest_progress().unwrap_or(0),
+                Progress::DvrkReceiver => link_counters.polls(),
+                Progress::Supervisor => supervisor_iterations,
+            };
+            w.observe(progress, t);
+        }
         if let Some(state) = arm_state.read() {
             let health = dvrk::link::health(&state, t, link_timeout_ns);
             arm_ready.store(health.is_ok(), Ordering::Release);
@@ -489,6 +598,10 @@ fn cutting_trial(
         }
     }
     eprintln!();
+    // The threads stop on purpose from here.
+    for (w, _) in watches {
+        w.retire();
+    }
     stop.store(true, Ordering::Release);
     let (report, _) = release
         .join()

@@ -30,7 +30,7 @@ use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -78,9 +78,16 @@ pub struct CounterReader {
     send: Arc<SharedSendCounters>,
     streamer: SocketAddr,
     learned_port: Arc<AtomicU32>,
+    polls: Arc<AtomicU64>,
 }
 
 impl CounterReader {
+    /// Iterations of the receive thread so far: its progress, for the supervisor's
+    /// heartbeat (it iterates at least every `dvrk.poll_interval_ms`).
+    pub fn polls(&self) -> u64 {
+        self.polls.load(Ordering::Relaxed)
+    }
+
     /// The receive side's counters.
     pub fn link(&self) -> LinkCounters {
         self.link.load()
@@ -114,6 +121,7 @@ pub struct ArmClient {
     state: StateReader,
     completions: HeapCons<CompletionEvent>,
     counters: Arc<SharedLinkCounters>,
+    polls: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     local_addr: SocketAddr,
@@ -172,10 +180,12 @@ impl ArmClient {
         let counters = Arc::new(SharedLinkCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
         let learned_port = Arc::new(AtomicU32::new(0));
-        let (stop_t, counters_t, port_t) = (
+        let polls = Arc::new(AtomicU64::new(0));
+        let (stop_t, counters_t, port_t, polls_t) = (
             Arc::clone(&stop),
             Arc::clone(&counters),
             Arc::clone(&learned_port),
+            Arc::clone(&polls),
         );
         let mut core = LinkCore::with_checks(streamer, LinkChecks::of(cfg));
         let thread = std::thread::Builder::new()
@@ -234,6 +244,7 @@ impl ArmClient {
                         deliver(&mut core, ev);
                     }
                     counters_t.publish(core.counters());
+                    polls_t.fetch_add(1, Ordering::Relaxed);
                 }
                 counters_t.publish(core.counters());
             })
@@ -249,6 +260,7 @@ impl ArmClient {
             state: StateReader { words: state_r },
             completions,
             counters,
+            polls,
             stop,
             thread: Some(thread),
             local_addr,
@@ -278,6 +290,7 @@ impl ArmClient {
             send: Arc::clone(&self.shared_send),
             streamer: self.streamer,
             learned_port: Arc::clone(&self.learned_port),
+            polls: Arc::clone(&self.polls),
         }
     }
 

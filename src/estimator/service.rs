@@ -331,6 +331,11 @@ impl EstimatorService {
         self.ingest.as_ref().map(IngestHandle::counters)
     }
 
+    /// The ingest thread's progress (see `SharedCounters::version`).
+    pub fn ingest_progress(&self) -> Option<u64> {
+        self.ingest.as_ref().map(|h| h.shared_counters().version())
+    }
+
     /// Stop the ingest thread, then the estimator thread (after it has drained the ring), and
     /// return what they did.
     pub fn stop(mut self) -> Result<ServiceSummary, ServiceError> {

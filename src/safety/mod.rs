@@ -13,6 +13,9 @@
 //!   every iteration; a supervisor calling `latch.check_heartbeats(now_ns)` raises
 //!   `source` with "heartbeat lost" once a beat is older than its timeout (a dead or
 //!   stalled thread). `hb.retire()` when the thread ends on purpose;
+//! - a thread that cannot hold a `Heartbeat` (it does not know the latch) is watched by
+//!   its progress instead: a counter it advances every iteration, which a supervisor feeds
+//!   to a [`ProgressWatch`] (a heartbeat that beats whenever the counter moved);
 //! - `guard(&latch, source, || body())` runs a thread body and turns a panic into a raise
 //!   (`"thread panicked"`) instead of a silent death.
 //!
@@ -248,6 +251,40 @@ impl Heartbeat<'_> {
     }
 }
 
+/// A heartbeat beaten on another thread's behalf: [`ProgressWatch::observe`] beats it when
+/// the thread's progress counter (loop iterations, publications) moved since the last
+/// observation, so a thread whose counter stands still for its timeout raises its source
+/// at the next [`Latch::check_heartbeats`], as a dead or stalled thread.
+#[derive(Debug)]
+pub struct ProgressWatch<'a> {
+    heartbeat: Heartbeat<'a>,
+    last: Option<u64>,
+}
+
+impl<'a> ProgressWatch<'a> {
+    /// Watches `source`, lost `timeout_ns` after its counter last moved (first due
+    /// `timeout_ns` after `now_ns`). None when every heartbeat slot is taken.
+    pub fn new(latch: &'a Latch, source: Source, timeout_ns: u64, now_ns: u64) -> Option<Self> {
+        Some(ProgressWatch {
+            heartbeat: latch.heartbeat(source, timeout_ns, now_ns)?,
+            last: None,
+        })
+    }
+
+    /// The thread's counter read at `now_ns`; beats when it moved.
+    pub fn observe(&mut self, progress: u64, now_ns: u64) {
+        if self.last != Some(progress) {
+            self.last = Some(progress);
+            self.heartbeat.beat(now_ns);
+        }
+    }
+
+    /// The thread is about to end on purpose: no longer watched.
+    pub fn retire(self) {
+        self.heartbeat.retire();
+    }
+}
+
 /// Runs `body`, turning a panic into a raise of `source` ("thread panicked"); None then.
 pub fn guard<T>(latch: &Latch, source: Source, body: impl FnOnce() -> T) -> Option<T> {
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(body)) {
@@ -321,6 +358,36 @@ mod tests {
                 reason: "heartbeat lost (thread dead or stalled)"
             })
         );
+    }
+
+    #[test]
+    fn a_thread_whose_progress_stands_still_raises_its_source() {
+        let l = Latch::new();
+        let mut release = ProgressWatch::new(&l, Source::Release, 100, 0).unwrap();
+        let mut estimator = ProgressWatch::new(&l, Source::Estimator, 100, 0).unwrap();
+        // the release thread advances its counter every observation, the estimator's
+        // stops at 7 from t = 50
+        for (t, progress) in [(0u64, 1u64), (50, 7), (100, 7), (150, 7)] {
+            release.observe(t, t);
+            estimator.observe(progress, t);
+            assert_eq!(l.check_heartbeats(t), None, "t = {t}");
+        }
+        release.observe(200, 200);
+        estimator.observe(7, 200);
+        assert_eq!(l.check_heartbeats(200), None, "exactly the timeout: not yet");
+        release.observe(201, 201);
+        estimator.observe(7, 201);
+        assert_eq!(l.check_heartbeats(201), Some(Source::Estimator));
+        assert_eq!(l.state().unwrap().source, Source::Estimator);
+        assert_eq!(
+            l.state().unwrap().exit_status(),
+            ExitStatus::FaultRampedHome
+        );
+        // a retired watch is not checked any more
+        let l = Latch::new();
+        let w = ProgressWatch::new(&l, Source::Dvrk, 10, 0).unwrap();
+        w.retire();
+        assert_eq!(l.check_heartbeats(1_000), None);
     }
 
     #[test]

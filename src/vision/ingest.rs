@@ -130,6 +130,12 @@ pub struct SharedCounters {
 }
 
 impl SharedCounters {
+    /// Times the counters were published: the ingest thread's progress (it publishes once
+    /// per datagram or `vision.poll_interval_ms`), for the supervisor's heartbeat.
+    pub fn version(&self) -> u64 {
+        self.reader.version()
+    }
+
     /// The latest published counters (a consistent set).
     pub fn load(&self) -> DropCounters {
         loop {

@@ -231,6 +231,8 @@ def main():
     ap.add_argument("--initial-position", type=int, default=1000)
     ap.add_argument("--duration-s", type=float, default=60.0, help="hard stop")
     ap.add_argument("--idle-exit-s", type=float, default=1.5, help="exit this long after the last SYNC")
+    ap.add_argument("--close-after-syncs", type=int, default=0,
+                    help="close intersync's end of the pty after this many SYNCs (0: never), as an adapter unplugged")
     args = ap.parse_args()
 
     ma, sa = os.openpty()  # python-can's end
@@ -238,7 +240,8 @@ def main():
     tty.setraw(sa)
     tty.setraw(sb)
     stop = threading.Event()
-    threading.Thread(target=relay, args=(ma, mb, stop), daemon=True).start()
+    relay_thread = threading.Thread(target=relay, args=(ma, mb, stop), daemon=True)
+    relay_thread.start()
 
     rec = {"sync": [], "sync_counter": [], "rpdo": {}, "nodes": [], "nmt": {}, "sdo": {}, "sdo_reads": {},
            "limited": {}, "following_errors": {}, "final": {}}
@@ -263,7 +266,15 @@ def main():
 
     t0 = time.time()
     while time.time() - t0 < args.duration_s:
-        time.sleep(0.05)
+        time.sleep(0.01)
+        if args.close_after_syncs and len(rec["sync"]) >= args.close_after_syncs:
+            # the adapter goes away: stop relaying, hang up intersync's end of the pty
+            stop.set()
+            relay_thread.join(1.0)
+            os.close(mb)
+            os.close(sb)
+            rec["closed_after_syncs"] = len(rec["sync"])
+            break
         if rec["sync"] and time.time() - rec["sync"][-1] > args.idle_exit_s:
             break
     for d in drives:
