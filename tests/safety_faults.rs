@@ -210,9 +210,9 @@ fn an_slcan_peer_that_closes_mid_run_quick_stops_and_exits_4() {
             .expect("start the drive emulator"),
     );
     let mut line = String::new();
-    BufReader::new(emu.0.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    // kept open to the end: the emulator prints a last line when it exits
+    let mut emu_out = BufReader::new(emu.0.stdout.take().unwrap());
+    emu_out.read_line(&mut line).unwrap();
     let pty = line
         .strip_prefix("PTY ")
         .unwrap_or_else(|| panic!("no `PTY <path>` from the emulator: {line:?}"))

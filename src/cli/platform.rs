@@ -180,6 +180,11 @@ pub(super) fn run_loop(
     if let Some(backend) = can {
         can_cfg.backend = backend.clone();
     }
+    // Nothing but the RT loop on the RT CPU: the threads started from here on (the CAN
+    // monitor with the simulated drives, slcan, candump, the loop's monitor) inherit this.
+    if let Some(cpu) = settings.cpu {
+        crate::rt::setup::keep_current_thread_off_cpu(cpu);
+    }
     let drive_limits = can_cfg
         .canopen_csp
         .drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);

@@ -180,6 +180,10 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     // The process's one safety latch: the platform loop stops on it (ramp home, or quick
     // stop for a drive-side source); the trial stops on it too.
     let latch = Arc::new(Latch::new());
+    // The RT CPU carries only the RT loop: every thread started from here inherits this.
+    if let Some(cpu) = settings.cpu {
+        crate::rt::setup::keep_current_thread_off_cpu(cpu);
+    }
     let (summary, platform_failure) = std::thread::scope(|scope| {
         let platform = scope.spawn(|| {
             run_loop(

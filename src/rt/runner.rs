@@ -108,9 +108,6 @@ impl<C: Clock> PlatformRun<'_, C> {
                     log(&format!("warning: {w}"));
                 }
             }
-            if let Some(cpu) = self.settings.cpu {
-                keep_off_cpu(cpu);
-            }
             let stats = monitor(
                 consumer,
                 self.counters,
@@ -133,19 +130,5 @@ impl<C: Clock> PlatformRun<'_, C> {
                 rt: rt_report,
             })
         })
-    }
-}
-
-/// Moves the calling (monitor) thread off the RT thread's CPU, where other CPUs exist, so
-/// its wake-ups never stand between the RT thread and its deadline.
-fn keep_off_cpu(rt_cpu: usize) {
-    let online = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut others = nix::sched::CpuSet::new();
-    for cpu in (0..online).filter(|&c| c != rt_cpu) {
-        let _ = others.set(cpu);
-    }
-    if online > 1 {
-        // Best effort: on failure the monitor merely shares the CPU at a lower priority.
-        let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &others);
     }
 }

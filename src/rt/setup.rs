@@ -79,6 +79,23 @@ pub fn make_current_thread_realtime(settings: &RtSettings) -> Result<RtReport, R
     Ok(report)
 }
 
+/// Moves the calling thread off `rt_cpu`, where other CPUs exist; threads it spawns later
+/// inherit that. The platform's caller does it before it starts the CAN link, so the CAN
+/// monitor (and the simulated drives it runs), the slcan reader and writer, the candump
+/// writer and the loop's monitor never run on the RT CPU (issue 13 §8); the RT thread pins
+/// itself to `rt_cpu` afterwards. Best effort: on failure they merely share the CPU at a
+/// lower priority.
+pub fn keep_current_thread_off_cpu(rt_cpu: usize) {
+    let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut others = CpuSet::new();
+    for cpu in (0..online).filter(|&c| c != rt_cpu) {
+        let _ = others.set(cpu);
+    }
+    if online > 1 {
+        let _ = sched_setaffinity(Pid::from_raw(0), &others);
+    }
+}
+
 #[inline(never)]
 fn prefault_stack() {
     let mut buf = [0u8; PREFAULT_STACK_BYTES];
@@ -106,5 +123,28 @@ impl DmaLatencyGuard {
         file.write_all(&0i32.to_ne_bytes())
             .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
         Ok(DmaLatencyGuard { _file: file })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn threads_spawned_after_keeping_off_the_rt_cpu_never_run_on_it() {
+        let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let child_set = std::thread::spawn(|| {
+            keep_current_thread_off_cpu(0);
+            std::thread::spawn(|| nix::sched::sched_getaffinity(Pid::from_raw(0)).unwrap())
+                .join()
+                .unwrap()
+        })
+        .join()
+        .unwrap();
+        // with one CPU there is nowhere else to go: the set stays as it was
+        assert_eq!(child_set.is_set(0).unwrap(), online == 1);
+        if online > 1 {
+            assert!(child_set.is_set(1).unwrap());
+        }
     }
 }
