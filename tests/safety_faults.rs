@@ -45,15 +45,25 @@ inject = [{inject}]
 #[test]
 fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
     let dir = TempDir::new("safety-release-stall");
-    let cfg = run_config(&dir, r#"{ at_s = 1.0, fault = "release-stall", for_s = 30.0 }"#);
+    let cfg = run_config(
+        &dir,
+        r#"{ at_s = 1.0, fault = "release-stall", for_s = 30.0 }"#,
+    );
     let r = intersync(
-        &["run", "--config", cfg.to_str().unwrap(), "--time-limit", "60"],
+        &[
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--time-limit",
+            "60",
+        ],
         Duration::from_secs(90),
     );
     let reason = "safety fault (release thread): heartbeat lost (thread dead or stalled)";
     assert_eq!(r.status.code(), Some(3), "{}\n{}", r.stdout, r.stderr);
     assert!(
-        r.stderr.contains(&format!("platform: stopped: {reason}; ramped home\n")),
+        r.stderr
+            .contains(&format!("platform: stopped: {reason}; ramped home\n")),
         "{}",
         r.stderr
     );
@@ -124,7 +134,13 @@ fn a_drive_in_fault_at_boot_is_refused_unless_faults_may_be_cleared() {
     );
     let cfg = write_config(&dir, "fw.toml", &t);
     let args = |clear: bool| {
-        let mut a = vec!["platform", "--config", cfg.to_str().unwrap(), "--duration", "1"];
+        let mut a = vec![
+            "platform",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--duration",
+            "1",
+        ];
         if clear {
             a.push("--clear-faults");
         }
@@ -241,8 +257,9 @@ fn an_slcan_peer_that_closes_mid_run_quick_stops_and_exits_4() {
         r.stdout
     );
     assert!(
-        r.stderr
-            .ends_with(&format!("intersync: platform stopped on a fault: {reason}\n")),
+        r.stderr.ends_with(&format!(
+            "intersync: platform stopped on a fault: {reason}\n"
+        )),
         "{}",
         r.stderr
     );

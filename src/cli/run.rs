@@ -18,12 +18,12 @@ use super::platform::{
 };
 use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
+use crate::can::config::SimFault;
 use crate::config::FirmwareConfig;
 use crate::dvrk::{self, CommandFailure};
 use crate::estimator::LockState;
 use crate::estimator::service::EstimatorService;
 use crate::motion::Profile;
-use crate::can::config::SimFault;
 use crate::rt::clock::{Clock, MonotonicClock, ns_to_s, s_to_ns};
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
@@ -398,7 +398,11 @@ fn cutting_trial(
         .find(|i| simulated_bus && i.fault == SimFault::ReleaseStall)
         .map(|i| {
             let from = start_ns.saturating_add(s_to_ns(i.at_s));
-            (from, i.for_s.map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))))
+            (
+                from,
+                i.for_s
+                    .map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))),
+            )
         });
     let inputs = ReleaseInputs {
         forecasts: Polled {

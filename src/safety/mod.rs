@@ -374,7 +374,11 @@ mod tests {
         }
         release.observe(200, 200);
         estimator.observe(7, 200);
-        assert_eq!(l.check_heartbeats(200), None, "exactly the timeout: not yet");
+        assert_eq!(
+            l.check_heartbeats(200),
+            None,
+            "exactly the timeout: not yet"
+        );
         release.observe(201, 201);
         estimator.observe(7, 201);
         assert_eq!(l.check_heartbeats(201), Some(Source::Estimator));
