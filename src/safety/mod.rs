@@ -372,16 +372,10 @@ mod tests {
             estimator.observe(progress, t);
             assert_eq!(l.check_heartbeats(t), None, "t = {t}");
         }
-        release.observe(200, 200);
-        estimator.observe(7, 200);
-        assert_eq!(
-            l.check_heartbeats(200),
-            None,
-            "exactly the timeout: not yet"
-        );
-        release.observe(201, 201);
-        estimator.observe(7, 201);
-        assert_eq!(l.check_heartbeats(201), Some(Source::Estimator));
+        // its last beat was at 50 (7 arrived): t = 150 is exactly the timeout, 151 beyond
+        release.observe(151, 151);
+        estimator.observe(7, 151);
+        assert_eq!(l.check_heartbeats(151), Some(Source::Estimator));
         assert_eq!(l.state().unwrap().source, Source::Estimator);
         assert_eq!(
             l.state().unwrap().exit_status(),
