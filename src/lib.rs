@@ -11,6 +11,7 @@ pub mod dvrk;
 pub mod estimator;
 pub mod kinematics;
 pub mod motion;
+pub mod record;
 pub mod rt;
 pub mod safety;
 pub mod session;

@@ -7,6 +7,7 @@ mod estimate;
 mod kinematics;
 mod motion;
 mod platform;
+mod replay;
 mod run;
 mod sim;
 
@@ -47,6 +48,8 @@ enum Command {
     Sim(sim::SimArgs),
     /// Drive the platform alone: the RT loop with a motion profile, no vision or arm.
     Platform(platform::PlatformArgs),
+    /// Re-run the estimator and scheduler on a recording (`--record`); exit 4 if they diverge.
+    Replay(replay::ReplayArgs),
     /// Estimate motion, phase and upcoming extrema from a CSV of observations; one JSON object.
     Estimate(estimate::EstimateArgs),
     /// Measurements of the running system.
@@ -107,6 +110,7 @@ pub fn main() -> ExitCode {
         Command::Platform(args) => platform::platform(&args),
         Command::Bench(Bench::Latency(args)) => platform::latency(&args),
         Command::Estimate(args) => estimate::estimate(&args),
+        Command::Replay(args) => replay::run(&args),
         Command::Bench(Bench::Estimator(args)) => estimate::bench(&args),
     };
     match result {

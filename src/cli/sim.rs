@@ -49,6 +49,10 @@ pub struct SimArgs {
     /// patient: the directory of patient traces (`*.txt`, IntERAct format).
     #[arg(long, value_name = "DIR")]
     traces: Option<PathBuf>,
+    /// Record every trial as MCAP into DIR (`EXPERIMENT-CONDITION-TRIAL.mcap`; see
+    /// `intersync replay`).
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
 }
 
 fn experiment_names() -> PossibleValuesParser {
@@ -136,7 +140,12 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
         jobs,
         recording,
         traces: args.traces.clone(),
+        record: args.record.clone(),
     };
+    if let Some(dir) = &args.record {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| Failure::system(format!("--record {}: {e}", dir.display())))?;
+    }
     for experiment in chosen {
         let bar = TrialBar::new(experiment);
         let started = Instant::now();
@@ -156,6 +165,9 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
         );
         let paths: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
         eprintln!("intersync sim: wrote {}", paths.join(", "));
+    }
+    if let Some(dir) = &args.record {
+        eprintln!("intersync sim: recorded each trial into {}", dir.display());
     }
     Ok(())
 }

@@ -33,6 +33,7 @@
 
 use std::cell::{Cell, RefCell};
 use std::net::SocketAddr;
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -52,6 +53,8 @@ use crate::dvrk::{
 use crate::estimator::{Estimate, Estimator, PushError};
 use crate::kinematics::Pose;
 use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
+use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
+use crate::record::{EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap};
 use crate::session::adapters::CompletionInbox;
 use crate::session::scoring::{CutLine, in_tissue};
 use crate::sim::camera::CameraModel;
@@ -84,6 +87,8 @@ pub enum SimError {
     Platform(String),
     #[error("simulated time stopped advancing at {t_ns} ns")]
     Stalled { t_ns: u64 },
+    #[error("{0}")]
+    Record(#[from] RecordError),
 }
 
 impl SimError {
@@ -401,6 +406,7 @@ struct Vision<'a> {
     idle_ns: u64,
     last_update_ns: u64,
     latest: &'a Cell<Option<Estimate>>,
+    tap: Tap<EstimatorItem>,
 }
 
 impl Vision<'_> {
@@ -424,7 +430,9 @@ impl Vision<'_> {
     }
 
     fn update(&mut self, t_ns: u64) {
-        self.latest.set(Some(*self.estimator.update(t_ns)));
+        let estimate = *self.estimator.update(t_ns);
+        self.tap.put(EstimatorItem::Estimate(estimate));
+        self.latest.set(Some(estimate));
         self.last_update_ns = t_ns;
     }
 
@@ -440,6 +448,10 @@ impl Vision<'_> {
                 // The ingest drops (and counts) what the registration cannot map; the
                 // simulated camera reports every axis, so this never drops here.
                 if let Ok(obs) = self.registration.apply(self.pending.1) {
+                    self.tap.put(EstimatorItem::Observation {
+                        arrival_ns: arrival,
+                        obs,
+                    });
                     self.estimator.push(&obs)?;
                 }
                 self.update(arrival);
@@ -459,6 +471,15 @@ impl Vision<'_> {
 
 /// Runs one trial of `cfg` on simulated time.
 pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, SimError> {
+    run_trial_recorded(cfg, spec, None).map(|(r, _)| r)
+}
+
+/// [`run_trial`], recorded to `record` (MCAP) when given.
+pub fn run_trial_recorded(
+    cfg: &FirmwareConfig,
+    spec: &TrialSpec,
+    record: Option<&Path>,
+) -> Result<(TrialResult, Option<RecordSummary>), SimError> {
     let TrialSpec {
         mode,
         seed,
@@ -536,6 +557,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         idle_ns: s_to_ns(cfg.estimator.missing_timeout_s / 4.0).max(1),
         last_update_ns: START_NS,
         latest: &latest,
+        tap: Tap::off(),
     };
 
     // The task and the release loop.
@@ -555,22 +577,41 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
     let arm_ready = Arc::new(AtomicBool::new(true));
     let scheduler = Scheduler::new(&sync, ready.translation, driver.centre())
         .map_err(|e| SimError::config(&format!("sync.{}", e.key), &e.reason))?;
+    let (mut recorder, mut taps) = Recorder::start(record, || SessionMsg {
+        command: format!("sim {:?} {:?} seed {}", spec.task, mode, seed).to_lowercase(),
+        clock: ClockKind::Simulated,
+        start_ns: START_NS,
+        pipeline: Some(PipelineMsg {
+            estimator: cfg.estimator.clone(),
+            sync: sync.clone(),
+            arm_start_m: ready.translation,
+            centre_m: driver.centre(),
+        }),
+    })?;
+    vision.tap = std::mem::replace(&mut taps.estimator, Tap::off());
     let inputs = ReleaseInputs {
-        forecasts: LatestEstimate(&latest),
-        completions: CompletionInbox {
+        forecasts: taps.release.around(LatestEstimate(&latest)),
+        completions: taps.release.around(CompletionInbox {
             events: completion_rx,
             failures: failure_tx,
             failures_dropped: 0,
-        },
-        steps: step_rx,
+        }),
+        steps: taps.release.around(step_rx),
         arm_ready: Arc::clone(&arm_ready),
         stop: Arc::new(AtomicBool::new(false)),
     };
-    let port = InProcessPort {
+    let port = taps.release.around(InProcessPort {
         arm: &arm,
         clock: &clock,
-    };
-    let mut release = ReleaseLoop::new(scheduler, inputs, port, event_tx, sync.poll_period_s);
+    });
+    let release_clock = taps.release.clock(&clock, Arc::clone(&arm_ready));
+    let mut release = ReleaseLoop::<Estimate, _, _, _, _>::new(
+        scheduler,
+        inputs,
+        port,
+        event_tx,
+        sync.poll_period_s,
+    );
 
     let limit_ns = START_NS.saturating_add(s_to_ns(time_limit_s));
     let mut stopped = None;
@@ -587,6 +628,7 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         {
             let mut a = arm.borrow_mut();
             a.catch_up(t);
+            taps.session.put(SessionItem::Arm(*a.link.state()));
             arm_ready.store(
                 health(a.link.state(), t, a.link_timeout_ns).is_ok(),
                 Ordering::Release,
@@ -596,8 +638,9 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         if stopped.is_some() {
             break;
         }
-        release.cycle(&clock);
+        release.cycle(&release_clock);
         while let Some(event) = events.try_pop() {
+            taps.session.put(SessionItem::Decision(event));
             match event {
                 SyncEvent::Sent { cmd, .. } => driver.on_sent(&cmd),
                 SyncEvent::StepDone { step, .. } => done |= driver.on_step_done(step, &mut step_tx),
@@ -628,6 +671,9 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         if let Some(e) = arm.borrow_mut().encode_error.take() {
             return Err(e.into());
         }
+        if let Some(r) = recorder.as_mut() {
+            r.drain()?;
+        }
         still = if clock.now_ns() == t { still + 1 } else { 0 };
         if still > MAX_CYCLES_WITHOUT_TIME {
             return Err(SimError::Stalled { t_ns: t });
@@ -649,7 +695,8 @@ pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, 
         no_window,
     };
     driver.finish(&mut result);
-    Ok(result)
+    let summary = recorder.map(Recorder::finish).transpose()?;
+    Ok((result, summary))
 }
 
 /// Hands the commands completed since the last look to the task; the first stop it asks for.

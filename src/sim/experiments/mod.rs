@@ -104,6 +104,8 @@ pub struct Options {
     pub recording: Option<PlaybackSpec>,
     /// The traces of `patient`.
     pub traces: Option<PathBuf>,
+    /// Record each trial to `DIR/EXPERIMENT-CONDITION-TRIAL.mcap`.
+    pub record: Option<PathBuf>,
 }
 
 /// An experiment's outcome.
@@ -236,6 +238,7 @@ impl Run<'_> {
             self.cfg.experiments.time_limit_s,
             self.options.jobs,
             self.progress,
+            self.options.record.as_deref(),
         )?;
         let rendered = render(&conditions, &results).map_err(|source| ExperimentError::Render {
             experiment: name,

@@ -6,6 +6,7 @@
 //! first in (condition, trial) order among those that failed.
 
 use std::borrow::Cow;
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use thiserror::Error;
@@ -14,7 +15,7 @@ use super::mode_key;
 use super::recording::Recording;
 use super::seed::trial_seed;
 use crate::config::FirmwareConfig;
-use crate::sim::closed_loop::{SimError, Task, TrialResult, TrialSpec, run_trial};
+use crate::sim::closed_loop::{SimError, Task, TrialResult, TrialSpec, run_trial_recorded};
 use crate::sync::Mode;
 
 /// One setting of an experiment, run `trials` times.
@@ -74,8 +75,9 @@ pub enum TrialError {
     Panicked { experiment: String },
 }
 
-/// Runs every trial of `conditions` on `jobs` threads (at least one); returns, per
-/// condition, its trials in order.
+/// Runs every trial of `conditions` on `jobs` threads (at least one), each recorded into
+/// `record` when given; returns, per condition, its trials in order.
+#[allow(clippy::too_many_arguments)]
 pub fn run_all<P: Sync>(
     experiment: &str,
     conditions: &[Condition<P>],
@@ -83,6 +85,7 @@ pub fn run_all<P: Sync>(
     time_limit_s: f64,
     jobs: usize,
     progress: &dyn Progress,
+    record: Option<&Path>,
 ) -> Result<Vec<Vec<TrialResult>>, TrialError> {
     let work: Vec<(usize, u32)> = conditions
         .iter()
@@ -114,7 +117,8 @@ pub fn run_all<P: Sync>(
                 seed: trial_seed(run_seed, experiment, &cond.key, trial),
                 time_limit_s,
             };
-            let result = run_trial(&cfg, &spec);
+            let file = record.map(|dir| dir.join(format!("{experiment}-{}-{trial}.mcap", cond.key)));
+            let result = run_trial_recorded(&cfg, &spec, file.as_deref()).map(|(r, _)| r);
             if result.is_err() {
                 failed.store(true, Ordering::Relaxed);
             }
@@ -204,7 +208,7 @@ mod tests {
         bad.motion.profile = "broken".into();
         let conditions = [condition("good", good, 1), condition("bad", bad, 2)];
         let progress = Count::default();
-        let err = run_all("cutting", &conditions, 1, 60.0, 2, &progress).unwrap_err();
+        let err = run_all("cutting", &conditions, 1, 60.0, 2, &progress, None).unwrap_err();
         let TrialError::Sim {
             condition, trial, ..
         } = &err

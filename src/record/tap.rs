@@ -1,0 +1,210 @@
+//! The taps the pipeline writes into: fixed-capacity SPSC rings (allocated when the recording
+//! starts) that drop and count when full, never block, and never allocate; and the wrappers
+//! that put them around the release loop's clock, inboxes and arm port.
+//!
+//! A tap that is off ([`Tap::off`], [`ReleaseTap::off`]) costs one branch per call, so the
+//! pipeline is built the same way with or without `--record`.
+//!
+//! The release loop's five inputs and outputs share one ring, so the calls keep the order
+//! they were made in. They all run on the release thread; the ring sits behind a `Mutex` that
+//! is only ever `try_lock`ed: one atomic exchange, uncontended, that never waits (a failed
+//! `try_lock` would count as a drop).
+
+use std::ops::Deref;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use ringbuf::traits::{Consumer, Producer, Split};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
+
+use super::channels::{CallMsg, CommandMsg, CompletionMsg, StepMsg};
+use crate::dvrk::link::ArmState;
+use crate::estimator::Estimate;
+use crate::rt::clock::Clock;
+use crate::rt::periodic::CounterSnapshot;
+use crate::safety::Trip;
+use crate::sync::{ArmCommand, ArmPort, ArmSendError, Completion, Inbox, Step, SyncEvent};
+use crate::vision::Observation;
+
+/// The producer end of a tap (or nothing, when not recording).
+pub struct Tap<T>(Option<(HeapProd<T>, Arc<AtomicU64>)>);
+
+/// The consumer end, read by the recorder.
+pub(super) struct TapOut<T> {
+    pub(super) ring: HeapCons<T>,
+    pub(super) dropped: Arc<AtomicU64>,
+}
+
+/// A tap of `capacity` items.
+pub(super) fn tap<T>(capacity: usize) -> (Tap<T>, TapOut<T>) {
+    let (prod, ring) = HeapRb::new(capacity.max(1)).split();
+    let dropped = Arc::new(AtomicU64::new(0));
+    (
+        Tap(Some((prod, Arc::clone(&dropped)))),
+        TapOut { ring, dropped },
+    )
+}
+
+impl<T> Tap<T> {
+    /// A tap that records nothing.
+    pub fn off() -> Tap<T> {
+        Tap(None)
+    }
+
+    /// Puts `item` in the ring, or counts it dropped when the ring is full.
+    pub fn put(&mut self, item: T) {
+        if let Some((prod, dropped)) = &mut self.0
+            && prod.try_push(item).is_err()
+        {
+            dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    pub fn is_on(&self) -> bool {
+        self.0.is_some()
+    }
+}
+
+impl<T> TapOut<T> {
+    pub(super) fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    pub(super) fn pop(&mut self) -> Option<T> {
+        self.ring.try_pop()
+    }
+}
+
+/// What the estimator received and published, in its order.
+#[derive(Debug, Clone, Copy)]
+pub enum EstimatorItem {
+    Observation { arrival_ns: u64, obs: Observation },
+    Estimate(Estimate),
+}
+
+/// What the driver of a session saw: scheduler events, the arm, the platform loop, the latch.
+#[derive(Debug, Clone, Copy)]
+pub enum SessionItem {
+    Decision(SyncEvent),
+    Arm(ArmState),
+    Rt { t_ns: u64, counters: CounterSnapshot },
+    Safety { t_ns: u64, trip: Option<Trip> },
+}
+
+/// The release loop's tap, shared by its wrappers (all on the release thread).
+#[derive(Clone)]
+pub struct ReleaseTap(Option<(Arc<Mutex<Tap<CallMsg>>>, Arc<AtomicU64>)>);
+
+impl ReleaseTap {
+    pub fn off() -> ReleaseTap {
+        ReleaseTap(None)
+    }
+
+    pub(super) fn of(tap: Tap<CallMsg>, contended: Arc<AtomicU64>) -> ReleaseTap {
+        ReleaseTap(Some((Arc::new(Mutex::new(tap)), contended)))
+    }
+
+    fn put(&self, call: CallMsg) {
+        if let Some((tap, contended)) = &self.0 {
+            match tap.try_lock() {
+                Ok(mut t) => t.put(call),
+                Err(_) => {
+                    contended.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+    }
+
+    /// `inner` (an inbox or the arm port) with its calls recorded.
+    pub fn around<T>(&self, inner: T) -> Recorded<T> {
+        Recorded {
+            inner,
+            tap: self.clone(),
+        }
+    }
+
+    /// `inner` with its reads recorded, each with the arm-ready flag sampled with it.
+    pub fn clock<C>(&self, inner: C, ready: Arc<AtomicBool>) -> RecordedClock<C> {
+        RecordedClock {
+            inner,
+            ready,
+            tap: self.clone(),
+        }
+    }
+}
+
+/// A release-loop input or the arm port, recorded.
+pub struct Recorded<T> {
+    inner: T,
+    tap: ReleaseTap,
+}
+
+impl<I: Inbox<Estimate>> Inbox<Estimate> for Recorded<I> {
+    fn take(&mut self) -> Option<Estimate> {
+        let e = self.inner.take();
+        self.tap.put(CallMsg::Forecast {
+            t_ns: e.as_ref().map(|e| e.t_ns),
+        });
+        e
+    }
+}
+
+impl<I: Inbox<Completion>> Inbox<Completion> for Recorded<I> {
+    fn take(&mut self) -> Option<Completion> {
+        let c = self.inner.take();
+        self.tap.put(CallMsg::Completion {
+            completion: c.map(CompletionMsg::from),
+        });
+        c
+    }
+}
+
+impl<I: Inbox<Step>> Inbox<Step> for Recorded<I> {
+    fn take(&mut self) -> Option<Step> {
+        let s = self.inner.take();
+        self.tap.put(CallMsg::Step {
+            step: s.map(StepMsg::from),
+        });
+        s
+    }
+}
+
+impl<P: ArmPort> ArmPort for Recorded<P> {
+    fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
+        let r = self.inner.send(cmd);
+        self.tap.put(CallMsg::Send {
+            command: CommandMsg::from(*cmd),
+            result: r.into(),
+        });
+        r
+    }
+}
+
+/// The release loop's clock, recorded.
+pub struct RecordedClock<C> {
+    inner: C,
+    ready: Arc<AtomicBool>,
+    tap: ReleaseTap,
+}
+
+impl<C> Clock for RecordedClock<C>
+where
+    C: Deref + Send + Sync,
+    C::Target: Clock,
+{
+    fn now_ns(&self) -> u64 {
+        let t_ns = self.inner.now_ns();
+        self.tap.put(CallMsg::Now {
+            t_ns,
+            ready: self.ready.load(Ordering::Acquire),
+        });
+        t_ns
+    }
+
+    fn sleep_until(&self, deadline_ns: u64) {
+        self.tap.put(CallMsg::Sleep {
+            until_ns: deadline_ns,
+        });
+        self.inner.sleep_until(deadline_ns);
+    }
+}

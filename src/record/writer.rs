@@ -1,0 +1,369 @@
+//! The recorder: drains the taps into an MCAP file (zstd chunks), off the pipeline's timed
+//! threads. `sim` drains it on its one thread after each step; `run` and `platform` give it
+//! a thread of its own ([`Recorder::spawn`]).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use serde::Serialize;
+use thiserror::Error;
+
+use super::channels::{
+    self, ArmCommandMsg, ArmStateMsg, CallMsg, CycleMsg, DecisionMsg, EstimateMsg,
+    ObservationMsg, RecordStatsMsg, RtStatsMsg, SafetyMsg, SessionMsg,
+};
+use super::tap::{EstimatorItem, ReleaseTap, SessionItem, Tap, TapOut, tap};
+
+/// Ring sizes: a second of camera and estimator traffic, and of 1 kHz release cycles (about
+/// five calls each), with room to spare for a writer that falls behind.
+const ESTIMATOR_CAPACITY: usize = 4096;
+const RELEASE_CAPACITY: usize = 16_384;
+const SESSION_CAPACITY: usize = 4096;
+/// How often the recorder's thread drains the taps.
+const DRAIN_PERIOD: Duration = Duration::from_millis(10);
+
+/// Why a recording could not be written.
+#[derive(Debug, Error)]
+pub enum RecordError {
+    #[error("--record {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("--record {path}: MCAP: {source}")]
+    Mcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+    #[error("--record: the recorder thread panicked")]
+    Panicked,
+}
+
+/// The pipeline's ends of the taps.
+pub struct Taps {
+    pub estimator: Tap<EstimatorItem>,
+    pub release: ReleaseTap,
+    pub session: Tap<SessionItem>,
+}
+
+impl Taps {
+    /// Taps that record nothing.
+    pub fn off() -> Taps {
+        Taps {
+            estimator: Tap::off(),
+            release: ReleaseTap::off(),
+            session: Tap::off(),
+        }
+    }
+}
+
+/// What a finished recording holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordSummary {
+    pub path: PathBuf,
+    pub stats: RecordStatsMsg,
+}
+
+impl std::fmt::Display for RecordSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = &self.stats;
+        write!(
+            f,
+            "recorded {} messages to {} (dropped: estimator {}, release {}, session {})",
+            s.messages,
+            self.path.display(),
+            s.dropped_estimator,
+            s.dropped_release,
+            s.dropped_session
+        )
+    }
+}
+
+/// An open recording.
+pub struct Recorder {
+    path: PathBuf,
+    out: mcap::Writer<BufWriter<File>>,
+    ids: BTreeMap<&'static str, u16>,
+    estimator: TapOut<EstimatorItem>,
+    release: TapOut<CallMsg>,
+    release_contended: Arc<AtomicU64>,
+    session: TapOut<SessionItem>,
+    /// The release cycle being assembled, and its first clock read.
+    cycle: Vec<CallMsg>,
+    cycle_ns: u64,
+    last_now_ns: u64,
+    last_arm_ns: u64,
+    messages: u64,
+}
+
+impl Recorder {
+    /// A recording to `path` when given (the session described by `session`), else taps
+    /// that record nothing.
+    pub fn start(
+        path: Option<&Path>,
+        session: impl FnOnce() -> SessionMsg,
+    ) -> Result<(Option<Recorder>, Taps), RecordError> {
+        match path {
+            Some(p) => Recorder::create(p, &session()).map(|(r, t)| (Some(r), t)),
+            None => Ok((None, Taps::off())),
+        }
+    }
+
+    /// Creates `path` with every channel and writes `session` as the first message.
+    pub fn create(path: &Path, session: &SessionMsg) -> Result<(Recorder, Taps), RecordError> {
+        let io = |source| RecordError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mcap_err = |source| RecordError::Mcap {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::create(path).map_err(io)?;
+        let mut out = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("")
+            .library(concat!("intersync ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(mcap_err)?;
+        let mut ids = BTreeMap::new();
+        for (topic, name, schema) in channels::all() {
+            let schema_id = out
+                .add_schema(name, "jsonschema", schema.as_bytes())
+                .map_err(mcap_err)?;
+            let id = out
+                .add_channel(schema_id, topic, "json", &BTreeMap::new())
+                .map_err(mcap_err)?;
+            ids.insert(topic, id);
+        }
+        let (estimator, estimator_out) = tap(ESTIMATOR_CAPACITY);
+        let (release, release_out) = tap(RELEASE_CAPACITY);
+        let (session_tap, session_out) = tap(SESSION_CAPACITY);
+        let contended = Arc::new(AtomicU64::new(0));
+        let mut recorder = Recorder {
+            path: path.to_path_buf(),
+            out,
+            ids,
+            estimator: estimator_out,
+            release: release_out,
+            release_contended: Arc::clone(&contended),
+            session: session_out,
+            cycle: Vec::with_capacity(16),
+            cycle_ns: 0,
+            last_now_ns: 0,
+            last_arm_ns: 0,
+            messages: 0,
+        };
+        recorder.write(channels::SESSION, session.start_ns, session)?;
+        let taps = Taps {
+            estimator,
+            release: ReleaseTap::of(release, contended),
+            session: session_tap,
+        };
+        Ok((recorder, taps))
+    }
+
+    fn write<T: Serialize>(
+        &mut self,
+        topic: &'static str,
+        log_ns: u64,
+        msg: &T,
+    ) -> Result<(), RecordError> {
+        // Every message type serialises (no maps with non-string keys).
+        let data = serde_json::to_vec(msg).map_err(|e| RecordError::Io {
+            path: self.path.clone(),
+            source: e.into(),
+        })?;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.ids[topic],
+            sequence: self.messages as u32,
+            log_time: log_ns,
+            publish_time: log_ns,
+        };
+        self.out
+            .write_to_known_channel(&header, &data)
+            .map_err(|source| RecordError::Mcap {
+                path: self.path.clone(),
+                source,
+            })?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Writes everything the taps hold.
+    pub fn drain(&mut self) -> Result<(), RecordError> {
+        while let Some(item) = self.estimator.pop() {
+            match item {
+                EstimatorItem::Observation { arrival_ns, obs } => self.write(
+                    channels::OBSERVATION,
+                    arrival_ns,
+                    &ObservationMsg::of(arrival_ns, &obs),
+                )?,
+                EstimatorItem::Estimate(e) => {
+                    self.write(channels::ESTIMATE, e.t_ns, &EstimateMsg::of(&e))?
+                }
+            }
+        }
+        while let Some(call) = self.release.pop() {
+            self.on_call(call)?;
+        }
+        while let Some(item) = self.session.pop() {
+            match item {
+                SessionItem::Decision(e) => {
+                    let msg = DecisionMsg::of(&e);
+                    self.write(channels::DECISION, msg.t_ns, &msg)?;
+                }
+                SessionItem::Arm(s) if s.pose_ns != self.last_arm_ns => {
+                    self.last_arm_ns = s.pose_ns;
+                    self.write(channels::ARM_STATE, s.pose_ns, &ArmStateMsg::of(&s))?;
+                }
+                SessionItem::Arm(_) => {}
+                SessionItem::Rt { t_ns, counters } => {
+                    self.write(channels::RT_STATS, t_ns, &RtStatsMsg::of(t_ns, &counters))?
+                }
+                SessionItem::Safety { t_ns, trip } => {
+                    self.write(channels::SAFETY, t_ns, &SafetyMsg::of(t_ns, trip.as_ref()))?
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Assembles release cycles: a cycle opens with a clock read and closes with its sleep
+    /// or a successful send (the loop's two ways out of `cycle`).
+    fn on_call(&mut self, call: CallMsg) -> Result<(), RecordError> {
+        if let CallMsg::Now { t_ns, .. } = call {
+            if self.cycle.is_empty() {
+                self.cycle_ns = t_ns;
+            }
+            self.last_now_ns = t_ns;
+        }
+        if self.cycle.is_empty() && !matches!(call, CallMsg::Now { .. }) {
+            self.cycle_ns = self.last_now_ns;
+        }
+        self.cycle.push(call);
+        let closes = match call {
+            CallMsg::Sleep { .. } => true,
+            CallMsg::Send { command, result } => {
+                let t_ns = self.last_now_ns;
+                self.write(
+                    channels::ARM_COMMAND,
+                    t_ns,
+                    &ArmCommandMsg {
+                        t_ns,
+                        command,
+                        result,
+                    },
+                )?;
+                result == channels::SendResult::Ok
+            }
+            _ => false,
+        };
+        if closes {
+            self.close_cycle()?;
+        }
+        Ok(())
+    }
+
+    fn close_cycle(&mut self) -> Result<(), RecordError> {
+        if self.cycle.is_empty() {
+            return Ok(());
+        }
+        let msg = CycleMsg {
+            calls: std::mem::take(&mut self.cycle),
+        };
+        self.write(channels::CYCLE, self.cycle_ns, &msg)?;
+        self.cycle = msg.calls;
+        self.cycle.clear();
+        Ok(())
+    }
+
+    /// Drains what is left, writes the drop counts (a last message and the file's
+    /// `intersync.record` metadata) and closes the file.
+    pub fn finish(mut self) -> Result<RecordSummary, RecordError> {
+        self.drain()?;
+        self.close_cycle()?;
+        let mut stats = RecordStatsMsg {
+            messages: self.messages + 1,
+            dropped_estimator: self.estimator.dropped(),
+            dropped_release: self.release.dropped()
+                + self.release_contended.load(Ordering::Relaxed),
+            dropped_session: self.session.dropped(),
+        };
+        let end_ns = self.last_now_ns.max(self.cycle_ns);
+        self.write(channels::RECORD_STATS, end_ns, &stats)?;
+        stats.messages = self.messages;
+        let mcap_err = |path: &Path, source| RecordError::Mcap {
+            path: path.to_path_buf(),
+            source,
+        };
+        let metadata = mcap::records::Metadata {
+            name: "intersync.record".into(),
+            metadata: BTreeMap::from([
+                ("messages".to_string(), stats.messages.to_string()),
+                (
+                    "dropped_estimator".to_string(),
+                    stats.dropped_estimator.to_string(),
+                ),
+                (
+                    "dropped_release".to_string(),
+                    stats.dropped_release.to_string(),
+                ),
+                (
+                    "dropped_session".to_string(),
+                    stats.dropped_session.to_string(),
+                ),
+            ]),
+        };
+        self.out
+            .write_metadata(&metadata)
+            .map_err(|e| mcap_err(&self.path, e))?;
+        self.out.finish().map_err(|e| mcap_err(&self.path, e))?;
+        Ok(RecordSummary {
+            path: self.path,
+            stats,
+        })
+    }
+
+    /// Runs the recorder on a thread of its own, draining every 10 ms until
+    /// [`RecorderThread::finish`].
+    pub fn spawn(mut self) -> std::io::Result<RecorderThread> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let handle = std::thread::Builder::new()
+            .name("intersync-record".into())
+            .spawn(move || {
+                while !flag.load(Ordering::Acquire) {
+                    self.drain()?;
+                    std::thread::sleep(DRAIN_PERIOD);
+                }
+                self.finish()
+            })?;
+        Ok(RecorderThread { handle, stop })
+    }
+}
+
+/// A recorder on its own thread.
+pub struct RecorderThread {
+    handle: JoinHandle<Result<RecordSummary, RecordError>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl RecorderThread {
+    /// Whether the thread has ended (a write failed).
+    pub fn is_finished(&self) -> bool {
+        self.handle.is_finished()
+    }
+
+    /// Drains the rest, closes the file and reports what it holds.
+    pub fn finish(self) -> Result<RecordSummary, RecordError> {
+        self.stop.store(true, Ordering::Release);
+        self.handle.join().map_err(|_| RecordError::Panicked)?
+    }
+}
