@@ -10,6 +10,7 @@
 use schemars::{JsonSchema, schema_for};
 use serde::{Deserialize, Serialize};
 
+use super::tap::ReleaseCall;
 use crate::dvrk::link::ArmState;
 use crate::estimator::{Estimate, EstimatorConfig};
 use crate::rt::periodic::CounterSnapshot;
@@ -23,9 +24,9 @@ pub const SESSION: &str = "/session";
 pub const OBSERVATION: &str = "/vision/observation";
 /// Each estimate the estimator published, with its predicted extrema and windows.
 pub const ESTIMATE: &str = "/estimator/estimate";
-/// What the release loop read and did in one cycle (its clock reads, inputs, send, sleep):
-/// the input replay feeds back.
-pub const CYCLE: &str = "/sync/cycle";
+/// What the release loop read and did, cycle by cycle (its clock reads, inputs, send,
+/// sleep), in batches of about 100 ms: the input replay feeds back.
+pub const CYCLE: &str = "/sync/cycles";
 /// Each scheduler decision: release, completion, deferral, hold, refusal, no window.
 pub const DECISION: &str = "/sync/decision";
 /// Each command handed to the arm, and whether the port took it.
@@ -49,7 +50,7 @@ pub fn all() -> Vec<(&'static str, &'static str, String)> {
         of::<SessionMsg>(SESSION, "intersync.Session"),
         of::<ObservationMsg>(OBSERVATION, "intersync.Observation"),
         of::<EstimateMsg>(ESTIMATE, "intersync.Estimate"),
-        of::<CycleMsg>(CYCLE, "intersync.ReleaseCycle"),
+        of::<CyclesMsg>(CYCLE, "intersync.ReleaseCycles"),
         of::<DecisionMsg>(DECISION, "intersync.Decision"),
         of::<ArmCommandMsg>(ARM_COMMAND, "intersync.ArmCommand"),
         of::<ArmStateMsg>(ARM_STATE, "intersync.ArmState"),
@@ -217,6 +218,17 @@ pub enum CommandMsg {
     Hold,
 }
 
+impl CommandMsg {
+    pub fn command(self) -> ArmCommand {
+        match self {
+            CommandMsg::MoveCp { goal, id } => ArmCommand::MoveCp { goal, id },
+            CommandMsg::ServoCp { goal, id } => ArmCommand::ServoCp { goal, id },
+            CommandMsg::Jaw { angle_rad, id } => ArmCommand::Jaw { angle_rad, id },
+            CommandMsg::Hold => ArmCommand::Hold,
+        }
+    }
+}
+
 impl From<ArmCommand> for CommandMsg {
     fn from(c: ArmCommand) -> CommandMsg {
         match c {
@@ -329,12 +341,13 @@ impl From<StepMsg> for Step {
     }
 }
 
-/// One thing the release loop did, in its order within a cycle.
+/// One thing the release loop did, in its order within a cycle; times relative to the
+/// cycle's first clock read.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum CallMsg {
     /// A clock read, with the arm-ready flag sampled with it.
-    Now { t_ns: u64, ready: bool },
+    Now { dt_ns: i64, ready: bool },
     /// A look at the estimate inbox: the estimate taken (its time), or none.
     Forecast { t_ns: Option<u64> },
     /// A look at the completion inbox.
@@ -343,14 +356,70 @@ pub enum CallMsg {
     Step { step: Option<StepMsg> },
     /// A command handed to the port, and its answer.
     Send { command: CommandMsg, result: SendResult },
-    /// The sleep the cycle ended with (absolute deadline).
-    Sleep { until_ns: u64 },
+    /// The sleep the cycle ended with (its deadline).
+    Sleep { dt_ns: i64 },
 }
 
-/// One release-loop cycle (log time = its first clock read).
+impl CallMsg {
+    /// `call` of a cycle that began at `cycle_ns`.
+    pub fn of(call: &ReleaseCall, cycle_ns: u64) -> CallMsg {
+        let dt = |t: u64| t.wrapping_sub(cycle_ns) as i64;
+        match *call {
+            ReleaseCall::Now { t_ns, ready } => CallMsg::Now {
+                dt_ns: dt(t_ns),
+                ready,
+            },
+            ReleaseCall::Forecast(t_ns) => CallMsg::Forecast { t_ns },
+            ReleaseCall::Completion(c) => CallMsg::Completion {
+                completion: c.map(CompletionMsg::from),
+            },
+            ReleaseCall::Step(s) => CallMsg::Step {
+                step: s.map(StepMsg::from),
+            },
+            ReleaseCall::Send { cmd, result } => CallMsg::Send {
+                command: cmd.into(),
+                result: result.into(),
+            },
+            ReleaseCall::Sleep(until_ns) => CallMsg::Sleep {
+                dt_ns: dt(until_ns),
+            },
+        }
+    }
+
+    /// The call back, on the absolute clock.
+    pub fn call(&self, cycle_ns: u64) -> ReleaseCall {
+        let at = |dt: i64| cycle_ns.wrapping_add(dt as u64);
+        match *self {
+            CallMsg::Now { dt_ns, ready } => ReleaseCall::Now {
+                t_ns: at(dt_ns),
+                ready,
+            },
+            CallMsg::Forecast { t_ns } => ReleaseCall::Forecast(t_ns),
+            CallMsg::Completion { completion } => {
+                ReleaseCall::Completion(completion.map(Completion::from))
+            }
+            CallMsg::Step { step } => ReleaseCall::Step(step.map(Step::from)),
+            CallMsg::Send { command, result } => ReleaseCall::Send {
+                cmd: command.command(),
+                result: result.result(),
+            },
+            CallMsg::Sleep { dt_ns } => ReleaseCall::Sleep(at(dt_ns)),
+        }
+    }
+}
+
+/// One release-loop cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CycleMsg {
+    /// Its first clock read.
+    pub t_ns: u64,
     pub calls: Vec<CallMsg>,
+}
+
+/// Consecutive cycles (log time = the first one's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CyclesMsg {
+    pub cycles: Vec<CycleMsg>,
 }
 
 /// One scheduler event, flat so each field plots on its own.

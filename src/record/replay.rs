@@ -20,9 +20,9 @@ use serde::de::DeserializeOwned;
 use thiserror::Error;
 
 use super::channels::{
-    self, CallMsg, CommandMsg, CycleMsg, DecisionMsg, EstimateMsg, ObservationMsg,
-    RecordStatsMsg, SessionMsg,
+    self, CyclesMsg, DecisionMsg, EstimateMsg, ObservationMsg, RecordStatsMsg, SessionMsg,
 };
+use super::tap::ReleaseCall;
 use crate::estimator::{Estimate, Estimator};
 use crate::rt::clock::{Clock, ns_to_s};
 use crate::sync::{
@@ -115,7 +115,8 @@ enum EstimatorRecord {
 struct Loaded {
     session: SessionMsg,
     estimator: Vec<EstimatorRecord>,
-    cycles: Vec<(u64, CycleMsg)>,
+    /// Each cycle's first clock read and its calls.
+    cycles: Vec<(u64, Vec<ReleaseCall>)>,
     decisions: Vec<(u64, Vec<u8>)>,
 }
 
@@ -214,7 +215,13 @@ fn load(path: &Path) -> Result<Loaded, ReplayError> {
                 t_ns: message.log_time,
                 data: data.to_vec(),
             }),
-            channels::CYCLE => cycles.push((message.log_time, parse(path, topic, index, data)?)),
+            channels::CYCLE => {
+                let batch: CyclesMsg = parse(path, topic, index, data)?;
+                cycles.extend(batch.cycles.iter().map(|c| {
+                    let calls = c.calls.iter().map(|k| k.call(c.t_ns)).collect();
+                    (c.t_ns, calls)
+                }));
+            }
             channels::DECISION => {
                 // Checked readable; compared as bytes.
                 parse::<DecisionMsg>(path, topic, index, data)?;
@@ -305,11 +312,11 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
     // The release loop, on the recorded calls.
     let scheduler = Scheduler::new(&pipeline.sync, pipeline.arm_start_m, pipeline.centre_m)
         .map_err(|e| bad_session(e.to_string()))?;
-    let calls: Vec<(usize, CallMsg)> = rec
+    let calls: Vec<(usize, ReleaseCall)> = rec
         .cycles
         .iter()
         .enumerate()
-        .flat_map(|(i, (_, c))| c.calls.iter().map(move |call| (i, *call)))
+        .flat_map(|(i, (_, c))| c.iter().map(move |call| (i, *call)))
         .collect();
     let cursor = Arc::new(Mutex::new(Cursor {
         calls,
@@ -378,15 +385,15 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
         let next = lock(&cursor).peek();
         let diverged = divergence.is_some() || lock(&cursor).divergence.is_some();
         match next {
-            Some(CallMsg::Now { .. }) if !diverged => {
+            Some(ReleaseCall::Now { .. }) if !diverged => {
                 release.cycle(&clock);
                 while let Some(e) = events.try_pop() {
                     compare(e, &mut divergence);
                 }
             }
             // `ReleaseLoop::run` ends with a hold when a step is still active.
-            Some(CallMsg::Send {
-                command: CommandMsg::Hold,
+            Some(ReleaseCall::Send {
+                cmd: ArmCommand::Hold,
                 ..
             }) if !diverged => {
                 let mut c = lock(&cursor);
@@ -400,7 +407,7 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
                 let mut c = lock(&cursor);
                 let (i, call) = c.calls[c.pos];
                 c.diverge(
-                    &format!("{} (cycle {i})", call_json(&call)),
+                    &format!("{call:?} (cycle {i})"),
                     "a new cycle".into(),
                 );
             }
@@ -433,17 +440,13 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
     })
 }
 
-fn call_json(call: &CallMsg) -> String {
-    serde_json::to_string(call).unwrap_or_default()
-}
-
 fn lock(cursor: &Mutex<Cursor>) -> MutexGuard<'_, Cursor> {
     cursor.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The recorded release calls and how far replay has got.
 struct Cursor {
-    calls: Vec<(usize, CallMsg)>,
+    calls: Vec<(usize, ReleaseCall)>,
     pos: usize,
     cycle_ns: Vec<u64>,
     start_ns: u64,
@@ -451,7 +454,7 @@ struct Cursor {
 }
 
 impl Cursor {
-    fn peek(&self) -> Option<CallMsg> {
+    fn peek(&self) -> Option<ReleaseCall> {
         self.calls.get(self.pos).map(|(_, c)| *c)
     }
 
@@ -472,7 +475,11 @@ impl Cursor {
 
     /// The next recorded call when it is the kind the replay just made (`is`), else the
     /// divergence (`replayed` describes the replay's call).
-    fn take(&mut self, is: fn(&CallMsg) -> bool, replayed: impl FnOnce() -> String) -> Option<CallMsg> {
+    fn take(
+        &mut self,
+        is: fn(&ReleaseCall) -> bool,
+        replayed: impl FnOnce() -> String,
+    ) -> Option<ReleaseCall> {
         if self.divergence.is_some() {
             return None;
         }
@@ -482,7 +489,7 @@ impl Cursor {
                 Some(call)
             }
             other => {
-                let recorded = other.map_or("the end of the recording".into(), |c| call_json(&c));
+                let recorded = other.map_or("the end of the recording".into(), |c| format!("{c:?}"));
                 self.diverge(&recorded, replayed());
                 None
             }
@@ -500,8 +507,8 @@ struct Replayed<'a> {
 impl Inbox<Estimate> for Replayed<'_> {
     fn take(&mut self) -> Option<Estimate> {
         let mut c = lock(&self.cursor);
-        let Some(CallMsg::Forecast { t_ns }) = c.take(
-            |k| matches!(k, CallMsg::Forecast { .. }),
+        let Some(ReleaseCall::Forecast(t_ns)) = c.take(
+            |k| matches!(k, ReleaseCall::Forecast(_)),
             || "a look at the estimate inbox".into(),
         ) else {
             return None;
@@ -523,10 +530,10 @@ impl Inbox<Estimate> for Replayed<'_> {
 impl Inbox<Completion> for Replayed<'_> {
     fn take(&mut self) -> Option<Completion> {
         match lock(&self.cursor).take(
-            |k| matches!(k, CallMsg::Completion { .. }),
+            |k| matches!(k, ReleaseCall::Completion(_)),
             || "a look at the completion inbox".into(),
         ) {
-            Some(CallMsg::Completion { completion }) => completion.map(Completion::from),
+            Some(ReleaseCall::Completion(c)) => c,
             _ => None,
         }
     }
@@ -535,10 +542,10 @@ impl Inbox<Completion> for Replayed<'_> {
 impl Inbox<Step> for Replayed<'_> {
     fn take(&mut self) -> Option<Step> {
         match lock(&self.cursor).take(
-            |k| matches!(k, CallMsg::Step { .. }),
+            |k| matches!(k, ReleaseCall::Step(_)),
             || "a look at the step queue".into(),
         ) {
-            Some(CallMsg::Step { step }) => step.map(Step::from),
+            Some(ReleaseCall::Step(s)) => s,
             _ => None,
         }
     }
@@ -546,27 +553,17 @@ impl Inbox<Step> for Replayed<'_> {
 
 impl ArmPort for Replayed<'_> {
     fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
-        let command = CommandMsg::from(*cmd);
-        let replayed = CallMsg::Send {
-            command,
-            result: channels::SendResult::Ok,
-        };
+        let replayed = || format!("Send {{ cmd: {cmd:?} }}");
         let mut c = lock(&self.cursor);
-        match c.take(
-            |k| matches!(k, CallMsg::Send { .. }),
-            || call_json(&replayed),
-        ) {
-            Some(CallMsg::Send {
-                command: recorded,
-                result,
-            }) => {
-                if recorded != command {
+        match c.take(|k| matches!(k, ReleaseCall::Send { .. }), replayed) {
+            Some(ReleaseCall::Send { cmd: recorded, result }) => {
+                if recorded != *cmd {
                     c.pos -= 1;
-                    let recorded = call_json(&c.calls[c.pos].1);
-                    c.diverge(&recorded, call_json(&replayed));
+                    let recorded = format!("{:?}", c.calls[c.pos].1);
+                    c.diverge(&recorded, replayed());
                     return Err(ArmSendError::Rejected);
                 }
-                result.result()
+                result
             }
             _ => Err(ArmSendError::Rejected),
         }
@@ -584,10 +581,10 @@ struct ReplayClock {
 impl Clock for ReplayClock {
     fn now_ns(&self) -> u64 {
         match lock(&self.cursor).take(
-            |k| matches!(k, CallMsg::Now { .. }),
+            |k| matches!(k, ReleaseCall::Now { .. }),
             || "a clock read".into(),
         ) {
-            Some(CallMsg::Now { t_ns, ready }) => {
+            Some(ReleaseCall::Now { t_ns, ready }) => {
                 self.ready.store(ready, Ordering::Release);
                 self.last_ns.store(t_ns, Ordering::Relaxed);
                 t_ns
@@ -597,18 +594,15 @@ impl Clock for ReplayClock {
     }
 
     fn sleep_until(&self, deadline_ns: u64) {
-        let replayed = CallMsg::Sleep {
-            until_ns: deadline_ns,
-        };
+        let replayed = || format!("{:?}", ReleaseCall::Sleep(deadline_ns));
         let mut c = lock(&self.cursor);
-        if let Some(CallMsg::Sleep { until_ns }) = c.take(
-            |k| matches!(k, CallMsg::Sleep { .. }),
-            || call_json(&replayed),
-        ) && until_ns != deadline_ns
+        if let Some(ReleaseCall::Sleep(until_ns)) =
+            c.take(|k| matches!(k, ReleaseCall::Sleep(_)), replayed)
+            && until_ns != deadline_ns
         {
             c.pos -= 1;
-            let recorded = call_json(&c.calls[c.pos].1);
-            c.diverge(&recorded, call_json(&replayed));
+            let recorded = format!("{:?}", c.calls[c.pos].1);
+            c.diverge(&recorded, replayed());
         }
     }
 }

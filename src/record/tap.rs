@@ -17,7 +17,6 @@ use std::sync::{Arc, Mutex};
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 
-use super::channels::{CallMsg, CommandMsg, CompletionMsg, StepMsg};
 use crate::dvrk::link::ArmState;
 use crate::estimator::Estimate;
 use crate::rt::clock::Clock;
@@ -91,20 +90,37 @@ pub enum SessionItem {
     Safety { t_ns: u64, trip: Option<Trip> },
 }
 
+/// One thing the release loop did, on its clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReleaseCall {
+    /// A clock read, with the arm-ready flag sampled with it.
+    Now { t_ns: u64, ready: bool },
+    /// The estimate taken from the inbox (its time), or none.
+    Forecast(Option<u64>),
+    Completion(Option<Completion>),
+    Step(Option<Step>),
+    Send {
+        cmd: ArmCommand,
+        result: Result<(), ArmSendError>,
+    },
+    /// The cycle's closing sleep (deadline).
+    Sleep(u64),
+}
+
 /// The release loop's tap, shared by its wrappers (all on the release thread).
 #[derive(Clone)]
-pub struct ReleaseTap(Option<(Arc<Mutex<Tap<CallMsg>>>, Arc<AtomicU64>)>);
+pub struct ReleaseTap(Option<(Arc<Mutex<Tap<ReleaseCall>>>, Arc<AtomicU64>)>);
 
 impl ReleaseTap {
     pub fn off() -> ReleaseTap {
         ReleaseTap(None)
     }
 
-    pub(super) fn of(tap: Tap<CallMsg>, contended: Arc<AtomicU64>) -> ReleaseTap {
+    pub(super) fn of(tap: Tap<ReleaseCall>, contended: Arc<AtomicU64>) -> ReleaseTap {
         ReleaseTap(Some((Arc::new(Mutex::new(tap)), contended)))
     }
 
-    fn put(&self, call: CallMsg) {
+    fn put(&self, call: ReleaseCall) {
         if let Some((tap, contended)) = &self.0 {
             match tap.try_lock() {
                 Ok(mut t) => t.put(call),
@@ -142,9 +158,7 @@ pub struct Recorded<T> {
 impl<I: Inbox<Estimate>> Inbox<Estimate> for Recorded<I> {
     fn take(&mut self) -> Option<Estimate> {
         let e = self.inner.take();
-        self.tap.put(CallMsg::Forecast {
-            t_ns: e.as_ref().map(|e| e.t_ns),
-        });
+        self.tap.put(ReleaseCall::Forecast(e.as_ref().map(|e| e.t_ns)));
         e
     }
 }
@@ -152,9 +166,7 @@ impl<I: Inbox<Estimate>> Inbox<Estimate> for Recorded<I> {
 impl<I: Inbox<Completion>> Inbox<Completion> for Recorded<I> {
     fn take(&mut self) -> Option<Completion> {
         let c = self.inner.take();
-        self.tap.put(CallMsg::Completion {
-            completion: c.map(CompletionMsg::from),
-        });
+        self.tap.put(ReleaseCall::Completion(c));
         c
     }
 }
@@ -162,9 +174,7 @@ impl<I: Inbox<Completion>> Inbox<Completion> for Recorded<I> {
 impl<I: Inbox<Step>> Inbox<Step> for Recorded<I> {
     fn take(&mut self) -> Option<Step> {
         let s = self.inner.take();
-        self.tap.put(CallMsg::Step {
-            step: s.map(StepMsg::from),
-        });
+        self.tap.put(ReleaseCall::Step(s));
         s
     }
 }
@@ -172,9 +182,9 @@ impl<I: Inbox<Step>> Inbox<Step> for Recorded<I> {
 impl<P: ArmPort> ArmPort for Recorded<P> {
     fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
         let r = self.inner.send(cmd);
-        self.tap.put(CallMsg::Send {
-            command: CommandMsg::from(*cmd),
-            result: r.into(),
+        self.tap.put(ReleaseCall::Send {
+            cmd: *cmd,
+            result: r,
         });
         r
     }
@@ -194,7 +204,7 @@ where
 {
     fn now_ns(&self) -> u64 {
         let t_ns = self.inner.now_ns();
-        self.tap.put(CallMsg::Now {
+        self.tap.put(ReleaseCall::Now {
             t_ns,
             ready: self.ready.load(Ordering::Acquire),
         });
@@ -202,9 +212,7 @@ where
     }
 
     fn sleep_until(&self, deadline_ns: u64) {
-        self.tap.put(CallMsg::Sleep {
-            until_ns: deadline_ns,
-        });
+        self.tap.put(ReleaseCall::Sleep(deadline_ns));
         self.inner.sleep_until(deadline_ns);
     }
 }

@@ -15,16 +15,18 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::channels::{
-    self, ArmCommandMsg, ArmStateMsg, CallMsg, CycleMsg, DecisionMsg, EstimateMsg,
+    self, ArmCommandMsg, ArmStateMsg, CallMsg, CycleMsg, CyclesMsg, DecisionMsg, EstimateMsg,
     ObservationMsg, RecordStatsMsg, RtStatsMsg, SafetyMsg, SessionMsg,
 };
-use super::tap::{EstimatorItem, ReleaseTap, SessionItem, Tap, TapOut, tap};
+use super::tap::{EstimatorItem, ReleaseCall, ReleaseTap, SessionItem, Tap, TapOut, tap};
 
 /// Ring sizes: a second of camera and estimator traffic, and of 1 kHz release cycles (about
 /// five calls each), with room to spare for a writer that falls behind.
 const ESTIMATOR_CAPACITY: usize = 4096;
 const RELEASE_CAPACITY: usize = 16_384;
 const SESSION_CAPACITY: usize = 4096;
+/// Release cycles go out in batches spanning this much of the loop's clock.
+const CYCLE_BATCH_NS: u64 = 100_000_000;
 /// How often the recorder's thread drains the taps.
 const DRAIN_PERIOD: Duration = Duration::from_millis(10);
 
@@ -91,12 +93,13 @@ pub struct Recorder {
     out: mcap::Writer<BufWriter<File>>,
     ids: BTreeMap<&'static str, u16>,
     estimator: TapOut<EstimatorItem>,
-    release: TapOut<CallMsg>,
+    release: TapOut<ReleaseCall>,
     release_contended: Arc<AtomicU64>,
     session: TapOut<SessionItem>,
-    /// The release cycle being assembled, and its first clock read.
-    cycle: Vec<CallMsg>,
-    cycle_ns: u64,
+    /// The release cycle being assembled (its calls on the absolute clock), and the batch
+    /// of cycles it goes into.
+    cycle: Vec<ReleaseCall>,
+    batch: Vec<CycleMsg>,
     last_now_ns: u64,
     last_arm_ns: u64,
     messages: u64,
@@ -155,7 +158,7 @@ impl Recorder {
             release_contended: Arc::clone(&contended),
             session: session_out,
             cycle: Vec::with_capacity(16),
-            cycle_ns: 0,
+            batch: Vec::new(),
             last_now_ns: 0,
             last_arm_ns: 0,
             messages: 0,
@@ -237,31 +240,25 @@ impl Recorder {
 
     /// Assembles release cycles: a cycle opens with a clock read and closes with its sleep
     /// or a successful send (the loop's two ways out of `cycle`).
-    fn on_call(&mut self, call: CallMsg) -> Result<(), RecordError> {
-        if let CallMsg::Now { t_ns, .. } = call {
-            if self.cycle.is_empty() {
-                self.cycle_ns = t_ns;
-            }
+    fn on_call(&mut self, call: ReleaseCall) -> Result<(), RecordError> {
+        if let ReleaseCall::Now { t_ns, .. } = call {
             self.last_now_ns = t_ns;
-        }
-        if self.cycle.is_empty() && !matches!(call, CallMsg::Now { .. }) {
-            self.cycle_ns = self.last_now_ns;
         }
         self.cycle.push(call);
         let closes = match call {
-            CallMsg::Sleep { .. } => true,
-            CallMsg::Send { command, result } => {
+            ReleaseCall::Sleep(_) => true,
+            ReleaseCall::Send { cmd, result } => {
                 let t_ns = self.last_now_ns;
                 self.write(
                     channels::ARM_COMMAND,
                     t_ns,
                     &ArmCommandMsg {
                         t_ns,
-                        command,
-                        result,
+                        command: cmd.into(),
+                        result: result.into(),
                     },
                 )?;
-                result == channels::SendResult::Ok
+                result.is_ok()
             }
             _ => false,
         };
@@ -271,17 +268,31 @@ impl Recorder {
         Ok(())
     }
 
+    /// Moves the cycle into the batch; writes the batch when it spans 100 ms.
     fn close_cycle(&mut self) -> Result<(), RecordError> {
         if self.cycle.is_empty() {
             return Ok(());
         }
-        let msg = CycleMsg {
-            calls: std::mem::take(&mut self.cycle),
+        let t_ns = match self.cycle[0] {
+            ReleaseCall::Now { t_ns, .. } => t_ns,
+            _ => self.last_now_ns,
         };
-        self.write(channels::CYCLE, self.cycle_ns, &msg)?;
-        self.cycle = msg.calls;
-        self.cycle.clear();
+        let calls = self.cycle.drain(..).map(|c| CallMsg::of(&c, t_ns)).collect();
+        self.batch.push(CycleMsg { t_ns, calls });
+        if t_ns.saturating_sub(self.batch[0].t_ns) >= CYCLE_BATCH_NS {
+            self.write_batch()?;
+        }
         Ok(())
+    }
+
+    fn write_batch(&mut self) -> Result<(), RecordError> {
+        let Some(t_ns) = self.batch.first().map(|c| c.t_ns) else {
+            return Ok(());
+        };
+        let msg = CyclesMsg {
+            cycles: std::mem::take(&mut self.batch),
+        };
+        self.write(channels::CYCLE, t_ns, &msg)
     }
 
     /// Drains what is left, writes the drop counts (a last message and the file's
@@ -289,6 +300,7 @@ impl Recorder {
     pub fn finish(mut self) -> Result<RecordSummary, RecordError> {
         self.drain()?;
         self.close_cycle()?;
+        self.write_batch()?;
         let mut stats = RecordStatsMsg {
             messages: self.messages + 1,
             dropped_estimator: self.estimator.dropped(),
@@ -296,7 +308,7 @@ impl Recorder {
                 + self.release_contended.load(Ordering::Relaxed),
             dropped_session: self.session.dropped(),
         };
-        let end_ns = self.last_now_ns.max(self.cycle_ns);
+        let end_ns = self.last_now_ns;
         self.write(channels::RECORD_STATS, end_ns, &stats)?;
         stats.messages = self.messages;
         let mcap_err = |path: &Path, source| RecordError::Mcap {
