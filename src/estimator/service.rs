@@ -167,6 +167,21 @@ struct Worker {
     latency_dropped: u64,
     push_errors: u64,
     last: Published,
+    /// `--record`: what the estimator receives and publishes.
+    tap: Box<dyn ServiceTap>,
+}
+
+/// Sees each observation the estimator receives (before the push) and each estimate it
+/// publishes, on the estimator thread (`intersync run --record`). Must not block.
+pub trait ServiceTap: Send {
+    fn received(&mut self, r: &Received);
+    fn published(&mut self, e: &Estimate);
+}
+
+/// No tap.
+impl ServiceTap for () {
+    fn received(&mut self, _: &Received) {}
+    fn published(&mut self, _: &Estimate) {}
 }
 
 impl Worker {
@@ -174,6 +189,7 @@ impl Worker {
     fn drain(&mut self, cons: &mut HeapCons<Received>) -> (Option<u64>, u32) {
         let (mut first, mut n) = (None, 0u32);
         while let Some(r) = cons.try_pop() {
+            self.tap.received(&r);
             if self.estimator.push(&r.obs).is_err() {
                 self.push_errors += 1;
             }
@@ -220,6 +236,7 @@ impl Worker {
             let now = clock();
             if n > 0 || now.saturating_sub(last_update_ns) >= idle_ns {
                 let estimate = *self.estimator.update(now);
+                self.tap.published(&estimate);
                 // Read after the update, just before the write: what a reader waits for.
                 let at = clock();
                 self.publish(estimate, arrival, n, at);
@@ -256,6 +273,20 @@ impl EstimatorService {
     where
         C: Fn() -> u64 + Send + Clone + 'static,
     {
+        Self::spawn_recorded(vision, estimator, clock, latency_log, Box::new(()))
+    }
+
+    /// [`EstimatorService::spawn`], with the estimator's inputs and outputs put on `tap`.
+    pub fn spawn_recorded<C>(
+        vision: &VisionConfig,
+        estimator: &EstimatorConfig,
+        clock: C,
+        latency_log: usize,
+        tap: Box<dyn ServiceTap>,
+    ) -> Result<EstimatorService, ServiceError>
+    where
+        C: Fn() -> u64 + Send + Clone + 'static,
+    {
         let est = Estimator::new(estimator.clone())?;
         let (writer, cell) = seqlock(Published::EMPTY);
         let idle = Duration::from_secs_f64(estimator.missing_timeout_s / 4.0);
@@ -272,6 +303,7 @@ impl EstimatorService {
             latency_dropped: 0,
             push_errors: 0,
             last: Published::EMPTY,
+            tap,
         };
         let (stop_t, clock_t) = (Arc::clone(&stop), clock.clone());
         let thread = std::thread::Builder::new()

@@ -13,4 +13,4 @@ pub mod writer;
 
 pub use replay::{Divergence, ReplayError, ReplayReport, replay};
 pub use tap::{EstimatorItem, ReleaseTap, SessionItem, Tap};
-pub use writer::{RecordError, RecordSummary, Recorder, RecorderThread, Taps};
+pub use writer::{RecordError, RecordSummary, Recorder, RecorderThread, Taps, sample_platform};

@@ -81,6 +81,19 @@ pub enum EstimatorItem {
     Estimate(Estimate),
 }
 
+impl crate::estimator::service::ServiceTap for Tap<EstimatorItem> {
+    fn received(&mut self, r: &crate::vision::Received) {
+        self.put(EstimatorItem::Observation {
+            arrival_ns: r.arrival_ns,
+            obs: r.obs,
+        });
+    }
+
+    fn published(&mut self, e: &Estimate) {
+        self.put(EstimatorItem::Estimate(*e));
+    }
+}
+
 /// What the driver of a session saw: scheduler events, the arm, the platform loop, the latch.
 #[derive(Debug, Clone, Copy)]
 pub enum SessionItem {

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use thiserror::Error;
@@ -18,6 +18,9 @@ use super::channels::{
     self, ArmCommandMsg, ArmStateMsg, CallMsg, CycleMsg, CyclesMsg, DecisionMsg, EstimateMsg,
     ObservationMsg, RecordStatsMsg, RtStatsMsg, SafetyMsg, SessionMsg,
 };
+use crate::rt::clock::{Clock, MonotonicClock};
+use crate::rt::periodic::LoopCounters;
+use crate::safety::Latch;
 use super::tap::{EstimatorItem, ReleaseCall, ReleaseTap, SessionItem, Tap, TapOut, tap};
 
 /// Ring sizes: a second of camera and estimator traffic, and of 1 kHz release cycles (about
@@ -25,8 +28,11 @@ use super::tap::{EstimatorItem, ReleaseCall, ReleaseTap, SessionItem, Tap, TapOu
 const ESTIMATOR_CAPACITY: usize = 4096;
 const RELEASE_CAPACITY: usize = 16_384;
 const SESSION_CAPACITY: usize = 4096;
+const PLATFORM_CAPACITY: usize = 256;
 /// Release cycles go out in batches spanning this much of the loop's clock.
 const CYCLE_BATCH_NS: u64 = 100_000_000;
+/// How often the platform sampler looks at the latch.
+const SAMPLE_PERIOD: Duration = Duration::from_millis(20);
 /// How often the recorder's thread drains the taps.
 const DRAIN_PERIOD: Duration = Duration::from_millis(10);
 
@@ -51,7 +57,10 @@ pub enum RecordError {
 pub struct Taps {
     pub estimator: Tap<EstimatorItem>,
     pub release: ReleaseTap,
+    /// The task driver's: decisions and the arm.
     pub session: Tap<SessionItem>,
+    /// The platform sampler's: RT statistics and the safety state ([`sample_platform`]).
+    pub platform: Tap<SessionItem>,
 }
 
 impl Taps {
@@ -61,6 +70,7 @@ impl Taps {
             estimator: Tap::off(),
             release: ReleaseTap::off(),
             session: Tap::off(),
+            platform: Tap::off(),
         }
     }
 }
@@ -96,6 +106,7 @@ pub struct Recorder {
     release: TapOut<ReleaseCall>,
     release_contended: Arc<AtomicU64>,
     session: TapOut<SessionItem>,
+    platform: TapOut<SessionItem>,
     /// The release cycle being assembled (its calls on the absolute clock), and the batch
     /// of cycles it goes into.
     cycle: Vec<ReleaseCall>,
@@ -106,20 +117,22 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// A recording to `path` when given (the session described by `session`), else taps
-    /// that record nothing.
-    pub fn start(
-        path: Option<&Path>,
-        session: impl FnOnce() -> SessionMsg,
-    ) -> Result<(Option<Recorder>, Taps), RecordError> {
+    /// A recording to `path` when given, else taps that record nothing. The session is
+    /// described with [`Recorder::session`] once it is known.
+    pub fn start(path: Option<&Path>) -> Result<(Option<Recorder>, Taps), RecordError> {
         match path {
-            Some(p) => Recorder::create(p, &session()).map(|(r, t)| (Some(r), t)),
+            Some(p) => Recorder::create(p).map(|(r, t)| (Some(r), t)),
             None => Ok((None, Taps::off())),
         }
     }
 
-    /// Creates `path` with every channel and writes `session` as the first message.
-    pub fn create(path: &Path, session: &SessionMsg) -> Result<(Recorder, Taps), RecordError> {
+    /// Writes the session's description (what replay rebuilds the pipeline from).
+    pub fn session(&mut self, session: &SessionMsg) -> Result<(), RecordError> {
+        self.write(channels::SESSION, session.start_ns, session)
+    }
+
+    /// Creates `path` with every channel.
+    pub fn create(path: &Path) -> Result<(Recorder, Taps), RecordError> {
         let io = |source| RecordError::Io {
             path: path.to_path_buf(),
             source,
@@ -148,8 +161,9 @@ impl Recorder {
         let (estimator, estimator_out) = tap(ESTIMATOR_CAPACITY);
         let (release, release_out) = tap(RELEASE_CAPACITY);
         let (session_tap, session_out) = tap(SESSION_CAPACITY);
+        let (platform_tap, platform_out) = tap(PLATFORM_CAPACITY);
         let contended = Arc::new(AtomicU64::new(0));
-        let mut recorder = Recorder {
+        let recorder = Recorder {
             path: path.to_path_buf(),
             out,
             ids,
@@ -157,17 +171,18 @@ impl Recorder {
             release: release_out,
             release_contended: Arc::clone(&contended),
             session: session_out,
+            platform: platform_out,
             cycle: Vec::with_capacity(16),
             batch: Vec::new(),
             last_now_ns: 0,
             last_arm_ns: 0,
             messages: 0,
         };
-        recorder.write(channels::SESSION, session.start_ns, session)?;
         let taps = Taps {
             estimator,
             release: ReleaseTap::of(release, contended),
             session: session_tap,
+            platform: platform_tap,
         };
         Ok((recorder, taps))
     }
@@ -216,7 +231,7 @@ impl Recorder {
         while let Some(call) = self.release.pop() {
             self.on_call(call)?;
         }
-        while let Some(item) = self.session.pop() {
+        while let Some(item) = self.session.pop().or_else(|| self.platform.pop()) {
             match item {
                 SessionItem::Decision(e) => {
                     let msg = DecisionMsg::of(&e);
@@ -306,7 +321,7 @@ impl Recorder {
             dropped_estimator: self.estimator.dropped(),
             dropped_release: self.release.dropped()
                 + self.release_contended.load(Ordering::Relaxed),
-            dropped_session: self.session.dropped(),
+            dropped_session: self.session.dropped() + self.platform.dropped(),
         };
         let end_ns = self.last_now_ns;
         self.write(channels::RECORD_STATS, end_ns, &stats)?;
@@ -377,5 +392,39 @@ impl RecorderThread {
     pub fn finish(self) -> Result<RecordSummary, RecordError> {
         self.stop.store(true, Ordering::Release);
         self.handle.join().map_err(|_| RecordError::Panicked)?
+    }
+}
+
+/// Until `done`: the platform loop's counters once a second, and the safety latch at the
+/// start, on each change and at the end, onto `tap` (on a thread of its own, beside the
+/// platform loop; it only reads their atomics).
+pub fn sample_platform(
+    counters: &LoopCounters,
+    latch: &Latch,
+    tap: &mut Tap<SessionItem>,
+    done: &AtomicBool,
+) {
+    let now = || MonotonicClock.now_ns();
+    let mut trip = latch.state();
+    tap.put(SessionItem::Safety { t_ns: now(), trip });
+    let mut next_stats = Instant::now();
+    loop {
+        let finished = done.load(Ordering::Acquire);
+        if Instant::now() >= next_stats || finished {
+            tap.put(SessionItem::Rt {
+                t_ns: now(),
+                counters: counters.snapshot(),
+            });
+            next_stats += Duration::from_secs(1);
+        }
+        let state = latch.state();
+        if state != trip || finished {
+            trip = state;
+            tap.put(SessionItem::Safety { t_ns: now(), trip });
+        }
+        if finished {
+            return;
+        }
+        std::thread::sleep(SAMPLE_PERIOD);
     }
 }

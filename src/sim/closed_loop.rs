@@ -577,17 +577,20 @@ pub fn run_trial_recorded(
     let arm_ready = Arc::new(AtomicBool::new(true));
     let scheduler = Scheduler::new(&sync, ready.translation, driver.centre())
         .map_err(|e| SimError::config(&format!("sync.{}", e.key), &e.reason))?;
-    let (mut recorder, mut taps) = Recorder::start(record, || SessionMsg {
-        command: format!("sim {:?} {:?} seed {}", spec.task, mode, seed).to_lowercase(),
-        clock: ClockKind::Simulated,
-        start_ns: START_NS,
-        pipeline: Some(PipelineMsg {
-            estimator: cfg.estimator.clone(),
-            sync: sync.clone(),
-            arm_start_m: ready.translation,
-            centre_m: driver.centre(),
-        }),
-    })?;
+    let (mut recorder, mut taps) = Recorder::start(record)?;
+    if let Some(r) = recorder.as_mut() {
+        r.session(&SessionMsg {
+            command: format!("sim {:?} {:?} seed {}", spec.task, mode, seed).to_lowercase(),
+            clock: ClockKind::Simulated,
+            start_ns: START_NS,
+            pipeline: Some(PipelineMsg {
+                estimator: cfg.estimator.clone(),
+                sync: sync.clone(),
+                arm_start_m: ready.translation,
+                centre_m: driver.centre(),
+            }),
+        })?;
+    }
     vision.tap = std::mem::replace(&mut taps.estimator, Tap::off());
     let inputs = ReleaseInputs {
         forecasts: taps.release.around(LatestEstimate(&latest)),
