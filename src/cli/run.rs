@@ -20,7 +20,9 @@ use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
 use crate::config::FirmwareConfig;
 use crate::dvrk::{self, CommandFailure};
-use crate::estimator::LockState;
+use crate::estimator::{Estimate, LockState};
+use crate::record::channels::{ClockKind, PipelineMsg, RecordStatsMsg, SessionMsg};
+use crate::record::{Recorder, RecorderThread, SessionItem, Tap, Taps, sample_platform};
 use crate::estimator::service::EstimatorService;
 use crate::motion::Profile;
 use crate::rt::clock::{Clock, MonotonicClock, ns_to_s};
@@ -65,6 +67,9 @@ pub struct RunArgs {
     clear_faults: bool,
     #[command(flatten)]
     motion: MotionArgs,
+    /// Record the session as MCAP (see `intersync replay` and the README).
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
@@ -115,6 +120,8 @@ pub struct RunSummary {
     pub vision: DropCounters,
     /// The dVRK link's counters (every drop reason, link faults, arm messages, sends).
     pub dvrk: DvrkSummary,
+    /// `--record`: messages written and dropped per tap.
+    pub recorded: Option<RecordStatsMsg>,
 }
 
 /// The dVRK link at the end of the trial.
@@ -149,7 +156,13 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     // The process's one safety latch: the platform loop stops on it (ramp home, or quick
     // stop for a drive-side source); the trial stops on it too.
     let latch = Arc::new(Latch::new());
-    let (summary, platform_failure) = std::thread::scope(|scope| {
+    let (recorder, mut taps) = Recorder::start(args.record.as_deref()).map_err(Failure::system)?;
+    let mut platform_tap = std::mem::replace(&mut taps.platform, Tap::off());
+    let sampled = AtomicBool::new(false);
+    let (mut summary, platform_failure, recorder) = std::thread::scope(|scope| {
+        let sampler = recorder
+            .is_some()
+            .then(|| scope.spawn(|| sample_platform(&counters, &latch, &mut platform_tap, &sampled)));
         let platform = scope.spawn(|| {
             run_loop(
                 &cfg,
@@ -175,7 +188,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         let trial = if start_ns == 0 {
             Err(Failure::system("the platform loop did not start"))
         } else {
-            cutting_trial(&cfg, args, &truth, settings, start_ns, &latch)
+            cutting_trial(&cfg, args, &truth, settings, start_ns, &latch, (recorder, taps))
         };
         // The trial is over: ramp home. Never a second request, which would quick-stop.
         PROCESS_STOP.request_ramp();
@@ -184,8 +197,18 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             .map_err(|_| Failure::system("the platform thread panicked"))??;
         eprint!("{}", summary_text(&outcome));
         eprintln!("{}", can_text(&outcome));
-        trial.map(|t| (t, outcome.failure()))
+        sampled.store(true, Ordering::Release);
+        if let Some(s) = sampler {
+            s.join()
+                .map_err(|_| Failure::system("the platform sampler panicked"))?;
+        }
+        trial.map(|(t, r)| (t, outcome.failure(), r))
     })?;
+    if let Some(r) = recorder {
+        let recorded = r.finish().map_err(Failure::system)?;
+        eprintln!("run: {recorded}");
+        summary.recorded = Some(recorded.stats);
+    }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&summary).map_err(Failure::system)?;
         std::fs::write(path, text + "\n")
@@ -294,11 +317,19 @@ fn cutting_trial(
     platform_rt: RtSettings,
     start_ns: u64,
     latch: &Latch,
-) -> Result<RunSummary, Failure> {
+    (mut recorder, mut taps): (Option<Recorder>, Taps),
+) -> Result<(RunSummary, Option<RecorderThread>), Failure> {
     let now = || MonotonicClock.now_ns();
     let pose_at = |t_ns: u64| truth.pose_at(ns_to_s(t_ns.saturating_sub(start_ns)));
-    let service = EstimatorService::spawn(&cfg.vision, &cfg.estimator, now, 10_000)
-        .map_err(Failure::system)?;
+    let estimator_tap = std::mem::replace(&mut taps.estimator, Tap::off());
+    let service = EstimatorService::spawn_recorded(
+        &cfg.vision,
+        &cfg.estimator,
+        now,
+        10_000,
+        Box::new(estimator_tap),
+    )
+    .map_err(Failure::system)?;
     let ingest = service
         .local_addr()
         .ok_or_else(|| Failure::system("the ingest socket is not bound"))?;
@@ -343,24 +374,42 @@ fn cutting_trial(
         cfg.tasks.cutting.centre(),
     )
     .map_err(Failure::input)?;
+    if let Some(r) = recorder.as_mut() {
+        r.session(&SessionMsg {
+            command: "run".into(),
+            clock: ClockKind::Monotonic,
+            start_ns,
+            pipeline: Some(PipelineMsg {
+                estimator: cfg.estimator.clone(),
+                sync: cfg.sync.clone(),
+                arm_start_m: ready.pose.translation,
+                centre_m: cfg.tasks.cutting.centre(),
+            }),
+        })
+        .map_err(Failure::system)?;
+    }
+    let recorder = recorder
+        .map(Recorder::spawn)
+        .transpose()
+        .map_err(|e| Failure::system(format!("cannot start the recorder thread: {e}")))?;
     let inputs = ReleaseInputs {
-        forecasts: EstimateInbox {
+        forecasts: taps.release.around(EstimateInbox {
             reader: service.reader(),
             seen: 0,
-        },
-        completions: CompletionInbox {
+        }),
+        completions: taps.release.around(CompletionInbox {
             events: client.take_completions(),
             failures: failure_tx,
             failures_dropped: 0,
-        },
-        steps: step_rx,
+        }),
+        steps: taps.release.around(step_rx),
         arm_ready: arm_ready.clone(),
         stop: stop.clone(),
     };
-    let port = DvrkPort {
+    let port = taps.release.around(DvrkPort {
         client,
         rotation: ready.pose.rotation,
-    };
+    });
     // Just below the platform loop, off its CPU (issue 13 §8: the RT CPU carries only the
     // RT loop), where another CPU exists.
     let online = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -371,8 +420,15 @@ fn cutting_trial(
             .map(|c| if online > 1 { (c + 1) % online } else { c }),
         ..platform_rt
     };
-    let release = ReleaseLoop::new(scheduler, inputs, port, event_tx, cfg.sync.poll_period_s)
-        .spawn(Arc::new(MonotonicClock), Some(release_rt), None)
+    let release_clock = taps.release.clock(Arc::new(MonotonicClock), arm_ready.clone());
+    let release = ReleaseLoop::<Estimate, _, _, _, _>::new(
+        scheduler,
+        inputs,
+        port,
+        event_tx,
+        cfg.sync.poll_period_s,
+    )
+    .spawn(Arc::new(release_clock), Some(release_rt), None)
         .map_err(|e| Failure::system(format!("cannot start the release thread: {e}")))?;
     for step in steps.iter().copied() {
         let _ = step_tx.try_push(step);
@@ -391,6 +447,7 @@ fn cutting_trial(
         std::thread::sleep(DRIVER_PERIOD);
         let t = now();
         if let Some(state) = arm_state.read() {
+            taps.session.put(SessionItem::Arm(state));
             let health = dvrk::link::health(&state, t, link_timeout_ns);
             arm_ready.store(health.is_ok(), Ordering::Release);
             // A FAULT, an arm error or an impossible pose stops the task, command in flight
@@ -405,6 +462,7 @@ fn cutting_trial(
             stopped.get_or_insert_with(|| format!("arm: {}", f.cause));
         }
         while let Some(event) = events.try_pop() {
+            taps.session.put(SessionItem::Decision(event));
             match event {
                 SyncEvent::Sent {
                     cmd: ArmCommand::Jaw { angle_rad, id },
@@ -510,7 +568,7 @@ fn cutting_trial(
 
     let errors: Vec<f64> = cuts.iter().map(|c| c.error_mm).collect();
     let ms = |ns: u64| ns as f64 * 1e-6;
-    Ok(RunSummary {
+    let summary = RunSummary {
         mode: cfg.sync.mode,
         finished: finished && cuts.len() == planned,
         stopped,
@@ -532,5 +590,7 @@ fn cutting_trial(
         },
         vision,
         dvrk,
-    })
+        recorded: None,
+    };
+    Ok((summary, recorder))
 }
