@@ -141,3 +141,35 @@ fn a_bad_mode_is_refused() {
             .contains("`sideways` is not a mode: none, full or intermittent")
     );
 }
+
+#[test]
+fn a_recorded_run_replays_identically() {
+    let dir = temp_dir("record");
+    let cfg = short_config(&dir);
+    let json = dir.join("summary.json");
+    let mcap = dir.join("run.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .args(["--json", json.to_str().unwrap(), "--time-limit", "60"])
+        .args(["--record", mcap.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    assert!(stderr.contains("dropped: estimator 0, release 0, session 0"), "{stderr}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(summary["recorded"]["dropped_release"], 0, "{summary}");
+    let replay = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args(["replay", mcap.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&replay.stdout);
+    assert_eq!(
+        replay.status.code(),
+        Some(0),
+        "{stdout}{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    assert!(stdout.contains("(run)") && stdout.contains("replay: identical"), "{stdout}");
+}

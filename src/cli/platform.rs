@@ -8,6 +8,7 @@ use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
 use crate::can::link::{CanLink, LinkReport};
 use crate::config::FirmwareConfig;
+use crate::record::record_platform;
 use crate::motion::{Profile, Ramped};
 use crate::rt::clock::{MonotonicClock, s_to_ns};
 use crate::rt::controller::{ControllerTiming, PlatformController, StopReason};
@@ -49,6 +50,9 @@ pub struct PlatformArgs {
     /// without it (or can.canopen_csp.clear_faults_at_boot) boot refuses to start.
     #[arg(long)]
     clear_faults: bool,
+    /// Record RT statistics (once a second) and the safety state as MCAP.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -243,18 +247,26 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     // The platform job uses only the CAN part.
     announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let settings = rt_settings(&cfg, args.require_rt);
-    let outcome = run_loop(
-        &cfg,
-        profile,
-        args.can.as_ref(),
-        settings,
-        cfg.rt.period_ns(),
-        MAX_LATENCY_US,
-        Shared {
-            counters: &LoopCounters::default(),
-            latch: Arc::new(Latch::new()),
-        },
-    )?;
+    let (counters, latch) = (LoopCounters::default(), Arc::new(Latch::new()));
+    let (outcome, recorded) = record_platform(args.record.as_deref(), &counters, &latch, || {
+        run_loop(
+            &cfg,
+            profile,
+            args.can.as_ref(),
+            settings,
+            cfg.rt.period_ns(),
+            MAX_LATENCY_US,
+            Shared {
+                counters: &counters,
+                latch: latch.clone(),
+            },
+        )
+    })
+    .map_err(Failure::system)?;
+    let outcome = outcome?;
+    if let Some(r) = recorded {
+        eprintln!("platform: {r}");
+    }
     print!("{}", summary_text(&outcome));
     println!("{}", can_text(&outcome));
     outcome.failure().map_or(Ok(()), Err)

@@ -13,4 +13,6 @@ pub mod writer;
 
 pub use replay::{Divergence, ReplayError, ReplayReport, replay};
 pub use tap::{EstimatorItem, ReleaseTap, SessionItem, Tap};
-pub use writer::{RecordError, RecordSummary, Recorder, RecorderThread, Taps, sample_platform};
+pub use writer::{
+    RecordError, RecordSummary, Recorder, RecorderThread, Taps, record_platform, sample_platform,
+};

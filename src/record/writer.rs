@@ -428,3 +428,36 @@ pub fn sample_platform(
         std::thread::sleep(SAMPLE_PERIOD);
     }
 }
+
+/// `platform --record`: runs `body` (the platform loop on `counters` and `latch`) with the
+/// platform sampler recording into `path` beside it; without a path, just `body`.
+pub fn record_platform<T>(
+    path: Option<&Path>,
+    counters: &LoopCounters,
+    latch: &Latch,
+    body: impl FnOnce() -> T,
+) -> Result<(T, Option<RecordSummary>), RecordError> {
+    let Some(path) = path else {
+        return Ok((body(), None));
+    };
+    let (mut recorder, mut taps) = Recorder::create(path)?;
+    recorder.session(&SessionMsg {
+        command: "platform".into(),
+        clock: channels::ClockKind::Monotonic,
+        start_ns: MonotonicClock.now_ns(),
+        pipeline: None,
+    })?;
+    let recorder = recorder.spawn().map_err(|source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let done = AtomicBool::new(false);
+    let out = std::thread::scope(|scope| {
+        let sampler = scope.spawn(|| sample_platform(counters, latch, &mut taps.platform, &done));
+        let out = body();
+        done.store(true, Ordering::Release);
+        sampler.join().map(|()| out)
+    })
+    .map_err(|_| RecordError::Panicked)?;
+    Ok((out, Some(recorder.finish()?)))
+}
