@@ -32,8 +32,8 @@ fn rewrite(
     mut edit: impl FnMut(&str, usize, &[u8]) -> Option<Vec<u8>>,
 ) {
     let bytes = std::fs::read(from).unwrap();
-    let mut out = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(to).unwrap()))
-        .unwrap();
+    let mut out =
+        mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(to).unwrap())).unwrap();
     let mut ids = BTreeMap::new();
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
@@ -50,8 +50,13 @@ fn rewrite(
                 s.name.clone()
             };
             let schema = out.add_schema(&name, &s.encoding, &s.data).unwrap();
-            out.add_channel(schema, &topic, &m.channel.message_encoding, &BTreeMap::new())
-                .unwrap()
+            out.add_channel(
+                schema,
+                &topic,
+                &m.channel.message_encoding,
+                &BTreeMap::new(),
+            )
+            .unwrap()
         });
         let n = counts.entry(topic.clone()).or_default();
         let data = edit(&topic, *n, &m.data);
@@ -91,7 +96,10 @@ fn the_kept_recording_replays_identically() {
     let r = replay(Path::new(KEPT)).unwrap();
     assert_eq!(r.divergence, None, "{r:?}");
     assert!(r.releases > 10 && r.deferrals > 0 && r.holds > 0, "{r:?}");
-    assert!(r.observations > 500 && r.estimates > 500 && r.cycles > 10_000, "{r:?}");
+    assert!(
+        r.observations > 500 && r.estimates > 500 && r.cycles > 10_000,
+        "{r:?}"
+    );
     let (code, stdout, stderr) = replay_cli(Path::new(KEPT));
     assert_eq!(code, Some(0), "{stdout}{stderr}");
     assert!(stdout.contains("replay: identical"), "{stdout}");
@@ -111,7 +119,10 @@ fn a_fresh_recording_replays_identically_and_leaves_the_trial_unchanged() {
         let (recorded, summary) = run_trial_recorded(&cfg, &spec, Some(&path)).unwrap();
         assert_eq!(recorded, run_trial(&cfg, &spec).unwrap(), "{mode:?}");
         let summary = summary.unwrap();
-        assert_eq!(summary.stats.dropped_estimator + summary.stats.dropped_release, 0);
+        assert_eq!(
+            summary.stats.dropped_estimator + summary.stats.dropped_release,
+            0
+        );
         let r = replay(&path).unwrap();
         assert_eq!(r.divergence, None, "{mode:?}: {r:?}");
         assert!(r.decisions > 0 && r.releases > 0, "{mode:?}: {r:?}");
@@ -140,7 +151,10 @@ fn one_changed_decision_is_reported_divergent() {
     assert!(d.recorded.contains("arm_not_ready"), "{d}");
     let (code, _, stderr) = replay_cli(&path);
     assert_eq!(code, Some(4), "{stderr}");
-    assert!(stderr.contains(&format!("replay diverged: decision {i}")), "{stderr}");
+    assert!(
+        stderr.contains(&format!("replay diverged: decision {i}")),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -171,10 +185,19 @@ fn bad_files_are_refused_with_the_reason() {
 
     let text = temp("not-mcap.mcap");
     std::fs::write(&text, "t,x,y,z\n0,0,0,0\n").unwrap();
-    assert!(matches!(replay(&text).unwrap_err(), ReplayError::Corrupt { .. }));
+    assert!(matches!(
+        replay(&text).unwrap_err(),
+        ReplayError::Corrupt { .. }
+    ));
 
     let missing = temp("missing.mcap");
-    rewrite(Path::new(KEPT), &missing, Some(channels::CYCLE), None, |_, _, _| None);
+    rewrite(
+        Path::new(KEPT),
+        &missing,
+        Some(channels::CYCLE),
+        None,
+        |_, _, _| None,
+    );
     let e = replay(&missing).unwrap_err();
     assert!(
         matches!(e, ReplayError::MissingChannel { topic, .. } if topic == channels::CYCLE),
@@ -182,7 +205,13 @@ fn bad_files_are_refused_with_the_reason() {
     );
 
     let wrong = temp("wrong-schema.mcap");
-    rewrite(Path::new(KEPT), &wrong, None, Some(channels::DECISION), |_, _, _| None);
+    rewrite(
+        Path::new(KEPT),
+        &wrong,
+        None,
+        Some(channels::DECISION),
+        |_, _, _| None,
+    );
     let e = replay(&wrong).unwrap_err();
     assert!(
         matches!(e, ReplayError::WrongSchema { topic, .. } if topic == channels::DECISION),
@@ -201,7 +230,13 @@ fn bad_files_are_refused_with_the_reason() {
     );
 
     let unfinished = temp("unfinished.mcap");
-    rewrite(Path::new(KEPT), &unfinished, Some(channels::RECORD_STATS), None, |_, _, _| None);
+    rewrite(
+        Path::new(KEPT),
+        &unfinished,
+        Some(channels::RECORD_STATS),
+        None,
+        |_, _, _| None,
+    );
     assert!(matches!(
         replay(&unfinished).unwrap_err(),
         ReplayError::MissingChannel { .. }

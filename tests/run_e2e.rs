@@ -156,7 +156,10 @@ fn a_recorded_run_replays_identically() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
-    assert!(stderr.contains("dropped: estimator 0, release 0, session 0"), "{stderr}");
+    assert!(
+        stderr.contains("dropped: estimator 0, release 0, session 0"),
+        "{stderr}"
+    );
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(summary["recorded"]["dropped_release"], 0, "{summary}");
@@ -171,5 +174,8 @@ fn a_recorded_run_replays_identically() {
         "{stdout}{}",
         String::from_utf8_lossy(&replay.stderr)
     );
-    assert!(stdout.contains("(run)") && stdout.contains("replay: identical"), "{stdout}");
+    assert!(
+        stdout.contains("(run)") && stdout.contains("replay: identical"),
+        "{stdout}"
+    );
 }

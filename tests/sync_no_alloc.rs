@@ -1,6 +1,7 @@
 //! Proof that the release thread does not allocate: a counting global allocator watches the
 //! thread running the release loop on real `Estimate` snapshots, in all three modes, through
-//! cutting trials with completions, servo streaming and deferrals.
+//! cutting trials with completions, servo streaming and deferrals; with its `--record` taps
+//! off and on (the recorder draining them on its own thread).
 
 mod alloc_counter;
 mod sync_common;
@@ -9,6 +10,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use intersync::estimator::{Estimate, Estimator, EstimatorConfig, LockState};
+use intersync::record::Recorder;
 use intersync::rt::clock::{Clock, SimClock};
 use intersync::sync::{
     ArmCommand, ArmPort, ArmSendError, Completion, Mode, ReleaseInputs, ReleaseLoop, Scheduler,
@@ -61,7 +63,25 @@ fn snapshots(span_s: u64) -> Vec<Estimate> {
 
 #[test]
 fn the_release_loop_does_not_allocate() {
-    let handle = std::thread::spawn(|| {
+    release_loop_trials(None);
+}
+
+#[test]
+fn the_recorded_release_loop_does_not_allocate() {
+    let dir = std::env::temp_dir().join(format!("intersync-sync-alloc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    release_loop_trials(Some(&dir));
+    for mode in ["Intermittent", "Full", "None"] {
+        let file = dir.join(format!("{mode}.mcap"));
+        assert!(std::fs::metadata(&file).unwrap().len() > 1_000, "{file:?}");
+    }
+}
+
+/// The three modes' trials, recorded into `record/MODE.mcap` when given; asserts no
+/// allocation on the release thread and that the trials did their work.
+fn release_loop_trials(record: Option<&std::path::Path>) {
+    let record = record.map(std::path::Path::to_path_buf);
+    let handle = std::thread::spawn(move || {
         let snaps = snapshots(40);
         assert!(snaps.iter().all(|e| e.state == LockState::Locked));
         let steps = cutting_steps(&CuttingConfig::default());
@@ -79,20 +99,31 @@ fn the_release_loop_does_not_allocate() {
             let (mut c_tx, c_rx) = HeapRb::<Completion>::new(16).split();
             let (mut s_tx, s_rx) = HeapRb::<Step>::new(64).split();
             let (e_tx, mut e_rx) = HeapRb::<SyncEvent>::new(256).split();
+            let file = record.as_ref().map(|d| d.join(format!("{mode:?}.mcap")));
+            let (recorder, taps) = Recorder::start(file.as_deref()).unwrap();
+            let recorder = recorder.map(|r| r.spawn().unwrap());
+            let ready = Arc::new(AtomicBool::new(true));
             let inputs = ReleaseInputs {
-                forecasts: f_rx,
-                completions: c_rx,
-                steps: s_rx,
-                arm_ready: Arc::new(AtomicBool::new(true)),
+                forecasts: taps.release.around(f_rx),
+                completions: taps.release.around(c_rx),
+                steps: taps.release.around(s_rx),
+                arm_ready: Arc::clone(&ready),
                 stop: Arc::new(AtomicBool::new(false)),
             };
-            let arm = FixedArm {
+            let arm = taps.release.around(FixedArm {
                 clock: Arc::clone(&clock),
                 last: None,
                 sent: 0,
-            };
+            });
+            let release_clock = taps.release.clock(Arc::clone(&clock), ready);
             let sched = Scheduler::new(&cfg, [0.0, -0.025, -0.1], [0.0, 0.0, -0.1]).unwrap();
-            let mut lp = ReleaseLoop::new(sched, inputs, arm, e_tx, cfg.poll_period_s);
+            let mut lp = ReleaseLoop::<Estimate, _, _, _, _>::new(
+                sched,
+                inputs,
+                arm,
+                e_tx,
+                cfg.poll_period_s,
+            );
             let end = snaps[snaps.len() - 1].t_ns;
             let (mut next_snap, mut next_step, mut seen) = (0, 0, 0);
             let mut pending: Option<Completion> = None;
@@ -109,11 +140,11 @@ fn the_release_loop_does_not_allocate() {
                     let _ = s_tx.try_push(steps[next_step % steps.len()]);
                     next_step += 1;
                 }
-                lp.cycle(clock.as_ref());
+                lp.cycle(&release_clock);
                 cycles += 1;
-                if lp.port().sent != seen {
-                    seen = lp.port().sent;
-                    if let Some((cmd, t)) = lp.port().last {
+                if lp.port().inner().sent != seen {
+                    seen = lp.port().inner().sent;
+                    if let Some((cmd, t)) = lp.port().inner().last {
                         let dur = match cmd {
                             ArmCommand::MoveCp { .. } => Some(350 * MS),
                             ArmCommand::Jaw { .. } => Some(80 * MS),
@@ -136,8 +167,14 @@ fn the_release_loop_does_not_allocate() {
                 }
                 while e_rx.try_pop().is_some() {}
             }
-            let report = lp.run(clock.as_ref(), Some(clock.now_ns()));
+            let report = lp.run(&release_clock, Some(clock.now_ns()));
             alloc_counter::unwatch();
+            if let Some(r) = recorder {
+                // Simulated time outruns the recorder's 10 ms drains here: the full tap
+                // drops and counts (never blocks), so only what was written is checked.
+                let summary = r.finish().unwrap();
+                assert!(summary.stats.messages > 10, "{summary}");
+            }
             results.push((mode, report, cycles));
         }
         (alloc_counter::allocations(), results)

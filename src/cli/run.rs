@@ -20,11 +20,11 @@ use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
 use crate::config::FirmwareConfig;
 use crate::dvrk::{self, CommandFailure};
+use crate::estimator::service::EstimatorService;
 use crate::estimator::{Estimate, LockState};
+use crate::motion::Profile;
 use crate::record::channels::{ClockKind, PipelineMsg, RecordStatsMsg, SessionMsg};
 use crate::record::{Recorder, RecorderThread, SessionItem, Tap, Taps, sample_platform};
-use crate::estimator::service::EstimatorService;
-use crate::motion::Profile;
 use crate::rt::clock::{Clock, MonotonicClock, ns_to_s};
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
@@ -160,9 +160,9 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let mut platform_tap = std::mem::replace(&mut taps.platform, Tap::off());
     let sampled = AtomicBool::new(false);
     let (mut summary, platform_failure, recorder) = std::thread::scope(|scope| {
-        let sampler = recorder
-            .is_some()
-            .then(|| scope.spawn(|| sample_platform(&counters, &latch, &mut platform_tap, &sampled)));
+        let sampler = recorder.is_some().then(|| {
+            scope.spawn(|| sample_platform(&counters, &latch, &mut platform_tap, &sampled))
+        });
         let platform = scope.spawn(|| {
             run_loop(
                 &cfg,
@@ -188,7 +188,15 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         let trial = if start_ns == 0 {
             Err(Failure::system("the platform loop did not start"))
         } else {
-            cutting_trial(&cfg, args, &truth, settings, start_ns, &latch, (recorder, taps))
+            cutting_trial(
+                &cfg,
+                args,
+                &truth,
+                settings,
+                start_ns,
+                &latch,
+                (recorder, taps),
+            )
         };
         // The trial is over: ramp home. Never a second request, which would quick-stop.
         PROCESS_STOP.request_ramp();
@@ -420,7 +428,9 @@ fn cutting_trial(
             .map(|c| if online > 1 { (c + 1) % online } else { c }),
         ..platform_rt
     };
-    let release_clock = taps.release.clock(Arc::new(MonotonicClock), arm_ready.clone());
+    let release_clock = taps
+        .release
+        .clock(Arc::new(MonotonicClock), arm_ready.clone());
     let release = ReleaseLoop::<Estimate, _, _, _, _>::new(
         scheduler,
         inputs,
@@ -429,7 +439,7 @@ fn cutting_trial(
         cfg.sync.poll_period_s,
     )
     .spawn(Arc::new(release_clock), Some(release_rt), None)
-        .map_err(|e| Failure::system(format!("cannot start the release thread: {e}")))?;
+    .map_err(|e| Failure::system(format!("cannot start the release thread: {e}")))?;
     for step in steps.iter().copied() {
         let _ = step_tx.try_push(step);
     }

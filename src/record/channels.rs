@@ -42,7 +42,10 @@ pub const RECORD_STATS: &str = "/record/stats";
 
 /// Every channel, with its schema's name and JSON Schema text.
 pub fn all() -> Vec<(&'static str, &'static str, String)> {
-    fn of<T: JsonSchema>(topic: &'static str, name: &'static str) -> (&'static str, &'static str, String) {
+    fn of<T: JsonSchema>(
+        topic: &'static str,
+        name: &'static str,
+    ) -> (&'static str, &'static str, String) {
         let schema = serde_json::to_string(&schema_for!(T)).unwrap_or_default();
         (topic, name, schema)
     }
@@ -355,7 +358,10 @@ pub enum CallMsg {
     /// A look at the step queue.
     Step { step: Option<StepMsg> },
     /// A command handed to the port, and its answer.
-    Send { command: CommandMsg, result: SendResult },
+    Send {
+        command: CommandMsg,
+        result: SendResult,
+    },
     /// The sleep the cycle ended with (its deadline).
     Sleep { dt_ns: i64 },
 }

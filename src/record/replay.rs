@@ -406,10 +406,7 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
             Some(_) if !diverged => {
                 let mut c = lock(&cursor);
                 let (i, call) = c.calls[c.pos];
-                c.diverge(
-                    &format!("{call:?} (cycle {i})"),
-                    "a new cycle".into(),
-                );
+                c.diverge(&format!("{call:?} (cycle {i})"), "a new cycle".into());
             }
             _ => break,
         }
@@ -463,7 +460,10 @@ impl Cursor {
         if self.divergence.is_some() {
             return;
         }
-        let cycle = self.calls.get(self.pos).map_or(self.cycle_ns.len(), |(i, _)| *i);
+        let cycle = self
+            .calls
+            .get(self.pos)
+            .map_or(self.cycle_ns.len(), |(i, _)| *i);
         let t_ns = self.cycle_ns.get(cycle).copied().unwrap_or(self.start_ns);
         self.divergence = Some(Divergence {
             at: format!("release cycle {cycle}"),
@@ -489,7 +489,8 @@ impl Cursor {
                 Some(call)
             }
             other => {
-                let recorded = other.map_or("the end of the recording".into(), |c| format!("{c:?}"));
+                let recorded =
+                    other.map_or("the end of the recording".into(), |c| format!("{c:?}"));
                 self.diverge(&recorded, replayed());
                 None
             }
@@ -556,7 +557,10 @@ impl ArmPort for Replayed<'_> {
         let replayed = || format!("Send {{ cmd: {cmd:?} }}");
         let mut c = lock(&self.cursor);
         match c.take(|k| matches!(k, ReleaseCall::Send { .. }), replayed) {
-            Some(ReleaseCall::Send { cmd: recorded, result }) => {
+            Some(ReleaseCall::Send {
+                cmd: recorded,
+                result,
+            }) => {
                 if recorded != *cmd {
                     c.pos -= 1;
                     let recorded = format!("{:?}", c.calls[c.pos].1);

@@ -99,15 +99,24 @@ impl crate::estimator::service::ServiceTap for Tap<EstimatorItem> {
 pub enum SessionItem {
     Decision(SyncEvent),
     Arm(ArmState),
-    Rt { t_ns: u64, counters: CounterSnapshot },
-    Safety { t_ns: u64, trip: Option<Trip> },
+    Rt {
+        t_ns: u64,
+        counters: CounterSnapshot,
+    },
+    Safety {
+        t_ns: u64,
+        trip: Option<Trip>,
+    },
 }
 
 /// One thing the release loop did, on its clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ReleaseCall {
     /// A clock read, with the arm-ready flag sampled with it.
-    Now { t_ns: u64, ready: bool },
+    Now {
+        t_ns: u64,
+        ready: bool,
+    },
     /// The estimate taken from the inbox (its time), or none.
     Forecast(Option<u64>),
     Completion(Option<Completion>),
@@ -168,10 +177,17 @@ pub struct Recorded<T> {
     tap: ReleaseTap,
 }
 
+impl<T> Recorded<T> {
+    pub fn inner(&self) -> &T {
+        &self.inner
+    }
+}
+
 impl<I: Inbox<Estimate>> Inbox<Estimate> for Recorded<I> {
     fn take(&mut self) -> Option<Estimate> {
         let e = self.inner.take();
-        self.tap.put(ReleaseCall::Forecast(e.as_ref().map(|e| e.t_ns)));
+        self.tap
+            .put(ReleaseCall::Forecast(e.as_ref().map(|e| e.t_ns)));
         e
     }
 }

@@ -18,10 +18,10 @@ use super::channels::{
     self, ArmCommandMsg, ArmStateMsg, CallMsg, CycleMsg, CyclesMsg, DecisionMsg, EstimateMsg,
     ObservationMsg, RecordStatsMsg, RtStatsMsg, SafetyMsg, SessionMsg,
 };
+use super::tap::{EstimatorItem, ReleaseCall, ReleaseTap, SessionItem, Tap, TapOut, tap};
 use crate::rt::clock::{Clock, MonotonicClock};
 use crate::rt::periodic::LoopCounters;
 use crate::safety::Latch;
-use super::tap::{EstimatorItem, ReleaseCall, ReleaseTap, SessionItem, Tap, TapOut, tap};
 
 /// Ring sizes: a second of camera and estimator traffic, and of 1 kHz release cycles (about
 /// five calls each), with room to spare for a writer that falls behind.
@@ -292,7 +292,11 @@ impl Recorder {
             ReleaseCall::Now { t_ns, .. } => t_ns,
             _ => self.last_now_ns,
         };
-        let calls = self.cycle.drain(..).map(|c| CallMsg::of(&c, t_ns)).collect();
+        let calls = self
+            .cycle
+            .drain(..)
+            .map(|c| CallMsg::of(&c, t_ns))
+            .collect();
         self.batch.push(CycleMsg { t_ns, calls });
         if t_ns.saturating_sub(self.batch[0].t_ns) >= CYCLE_BATCH_NS {
             self.write_batch()?;

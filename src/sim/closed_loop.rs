@@ -52,9 +52,9 @@ use crate::dvrk::{
 };
 use crate::estimator::{Estimate, Estimator, PushError};
 use crate::kinematics::Pose;
-use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
 use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
 use crate::record::{EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap};
+use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
 use crate::session::adapters::CompletionInbox;
 use crate::session::scoring::{CutLine, in_tissue};
 use crate::sim::camera::CameraModel;

@@ -117,7 +117,8 @@ pub fn run_all<P: Sync>(
                 seed: trial_seed(run_seed, experiment, &cond.key, trial),
                 time_limit_s,
             };
-            let file = record.map(|dir| dir.join(format!("{experiment}-{}-{trial}.mcap", cond.key)));
+            let file =
+                record.map(|dir| dir.join(format!("{experiment}-{}-{trial}.mcap", cond.key)));
             let result = run_trial_recorded(&cfg, &spec, file.as_deref()).map(|(r, _)| r);
             if result.is_err() {
                 failed.store(true, Ordering::Relaxed);
