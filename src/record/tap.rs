@@ -74,7 +74,9 @@ impl<T> TapOut<T> {
     }
 }
 
-/// What the estimator received and published, in its order.
+/// What the estimator received and published, in its order. Unboxed: the ring holds the
+/// estimates in place, so the estimator thread never allocates to record one.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 pub enum EstimatorItem {
     Observation { arrival_ns: u64, obs: Observation },
@@ -131,7 +133,14 @@ pub enum ReleaseCall {
 
 /// The release loop's tap, shared by its wrappers (all on the release thread).
 #[derive(Clone)]
-pub struct ReleaseTap(Option<(Arc<Mutex<Tap<ReleaseCall>>>, Arc<AtomicU64>)>);
+pub struct ReleaseTap(Option<SharedTap>);
+
+/// The ring, and the count of calls lost to a contended `try_lock`.
+#[derive(Clone)]
+struct SharedTap {
+    ring: Arc<Mutex<Tap<ReleaseCall>>>,
+    contended: Arc<AtomicU64>,
+}
 
 impl ReleaseTap {
     pub fn off() -> ReleaseTap {
@@ -139,12 +148,15 @@ impl ReleaseTap {
     }
 
     pub(super) fn of(tap: Tap<ReleaseCall>, contended: Arc<AtomicU64>) -> ReleaseTap {
-        ReleaseTap(Some((Arc::new(Mutex::new(tap)), contended)))
+        ReleaseTap(Some(SharedTap {
+            ring: Arc::new(Mutex::new(tap)),
+            contended,
+        }))
     }
 
     fn put(&self, call: ReleaseCall) {
-        if let Some((tap, contended)) = &self.0 {
-            match tap.try_lock() {
+        if let Some(SharedTap { ring, contended }) = &self.0 {
+            match ring.try_lock() {
                 Ok(mut t) => t.put(call),
                 Err(_) => {
                     contended.fetch_add(1, Ordering::Relaxed);
