@@ -32,20 +32,6 @@ const PROFILE: &str = "x";
 /// What the emulator's drives report as their actual position at power-on.
 const INITIAL_POSITION: i64 = 1000;
 
-fn hil_python() -> String {
-    let p = std::env::var("INTERSYNC_HIL_PYTHON").unwrap_or_else(|_| {
-        panic!(
-            "INTERSYNC_HIL_PYTHON is not set: run the tests with tools/test.sh, which creates \
-             the venv (target/hil-venv) with python-can, canopen and pyserial for this test"
-        )
-    });
-    assert!(
-        Path::new(&p).exists(),
-        "INTERSYNC_HIL_PYTHON={p} does not exist: run the tests with tools/test.sh"
-    );
-    p
-}
-
 fn tools() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/hil")
 }
@@ -85,18 +71,6 @@ fn cycles(log: &[(u64, Frame)], nodes: &[u8; 6]) -> Vec<Cycle> {
         }
     }
     out
-}
-
-/// The emulator child, killed if the test fails before it exits.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
 }
 
 fn json_i64s(v: &Value) -> Vec<i64> {

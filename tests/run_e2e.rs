@@ -2,32 +2,13 @@
 //! simulated camera sending real datagrams, the estimator, the release scheduler and the
 //! simulated arm over loopback UDP, for a two-cut trial.
 
+mod run_common;
+
 use std::process::Command;
 
-/// The embedded default with a faster, shorter trial: 20 mm at 0.25 Hz, a 12 s estimator
-/// window, two 5 mm cuts, ephemeral ports so tests can run side by side.
+/// The short trial of tests/run_common.
 fn short_config(dir: &std::path::Path) -> std::path::PathBuf {
-    let base = include_str!("../firmware_cfg/default.toml")
-        .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
-        .replace("length_m = 0.05 ", "length_m = 0.01 ")
-        .replace(
-            "[estimator]\n",
-            "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
-        );
-    let extra = r#"
-[motion.profiles.quick.sine]
-x = { amplitude_m = 0.02, frequency_hz = 0.25 }
-
-[vision]
-listen = "127.0.0.1:0"
-
-[dvrk]
-listen = "127.0.0.1:0"
-"#;
-    let path = dir.join("short.toml");
-    std::fs::write(&path, format!("{base}{extra}")).unwrap();
-    path
+    run_common::short_config(dir, "short.toml", "127.0.0.1:0", "")
 }
 
 fn temp_dir(tag: &str) -> std::path::PathBuf {

@@ -5,6 +5,7 @@
 //! 4). Each checks the documented exit status and the one-line reason.
 
 mod can_common;
+mod run_common;
 
 use can_common::*;
 use std::io::{BufRead, BufReader};
@@ -12,34 +13,10 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-/// `intersync run` on a short trial (as tests/run_e2e.rs) with `inject` under `[can.sim]`.
+/// `intersync run` on the short trial with `inject` under `[can.sim]`.
 fn run_config(dir: &TempDir, inject: &str) -> std::path::PathBuf {
-    let base = include_str!("../firmware_cfg/default.toml")
-        .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
-        .replace("length_m = 0.05 ", "length_m = 0.01 ")
-        .replace(
-            "[estimator]\n",
-            "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
-        );
-    let extra = format!(
-        r#"
-[motion.profiles.quick.sine]
-x = {{ amplitude_m = 0.02, frequency_hz = 0.25 }}
-
-[vision]
-listen = "127.0.0.1:0"
-
-[dvrk]
-listen = "127.0.0.1:0"
-
-[can.sim]
-inject = [{inject}]
-"#
-    );
-    let path = dir.join("run.toml");
-    std::fs::write(&path, format!("{base}{extra}")).unwrap();
-    path
+    let extra = format!("\n[can.sim]\ninject = [{inject}]\n");
+    run_common::short_config(&dir.0, "run.toml", "127.0.0.1:0", &extra)
 }
 
 #[test]
@@ -183,32 +160,6 @@ fn a_drive_in_fault_at_boot_is_refused_unless_faults_may_be_cleared() {
         "{}",
         cleared.stdout
     );
-}
-
-fn hil_python() -> String {
-    let p = std::env::var("INTERSYNC_HIL_PYTHON").unwrap_or_else(|_| {
-        panic!(
-            "INTERSYNC_HIL_PYTHON is not set: run the tests with tools/test.sh, which creates \
-             the venv (target/hil-venv) with python-can, canopen and pyserial for this test"
-        )
-    });
-    assert!(
-        Path::new(&p).exists(),
-        "INTERSYNC_HIL_PYTHON={p} does not exist: run the tests with tools/test.sh"
-    );
-    p
-}
-
-/// The emulator child, killed if the test fails before it exits.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
 }
 
 #[test]

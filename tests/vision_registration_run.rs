@@ -6,30 +6,15 @@
 //! error shows in the cuts: the registration is the design's one source of the frame, so a
 //! wrong one is not detected but measured (SAFETY.md, "Camera-to-arm registration").
 
+mod run_common;
+
 use std::process::Command;
 
-/// The short trial of tests/run_e2e.rs (20 mm along x at 0.25 Hz, two 5 mm cuts) seen by a
+/// The short trial of tests/run_common (20 mm along x at 0.25 Hz, two 5 mm cuts) seen by a
 /// camera above the platform looking down (x and y swapped, z flipped, 0.38 m away).
 fn config(dir: &std::path::Path, mount_error: &str) -> std::path::PathBuf {
-    let base = include_str!("../firmware_cfg/default.toml")
-        .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
-        .replace("length_m = 0.05 ", "length_m = 0.01 ")
-        .replace(
-            "[estimator]\n",
-            "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
-        );
     let extra = format!(
         r#"
-[motion.profiles.quick.sine]
-x = {{ amplitude_m = 0.02, frequency_hz = 0.25 }}
-
-[vision]
-listen = "127.0.0.1:0"
-
-[dvrk]
-listen = "127.0.0.1:0"
-
 [camera]
 mount_error = {mount_error}
 
@@ -38,9 +23,7 @@ camera_from_base = [[0.0, -1.0, 0.0, 0.012], [-1.0, 0.0, 0.0, -0.004], [0.0, 0.0
 marker_home_in_camera = [0.01, -0.02, 0.35, 0.0, 0.0, 0.0]
 "#
     );
-    let path = dir.join("registered.toml");
-    std::fs::write(&path, format!("{base}{extra}")).unwrap();
-    path
+    run_common::short_config(dir, "registered.toml", "127.0.0.1:0", &extra)
 }
 
 /// Runs the trial; returns the JSON summary and the exit status.

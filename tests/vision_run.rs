@@ -3,6 +3,8 @@
 //! ingest port. The trial must finish unharmed and the summary (text and `--json`) must
 //! report what was dropped and who.
 
+mod run_common;
+
 use intersync::vision::datagram::encode;
 use intersync::vision::ingest::monotonic_now_ns;
 use intersync::vision::{ALL_AXES_VALID, Observation};
@@ -13,31 +15,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-/// The embedded default with the short trial of `tests/run_e2e.rs`, the ingest on `port`.
+/// The short trial of tests/run_common, the ingest on `port`.
 fn short_config(dir: &std::path::Path, port: u16) -> std::path::PathBuf {
-    let base = include_str!("../firmware_cfg/default.toml")
-        .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
-        .replace("length_m = 0.05 ", "length_m = 0.01 ")
-        .replace(
-            "[estimator]\n",
-            "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
-        );
-    let extra = format!(
-        r#"
-[motion.profiles.quick.sine]
-x = {{ amplitude_m = 0.02, frequency_hz = 0.25 }}
-
-[vision]
-listen = "127.0.0.1:{port}"
-
-[dvrk]
-listen = "127.0.0.1:0"
-"#
-    );
-    let path = dir.join("short.toml");
-    std::fs::write(&path, format!("{base}{extra}")).unwrap();
-    path
+    run_common::short_config(dir, "short.toml", &format!("127.0.0.1:{port}"), "")
 }
 
 #[test]

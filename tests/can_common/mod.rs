@@ -152,3 +152,30 @@ pub fn counter(text: &str, key: &str) -> u64 {
         .parse()
         .unwrap_or_else(|_| panic!("`{key}` has no number in:\n{text}"))
 }
+
+/// The python with python-can, canopen and pyserial for the interop tests (INTERSYNC_HIL_PYTHON).
+pub fn hil_python() -> String {
+    let p = std::env::var("INTERSYNC_HIL_PYTHON").unwrap_or_else(|_| {
+        panic!(
+            "INTERSYNC_HIL_PYTHON is not set: run the tests with tools/test.sh, which creates \
+             the venv (target/hil-venv) with python-can, canopen and pyserial for this test"
+        )
+    });
+    assert!(
+        Path::new(&p).exists(),
+        "INTERSYNC_HIL_PYTHON={p} does not exist: run the tests with tools/test.sh"
+    );
+    p
+}
+
+/// The emulator child, killed if the test fails before it exits.
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
