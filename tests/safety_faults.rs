@@ -1,8 +1,8 @@
-//! Faults injected through the binary (issue 13): a stalled release thread during `run`
-//! (its heartbeat is lost: the platform ramps home, exit 3), a stalled RT loop (the process
-//! ends, exit 4), a drive in Fault at boot (refused without `--clear-faults`, accepted with
-//! it, 0x603F reported either way) and an slcan peer that closes mid-run (quick stop, exit
-//! 4). Each checks the documented exit status and the one-line reason.
+//! Faults injected through the binary (issue 13): a stalled release, estimator,
+//! vision-ingest or dVRK-receiver thread during `run` (its heartbeat is lost: the platform
+//! ramps home, exit 3), a stalled RT loop (the process ends, exit 4), a drive in Fault at
+//! boot (refused without `--clear-faults`, accepted with it, 0x603F reported either way) and
+//! an slcan peer that closes mid-run (quick stop, exit 4). Each checks the documented exit status and the one-line reason.
 
 mod can_common;
 mod run_common;
@@ -19,12 +19,14 @@ fn run_config(dir: &TempDir, inject: &str) -> std::path::PathBuf {
     run_common::short_config(&dir.0, "run.toml", "127.0.0.1:0", &extra)
 }
 
-#[test]
-fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
-    let dir = TempDir::new("safety-release-stall");
+/// `intersync run` with `fault` injected 1 s into the trial for 30 s: the stalled thread's
+/// heartbeat is lost, the latch names `source`, the platform ramps home, exit 3, and the
+/// trial does not go on.
+fn a_stalled_thread_ramps_the_platform_home(tag: &str, fault: &str, source: &str) {
+    let dir = TempDir::new(tag);
     let cfg = run_config(
         &dir,
-        r#"{ at_s = 1.0, fault = "release-stall", for_s = 30.0 }"#,
+        &format!(r#"{{ at_s = 1.0, fault = "{fault}", for_s = 30.0 }}"#),
     );
     let r = intersync(
         &[
@@ -36,7 +38,7 @@ fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
         ],
         Duration::from_secs(90),
     );
-    let reason = "safety fault (release thread): heartbeat lost (thread dead or stalled)";
+    let reason = format!("safety fault ({source}): heartbeat lost (thread dead or stalled)");
     assert_eq!(r.status.code(), Some(3), "{}\n{}", r.stdout, r.stderr);
     assert!(
         r.stderr
@@ -62,6 +64,38 @@ fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
         "the trial did not go on: {}",
         r.stdout
     );
+}
+
+#[test]
+fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home(
+        "safety-release-stall",
+        "release-stall",
+        "release thread",
+    );
+}
+
+#[test]
+fn a_stalled_estimator_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home(
+        "safety-estimator-stall",
+        "estimator-stall",
+        "estimator",
+    );
+}
+
+#[test]
+fn a_stalled_vision_ingest_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home(
+        "safety-ingest-stall",
+        "ingest-stall",
+        "camera ingest",
+    );
+}
+
+#[test]
+fn a_stalled_dvrk_receiver_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home("safety-dvrk-stall", "dvrk-stall", "dVRK link");
 }
 
 #[test]

@@ -256,8 +256,10 @@ impl Default for RawConfig {
 /// makes the RT thread panic inside its CAN send at that time (the bus's transmit half
 /// runs on it), to test that a panic on the RT thread is caught and turned into a fault;
 /// `rt-stall` (no `node`) blocks the RT thread there for `for_s` (default: for good) and
-/// `release-stall` (no `node`, `intersync run` only) blocks the release thread for `for_s`
-/// (default: for good), to test that a stalled thread's lost heartbeat stops the platform.
+/// `release-stall`, `estimator-stall`, `ingest-stall` and `dvrk-stall` (no `node`,
+/// `intersync run` only) block the release thread, the estimator thread, the vision-ingest
+/// thread or the dVRK receiver for `for_s` (default: for good), counted from the trial's
+/// t = 0, to test that a stalled thread's lost heartbeat stops the platform.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
@@ -324,7 +326,7 @@ pub struct SimInjection {
     /// EMCY error code (`emcy` only).
     #[serde(default)]
     pub code: Option<u16>,
-    /// How long the bus stays stalled (`bus-stall` only; default: to the end).
+    /// How long the stall lasts (`bus-stall`, `rt-stall`, the thread stalls; default: to the end).
     #[serde(default)]
     pub for_s: Option<f64>,
 }
@@ -342,6 +344,25 @@ pub enum SimFault {
     RtStall,
     /// `intersync run`'s release thread blocks for `for_s` (its heartbeat stops).
     ReleaseStall,
+    /// `intersync run`'s estimator thread blocks for `for_s` (its heartbeat stops).
+    EstimatorStall,
+    /// `intersync run`'s vision-ingest thread blocks for `for_s` (its heartbeat stops).
+    IngestStall,
+    /// `intersync run`'s dVRK receiver thread blocks for `for_s` (its heartbeat stops).
+    DvrkStall,
+}
+
+impl SimFault {
+    /// Whether this stalls one of `intersync run`'s pipeline threads (not the bus or a drive).
+    pub fn is_pipeline_stall(self) -> bool {
+        matches!(
+            self,
+            SimFault::ReleaseStall
+                | SimFault::EstimatorStall
+                | SimFault::IngestStall
+                | SimFault::DvrkStall
+        )
+    }
 }
 
 /// Bitrates an slcan adapter can be set to with `S0`..`S8`.
@@ -537,10 +558,10 @@ impl CanConfig {
                     format!("{} must be a finite number ≥ 0", inj.at_s),
                 ));
             }
-            let drive_fault = !matches!(
+            let drive_fault = !(matches!(
                 inj.fault,
-                SimFault::BusStall | SimFault::RtPanic | SimFault::RtStall | SimFault::ReleaseStall
-            );
+                SimFault::BusStall | SimFault::RtPanic | SimFault::RtStall
+            ) || inj.fault.is_pipeline_stall());
             match inj.node {
                 None if drive_fault => {
                     return Err((
@@ -575,7 +596,7 @@ impl CanConfig {
                 Some(_) if drive_fault || inj.fault == SimFault::RtPanic => {
                     return Err((
                         key("for_s"),
-                        "only a bus-stall, rt-stall or release-stall takes for_s".into(),
+                        "only a bus-stall, rt-stall or thread stall (release-, estimator-, ingest-, dvrk-stall) takes for_s".into(),
                     ));
                 }
                 Some(d) if !(d.is_finite() && d > 0.0) => {
@@ -838,5 +859,32 @@ mod tests {
         .unwrap();
         assert_eq!(c.validate(), Ok(()));
         assert_eq!(c.sim.inject[1].fault, SimFault::ReleaseStall);
+        let c: CanConfig = toml::from_str(
+            "[sim]\ninject = [{ at_s = 1, fault = \"estimator-stall\", for_s = 3 }, { at_s = 1, fault = \"ingest-stall\" }, { at_s = 1, fault = \"dvrk-stall\", for_s = 2 }]",
+        )
+        .unwrap();
+        c.validate().unwrap();
+        assert_eq!(
+            c.sim.inject.iter().map(|i| i.fault).collect::<Vec<_>>(),
+            [
+                SimFault::EstimatorStall,
+                SimFault::IngestStall,
+                SimFault::DvrkStall
+            ]
+        );
+        for stall in ["estimator-stall", "ingest-stall", "dvrk-stall"] {
+            assert_eq!(
+                bad(&format!(
+                    "[sim]\ninject = [{{ node = 2, at_s = 1, fault = \"{stall}\" }}]"
+                )),
+                "sim.inject[0].node"
+            );
+            assert_eq!(
+                bad(&format!(
+                    "[sim]\ninject = [{{ at_s = 1, fault = \"{stall}\", for_s = -1 }}]"
+                )),
+                "sim.inject[0].for_s"
+            );
+        }
     }
 }

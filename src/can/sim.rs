@@ -138,7 +138,11 @@ impl Injections {
                     continue;
                 }
                 SimFault::RtPanic | SimFault::RtStall => continue, // the transmit half does it
-                SimFault::ReleaseStall => continue,                // `run`'s release thread does it
+                // `run`'s pipeline threads do it
+                SimFault::ReleaseStall
+                | SimFault::EstimatorStall
+                | SimFault::IngestStall
+                | SimFault::DvrkStall => continue,
                 SimFault::Emcy => InjectedFault::Emcy(inj.code.unwrap_or(DEFAULT_INJECTED_EMCY)),
                 SimFault::HeartbeatStop => InjectedFault::StopHeartbeat,
                 SimFault::Stall => InjectedFault::Stall,

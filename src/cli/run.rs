@@ -335,6 +335,40 @@ fn vision_lines(v: &DropCounters) -> String {
     out
 }
 
+/// An injected stall (`[can.sim] inject`, sim backend) of the std thread named `thread`:
+/// from `from` until `until` (CLOCK_MONOTONIC ns).
+#[derive(Debug, Clone, Copy)]
+struct ThreadStall {
+    thread: &'static str,
+    from: u64,
+    until: u64,
+}
+
+/// The clock of the estimator service's threads and the dVRK receiver: CLOCK_MONOTONIC,
+/// except that a thread a [`ThreadStall`] names blocks in the first read that falls in the
+/// stall's window, until its end or until the trial stops. The stalls are fixed at start and
+/// the thread's name is looked at only inside a window: a read allocates nothing.
+#[derive(Clone)]
+struct PipelineClock {
+    stalls: Arc<[ThreadStall]>,
+    stop: Arc<AtomicBool>,
+}
+
+impl PipelineClock {
+    fn now_ns(&self) -> u64 {
+        let t = MonotonicClock.now_ns();
+        for s in self.stalls.iter() {
+            if (s.from..s.until).contains(&t) && std::thread::current().name() == Some(s.thread) {
+                while MonotonicClock.now_ns() < s.until && !self.stop.load(Ordering::Acquire) {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                return MonotonicClock.now_ns();
+            }
+        }
+        t
+    }
+}
+
 /// Whose progress counter a pipeline heartbeat follows.
 #[derive(Debug, Clone, Copy)]
 enum Progress {
@@ -357,8 +391,47 @@ fn cutting_trial(
 ) -> Result<RunSummary, Failure> {
     let now = || MonotonicClock.now_ns();
     let pose_at = |t_ns: u64| truth.pose_at(ns_to_s(t_ns.saturating_sub(start_ns)));
-    let service = EstimatorService::spawn(&cfg.vision, &cfg.estimator, now, 10_000)
-        .map_err(Failure::system)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let simulated_bus = *args.can.as_ref().unwrap_or(&cfg.can.backend) == Backend::Sim;
+    // From `at_s` after the profile's t = 0, for `for_s` or to the end.
+    let stall_window = |fault| {
+        cfg.can
+            .sim
+            .inject
+            .iter()
+            .find(|i| simulated_bus && i.fault == fault)
+            .map(|i| {
+                let from = start_ns.saturating_add(s_to_ns(i.at_s));
+                (
+                    from,
+                    i.for_s
+                        .map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))),
+                )
+            })
+    };
+    // The threads' names, as their modules spawn them.
+    let stalls: Vec<ThreadStall> = [
+        (SimFault::EstimatorStall, "estimator"),
+        (SimFault::IngestStall, "vision-ingest"),
+        (SimFault::DvrkStall, "dvrk-client-rx"),
+    ]
+    .into_iter()
+    .filter_map(|(fault, thread)| {
+        stall_window(fault).map(|(from, until)| ThreadStall {
+            thread,
+            from,
+            until,
+        })
+    })
+    .collect();
+    let clock = PipelineClock {
+        stalls: stalls.into(),
+        stop: stop.clone(),
+    };
+    let pipeline_now = move || clock.now_ns();
+    let service =
+        EstimatorService::spawn(&cfg.vision, &cfg.estimator, pipeline_now.clone(), 10_000)
+            .map_err(Failure::system)?;
     let ingest = service
         .local_addr()
         .ok_or_else(|| Failure::system("the ingest socket is not bound"))?;
@@ -380,7 +453,7 @@ fn cutting_trial(
     let dvrk::DvrkLink {
         mut client,
         sim: sim_arm,
-    } = dvrk::start(&cfg.dvrk, now).map_err(Failure::system)?;
+    } = dvrk::start(&cfg.dvrk, pipeline_now).map_err(Failure::system)?;
     let ready = client
         .wait_ready(5_000_000_000, now)
         .map_err(Failure::system)?;
@@ -396,7 +469,6 @@ fn cutting_trial(
         HeapRb::<SyncEvent>::new(cfg.sync.queue_capacity.max(4096)).split();
     let (failure_tx, mut failures) = HeapRb::<CommandFailure>::new(16).split();
     let arm_ready = Arc::new(AtomicBool::new(true));
-    let stop = Arc::new(AtomicBool::new(false));
     let scheduler = Scheduler::new(
         &cfg.sync,
         ready.pose.translation,
@@ -404,21 +476,7 @@ fn cutting_trial(
     )
     .map_err(Failure::input)?;
     let release_polls = Arc::new(AtomicU64::new(0));
-    let simulated_bus = *args.can.as_ref().unwrap_or(&cfg.can.backend) == Backend::Sim;
-    let release_stall = cfg
-        .can
-        .sim
-        .inject
-        .iter()
-        .find(|i| simulated_bus && i.fault == SimFault::ReleaseStall)
-        .map(|i| {
-            let from = start_ns.saturating_add(s_to_ns(i.at_s));
-            (
-                from,
-                i.for_s
-                    .map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))),
-            )
-        });
+    let release_stall = stall_window(SimFault::ReleaseStall);
     let inputs = ReleaseInputs {
         forecasts: Polled {
             inner: EstimateInbox {
