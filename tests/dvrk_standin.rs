@@ -9,6 +9,8 @@
 //! Needs INTERSYNC_HIL_PYTHON (tools/test.sh sets it; the stand-in uses the standard
 //! library only); without it these tests fail, as the CAN interop test does.
 
+mod run_common;
+
 use serde_json::Value;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -48,31 +50,10 @@ fn free_port() -> u16 {
 /// after a line `[sync]` in it).
 fn config(dir: &Path, port: u16, cutting: &str) -> PathBuf {
     let (cutting, sync) = cutting.split_once("[sync]\n").unwrap_or((cutting, ""));
-    let base = include_str!("../firmware_cfg/default.toml")
+    let text = run_common::short_trial("127.0.0.1:0", &format!("127.0.0.1:{port}"))
         .replace("[tasks.cutting]\n", &format!("[tasks.cutting]\n{cutting}"))
         .replace("[sync]\n", &format!("[sync]\n{sync}"))
-        .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
-        .replace("length_m = 0.05 ", "length_m = 0.01 ")
-        .replace(
-            "[estimator]\n",
-            "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
-        );
-    let text = format!(
-        "{base}
-[motion.profiles.quick.sine]
-x = {{ amplitude_m = 0.02, frequency_hz = 0.25 }}
-
-[vision]
-listen = \"127.0.0.1:0\"
-
-[dvrk]
-listen = \"127.0.0.1:{port}\"
-
-[dvrk.sim]
-enabled = false
-"
-    );
+        + "\n[dvrk.sim]\nenabled = false\n";
     let path = dir.join("standin.toml");
     std::fs::write(&path, text).unwrap();
     path

@@ -1,16 +1,16 @@
 //! The short `intersync run` trial shared by the tests through the binary (tests/run_e2e.rs,
-//! tests/vision_run.rs, tests/vision_registration_run.rs, tests/safety_faults.rs): the
-//! embedded default with a faster, shorter trial — 20 mm along x at 0.25 Hz, a 12 s
-//! estimator window, two 5 mm cuts, a 0.5 s stop ramp — and the dVRK on an ephemeral port
-//! so tests can run side by side.
+//! tests/vision_run.rs, tests/vision_registration_run.rs, tests/safety_faults.rs,
+//! tests/dvrk_standin.rs): the embedded default with a faster, shorter trial — 20 mm along x
+//! at 0.25 Hz, a 12 s estimator window, two 5 mm cuts, a 0.5 s stop ramp — on ports of the
+//! test's choosing, so tests can run side by side.
 
 #![allow(dead_code)] // each test crate uses a different subset
 
 use std::path::{Path, PathBuf};
 
-/// The short trial with the vision ingest on `vision_listen` and `extra` appended, written
-/// to `dir/name`.
-pub fn short_config(dir: &Path, name: &str, vision_listen: &str, extra: &str) -> PathBuf {
+/// The short trial's config text, the vision ingest on `vision_listen` and the arm link on
+/// `dvrk_listen`.
+pub fn short_trial(vision_listen: &str, dvrk_listen: &str) -> String {
     let base = include_str!("../../firmware_cfg/default.toml")
         .replace("profile = \"x\"", "profile = \"quick\"")
         .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
@@ -19,8 +19,8 @@ pub fn short_config(dir: &Path, name: &str, vision_listen: &str, extra: &str) ->
             "[estimator]\n",
             "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
         );
-    let trial = format!(
-        r#"
+    format!(
+        r#"{base}
 [motion.profiles.quick.sine]
 x = {{ amplitude_m = 0.02, frequency_hz = 0.25 }}
 
@@ -28,10 +28,16 @@ x = {{ amplitude_m = 0.02, frequency_hz = 0.25 }}
 listen = "{vision_listen}"
 
 [dvrk]
-listen = "127.0.0.1:0"
+listen = "{dvrk_listen}"
 "#
-    );
+    )
+}
+
+/// The short trial (the arm link on an ephemeral port) with the vision ingest on
+/// `vision_listen` and `extra` appended, written to `dir/name`.
+pub fn short_config(dir: &Path, name: &str, vision_listen: &str, extra: &str) -> PathBuf {
     let path = dir.join(name);
-    std::fs::write(&path, format!("{base}{trial}{extra}")).unwrap();
+    let text = short_trial(vision_listen, "127.0.0.1:0");
+    std::fs::write(&path, format!("{text}{extra}")).unwrap();
     path
 }
