@@ -1,10 +1,11 @@
-//! Faults injected through the binary (issue 13): a stalled release thread during `run`
-//! (its heartbeat is lost: the platform ramps home, exit 3), a stalled RT loop (the process
-//! ends, exit 4), a drive in Fault at boot (refused without `--clear-faults`, accepted with
-//! it, 0x603F reported either way) and an slcan peer that closes mid-run (quick stop, exit
-//! 4). Each checks the documented exit status and the one-line reason.
+//! Faults injected through the binary (issue 13): a stalled release, estimator,
+//! vision-ingest or dVRK-receiver thread during `run` (its heartbeat is lost: the platform
+//! ramps home, exit 3), a stalled RT loop (the process ends, exit 4), a drive in Fault at
+//! boot (refused without `--clear-faults`, accepted with it, 0x603F reported either way) and
+//! an slcan peer that closes mid-run (quick stop, exit 4). Each checks the documented exit status and the one-line reason.
 
 mod can_common;
+mod run_common;
 
 use can_common::*;
 use std::io::{BufRead, BufReader};
@@ -12,42 +13,20 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-/// `intersync run` on a short trial (as tests/run_e2e.rs) with `inject` under `[can.sim]`.
+/// `intersync run` on the short trial with `inject` under `[can.sim]`.
 fn run_config(dir: &TempDir, inject: &str) -> std::path::PathBuf {
-    let base = include_str!("../firmware_cfg/default.toml")
-        .replace("profile = \"x\"", "profile = \"quick\"")
-        .replace("stop_ramp_s = 2.0", "stop_ramp_s = 0.5")
-        .replace("length_m = 0.05 ", "length_m = 0.01 ")
-        .replace(
-            "[estimator]\n",
-            "[estimator]\nwindow_s = 12.0\nband_hz = [0.2, 2.0]\n",
-        );
-    let extra = format!(
-        r#"
-[motion.profiles.quick.sine]
-x = {{ amplitude_m = 0.02, frequency_hz = 0.25 }}
-
-[vision]
-listen = "127.0.0.1:0"
-
-[dvrk]
-listen = "127.0.0.1:0"
-
-[can.sim]
-inject = [{inject}]
-"#
-    );
-    let path = dir.join("run.toml");
-    std::fs::write(&path, format!("{base}{extra}")).unwrap();
-    path
+    let extra = format!("\n[can.sim]\ninject = [{inject}]\n");
+    run_common::short_config(&dir.0, "run.toml", "127.0.0.1:0", &extra)
 }
 
-#[test]
-fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
-    let dir = TempDir::new("safety-release-stall");
+/// `intersync run` with `fault` injected 1 s into the trial for 30 s: the stalled thread's
+/// heartbeat is lost, the latch names `source`, the platform ramps home, exit 3, and the
+/// trial does not go on.
+fn a_stalled_thread_ramps_the_platform_home(tag: &str, fault: &str, source: &str) {
+    let dir = TempDir::new(tag);
     let cfg = run_config(
         &dir,
-        r#"{ at_s = 1.0, fault = "release-stall", for_s = 30.0 }"#,
+        &format!(r#"{{ at_s = 1.0, fault = "{fault}", for_s = 30.0 }}"#),
     );
     let r = intersync(
         &[
@@ -59,7 +38,7 @@ fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
         ],
         Duration::from_secs(90),
     );
-    let reason = "safety fault (release thread): heartbeat lost (thread dead or stalled)";
+    let reason = format!("safety fault ({source}): heartbeat lost (thread dead or stalled)");
     assert_eq!(r.status.code(), Some(3), "{}\n{}", r.stdout, r.stderr);
     assert!(
         r.stderr
@@ -85,6 +64,38 @@ fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
         "the trial did not go on: {}",
         r.stdout
     );
+}
+
+#[test]
+fn a_stalled_release_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home(
+        "safety-release-stall",
+        "release-stall",
+        "release thread",
+    );
+}
+
+#[test]
+fn a_stalled_estimator_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home(
+        "safety-estimator-stall",
+        "estimator-stall",
+        "estimator",
+    );
+}
+
+#[test]
+fn a_stalled_vision_ingest_thread_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home(
+        "safety-ingest-stall",
+        "ingest-stall",
+        "camera ingest",
+    );
+}
+
+#[test]
+fn a_stalled_dvrk_receiver_loses_its_heartbeat_and_the_platform_ramps_home() {
+    a_stalled_thread_ramps_the_platform_home("safety-dvrk-stall", "dvrk-stall", "dVRK link");
 }
 
 #[test]
@@ -183,32 +194,6 @@ fn a_drive_in_fault_at_boot_is_refused_unless_faults_may_be_cleared() {
         "{}",
         cleared.stdout
     );
-}
-
-fn hil_python() -> String {
-    let p = std::env::var("INTERSYNC_HIL_PYTHON").unwrap_or_else(|_| {
-        panic!(
-            "INTERSYNC_HIL_PYTHON is not set: run the tests with tools/test.sh, which creates \
-             the venv (target/hil-venv) with python-can, canopen and pyserial for this test"
-        )
-    });
-    assert!(
-        Path::new(&p).exists(),
-        "INTERSYNC_HIL_PYTHON={p} does not exist: run the tests with tools/test.sh"
-    );
-    p
-}
-
-/// The emulator child, killed if the test fails before it exits.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
 }
 
 #[test]
