@@ -5,14 +5,15 @@
 //! A tap that is off ([`Tap::off`], [`ReleaseTap::off`]) costs one branch per call, so the
 //! pipeline is built the same way with or without `--record`.
 //!
-//! The release loop's five inputs and outputs share one ring, so the calls keep the order
-//! they were made in. They all run on the release thread; the ring sits behind a `Mutex` that
-//! is only ever `try_lock`ed: one atomic exchange, uncontended, that never waits (a failed
-//! `try_lock` would count as a drop).
+//! The release loop's clock, inboxes and arm port share one ring, so the calls keep the
+//! order they were made in: a bounded lock-free queue (`crossbeam_queue::ArrayQueue`), which
+//! every wrapper can push to through a shared reference, so the release thread takes no lock.
 
 use std::ops::Deref;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+
+use crossbeam_queue::ArrayQueue;
 
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
@@ -137,13 +138,31 @@ pub enum ReleaseCall {
 
 /// The release loop's tap, shared by its wrappers (all on the release thread).
 #[derive(Clone)]
-pub struct ReleaseTap(Option<SharedTap>);
+pub struct ReleaseTap(Option<Arc<ReleaseRing>>);
 
-/// The ring, and the count of calls lost to a contended `try_lock`.
-#[derive(Clone)]
-struct SharedTap {
-    ring: Arc<Mutex<Tap<ReleaseCall>>>,
-    contended: Arc<AtomicU64>,
+/// The release loop's ring and the count of calls dropped because it was full; the recorder
+/// pops from it.
+pub(super) struct ReleaseRing {
+    queue: ArrayQueue<ReleaseCall>,
+    dropped: AtomicU64,
+}
+
+impl ReleaseRing {
+    /// A ring of `capacity` calls (allocated here, once).
+    pub(super) fn new(capacity: usize) -> Arc<ReleaseRing> {
+        Arc::new(ReleaseRing {
+            queue: ArrayQueue::new(capacity.max(1)),
+            dropped: AtomicU64::new(0),
+        })
+    }
+
+    pub(super) fn pop(&self) -> Option<ReleaseCall> {
+        self.queue.pop()
+    }
+
+    pub(super) fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
 }
 
 impl ReleaseTap {
@@ -151,21 +170,15 @@ impl ReleaseTap {
         ReleaseTap(None)
     }
 
-    pub(super) fn of(tap: Tap<ReleaseCall>, contended: Arc<AtomicU64>) -> ReleaseTap {
-        ReleaseTap(Some(SharedTap {
-            ring: Arc::new(Mutex::new(tap)),
-            contended,
-        }))
+    pub(super) fn of(ring: &Arc<ReleaseRing>) -> ReleaseTap {
+        ReleaseTap(Some(Arc::clone(ring)))
     }
 
     fn put(&self, call: ReleaseCall) {
-        if let Some(SharedTap { ring, contended }) = &self.0 {
-            match ring.try_lock() {
-                Ok(mut t) => t.put(call),
-                Err(_) => {
-                    contended.fetch_add(1, Ordering::Relaxed);
-                }
-            }
+        if let Some(ring) = &self.0
+            && ring.queue.push(call).is_err()
+        {
+            ring.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
 

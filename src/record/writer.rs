@@ -7,7 +7,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -18,7 +18,9 @@ use super::channels::{
     self, ArmCommandMsg, ArmStateMsg, CallMsg, CycleMsg, CyclesMsg, DecisionMsg, EstimateMsg,
     ObservationMsg, RecordStatsMsg, RtStatsMsg, SafetyMsg, SessionMsg,
 };
-use super::tap::{EstimatorItem, ReleaseCall, ReleaseTap, SessionItem, Tap, TapOut, tap};
+use super::tap::{
+    EstimatorItem, ReleaseCall, ReleaseRing, ReleaseTap, SessionItem, Tap, TapOut, tap,
+};
 use crate::rt::clock::{Clock, MonotonicClock};
 use crate::rt::periodic::LoopCounters;
 use crate::safety::Latch;
@@ -103,8 +105,7 @@ pub struct Recorder {
     out: mcap::Writer<BufWriter<File>>,
     ids: BTreeMap<&'static str, u16>,
     estimator: TapOut<EstimatorItem>,
-    release: TapOut<ReleaseCall>,
-    release_contended: Arc<AtomicU64>,
+    release: Arc<ReleaseRing>,
     session: TapOut<SessionItem>,
     platform: TapOut<SessionItem>,
     /// The release cycle being assembled (its calls on the absolute clock), and the batch
@@ -159,17 +160,15 @@ impl Recorder {
             ids.insert(topic, id);
         }
         let (estimator, estimator_out) = tap(ESTIMATOR_CAPACITY);
-        let (release, release_out) = tap(RELEASE_CAPACITY);
+        let release = ReleaseRing::new(RELEASE_CAPACITY);
         let (session_tap, session_out) = tap(SESSION_CAPACITY);
         let (platform_tap, platform_out) = tap(PLATFORM_CAPACITY);
-        let contended = Arc::new(AtomicU64::new(0));
         let recorder = Recorder {
             path: path.to_path_buf(),
             out,
             ids,
             estimator: estimator_out,
-            release: release_out,
-            release_contended: Arc::clone(&contended),
+            release: Arc::clone(&release),
             session: session_out,
             platform: platform_out,
             cycle: Vec::with_capacity(16),
@@ -180,7 +179,7 @@ impl Recorder {
         };
         let taps = Taps {
             estimator,
-            release: ReleaseTap::of(release, contended),
+            release: ReleaseTap::of(&release),
             session: session_tap,
             platform: platform_tap,
         };
@@ -323,8 +322,7 @@ impl Recorder {
         let mut stats = RecordStatsMsg {
             messages: self.messages + 1,
             dropped_estimator: self.estimator.dropped(),
-            dropped_release: self.release.dropped()
-                + self.release_contended.load(Ordering::Relaxed),
+            dropped_release: self.release.dropped(),
             dropped_session: self.session.dropped() + self.platform.dropped(),
         };
         let end_ns = self.last_now_ns;
