@@ -160,6 +160,19 @@ fn a_full_trial_tracks_with_servo_cp_and_finishes_against_the_real_streamer_sema
 }
 
 #[test]
+fn an_arm_that_is_enabled_before_its_first_pose_is_waited_for_not_planned_from_the_origin() {
+    // The stand-in reports ENABLED for a second before it publishes any measured_cp. The
+    // scheduler starts from the arm's pose, so start-up must wait for one: before, full
+    // mode ramped from (0, 0, 0) and had its first set-point refused (a CI flake whenever
+    // the state came in before the pose).
+    let o = run("no-pose", "full", "", &["--pose-after", "1.0"]);
+    assert!(o.ok, "{}", o.context());
+    assert_eq!(o.summary["finished"], true, "{}", o.context());
+    assert_eq!(o.summary["increments"], 2, "{}", o.context());
+    assert_eq!(o.summary["goals_refused"], 0, "{}", o.context());
+}
+
+#[test]
 fn an_intermittent_trial_finishes_against_the_real_streamer_semantics() {
     // The real PSM limits, State written as an integer (cisst 1.2.x).
     let o = run(

@@ -48,6 +48,10 @@ pub enum ArmError {
         "dVRK arm: nothing received from the streamer yet (is it running and sending to this host?)"
     )]
     NotConnected,
+    #[error(
+        "dVRK arm: no measured_cp received yet, so the arm's position is unknown (is the streamer publishing measured_cp?)"
+    )]
+    NoPose,
     #[error("dVRK link: no datagram from the streamer for {silent_ms} ms (limit {limit_ms} ms)")]
     LinkTimeout { silent_ms: u64, limit_ms: u64 },
     #[error("dVRK arm: in FAULT state; clear the fault on the dVRK console and re-home")]

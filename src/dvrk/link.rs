@@ -181,6 +181,10 @@ pub fn health(state: &ArmState, now_ns: u64, link_timeout_ns: u64) -> Result<(),
     if state.last_rx_ns == 0 || state.state_ns == 0 {
         return Err(ArmError::NotConnected);
     }
+    // Nothing may move, nor the scheduler plan from, an arm whose position is not known.
+    if state.pose_ns == 0 {
+        return Err(ArmError::NoPose);
+    }
     let silent = now_ns.saturating_sub(state.last_rx_ns);
     if silent > link_timeout_ns {
         return Err(ArmError::LinkTimeout {
@@ -845,13 +849,16 @@ mod tests {
     fn state_words_round_trip_and_health_rules() {
         let mut s = ArmState::default();
         assert_eq!(health(&s, 10, 5), Err(ArmError::NotConnected));
-        s.pose.translation = [0.1, -0.2, 0.3];
         s.operating = OperatingState {
             mode: ArmMode::Enabled,
             is_homed: true,
             is_busy: true,
         };
-        (s.pose_ns, s.state_ns, s.last_rx_ns, s.jaw_rad) = (7, 8, 9, 0.25);
+        (s.state_ns, s.last_rx_ns, s.jaw_rad) = (8, 9, 0.25);
+        // Enabled and homed, but no measured_cp yet: the arm's position is unknown.
+        assert_eq!(health(&s, 12, 5), Err(ArmError::NoPose));
+        s.pose.translation = [0.1, -0.2, 0.3];
+        s.pose_ns = 7;
         assert_eq!(ArmState::from_words(&s.to_words()), s);
         assert_eq!(health(&s, 12, 5), Ok(()));
         assert!(matches!(

@@ -41,7 +41,9 @@ impl ArmPort for DvrkPort {
         };
         sent.map(|_| ()).map_err(|e| match e {
             ArmError::SendWouldBlock { .. } => ArmSendError::WouldBlock,
-            ArmError::NotConnected | ArmError::LinkTimeout { .. } => ArmSendError::Disconnected,
+            ArmError::NotConnected | ArmError::NoPose | ArmError::LinkTimeout { .. } => {
+                ArmSendError::Disconnected
+            }
             _ => ArmSendError::Rejected,
         })
     }

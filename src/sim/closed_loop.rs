@@ -357,7 +357,9 @@ impl SimArm {
             && let Err(e) = health(self.link.state(), now_ns, self.link_timeout_ns)
         {
             return Err(match e {
-                ArmError::NotConnected | ArmError::LinkTimeout { .. } => ArmSendError::Disconnected,
+                ArmError::NotConnected | ArmError::NoPose | ArmError::LinkTimeout { .. } => {
+                    ArmSendError::Disconnected
+                }
                 _ => ArmSendError::Rejected,
             });
         }

@@ -26,7 +26,8 @@ goal (IK failure) starts nothing: it sends only the error message and IsBusy fal
 servo_cp switches to position mode: any trajectory stops, IsBusy clears, and the joints
 track the set-point no faster than their velocity limits (the arm's PID cannot jump). hold stops where the arm is.
 
-Faults and forgeries for tests (each at most once): --fault-after S (FAULT state),
+Faults and forgeries for tests (each at most once): --pose-after S (no measured_cp for the
+first S seconds, while operating_state already reports ENABLED), --fault-after S (FAULT state),
 --forge-pose-after S (the streamer itself sends measured_cp (0.3, -0.4, 0.5) m), and
 --attack {redirect,flap,pose} --attack-after S (a second socket on another port sends
 jaw/measured_js, a busy flap, or a wild measured_cp to the destination every period).
@@ -258,6 +259,7 @@ def main():
     ap.add_argument("--initial", type=float, nargs=3, default=[0.0, 0.0, -0.12], metavar=("X", "Y", "Z"))
     ap.add_argument("--initial-jaw", type=float, default=0.0)
     ap.add_argument("--duration", type=float, default=600.0)
+    ap.add_argument("--pose-after", type=float, default=0.0)
     ap.add_argument("--fault-after", type=float)
     ap.add_argument("--forge-pose-after", type=float)
     ap.add_argument("--attack", choices=["redirect", "flap", "pose"])
@@ -324,7 +326,7 @@ def main():
             forged = True
             c["forged"] += 1
             send(measured_cp(arm, t, [0.3, -0.4, 0.5]))
-        else:
+        elif t >= args.pose_after:
             send(measured_cp(arm, t))
         send(operating_state(arm, t, args.state_encoding))
         send(jaw_js(arm, t))
