@@ -2,31 +2,38 @@
 //! and debridement also on a recording, `--motion`), and `patient` over a directory of
 //! traces (`--traces`). Runs the trials on worker threads with a progress bar on stderr,
 //! writes `NAME.md`, `NAME.json` and `NAME.svg` into `--out`, and prints the table and the
-//! real-time factor.
+//! real-time factor. With `--shard K/N` it runs one slice of the trials and writes
+//! `NAME.shard-K-of-N.json` instead; `intersync sim merge` renders the slices' outputs.
 
 use std::num::NonZero;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::builder::PossibleValuesParser;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::Failure;
 use super::motion::MotionArgs;
-use super::{Failure, load_config};
+use crate::config::{ConfigError, DEFAULT_NAME, DEFAULT_TOML, FirmwareConfig};
 use crate::sim::closed_loop::SimError;
 use crate::sim::experiments::config::MAX_TRIALS;
+use crate::sim::experiments::shard::{self, ConfigText, RunIdentity, Shard, ShardFile};
 use crate::sim::experiments::{
-    self, Experiment, ExperimentError, Options, Progress, TrialError, WriteError, prepare, write,
+    self, Experiment, ExperimentError, Options, Output, Progress, TrialError, Trials, WriteError,
+    prepare, write,
 };
 
 /// The name that runs every experiment in turn.
 const ALL: &str = "all";
 
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct SimArgs {
+    #[command(subcommand)]
+    command: Option<SimCommand>,
     /// The experiment to run, or `all` for each in turn.
-    #[arg(value_parser = experiment_names())]
-    experiment: String,
+    #[arg(value_parser = experiment_names(), required = true)]
+    experiment: Option<String>,
     /// Trials per condition (default: the experiment's `[experiments]` setting).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=i64::from(MAX_TRIALS)))]
     trials: Option<u32>,
@@ -53,6 +60,28 @@ pub struct SimArgs {
     /// `intersync replay`).
     #[arg(long, value_name = "DIR")]
     record: Option<PathBuf>,
+    /// Run only slice K of N of the trials (1 ≤ K ≤ N; every N-th trial from the K-th) and
+    /// write `EXPERIMENT.shard-K-of-N.json` into `--out`; `intersync sim merge` joins the N
+    /// slices. For batch engines: e.g. `--shard $((JOB_COMPLETION_INDEX+1))/N`.
+    #[arg(long, value_name = "K/N", value_parser = clap::value_parser!(Shard))]
+    shard: Option<Shard>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum SimCommand {
+    /// Join the slices of a sharded run (`--shard K/N`) into the outputs one run writes.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct MergeArgs {
+    /// Directories holding the slices (`EXPERIMENT.shard-K-of-N.json`), of one or more
+    /// experiments.
+    #[arg(required = true, value_name = "DIR")]
+    dirs: Vec<PathBuf>,
+    /// Directory the tables, JSON and figures are written into.
+    #[arg(long, default_value = "sim-out")]
+    out: PathBuf,
 }
 
 fn experiment_names() -> PossibleValuesParser {
@@ -91,8 +120,17 @@ impl Progress for TrialBar {
     }
 }
 
-/// A bad config, recording, traces directory or option is the user's input; anything else
-/// is the simulator's.
+/// Told nothing (a merge runs no trial).
+struct Quiet;
+
+impl Progress for Quiet {
+    fn planned(&self, _: usize) {}
+
+    fn trial_done(&self) {}
+}
+
+/// A bad config, recording, traces directory, option or slice is the user's input; anything
+/// else is the simulator's.
 fn failure(e: ExperimentError) -> Failure {
     match &e {
         ExperimentError::Trial(TrialError::Sim {
@@ -101,7 +139,8 @@ fn failure(e: ExperimentError) -> Failure {
         })
         | ExperimentError::Recording { .. }
         | ExperimentError::Traces(_)
-        | ExperimentError::Options { .. } => Failure::input(e),
+        | ExperimentError::Options { .. }
+        | ExperimentError::Slices { .. } => Failure::input(e),
         _ => Failure::system(e),
     }
 }
@@ -111,9 +150,32 @@ fn out_failure(e: WriteError) -> Failure {
     Failure::system(format!("--out {e}"))
 }
 
+/// The config at `path` (or the embedded default) as written, and validated.
+fn config_text(path: Option<&Path>) -> Result<(ConfigText, FirmwareConfig), Failure> {
+    let text = match path {
+        Some(p) => ConfigText {
+            source: p.display().to_string(),
+            text: std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
+                file: p.display().to_string(),
+                reason: e.to_string(),
+            })?,
+        },
+        None => ConfigText {
+            source: DEFAULT_NAME.to_string(),
+            text: DEFAULT_TOML.to_string(),
+        },
+    };
+    let cfg = FirmwareConfig::parse(&text.source, &text.text)?;
+    Ok((text, cfg))
+}
+
 pub fn sim(args: &SimArgs) -> Result<(), Failure> {
-    let cfg = load_config(args.config.as_deref())?;
-    let chosen: Vec<Experiment> = match Experiment::from_name(&args.experiment) {
+    if let Some(SimCommand::Merge(merge_args)) = &args.command {
+        return merge(merge_args);
+    }
+    let name = args.experiment.as_deref().unwrap_or(ALL);
+    let (config, cfg) = config_text(args.config.as_deref())?;
+    let chosen: Vec<Experiment> = match Experiment::from_name(name) {
         Some(e) => vec![e],
         None => Experiment::ALL.to_vec(),
     };
@@ -146,28 +208,115 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
         std::fs::create_dir_all(dir)
             .map_err(|e| Failure::system(format!("--record {}: {e}", dir.display())))?;
     }
+    let trials = args.shard.map_or(Trials::All, Trials::Shard);
     for experiment in chosen {
         let bar = TrialBar::new(experiment);
         let started = Instant::now();
-        let outcome = experiments::run(&cfg, experiment, &options, &bar);
+        let outcome = experiments::run(&cfg, experiment, &options, &trials, &bar);
         bar.0.finish_and_clear();
         let report = outcome.map_err(failure)?;
         let wall_s = started.elapsed().as_secs_f64();
-        let written = write(&args.out, experiment.name(), &report.rendered).map_err(out_failure)?;
-        println!("{}", report.rendered.markdown);
-        println!(
-            "sim {}: {} trials, {:.0} simulated s in {:.2} s wall ({:.0}× real time)",
-            experiment.name(),
-            report.trials,
+        let speed = format!(
+            "{:.0} simulated s in {wall_s:.2} s wall ({:.0}× real time)",
             report.simulated_s,
-            wall_s,
             report.simulated_s / wall_s.max(1e-9),
         );
+        let written = match report.output {
+            Output::Rendered(rendered) => {
+                println!("{}", rendered.markdown);
+                println!(
+                    "sim {}: {} trials, {speed}",
+                    experiment.name(),
+                    report.trials
+                );
+                write(&args.out, experiment.name(), &rendered).map_err(out_failure)?
+            }
+            Output::Shard {
+                shard,
+                planned,
+                trials,
+            } => {
+                println!(
+                    "sim {}: shard {shard}, {} of {planned} trials, {speed}",
+                    experiment.name(),
+                    report.trials
+                );
+                let run = RunIdentity {
+                    experiment: experiment.name().to_string(),
+                    version: env!("CARGO_PKG_VERSION").to_string(),
+                    seed: options.seed,
+                    trials: options.trials,
+                    config: config.clone(),
+                    motion: options.recording.clone(),
+                    traces: options.traces.as_ref().map(|d| d.display().to_string()),
+                };
+                let file = ShardFile::new(run, shard, planned, trials);
+                vec![shard::write(&args.out, &file).map_err(out_failure)?]
+            }
+        };
         let paths: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
         eprintln!("intersync sim: wrote {}", paths.join(", "));
     }
     if let Some(dir) = &args.record {
         eprintln!("intersync sim: recorded each trial into {}", dir.display());
+    }
+    Ok(())
+}
+
+/// `intersync sim merge DIR... --out DIR`: per experiment found, its slices checked to be
+/// one whole run, then rendered as that run renders them.
+fn merge(args: &MergeArgs) -> Result<(), Failure> {
+    let files = shard::read(&args.dirs).map_err(Failure::input)?;
+    let mut runs = shard::assemble(files).map_err(Failure::input)?;
+    let order = |name: &str| {
+        Experiment::ALL
+            .iter()
+            .chain(&[Experiment::Patient])
+            .position(|e| e.name() == name)
+    };
+    runs.sort_by_key(|r| order(&r.run.experiment));
+    prepare(&args.out).map_err(out_failure)?;
+    for slices in runs {
+        let run = &slices.run;
+        let Some(experiment) = Experiment::from_name(&run.experiment) else {
+            return Err(Failure::input(format!(
+                "sim merge: unknown experiment `{}` in the slices",
+                run.experiment
+            )));
+        };
+        let version = env!("CARGO_PKG_VERSION");
+        if run.version != version {
+            return Err(Failure::input(format!(
+                "sim merge {}: the slices were made by intersync {}, this is {version}",
+                run.experiment, run.version
+            )));
+        }
+        let cfg = FirmwareConfig::parse(&run.config.source, &run.config.text)?;
+        let options = Options {
+            trials: run.trials,
+            seed: run.seed,
+            jobs: 1,
+            recording: run.motion.clone(),
+            traces: run.traces.as_ref().map(PathBuf::from),
+            record: None,
+        };
+        let trials = Trials::Merged(slices.trials);
+        let report =
+            experiments::run(&cfg, experiment, &options, &trials, &Quiet).map_err(failure)?;
+        let Output::Rendered(rendered) = &report.output else {
+            return Err(Failure::system(format!(
+                "sim merge {}: the merge rendered no output",
+                run.experiment
+            )));
+        };
+        println!("{}", rendered.markdown);
+        println!(
+            "sim merge {}: {} trials from {} shards, {:.0} simulated s",
+            run.experiment, report.trials, slices.count, report.simulated_s
+        );
+        let written = write(&args.out, experiment.name(), rendered).map_err(out_failure)?;
+        let paths: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
+        eprintln!("intersync sim merge: wrote {}", paths.join(", "));
     }
     Ok(())
 }

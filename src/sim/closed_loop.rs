@@ -40,7 +40,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapProd, HeapRb};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::config::FirmwareConfig;
@@ -102,7 +102,7 @@ impl SimError {
 }
 
 /// The task a trial performs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Task {
     /// `tasks.cutting`: cut the line in increments; scored per cut.
@@ -123,7 +123,7 @@ pub struct TrialSpec {
 }
 
 /// Why a trial ended before its last step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Stopped {
     /// Cut `increment` (1-based) was `error_mm` from the line, beyond `disengage_m`.
     Disengaged { increment: usize, error_mm: f64 },
@@ -156,7 +156,7 @@ impl std::fmt::Display for Stopped {
 }
 
 /// One cut of a cutting trial.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Cut {
     /// Simulated time since the profile's start, s.
     pub t_s: f64,
@@ -165,7 +165,7 @@ pub struct Cut {
 }
 
 /// One grasp attempt of a debridement trial.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Grasp {
     /// Index into `tasks.debridement.inclusions_m`.
     pub inclusion: usize,
@@ -177,8 +177,8 @@ pub struct Grasp {
     pub success: bool,
 }
 
-/// One trial's outcome.
-#[derive(Debug, Clone, PartialEq)]
+/// One trial's outcome (serialised whole in a shard's partial result, `sim --shard`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrialResult {
     pub task: Task,
     pub mode: Mode,

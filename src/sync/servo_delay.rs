@@ -37,7 +37,7 @@ pub struct MeasuredPose {
 }
 
 /// What the learner holds, for reports (`intersync run`'s summary and `--json`).
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct ServoDelaySummary {
     /// The delay in use, s: learned, or the prior.
     pub delay_s: f64,

@@ -5,8 +5,8 @@
 //!
 //! Owns: the `[experiments]` section ([`config`]), how a condition changes the config
 //! ([`setup`]), the per-trial seeds ([`seed`]) and offsets into a recording ([`recording`]),
-//! running trials on worker threads ([`runner`]), and each experiment's tables, JSON and
-//! figure (one file each). May not touch: the closed loop itself
+//! running trials on worker threads ([`runner`]), splitting a run into shards and merging
+//! them ([`shard`]), and each experiment's tables, JSON and figure (one file each). May not touch: the closed loop itself
 //! ([`crate::sim::closed_loop`]), which it only calls.
 
 pub mod config;
@@ -23,12 +23,14 @@ mod report;
 mod runner;
 mod seed;
 mod setup;
+pub mod shard;
 mod stats;
 mod summary;
 
-use thiserror::Error;
-
+use std::collections::HashMap;
 use std::path::PathBuf;
+
+use thiserror::Error;
 
 pub use config::ExperimentsConfig;
 pub use patient::TracesError;
@@ -41,7 +43,8 @@ use crate::motion::PlaybackSpec;
 use crate::sim::closed_loop::TrialResult;
 use crate::sync::Mode;
 use report::RenderError;
-use runner::Condition;
+use runner::{Condition, TrialId};
+use shard::{Shard, ShardTrial};
 
 /// One of the experiments.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -108,13 +111,39 @@ pub struct Options {
     pub record: Option<PathBuf>,
 }
 
+/// Which of an experiment's trials a call of [`run`] runs.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Trials {
+    /// Every one; the outputs are rendered.
+    All,
+    /// Shard K of N (`--shard K/N`): its trials' results come back, not rendered.
+    Shard(Shard),
+    /// None: each planned trial's result is given (the slices of a sharded run, `sim
+    /// merge`), each exactly once; the outputs are rendered as by [`Trials::All`].
+    Merged(Vec<ShardTrial>),
+}
+
+/// What a call of [`run`] leaves.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Output {
+    /// The tables, JSON and figure ([`Trials::All`], [`Trials::Merged`]).
+    Rendered(Rendered),
+    /// Shard `shard`'s trials, in (condition, trial) order, of `planned` in the whole run.
+    Shard {
+        shard: Shard,
+        planned: usize,
+        trials: Vec<ShardTrial>,
+    },
+}
+
 /// An experiment's outcome.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Report {
     pub experiment: Experiment,
-    pub rendered: Rendered,
+    pub output: Output,
+    /// Trials run (or merged) by this call.
     pub trials: usize,
-    /// Simulated time of all trials together, s.
+    /// Their simulated time together, s.
     pub simulated_s: f64,
 }
 
@@ -136,6 +165,13 @@ pub enum ExperimentError {
         experiment: &'static str,
         reason: &'static str,
     },
+    #[error("sim merge {experiment}: condition `{condition}`, trial {trial}: {problem}")]
+    Slices {
+        experiment: &'static str,
+        condition: String,
+        trial: u32,
+        problem: &'static str,
+    },
     #[error("sim {experiment}: {source}")]
     Render {
         experiment: &'static str,
@@ -144,17 +180,20 @@ pub enum ExperimentError {
     },
 }
 
-/// Runs every trial of `experiment` under `cfg` and renders its outputs.
+/// Plans `experiment` under `cfg`, runs the trials `trials` says (or takes them as given),
+/// and renders its outputs unless it ran a shard.
 pub fn run(
     cfg: &FirmwareConfig,
     experiment: Experiment,
     options: &Options,
+    trials: &Trials,
     progress: &dyn Progress,
 ) -> Result<Report, ExperimentError> {
     let run = Run {
         experiment,
         cfg,
         options,
+        trials,
         progress,
     };
     let name = experiment.name();
@@ -218,12 +257,14 @@ struct Run<'a> {
     experiment: Experiment,
     cfg: &'a FirmwareConfig,
     options: &'a Options,
+    trials: &'a Trials,
     progress: &'a dyn Progress,
 }
 
 impl Run<'_> {
     /// Plans the experiment's conditions under the config (each run the configured number
-    /// of trials unless told otherwise), runs them, and renders the per-condition trials.
+    /// of trials unless told otherwise), runs or takes their trials, and renders them per
+    /// condition (or returns a shard's).
     fn execute<P: Sync>(
         &self,
         plan: impl FnOnce(&FirmwareConfig, Option<u32>) -> Vec<Condition<P>>,
@@ -231,25 +272,113 @@ impl Run<'_> {
     ) -> Result<Report, ExperimentError> {
         let name = self.experiment.name();
         let conditions = plan(self.cfg, self.options.trials);
-        let results = runner::run_all(
-            name,
-            &conditions,
+        let every = runner::every_trial(&conditions);
+        let results = match self.trials {
+            Trials::All => self.run_trials(&conditions, &every)?,
+            Trials::Merged(given) => self.given(&conditions, &every, given)?,
+            Trials::Shard(shard) => {
+                let work: Vec<TrialId> = (every.iter().enumerate())
+                    .filter(|(i, _)| shard.takes(*i))
+                    .map(|(_, id)| *id)
+                    .collect();
+                let results = self.run_trials(&conditions, &work)?;
+                let simulated_s = results.iter().fold(0.0, |s, r| s + r.time_s);
+                let trials: Vec<ShardTrial> = work
+                    .iter()
+                    .zip(results)
+                    .map(|(&(c, trial), result)| ShardTrial {
+                        condition: conditions[c].key.clone(),
+                        trial,
+                        result,
+                    })
+                    .collect();
+                return Ok(Report {
+                    experiment: self.experiment,
+                    trials: trials.len(),
+                    simulated_s,
+                    output: Output::Shard {
+                        shard: *shard,
+                        planned: every.len(),
+                        trials,
+                    },
+                });
+            }
+        };
+        let simulated_s = results.iter().fold(0.0, |s, r| s + r.time_s);
+        let trials = results.len();
+        let mut per_condition: Vec<Vec<TrialResult>> = conditions
+            .iter()
+            .map(|c| Vec::with_capacity(c.trials as usize))
+            .collect();
+        for (&(c, _), r) in every.iter().zip(results) {
+            per_condition[c].push(r);
+        }
+        let rendered =
+            render(&conditions, &per_condition).map_err(|source| ExperimentError::Render {
+                experiment: name,
+                source,
+            })?;
+        Ok(Report {
+            experiment: self.experiment,
+            output: Output::Rendered(rendered),
+            trials,
+            simulated_s,
+        })
+    }
+
+    /// Runs the trials `work` of `conditions`; their results in that order.
+    fn run_trials<P: Sync>(
+        &self,
+        conditions: &[Condition<P>],
+        work: &[TrialId],
+    ) -> Result<Vec<TrialResult>, ExperimentError> {
+        Ok(runner::run_all(
+            self.experiment.name(),
+            conditions,
+            work,
             self.options.seed,
             self.cfg.experiments.time_limit_s,
             self.options.jobs,
             self.progress,
             self.options.record.as_deref(),
-        )?;
-        let rendered = render(&conditions, &results).map_err(|source| ExperimentError::Render {
-            experiment: name,
-            source,
-        })?;
-        Ok(Report {
-            experiment: self.experiment,
-            rendered,
-            trials: results.iter().map(Vec::len).sum(),
-            simulated_s: results.iter().flatten().map(|r| r.time_s).sum(),
-        })
+        )?)
+    }
+
+    /// The results of the trials `every` of `conditions` from `given`, which must hold each
+    /// of them once and nothing else.
+    fn given<P>(
+        &self,
+        conditions: &[Condition<P>],
+        every: &[TrialId],
+        given: &[ShardTrial],
+    ) -> Result<Vec<TrialResult>, ExperimentError> {
+        let problem = |condition: &str, trial, problem| ExperimentError::Slices {
+            experiment: self.experiment.name(),
+            condition: condition.to_string(),
+            trial,
+            problem,
+        };
+        let mut by_id: HashMap<(&str, u32), &TrialResult> = HashMap::with_capacity(given.len());
+        for t in given {
+            if by_id.insert((&t.condition, t.trial), &t.result).is_some() {
+                return Err(problem(&t.condition, t.trial, "given twice"));
+            }
+        }
+        let results = every
+            .iter()
+            .map(|&(c, trial)| {
+                let key = conditions[c].key.as_str();
+                by_id
+                    .remove(&(key, trial))
+                    .cloned()
+                    .ok_or_else(|| problem(key, trial, "missing from the slices"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        // Name order, so that the error does not depend on the hash.
+        if let Some(&(condition, trial)) = by_id.keys().min() {
+            return Err(problem(condition, trial, "not a trial of this run's plan"));
+        }
+        Ok(results)
     }
 }
 

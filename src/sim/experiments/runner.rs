@@ -1,6 +1,7 @@
-//! Runs an experiment's trials on worker threads: each worker takes the next trial from a
-//! shared atomic index until none is left, and the results are put back in (condition,
-//! trial) order, so the outcome for a seed does not depend on the number of workers.
+//! Runs an experiment's trials (all, or a shard's) on worker threads: each worker takes the
+//! next trial from a shared atomic index until none is left, and the results are put back in
+//! (condition, trial) order, so the outcome for a seed does not depend on the number of
+//! workers.
 //!
 //! A trial that fails stops the workers from taking new ones; the failure reported is the
 //! first in (condition, trial) order among those that failed.
@@ -75,23 +76,31 @@ pub enum TrialError {
     Panicked { experiment: String },
 }
 
-/// Runs every trial of `conditions` on `jobs` threads (at least one), each recorded into
-/// `record` when given; returns, per condition, its trials in order.
+/// A trial of an experiment: (index of its condition, 1-based trial within it).
+pub type TrialId = (usize, u32);
+
+/// Every trial of `conditions`, in (condition, trial) order.
+pub fn every_trial<P>(conditions: &[Condition<P>]) -> Vec<TrialId> {
+    conditions
+        .iter()
+        .enumerate()
+        .flat_map(|(c, cond)| (1..=cond.trials).map(move |t| (c, t)))
+        .collect()
+}
+
+/// Runs the trials `work` of `conditions` on `jobs` threads (at least one), each recorded
+/// into `record` when given; returns their results in the order of `work`.
 #[allow(clippy::too_many_arguments)]
 pub fn run_all<P: Sync>(
     experiment: &str,
     conditions: &[Condition<P>],
+    work: &[TrialId],
     run_seed: u64,
     time_limit_s: f64,
     jobs: usize,
     progress: &dyn Progress,
     record: Option<&Path>,
-) -> Result<Vec<Vec<TrialResult>>, TrialError> {
-    let work: Vec<(usize, u32)> = conditions
-        .iter()
-        .enumerate()
-        .flat_map(|(c, cond)| (1..=cond.trials).map(move |t| (c, t)))
-        .collect();
+) -> Result<Vec<TrialResult>, TrialError> {
     progress.planned(work.len());
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
@@ -143,21 +152,18 @@ pub fn run_all<P: Sync>(
     .flatten()
     .collect::<Vec<_>>();
     finished.sort_by_key(|(i, _)| *i);
-    let mut out: Vec<Vec<TrialResult>> = conditions
-        .iter()
-        .map(|c| Vec::with_capacity(c.trials as usize))
-        .collect();
-    for (i, result) in finished {
-        let (c, trial) = work[i];
-        let r = result.map_err(|source| TrialError::Sim {
-            experiment: experiment.to_string(),
-            condition: conditions[c].key.clone(),
-            trial,
-            source,
-        })?;
-        out[c].push(r);
-    }
-    Ok(out)
+    finished
+        .into_iter()
+        .map(|(i, result)| {
+            let (c, trial) = work[i];
+            result.map_err(|source| TrialError::Sim {
+                experiment: experiment.to_string(),
+                condition: conditions[c].key.clone(),
+                trial,
+                source,
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -209,7 +215,9 @@ mod tests {
         bad.motion.profile = "broken".into();
         let conditions = [condition("good", good, 1), condition("bad", bad, 2)];
         let progress = Count::default();
-        let err = run_all("cutting", &conditions, 1, 60.0, 2, &progress, None).unwrap_err();
+        let work = every_trial(&conditions);
+        assert_eq!(work, [(0, 1), (1, 1), (1, 2)]);
+        let err = run_all("cutting", &conditions, &work, 1, 60.0, 2, &progress, None).unwrap_err();
         let TrialError::Sim {
             condition, trial, ..
         } = &err
