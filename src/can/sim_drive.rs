@@ -51,23 +51,120 @@ pub enum InjectedFault {
     Stall,
 }
 
+/// One object of the dictionary: its address, size in bytes and whether the master may
+/// write it.
 #[derive(Debug, Clone, Copy)]
-struct Entry {
+struct Object {
     index: u16,
     sub: u8,
     size: u8,
     writable: bool,
-    value: u32,
 }
 
-const fn e(index: u16, sub: u8, size: u8, writable: bool, value: u32) -> Entry {
-    Entry {
+const fn o(index: u16, sub: u8, size: u8, writable: bool) -> Object {
+    Object {
         index,
         sub,
         size,
         writable,
-        value,
     }
+}
+
+/// The dictionary's objects, sorted by (index, sub); `SimDrive::values` holds their values
+/// in this order. Every frame on the bus reads some of them, so the drive's own accesses go
+/// to fixed slots ([`at`]) and the master's (SDO, PDO mapping) to a binary search.
+const OBJECTS: [Object; 31] = [
+    o(0x1000, 0, 4, false),
+    o(0x1006, 0, 4, true),
+    o(0x1016, 0, 1, false),
+    o(0x1016, 1, 4, true),
+    o(0x1017, 0, 2, true),
+    o(0x1019, 0, 1, true),
+    o(0x1400, 1, 4, true),
+    o(0x1400, 2, 1, true),
+    o(0x1600, 0, 1, true),
+    o(0x1600, 1, 4, true),
+    o(0x1600, 2, 4, true),
+    o(0x1800, 1, 4, true),
+    o(0x1800, 2, 1, true),
+    o(0x1800, 6, 1, true),
+    o(0x1A00, 0, 1, true),
+    o(0x1A00, 1, 4, true),
+    o(0x1A00, 2, 4, true),
+    o(obj::ERROR_CODE, 0, 2, false),
+    o(obj::CONTROLWORD, 0, 2, true),
+    o(obj::STATUSWORD, 0, 2, false),
+    o(obj::MODES_OF_OPERATION, 0, 1, true),
+    o(obj::MODES_DISPLAY, 0, 1, false),
+    o(obj::POSITION_ACTUAL, 0, 4, false),
+    o(obj::FOLLOWING_ERROR_WINDOW, 0, 4, true),
+    o(obj::TARGET_POSITION, 0, 4, true),
+    o(obj::SOFTWARE_POSITION_LIMIT, 0, 1, false),
+    o(obj::SOFTWARE_POSITION_LIMIT, 1, 4, true),
+    o(obj::SOFTWARE_POSITION_LIMIT, 2, 4, true),
+    o(obj::MAX_PROFILE_VELOCITY, 0, 4, true),
+    o(obj::INTERPOLATION_PERIOD, 1, 1, true),
+    o(obj::INTERPOLATION_PERIOD, 2, 1, true),
+];
+
+/// The slot of (index, sub) in [`OBJECTS`], if the dictionary has it.
+const fn slot(index: u16, sub: u8) -> Option<usize> {
+    let mut i = 0;
+    while i < OBJECTS.len() {
+        if OBJECTS[i].index == index && OBJECTS[i].sub == sub {
+            return Some(i);
+        }
+        i += 1;
+    }
+    None
+}
+
+/// Whether [`OBJECTS`] is strictly sorted, as [`SimDrive::find`]'s binary search needs.
+const fn sorted() -> bool {
+    let mut i = 1;
+    while i < OBJECTS.len() {
+        let (a, b) = (OBJECTS[i - 1], OBJECTS[i]);
+        if a.index > b.index || (a.index == b.index && a.sub >= b.sub) {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+const _: () = assert!(sorted(), "OBJECTS must be sorted by (index, sub)");
+
+/// The slots of the objects the drive itself reads and writes, found at compile time (an
+/// object missing from [`OBJECTS`] does not compile).
+mod at {
+    use super::{obj, slot};
+
+    const fn fixed(index: u16, sub: u8) -> usize {
+        match slot(index, sub) {
+            Some(i) => i,
+            None => panic!("not in the dictionary"),
+        }
+    }
+
+    pub const HEARTBEAT_CONSUMER: usize = fixed(0x1016, 1);
+    pub const HEARTBEAT_PRODUCER: usize = fixed(0x1017, 0);
+    pub const RPDO_COB_ID: usize = fixed(0x1400, 1);
+    pub const RPDO_TYPE: usize = fixed(0x1400, 2);
+    pub const RPDO_MAPPING: [usize; 3] = [fixed(0x1600, 0), fixed(0x1600, 1), fixed(0x1600, 2)];
+    pub const TPDO_COB_ID: usize = fixed(0x1800, 1);
+    pub const TPDO_TYPE: usize = fixed(0x1800, 2);
+    pub const TPDO_SYNC_START: usize = fixed(0x1800, 6);
+    pub const TPDO_MAPPING: [usize; 3] = [fixed(0x1A00, 0), fixed(0x1A00, 1), fixed(0x1A00, 2)];
+    pub const ERROR_CODE: usize = fixed(obj::ERROR_CODE, 0);
+    pub const STATUSWORD: usize = fixed(obj::STATUSWORD, 0);
+    pub const MODES_OF_OPERATION: usize = fixed(obj::MODES_OF_OPERATION, 0);
+    pub const MODES_DISPLAY: usize = fixed(obj::MODES_DISPLAY, 0);
+    pub const POSITION_ACTUAL: usize = fixed(obj::POSITION_ACTUAL, 0);
+    pub const FOLLOWING_ERROR_WINDOW: usize = fixed(obj::FOLLOWING_ERROR_WINDOW, 0);
+    pub const TARGET_POSITION: usize = fixed(obj::TARGET_POSITION, 0);
+    pub const POSITION_LIMIT_MIN: usize = fixed(obj::SOFTWARE_POSITION_LIMIT, 1);
+    pub const POSITION_LIMIT_MAX: usize = fixed(obj::SOFTWARE_POSITION_LIMIT, 2);
+    pub const MAX_PROFILE_VELOCITY: usize = fixed(obj::MAX_PROFILE_VELOCITY, 0);
 }
 
 /// The simulated drive.
@@ -75,7 +172,8 @@ const fn e(index: u16, sub: u8, size: u8, writable: bool, value: u32) -> Entry {
 pub struct SimDrive {
     node: u8,
     params: DriveParams,
-    od: Vec<Entry>,
+    /// The value of each of [`OBJECTS`].
+    values: [u32; OBJECTS.len()],
     nmt: NmtState,
     state: State,
     last_cw: u16,
@@ -104,7 +202,7 @@ impl SimDrive {
         let mut d = Self {
             node,
             params,
-            od: Vec::new(),
+            values: [0; OBJECTS.len()],
             nmt: NmtState::BootUp,
             state: State::SwitchOnDisabled,
             last_cw: 0,
@@ -130,59 +228,30 @@ impl SimDrive {
 
     fn reset_od(&mut self) {
         let n = u32::from(self.node);
-        self.od = vec![
-            e(0x1000, 0, 4, false, 0x0002_0192),
-            e(0x1006, 0, 4, true, 0),
-            e(0x1016, 0, 1, false, 1),
-            e(0x1016, 1, 4, true, 0),
-            e(0x1017, 0, 2, true, 0),
-            e(0x1019, 0, 1, true, 0),
-            e(0x1400, 1, 4, true, 0x8000_0200 + n),
-            e(0x1400, 2, 1, true, 0xFF),
-            e(0x1600, 0, 1, true, 0),
-            e(0x1600, 1, 4, true, 0),
-            e(0x1600, 2, 4, true, 0),
-            e(0x1800, 1, 4, true, 0x8000_0180 + n),
-            e(0x1800, 2, 1, true, 0xFF),
-            e(0x1800, 6, 1, true, 0),
-            e(0x1A00, 0, 1, true, 0),
-            e(0x1A00, 1, 4, true, 0),
-            e(0x1A00, 2, 4, true, 0),
-            e(obj::CONTROLWORD, 0, 2, true, 0),
-            e(obj::STATUSWORD, 0, 2, false, 0),
-            e(obj::ERROR_CODE, 0, 2, false, 0),
-            e(obj::MODES_OF_OPERATION, 0, 1, true, 0),
-            e(obj::MODES_DISPLAY, 0, 1, false, 0),
-            e(obj::POSITION_ACTUAL, 0, 4, false, 0),
-            e(
-                obj::TARGET_POSITION,
-                0,
-                4,
-                true,
-                self.position.round() as i32 as u32,
-            ),
-            e(obj::INTERPOLATION_PERIOD, 1, 1, true, 1),
-            e(obj::INTERPOLATION_PERIOD, 2, 1, true, (-3i8) as u8 as u32),
-            e(obj::SOFTWARE_POSITION_LIMIT, 0, 1, false, 2),
-            e(obj::SOFTWARE_POSITION_LIMIT, 1, 4, true, i32::MIN as u32),
-            e(obj::SOFTWARE_POSITION_LIMIT, 2, 4, true, i32::MAX as u32),
-            e(
-                obj::FOLLOWING_ERROR_WINDOW,
-                0,
-                4,
-                true,
-                self.params
-                    .following_error_window
-                    .clamp(0.0, f64::from(u32::MAX)) as u32,
-            ),
-            e(
-                obj::MAX_PROFILE_VELOCITY,
-                0,
-                4,
-                true,
-                self.params.max_velocity.clamp(0.0, f64::from(u32::MAX)) as u32,
-            ),
-        ];
+        for (value, object) in self.values.iter_mut().zip(&OBJECTS) {
+            *value = match (object.index, object.sub) {
+                (0x1000, 0) => 0x0002_0192,
+                (0x1016, 0) => 1,
+                (0x1400, 1) => 0x8000_0200 + n,
+                (0x1400 | 0x1800, 2) => 0xFF,
+                (0x1800, 1) => 0x8000_0180 + n,
+                (obj::TARGET_POSITION, 0) => self.position.round() as i32 as u32,
+                (obj::INTERPOLATION_PERIOD, 1) => 1,
+                (obj::INTERPOLATION_PERIOD, 2) => (-3i8) as u8 as u32,
+                (obj::SOFTWARE_POSITION_LIMIT, 0) => 2,
+                (obj::SOFTWARE_POSITION_LIMIT, 1) => i32::MIN as u32,
+                (obj::SOFTWARE_POSITION_LIMIT, 2) => i32::MAX as u32,
+                (obj::FOLLOWING_ERROR_WINDOW, 0) => {
+                    self.params
+                        .following_error_window
+                        .clamp(0.0, f64::from(u32::MAX)) as u32
+                }
+                (obj::MAX_PROFILE_VELOCITY, 0) => {
+                    self.params.max_velocity.clamp(0.0, f64::from(u32::MAX)) as u32
+                }
+                _ => 0,
+            };
+        }
     }
 
     pub fn node(&self) -> u8 {
@@ -203,21 +272,21 @@ impl SimDrive {
         self.demand
     }
 
+    /// The slot of (index, sub), if the dictionary has it.
+    fn find(index: u16, sub: u8) -> Option<usize> {
+        OBJECTS
+            .binary_search_by_key(&(index, sub), |x| (x.index, x.sub))
+            .ok()
+    }
+
     /// Reads an OD value (None when the object does not exist).
     pub fn read(&self, index: u16, sub: u8) -> Option<u32> {
-        self.od
-            .iter()
-            .find(|x| x.index == index && x.sub == sub)
-            .map(|x| x.value)
+        Self::find(index, sub).map(|i| self.values[i])
     }
 
     fn set(&mut self, index: u16, sub: u8, value: u32) {
-        if let Some(x) = self
-            .od
-            .iter_mut()
-            .find(|x| x.index == index && x.sub == sub)
-        {
-            x.value = value;
+        if let Some(i) = Self::find(index, sub) {
+            self.values[i] = value;
         }
     }
 
@@ -236,12 +305,10 @@ impl SimDrive {
     }
 
     fn refresh_ro(&mut self) {
-        let sw = u32::from(self.statusword());
-        self.set(obj::STATUSWORD, 0, sw);
-        self.set(obj::ERROR_CODE, 0, u32::from(self.error_code));
-        self.set(obj::POSITION_ACTUAL, 0, self.position.round() as i32 as u32);
-        let mode = self.read(obj::MODES_OF_OPERATION, 0).unwrap_or(0);
-        self.set(obj::MODES_DISPLAY, 0, mode);
+        self.values[at::STATUSWORD] = u32::from(self.statusword());
+        self.values[at::ERROR_CODE] = u32::from(self.error_code);
+        self.values[at::POSITION_ACTUAL] = self.position.round() as i32 as u32;
+        self.values[at::MODES_DISPLAY] = self.values[at::MODES_OF_OPERATION];
     }
 
     pub fn inject(&mut self, fault: InjectedFault, now_ns: u64, out: &mut Vec<Frame>) {
@@ -297,9 +364,9 @@ impl SimDrive {
     /// The target (0x607A) within the software position limits (0x607D); records whether
     /// it had to be clamped.
     fn limited_target(&mut self) -> f64 {
-        let target = self.read(obj::TARGET_POSITION, 0).unwrap_or(0) as i32;
-        let min = self.read(obj::SOFTWARE_POSITION_LIMIT, 1).unwrap_or(0) as i32;
-        let max = self.read(obj::SOFTWARE_POSITION_LIMIT, 2).unwrap_or(0) as i32;
+        let target = self.values[at::TARGET_POSITION] as i32;
+        let min = self.values[at::POSITION_LIMIT_MIN] as i32;
+        let max = self.values[at::POSITION_LIMIT_MAX] as i32;
         let limited = target.clamp(min, max.max(min));
         self.limit_active = limited != target;
         f64::from(limited)
@@ -307,7 +374,7 @@ impl SimDrive {
 
     /// Velocity limit in force, counts/s: the actuator's own or 0x607F, the lower one.
     fn velocity_limit(&self) -> f64 {
-        let written = self.read(obj::MAX_PROFILE_VELOCITY, 0).unwrap_or(u32::MAX);
+        let written = self.values[at::MAX_PROFILE_VELOCITY];
         self.params.max_velocity.min(f64::from(written))
     }
 
@@ -344,13 +411,12 @@ impl SimDrive {
                 out.push(r);
             }
         } else if self.nmt == NmtState::Operational
-            && self
-                .read(0x1400, 1)
-                .is_some_and(|c| c & 0x8000_0000 == 0 && c & 0x7FF == u32::from(id))
+            && self.values[at::RPDO_COB_ID] & 0x8000_0000 == 0
+            && self.values[at::RPDO_COB_ID] & 0x7FF == u32::from(id)
         {
             self.on_rpdo(d, out);
         } else if id & 0x780 == cob::HEARTBEAT {
-            let consumer = self.read(0x1016, 1).unwrap_or(0);
+            let consumer = self.values[at::HEARTBEAT_CONSUMER];
             if consumer != 0 && u32::from(id & 0x7F) == (consumer >> 16) & 0x7F {
                 self.master_hb_ns = Some(now_ns);
             }
@@ -382,11 +448,13 @@ impl SimDrive {
         }
     }
 
-    fn mapping(&self, base: u16) -> [(u16, u8, u8); 2] {
+    /// The (index, sub, bits) a PDO maps, from its mapping objects' slots (count, first,
+    /// second).
+    fn mapping(&self, slots: [usize; 3]) -> [(u16, u8, u8); 2] {
         let mut m = [(0u16, 0u8, 0u8); 2];
-        let n = self.read(base, 0).unwrap_or(0).min(2) as usize;
-        for (i, slot) in m.iter_mut().enumerate().take(n) {
-            let v = self.read(base, 1 + i as u8).unwrap_or(0);
+        let n = self.values[slots[0]].min(2) as usize;
+        for (slot, &entry) in m.iter_mut().zip(&slots[1..]).take(n) {
+            let v = self.values[entry];
             *slot = ((v >> 16) as u16, (v >> 8) as u8, v as u8);
         }
         m
@@ -394,7 +462,7 @@ impl SimDrive {
 
     fn on_rpdo(&mut self, d: &[u8], out: &mut Vec<Frame>) {
         let need: usize = self
-            .mapping(0x1600)
+            .mapping(at::RPDO_MAPPING)
             .iter()
             .map(|&(_, _, bits)| usize::from(bits) / 8)
             .sum();
@@ -416,7 +484,7 @@ impl SimDrive {
         }
         let mut buf = [0u8; 8];
         buf[..d.len()].copy_from_slice(d);
-        if self.read(0x1400, 2).unwrap_or(0xFF) <= 240 {
+        if self.values[at::RPDO_TYPE] <= 240 {
             self.pending_rpdo = Some(buf);
         } else {
             self.apply_rpdo(buf, out);
@@ -425,7 +493,7 @@ impl SimDrive {
 
     fn apply_rpdo(&mut self, buf: [u8; 8], out: &mut Vec<Frame>) {
         let mut at = 0usize;
-        for (index, sub, bits) in self.mapping(0x1600) {
+        for (index, sub, bits) in self.mapping(at::RPDO_MAPPING) {
             let n = usize::from(bits) / 8;
             if n == 0 {
                 continue;
@@ -450,9 +518,7 @@ impl SimDrive {
         match self.state {
             State::OperationEnabled => {
                 self.demand = self.limited_target();
-                let window = self
-                    .read(obj::FOLLOWING_ERROR_WINDOW, 0)
-                    .unwrap_or(u32::MAX);
+                let window = self.values[at::FOLLOWING_ERROR_WINDOW];
                 if window != u32::MAX && (self.demand - self.position).abs() > f64::from(window) {
                     self.following_error = true;
                     self.fault(0x8611, now_ns, out);
@@ -461,12 +527,12 @@ impl SimDrive {
             _ => self.demand = self.position,
         }
         self.refresh_ro();
-        let cob_id = self.read(0x1800, 1).unwrap_or(0x8000_0000);
-        let ttype = self.read(0x1800, 2).unwrap_or(0xFF);
+        let cob_id = self.values[at::TPDO_COB_ID];
+        let ttype = self.values[at::TPDO_TYPE];
         if cob_id & 0x8000_0000 != 0 || !(1..=240).contains(&ttype) {
             return;
         }
-        let start = self.read(0x1800, 6).unwrap_or(0) as u8;
+        let start = self.values[at::TPDO_SYNC_START] as u8;
         let fire = match counter {
             Some(c) if start != 0 && !self.tpdo_armed => {
                 // CiA 301 SYNC start value: the first TPDO goes on the SYNC whose counter equals it
@@ -482,7 +548,7 @@ impl SimDrive {
             self.syncs_since_tpdo = 0;
             let mut data = [0u8; 8];
             let mut at = 0;
-            for (index, sub, bits) in self.mapping(0x1A00) {
+            for (index, sub, bits) in self.mapping(at::TPDO_MAPPING) {
                 let n = usize::from(bits) / 8;
                 if n == 0 {
                     continue;
@@ -505,21 +571,18 @@ impl SimDrive {
         let abort = |code| Some(canopen::sdo_abort(node, index, sub, code));
         let resp = |data: [u8; 8]| Some(Frame::std(cob::SDO_TX + u16::from(node), &data));
         let cs = d[0];
-        let Some(entry) = self
-            .od
-            .iter()
-            .find(|x| x.index == index && x.sub == sub)
-            .copied()
-        else {
-            let exists = self.od.iter().any(|x| x.index == index);
+        let Some(slot) = Self::find(index, sub) else {
+            let exists = OBJECTS.iter().any(|x| x.index == index);
             return abort(if exists { 0x0609_0011 } else { 0x0602_0000 });
         };
+        let entry = OBJECTS[slot];
+        let value = self.values[slot];
         let [ilo, ihi] = index.to_le_bytes();
         match cs >> 5 {
             2 => {
                 // upload request
                 self.refresh_ro();
-                let v = entry.value.to_le_bytes();
+                let v = value.to_le_bytes();
                 let cs = 0x43 | ((4 - entry.size) << 2);
                 resp([cs, ilo, ihi, sub, v[0], v[1], v[2], v[3]])
             }
@@ -592,14 +655,14 @@ impl SimDrive {
                 out.push(canopen::heartbeat(self.node, NmtState::BootUp));
             }
         }
-        let period_ns = u64::from(self.read(0x1017, 0).unwrap_or(0)) * 1_000_000;
+        let period_ns = u64::from(self.values[at::HEARTBEAT_PRODUCER]) * 1_000_000;
         if period_ns > 0 && now_ns.saturating_sub(self.last_hb_ns) >= period_ns {
             self.last_hb_ns = now_ns;
             if !self.heartbeat_stopped {
                 out.push(canopen::heartbeat(self.node, self.nmt));
             }
         }
-        let consumer = self.read(0x1016, 1).unwrap_or(0);
+        let consumer = self.values[at::HEARTBEAT_CONSUMER];
         let timeout_ns = u64::from(consumer & 0xFFFF) * 1_000_000;
         if let Some(seen) = self.master_hb_ns
             && timeout_ns > 0
