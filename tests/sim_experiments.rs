@@ -9,19 +9,10 @@ use std::path::{Path, PathBuf};
 
 use sim_common::{config, sim, text};
 
-/// Short lists so that every experiment runs a handful of trials.
+/// Trials of at most 200 s (and short lists, [`sim_common::SHORT_LISTS`]).
 const SMALL: &str = "
 [experiments]
 time_limit_s = 200.0
-
-[experiments.frequency_sweep]
-frequencies_hz = [0.0, 0.2]
-
-[experiments.multi_axis]
-motions = [\"x\", \"6d\"]
-
-[experiments.latency]
-spreads_s = [0.0, 0.576]
 ";
 
 /// Every experiment, as `intersync sim` names it.
@@ -42,7 +33,7 @@ fn scratch(name: &str) -> PathBuf {
 /// what was printed.
 fn run_small(dir: &Path, experiment: &str, extra_args: &[&str]) -> (PathBuf, String) {
     std::fs::create_dir_all(dir).unwrap();
-    let cfg = config(dir, SMALL);
+    let cfg = config(dir, &format!("{SMALL}{}", sim_common::SHORT_LISTS));
     let out = dir.join("out");
     let mut args = vec![
         experiment,

@@ -11,26 +11,22 @@ use std::process::Output;
 
 use sim_common::{config, sim, text};
 
-/// Two conditions where a list is configured, trials of at most 40 s (and the least tail a
-/// recording may have).
+/// Trials of at most 40 s, the least tail a recording may have, and short lists
+/// ([`sim_common::SHORT_LISTS`]).
 const SMALL: &str = "
 [experiments]
 time_limit_s = 40.0
 recording_tail_s = 60.0
-
-[experiments.frequency_sweep]
-frequencies_hz = [0.0, 0.2]
-
-[experiments.multi_axis]
-motions = [\"x\", \"6d\"]
-
-[experiments.latency]
-spreads_s = [0.0, 0.576]
 ";
 
 const LIVER: &str = "tests/data/patient-motion/lark-mean-motion-2-111.txt";
 
 const SHARDS: u32 = 3;
+
+/// The config text appended to the default.
+fn small() -> String {
+    format!("{SMALL}{}", sim_common::SHORT_LISTS)
+}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -56,7 +52,7 @@ fn merge(dirs: &[&Path], out: &Path) -> Output {
 /// Runs `args` whole into `dir/single` and as three shards into `dir/shard-K`; returns the
 /// single run's directory and the shards'.
 fn single_and_shards(dir: &Path, args: &[&str]) -> (PathBuf, Vec<PathBuf>) {
-    let cfg = config(dir, SMALL);
+    let cfg = config(dir, &small());
     let single = dir.join("single");
     sim_ok(args, &cfg, &single);
     let shards = (1..=SHARDS)
@@ -179,7 +175,7 @@ fn recordings_and_traces_merge_to_the_single_run() {
 
 /// Shards 1..=3 of `sim cutting --trials 1` into `dir/shard-K`, and the config.
 fn cutting_shards(dir: &Path) -> (PathBuf, Vec<PathBuf>) {
-    let cfg = config(dir, SMALL);
+    let cfg = config(dir, &small());
     let shards = (1..=SHARDS)
         .map(|k| {
             let out = dir.join(format!("shard-{k}"));
@@ -244,7 +240,7 @@ fn a_merge_refuses_missing_repeated_and_foreign_slices() {
 
     let other_cfg = dir.join("other-config");
     std::fs::create_dir_all(&other_cfg).unwrap();
-    let changed = config(&other_cfg, &format!("{SMALL}\n# another run\n"));
+    let changed = config(&other_cfg, &format!("{}\n# another run\n", small()));
     sim_ok(
         &["cutting", "--trials", "1", "--shard", "1/3"],
         &changed,

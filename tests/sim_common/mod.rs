@@ -9,6 +9,19 @@ use std::process::{Command, Output};
 
 const DEFAULT: &str = include_str!("../../firmware_cfg/default.toml");
 
+/// Two conditions for each experiment with a list of them, so that every experiment runs a
+/// handful of trials (the `[experiments]` table itself is the caller's).
+pub const SHORT_LISTS: &str = "
+[experiments.frequency_sweep]
+frequencies_hz = [0.0, 0.2]
+
+[experiments.multi_axis]
+motions = [\"x\", \"6d\"]
+
+[experiments.latency]
+spreads_s = [0.0, 0.576]
+";
+
 /// A fresh directory for test `name` of the crate `prefix`.
 pub fn scratch(prefix: &str, name: &str) -> PathBuf {
     let dir =
