@@ -746,3 +746,50 @@ fn a_goal_beyond_the_maximum_correction_or_the_workspace_is_refused_before_sendi
         Decision::Send { .. }
     ));
 }
+
+/// `sine` made at `now`, Locked or not, carrying an observation of the marker at rest (50 ms
+/// old).
+fn flickering(now: u64, locked: bool) -> SineForecast {
+    let mut f = sine(now);
+    f.locked = locked;
+    f.latest = Some(LatestObservation {
+        t_ns: now.saturating_sub(50 * MS),
+        pose: [0.0; 6],
+        valid: 0x3f,
+    });
+    f
+}
+
+/// Polls every 0.1 s from 0 (the step loaded at 0), the forecast Locked at the polls
+/// `locked(k)`, until the first `move_cp`: its time and goal.
+fn first_move(locked: impl Fn(u64) -> bool) -> Option<(u64, [f64; 3])> {
+    let mut s = sched(Mode::Intermittent);
+    s.load(CUT, 0).unwrap();
+    (0..600u64).find_map(|k| {
+        let now = k * 100 * MS;
+        match poll(&mut s, now, &flickering(now, locked(k)), true).0 {
+            Decision::Send {
+                cmd: ArmCommand::MoveCp { goal, .. },
+                ..
+            } => Some((now, goal)),
+            _ => None,
+        }
+    })
+}
+
+#[test]
+fn an_estimate_locked_for_moments_only_falls_back_to_the_measured_target() {
+    let after = (SyncConfig::default().observed_after_s * 1e9) as u64;
+    // Locked at one poll every 5 s (each lock after the sine's extremum, its release ahead):
+    // the last lock is never `observed_after_s` old, but the estimate is Locked far less than
+    // half the time, so after `observed_after_s` the step moves to the measured target.
+    let (t, goal) = first_move(|k| k % 50 == 0).expect("the step never moved");
+    assert!((after..after + 500 * MS).contains(&t), "moved at {t} ns");
+    assert!(
+        (0..3).all(|i| (goal[i] - TARGET[i]).abs() < 1e-9),
+        "{goal:?}"
+    );
+    // Never Locked: the same moment, as before.
+    let (t, _) = first_move(|_| false).expect("the step never moved");
+    assert!((after..after + 200 * MS).contains(&t), "moved at {t} ns");
+}

@@ -55,7 +55,9 @@
 //! once ([`SyncEvent::NoWindow`]) with the last reason it was held back.
 //!
 //! Acting on the measured target (intermittent): when the estimate has been neither Locked
-//! nor Still for `observed_after_s` (motion with no rhythm), or a tissue step has waited that
+//! nor Still for `observed_after_s`, or `observed_after_s` after the first poll has been
+//! Locked or Still less than [`RHYTHM_SHARE`] of the time (exponentially forgotten over
+//! `observed_after_s`: an estimate that locks for moments only) (motion with no rhythm), or a tissue step has waited that
 //! long for a window and passed over three windows, the step moves to the target as the latest observation measured it once that target is slow
 //! (speed over the last 0.4 s of observations below `slow_speed_m_per_s`), and acts once it
 //! is still slow and within `observed_tolerance_m` of the goal; otherwise the action is held
@@ -418,6 +420,9 @@ pub struct Scheduler {
     /// The first poll, and the last one given a Locked or Still forecast.
     first_poll_ns: Option<u64>,
     rhythm_ns: u64,
+    /// The share of time the forecast was Locked or Still, exponentially forgotten over
+    /// `observed_after_s` (1 before the first poll).
+    locked_share: f64,
     latency: LatencyModel,
     last_goal: [f64; 3],
     next_id: u64,
@@ -443,6 +448,9 @@ const OBSERVATION_MAX_AGE_NS: u64 = 250_000_000;
 /// of this span before the newest (about five frames at 15 fps: the camera's noise, 1 mm per
 /// axis in one frame, would otherwise hold good actions and pass bad ones), ns.
 const GATE_SPAN_NS: u64 = 300_000_000;
+/// Below this share of the time Locked or Still, the motion has no rhythm to synchronise
+/// with (see the module documentation).
+const RHYTHM_SHARE: f64 = 0.25;
 /// Valid bits of x, y and z.
 const TRANSLATION_AXES: u8 = 0b111;
 
@@ -598,6 +606,7 @@ impl Scheduler {
             observed_m: cfg.observed_tolerance_m,
             first_poll_ns: None,
             rhythm_ns: 0,
+            locked_share: 1.0,
             seen: Seen {
                 obs: [(0, [0.0; 6]); SEEN],
                 len: 0,
@@ -839,10 +848,17 @@ impl Scheduler {
         self.pending = None;
         self.previous_poll_ns = std::mem::replace(&mut self.latest_poll_ns, now_ns);
         let first = *self.first_poll_ns.get_or_insert(now_ns);
-        if forecast.is_some_and(|f| f.is_locked()) {
+        let locked = forecast.is_some_and(|f| f.is_locked());
+        if locked {
             self.rhythm_ns = now_ns;
         }
         self.rhythm_ns = self.rhythm_ns.max(first);
+        if self.observed_after_ns > 0 {
+            let dt = now_ns.saturating_sub(self.previous_poll_ns.max(first)) as f64;
+            let keep = (-dt / self.observed_after_ns as f64).exp();
+            self.locked_share =
+                keep * self.locked_share + (1.0 - keep) * f64::from(u8::from(locked));
+        }
         // An observation without the marker's position (lost marker) measures nothing.
         if let Some(f) = forecast
             && let Some(obs) = f.latest()
@@ -1212,6 +1228,15 @@ impl Scheduler {
         Some((m1, distance(&m1, &m0) / (SPEED_BASELINE_NS as f64 * 1e-9)))
     }
 
+    /// Whether the motion has no rhythm to synchronise with: the forecast has been neither
+    /// Locked nor Still for `observed_after_s`, or, `observed_after_s` after the first poll,
+    /// for most of the time (an estimate that locks for moments only).
+    fn without_rhythm(&self, now_ns: u64) -> bool {
+        let since_first = now_ns.saturating_sub(self.first_poll_ns.unwrap_or(now_ns));
+        now_ns.saturating_sub(self.rhythm_ns) >= self.observed_after_ns
+            || (since_first >= self.observed_after_ns && self.locked_share < RHYTHM_SHARE)
+    }
+
     /// Acting on the measured target: the move to it, when it is slow and the arm is ready.
     fn move_observed<F: MotionForecast>(
         &mut self,
@@ -1384,7 +1409,7 @@ impl Scheduler {
             }
             Ok(f) => f,
             Err(DeferReason::NotLocked)
-                if now_ns.saturating_sub(self.rhythm_ns) >= self.observed_after_ns
+                if self.without_rhythm(now_ns)
                     && let Some(f) = forecast
                     && let Some(d) = self.move_observed(f, arm_ready, now_ns) =>
             {
