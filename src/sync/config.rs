@@ -135,7 +135,8 @@ pub struct SyncConfig {
     /// A synchronised step that has found no window it could use for this long is reported,
     /// once (`SyncEvent::NoWindow`, with the last reason), s.
     pub no_window_report_s: f64,
-    /// Intermittent: when the estimate has been neither Locked nor Still for this long (motion
+    /// Intermittent: when the estimate has been neither Locked nor Still for this long, or,
+    /// this long after the start, Locked or Still less than a quarter of the time (motion
     /// with no rhythm), or a tissue step has waited this long for a window, the step may act
     /// on the measured target instead: move to it while it is slow, and act when it is still slow
     /// and within `observed_tolerance_m` of the goal. s.
