@@ -106,7 +106,7 @@ impl FitData {
     fn fill_basis(&mut self, omega: f64, terms: usize) {
         for i in 0..self.n {
             let (s1, c1) = (omega * self.t[i]).sin_cos();
-            harmonics(&mut self.basis[i], c1, s1, terms);
+            harmonics(&mut self.basis[i], c1, s1, stored_harmonics(terms));
         }
     }
 
@@ -117,7 +117,7 @@ impl FitData {
             let (s, c) = sin_cos_small(step * self.t[i]);
             let b = &mut self.basis[i];
             let (c1, s1) = (b[0] * c - b[1] * s, b[1] * c + b[0] * s);
-            harmonics(b, c1, s1, terms);
+            harmonics(b, c1, s1, stored_harmonics(terms));
         }
     }
 }
@@ -136,6 +136,12 @@ fn sin_cos_small(x: f64) -> (f64, f64) {
         c = 1.0 - x2 / k * c;
     }
     (x * s, c)
+}
+
+/// Harmonics the basis holds for a model of `terms`: up to 2 · `terms` when they fit, so the
+/// products of the model's harmonics are there as sums (see [`normal_equations_5`]).
+fn stored_harmonics(terms: usize) -> usize {
+    (2 * terms).min(MAX_TERMS)
 }
 
 /// `b` = [cos ωt, sin ωt, cos 2ωt, sin 2ωt, …] from the fundamental (c1, s1).
@@ -502,21 +508,16 @@ fn solve_axis(
     }
 }
 
-fn solve_axis_m<const M: usize>(
-    d: &mut FitData,
-    a: usize,
-    clip: Option<f64>,
-) -> Result<(AxisWork, f64), FitFailure> {
-    let n = d.n;
-    let terms = (M - 1) / 2;
+/// Lower triangles of Σ w b bᵀ and Σ w y b for b = [1, basis…] (M terms). The basis is read
+/// in place (k = 0 folds away once the loops over M are unrolled).
+fn normal_equations<const M: usize>(
+    w: &[f64],
+    y: &[f64],
+    basis: &[[f64; 2 * MAX_TERMS]],
+) -> ([[f64; M]; M], [f64; M]) {
     let mut acc = [[0.0; M]; M];
     let mut rhs = [0.0; M];
-    // Samples this axis does not see have weight 0 and value 0 (see `FitData::load`), so
-    // they add nothing. The basis is read in place as [1, basis…] (k = 0 folds away once the
-    // loops over M are unrolled).
-    let (w, y, basis) = (&d.w[a][..n], &d.y[a][..n], &d.basis[..n]);
-    for i in 0..n {
-        let (wi, yi, bi) = (w[i], y[i], &basis[i]);
+    for ((&wi, &yi), bi) in w.iter().zip(y).zip(basis) {
         let b = |k: usize| if k == 0 { 1.0 } else { bi[k - 1] };
         for r in 0..M {
             let wb = wi * b(r);
@@ -526,12 +527,74 @@ fn solve_axis_m<const M: usize>(
             }
         }
     }
-    let mut mat: Mat = [[0.0; MAX_M]; MAX_M];
-    for r in 0..M {
-        mat[r][..M].copy_from_slice(&acc[r]);
+    (acc, rhs)
+}
+
+/// [`normal_equations`] for b = [1, cos θ, sin θ, cos 2θ, sin 2θ]: every product of two of
+/// them is half a sum of harmonics up to 4θ (cos θ · cos 2θ = (cos θ + cos 3θ)/2, …), so the
+/// 15 Gram sums come from the 9 sums Σ w cos kθ, Σ w sin kθ, k ≤ 4 (the basis holds them,
+/// see [`stored_harmonics`]).
+fn normal_equations_5(
+    w: &[f64],
+    y: &[f64],
+    basis: &[[f64; 2 * MAX_TERMS]],
+) -> ([[f64; 5]; 5], [f64; 5]) {
+    // cs[2k - 2] = Σ w cos kθ, cs[2k - 1] = Σ w sin kθ.
+    let mut cs = [0.0; 8];
+    let (mut c0, mut rhs) = (0.0, [0.0; 5]);
+    for ((&wi, &yi), bi) in w.iter().zip(y).zip(basis) {
+        c0 += wi;
+        for k in 0..8 {
+            cs[k] += wi * bi[k];
+        }
+        let wy = wi * yi;
+        rhs[0] += wy;
+        for k in 0..4 {
+            rhs[k + 1] += wy * bi[k];
+        }
     }
+    let [c1, s1, c2, s2, c3, s3, c4, s4] = cs;
+    let acc = [
+        [c0, 0.0, 0.0, 0.0, 0.0],
+        [c1, 0.5 * (c0 + c2), 0.0, 0.0, 0.0],
+        [s1, 0.5 * s2, 0.5 * (c0 - c2), 0.0, 0.0],
+        [c2, 0.5 * (c1 + c3), 0.5 * (s3 - s1), 0.5 * (c0 + c4), 0.0],
+        [
+            s2,
+            0.5 * (s1 + s3),
+            0.5 * (c1 - c3),
+            0.5 * s4,
+            0.5 * (c0 - c4),
+        ],
+    ];
+    (acc, rhs)
+}
+
+fn solve_axis_m<const M: usize>(
+    d: &mut FitData,
+    a: usize,
+    clip: Option<f64>,
+) -> Result<(AxisWork, f64), FitFailure> {
+    let n = d.n;
+    let terms = (M - 1) / 2;
+    // Samples this axis does not see have weight 0 and value 0 (see `FitData::load`), so
+    // they add nothing.
+    let (w, y, basis) = (&d.w[a][..n], &d.y[a][..n], &d.basis[..n]);
+    let mut mat: Mat = [[0.0; MAX_M]; MAX_M];
     let mut rhs_full: Vector = [0.0; MAX_M];
-    rhs_full[..M].copy_from_slice(&rhs);
+    if M == 5 {
+        let (acc, rhs) = normal_equations_5(w, y, basis);
+        for r in 0..M {
+            mat[r][..M].copy_from_slice(&acc[r]);
+        }
+        rhs_full[..M].copy_from_slice(&rhs);
+    } else {
+        let (acc, rhs) = normal_equations::<M>(w, y, basis);
+        for r in 0..M {
+            mat[r][..M].copy_from_slice(&acc[r]);
+        }
+        rhs_full[..M].copy_from_slice(&rhs);
+    }
     let chol = Cholesky::new(&mat, M).ok_or(FitFailure::Singular)?;
     let coef = chol.solve(&rhs_full);
     let mut v = [0.0; M];
@@ -581,4 +644,53 @@ fn solve_axis_m<const M: usize>(
         },
         change,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::window::SampleWindow;
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A 60 s window at ≈ 15 fps with jitter: z a two-harmonic signal plus noise and an
+    /// outlier every 50 samples, y a weaker sine, the others unseen.
+    fn window(rng: &mut ChaCha8Rng) -> FitData {
+        let mut win = SampleWindow::new(1000);
+        let w = TAU * 0.23;
+        for i in 0..900 {
+            let t = 1000.0 + i as f64 / 15.0 + rng.random_range(-0.002..0.002);
+            let noise = 1e-3 * (rng.random::<f64>() - 0.5);
+            let outlier = if i % 50 == 7 { 0.02 } else { 0.0 };
+            let z = 0.02 * (w * t).sin() + 0.006 * (2.0 * w * t + 0.4).cos() + noise + outlier;
+            let y = 0.004 * (w * t + 1.0).sin() + noise;
+            win.push((t * 1e9) as u64, [0.0, y, z, 0.0, 0.0, 0.0], 0b110);
+        }
+        let mut d = FitData::new(1000);
+        d.load(&win);
+        d
+    }
+
+    #[test]
+    fn the_two_harmonic_normal_equations_equal_the_direct_sums() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut d = window(&mut rng);
+        d.fill_basis(TAU * 0.23, 2);
+        let n = d.n;
+        let w: Vec<f64> = (0..n).map(|_| rng.random_range(0.1..1.0)).collect();
+        let (fast, fast_rhs) = normal_equations_5(&w, &d.y[2][..n], &d.basis[..n]);
+        let (direct, direct_rhs) = normal_equations::<5>(&w, &d.y[2][..n], &d.basis[..n]);
+        for r in 0..5 {
+            assert!((fast_rhs[r] - direct_rhs[r]).abs() < 1e-12, "rhs {r}");
+            for c in 0..=r {
+                let scale = direct[0][0];
+                assert!(
+                    (fast[r][c] - direct[r][c]).abs() < 1e-10 * scale,
+                    "[{r}][{c}]: {} vs {}",
+                    fast[r][c],
+                    direct[r][c]
+                );
+            }
+        }
+    }
 }
