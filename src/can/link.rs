@@ -22,7 +22,9 @@ use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
 use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
 use crate::kinematics::Actuators;
-use crate::rt::sink::{SetpointSink, SinkError};
+use crate::rt::sink::{
+    DriveFeedback, FeedbackReader, FeedbackWriter, SetpointSink, SinkError, drive_feedback,
+};
 use crate::safety::{Latch, Source};
 
 /// How long the monitor thread may go without a heartbeat before the supervisor raises
@@ -134,6 +136,9 @@ pub struct CanLink {
     /// Drives found in Fault at boot and reset because clearing was allowed: (node,
     /// 0x603F error code).
     pub cleared_faults: Vec<(u8, u16)>,
+    /// The drives' actual positions as their TPDOs arrive, published lock-free by the
+    /// monitor thread (canopen-csp; the raw profile reads nothing back).
+    pub feedback: Option<FeedbackReader>,
     stats: Arc<bus::BusStats>,
     saturated: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
@@ -223,6 +228,19 @@ impl CanLink {
                 .collect()
         });
         let monitor = booted.map(|_| Monitor::new(&cfg.canopen_csp, fault.clone(), clock()));
+        let (publish, feedback) = match monitor {
+            Some(_) => {
+                let (writer, reader) = drive_feedback();
+                (
+                    Some(Publish {
+                        writer,
+                        last: [0; 6],
+                    }),
+                    Some(reader),
+                )
+            }
+            None => (None, None),
+        };
         let stop = Arc::new(AtomicBool::new(false));
         let sink_latch = latch.clone();
         let handle = {
@@ -241,6 +259,7 @@ impl CanLink {
                             rx,
                             rx_tap,
                             monitor,
+                            publish,
                             watched,
                             Supervision {
                                 stop: &stop,
@@ -280,6 +299,7 @@ impl CanLink {
                 fault,
                 actual,
                 cleared_faults,
+                feedback,
                 stats: opened.stats,
                 saturated,
                 stop,
@@ -323,6 +343,26 @@ impl Watched {
     }
 }
 
+/// The monitor's feedback, published whenever a TPDO1 moved it.
+struct Publish {
+    writer: FeedbackWriter,
+    /// The report times last published.
+    last: [u64; 6],
+}
+
+impl Publish {
+    fn after(&mut self, m: &Monitor) {
+        if m.feedback_ns == self.last {
+            return;
+        }
+        self.last = m.feedback_ns;
+        self.writer.write(&DriveFeedback {
+            counts: m.feedback.map(|f| f.map_or(0, |(_, position)| position)),
+            at_ns: m.feedback_ns,
+        });
+    }
+}
+
 /// What the monitor thread reports to: its stop request, the latch and its heartbeat.
 struct Supervision<'a> {
     stop: &'a AtomicBool,
@@ -333,12 +373,14 @@ struct Supervision<'a> {
 /// The monitor thread: receives every frame (which also drives the sim bus), logs it,
 /// and watches heartbeats, EMCY and statuswords, and the faults the RT send path
 /// latches (a persistently full transmit queue, bus-off), so that every fault stops the
-/// platform loop through the latch and `on_fault`. A receive failure (backend closed, an
+/// platform loop through the latch and `on_fault`. Each drive position a TPDO reports is
+/// published through `publish`. A receive failure (backend closed, an
 /// slcan peer gone, its reader or writer failing) is a fault too, and ends the watch.
 fn watch(
     mut rx: Box<dyn CanRx>,
     mut tap: Option<super::candump::CandumpTap>,
     mut monitor: Option<Monitor>,
+    mut publish: Option<Publish>,
     watched: Watched,
     sup: Supervision<'_>,
     clock: &bus::Clock,
@@ -364,6 +406,9 @@ fn watch(
                     tap.record(*t_ns, frame);
                 }
                 report(monitor.as_mut().and_then(|m| m.on_event(&event)));
+                if let (Some(p), Some(m)) = (publish.as_mut(), monitor.as_ref()) {
+                    p.after(m);
+                }
             }
             Ok(None) => {}
             Err(e) => {
@@ -418,6 +463,7 @@ mod tests {
             Box::new(Closed),
             None,
             Some(Monitor::new(&cfg, fault.clone(), 0)),
+            None,
             Watched {
                 fault: fault.clone(),
                 max_tx_fail_cycles: 3,

@@ -770,6 +770,8 @@ pub struct Monitor {
     fault: Arc<FaultFlag>,
     /// Last TPDO1 (statusword, position) per drive.
     pub feedback: [Option<(u16, i32)>; 6],
+    /// When each drive's last TPDO1 arrived (bus clock, ns; 0: none yet).
+    pub feedback_ns: [u64; 6],
     /// Frames that looked like CANopen but did not decode.
     pub malformed: u64,
 }
@@ -783,6 +785,7 @@ impl Monitor {
             last_hb_ns: [now_ns; 6],
             fault,
             feedback: [None; 6],
+            feedback_ns: [0; 6],
             malformed: 0,
         }
     }
@@ -859,6 +862,7 @@ impl Monitor {
             }) => {
                 let i = idx(node)?;
                 self.feedback[i] = Some((statusword, position));
+                self.feedback_ns[i] = t_ns;
                 match State::from_statusword(statusword) {
                     Some(State::OperationEnabled) => None,
                     Some(State::QuickStopActive) if self.fault.quick_stopping() => None,

@@ -16,8 +16,9 @@ use crate::rt::periodic::{LoopCounters, LoopEnd, StopSignal};
 use crate::rt::runner::{PlatformRun, RunSummary};
 use crate::rt::setup::{DmaLatencyGuard, RtSettings};
 use crate::rt::signals::install_stop_handlers;
+use crate::rt::sink::FeedbackReader;
 use crate::safety::{ExitStatus, Latch, Trip};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 /// How far ahead an endless profile is checked against the platform before it starts.
 const CHECK_HORIZON_S: f64 = 300.0;
@@ -104,10 +105,12 @@ pub(super) fn checked_profile(
 }
 
 /// What the loop shares with the rest of the process while it runs: its counters
-/// (`start_ns` is the profile's t = 0) and the process's safety latch.
+/// (`start_ns` is the profile's t = 0), the process's safety latch and, when asked for, the
+/// drives' feedback once the link is up (set before the loop starts; canopen-csp only).
 pub(super) struct Shared<'a> {
     pub counters: &'a LoopCounters,
     pub latch: Arc<Latch>,
+    pub feedback: Option<&'a OnceLock<FeedbackReader>>,
 }
 
 /// What a platform run produced: the loop's summary, the CAN link's report and the
@@ -171,7 +174,11 @@ pub(super) fn run_loop(
     max_latency_us: usize,
     shared: Shared<'_>,
 ) -> Result<PlatformOutcome, Failure> {
-    let Shared { counters, latch } = shared;
+    let Shared {
+        counters,
+        latch,
+        feedback,
+    } = shared;
     let timing = ControllerTiming::of(&cfg.rt, period_ns);
     let duration_ns = profile.duration_s().map(s_to_ns);
     let controller = PlatformController::new(cfg.platform.clone(), cfg.limits, timing, move |t| {
@@ -201,6 +208,9 @@ pub(super) fn run_loop(
             "warning: CAN node {node} was in Fault at boot with 0x{code:04X} ({}); fault-reset as allowed (--clear-faults / can.canopen_csp.clear_faults_at_boot)",
             crate::can::canopen::emcy_meaning(*code)
         );
+    }
+    if let (Some(cell), Some(reader)) = (feedback, &link.feedback) {
+        let _ = cell.set(reader.clone());
     }
     // Boot read each drive's actual position: the loop ramps from there to home.
     let controller = match link.actual {
@@ -267,6 +277,7 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
             Shared {
                 counters: &counters,
                 latch: latch.clone(),
+                feedback: None,
             },
         )
     })
@@ -372,6 +383,7 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         Shared {
             counters: &LoopCounters::default(),
             latch: Arc::new(Latch::new()),
+            feedback: None,
         },
     )?;
     let summary = &outcome.run;

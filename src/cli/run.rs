@@ -1,10 +1,14 @@
 //! `intersync run`: the main job. Starts the platform loop (CAN drives), the camera, the
 //! estimator, the dVRK link and the release scheduler, performs one cutting trial in real
-//! time, and reports each cut's error against the simulated truth.
+//! time, and reports each cut's error against the platform's measured pose: FK of the
+//! drives' feedback at the instant of the cut, as `sim` scores (the commanded pose only where
+//! the feedback cannot be had, and the summary says so).
 
+use std::cell::RefCell;
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -30,8 +34,10 @@ use crate::rt::clock::{Clock, MonotonicClock, ns_to_s, s_to_ns};
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
+use crate::rt::sink::FeedbackReader;
 use crate::safety::{Latch, ProgressWatch, Source};
 use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox, PoseInbox};
+use crate::session::measured::{MeasuredPlatform, PoseBasis, offset_m, position_m};
 use crate::session::scoring::CutLine;
 use crate::sim::camera;
 use crate::sync::thread::Inbox;
@@ -122,12 +128,22 @@ pub struct LatenessMs {
     pub max: f64,
 }
 
-/// One cut: when it happened and how far the tip was from the line.
+/// One cut: when it happened, how far the tip was from the line and against which pose of
+/// the platform that was measured.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Cut {
     pub increment: usize,
     pub t_s: f64,
+    /// Against the pose `pose` says.
     pub error_mm: f64,
+    /// What the error is against: FK of the drives' feedback, or the commanded pose (why).
+    pub pose: PoseBasis,
+    /// The same cut against the commanded pose, for comparison.
+    pub commanded_error_mm: f64,
+    /// How far the measured platform was from its commanded position (`None`: not measured).
+    pub platform_offset_mm: Option<f64>,
+    /// The platform's position the error is against, m.
+    pub platform_m: [f64; 3],
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -139,6 +155,9 @@ pub struct RunSummary {
     pub increments: usize,
     pub planned_increments: usize,
     pub cuts: Vec<Cut>,
+    /// What the errors are against: `drive-feedback` (every cut against FK of the drives'
+    /// feedback), `commanded` (none), `mixed`, or `none` without cuts.
+    pub errors_against: &'static str,
     pub max_error_mm: Option<f64>,
     pub mean_error_mm: Option<f64>,
     pub duration_s: f64,
@@ -198,6 +217,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let (recorder, mut taps) = Recorder::start(args.record.as_deref()).map_err(Failure::system)?;
     let mut platform_tap = std::mem::replace(&mut taps.platform, Tap::off());
     let sampled = AtomicBool::new(false);
+    let feedback = OnceLock::new();
     let (mut summary, platform_failure, recorder) = std::thread::scope(|scope| {
         let sampler = recorder.is_some().then(|| {
             scope.spawn(|| sample_platform(&counters, &latch, &mut platform_tap, &sampled))
@@ -213,6 +233,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
                 Shared {
                     counters: &counters,
                     latch: latch.clone(),
+                    feedback: Some(&feedback),
                 },
             )
         });
@@ -230,7 +251,10 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             cutting_trial(
                 &cfg,
                 args,
-                &truth,
+                Truth {
+                    commanded: &truth,
+                    feedback: feedback.get().cloned(),
+                },
                 settings,
                 start_ns,
                 &latch,
@@ -284,6 +308,7 @@ fn summary_lines(s: &RunSummary) -> String {
     if let Some(why) = &s.stopped {
         out.push_str(&format!("run: stopped: {why}\n"));
     }
+    out.push_str(&basis_line(&s.cuts));
     let l = s.release_lateness_ms;
     out.push_str(&format!(
         "run: {} releases, {} deferred, {} held at the gate; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
@@ -302,6 +327,42 @@ fn summary_lines(s: &RunSummary) -> String {
     ));
     out.push_str(&vision_lines(&s.vision));
     out.push_str(&dvrk_lines(&s.dvrk));
+    out
+}
+
+/// What the cut errors are against: how many against FK of the drives' feedback, why the
+/// others were not; the same cuts against the commanded pose, and how far the platform was
+/// from its command.
+fn basis_line(cuts: &[Cut]) -> String {
+    if cuts.is_empty() {
+        return String::new();
+    }
+    let measured = cuts.iter().filter(|c| c.pose.is_measured()).count();
+    let mut out = format!(
+        "run: errors against the platform's measured pose (FK of drive feedback) for {measured}/{} cuts",
+        cuts.len()
+    );
+    if let Some(other) = cuts.iter().find(|c| !c.pose.is_measured()) {
+        out.push_str(&format!(
+            "; {} against {}",
+            cuts.len() - measured,
+            other.pose.line()
+        ));
+    }
+    let commanded: Vec<f64> = cuts.iter().map(|c| c.commanded_error_mm).collect();
+    out.push_str(&format!(
+        "; against the commanded pose: max {:.2} mm, mean {:.2} mm",
+        commanded.iter().copied().fold(0.0, f64::max),
+        commanded.iter().sum::<f64>() / commanded.len() as f64
+    ));
+    if let Some(off) = cuts
+        .iter()
+        .filter_map(|c| c.platform_offset_mm)
+        .reduce(f64::max)
+    {
+        out.push_str(&format!("; platform off its command by up to {off:.2} mm"));
+    }
+    out.push('\n');
     out
 }
 
@@ -410,19 +471,43 @@ enum Progress {
     Supervisor,
 }
 
+/// The platform as the trial sees it: the commanded motion, and the drives' feedback when
+/// the link publishes it (canopen-csp).
+struct Truth<'a> {
+    commanded: &'a Arc<crate::motion::Ramped>,
+    feedback: Option<FeedbackReader>,
+}
+
+/// A cut waiting for the drives' feedback around its instant.
+#[derive(Debug, Clone, Copy)]
+struct PendingCut {
+    tip: [f64; 3],
+    at_ns: u64,
+}
+
 /// One cutting trial on a running platform (RT settings `platform_rt`) whose profile's t = 0
 /// is `start_ns`.
 fn cutting_trial(
     cfg: &FirmwareConfig,
     args: &RunArgs,
-    truth: &Arc<crate::motion::Ramped>,
+    truth: Truth<'_>,
     platform_rt: RtSettings,
     start_ns: u64,
     latch: &Latch,
     (mut recorder, mut taps): (Option<Recorder>, Taps),
 ) -> Result<(RunSummary, Option<RecorderThread>), Failure> {
     let now = || MonotonicClock.now_ns();
-    let pose_at = |t_ns: u64| truth.pose_at(ns_to_s(t_ns.saturating_sub(start_ns)));
+    let commanded = truth.commanded;
+    let pose_at = |t_ns: u64| commanded.pose_at(ns_to_s(t_ns.saturating_sub(start_ns)));
+    let measured_platform = || {
+        MeasuredPlatform::new(
+            truth.feedback.clone(),
+            &cfg.platform,
+            &cfg.can.canopen_csp,
+            cfg.rt.period_ns(),
+        )
+    };
+    let mut measured = measured_platform();
     let stop = Arc::new(AtomicBool::new(false));
     let simulated_bus = *args.can.as_ref().unwrap_or(&cfg.can.backend) == Backend::Sim;
     // From `at_s` after the profile's t = 0, for `for_s` or to the end.
@@ -473,17 +558,25 @@ fn cutting_trial(
     let ingest = service
         .local_addr()
         .ok_or_else(|| Failure::system("the ingest socket is not bound"))?;
+    // The simulated camera sees the platform as the drives last reported it (the command
+    // until they have), as the simulator's camera sees FK of the drives' positions.
     let camera = cfg
         .camera
         .simulated
         .then(|| {
-            let truth = Arc::clone(truth);
+            let commanded = Arc::clone(commanded);
+            let seen = RefCell::new(measured_platform());
             camera::spawn(
                 &cfg.camera,
                 MonotonicClock,
                 start_ns,
                 ingest,
-                move |t: u64| truth.pose_at(ns_to_s(t.saturating_sub(start_ns))),
+                move |t: u64| {
+                    let mut seen = seen.borrow_mut();
+                    seen.sample();
+                    let command = commanded.pose_at(ns_to_s(t.saturating_sub(start_ns)));
+                    seen.pose_at(t, command).0
+                },
             )
             .map_err(|e| Failure::system(format!("simulated camera: {e}")))
         })
@@ -631,14 +724,17 @@ fn cutting_trial(
     let mut cut_ids = Vec::with_capacity(planned);
     let mut no_window_said = false;
     let mut cuts = Vec::with_capacity(planned);
+    let mut pending: Vec<PendingCut> = Vec::with_capacity(planned);
     let mut stopped: Option<String> = None;
     let mut next_status = began;
     let last_step = steps.len() as u64 - 1;
     let mut finished = false;
-    while stopped.is_none() && !finished {
+    // Finished once the last step is done and its cuts are scored.
+    while stopped.is_none() && !(finished && pending.is_empty()) {
         std::thread::sleep(DRIVER_PERIOD);
         let t = now();
         supervisor_iterations += 1;
+        measured.sample();
         for (w, which) in &mut watches {
             let progress = match which {
                 Progress::Release => release_polls.load(Ordering::Relaxed),
@@ -675,25 +771,10 @@ fn cutting_trial(
                     let Some(state) = arm_state.read() else {
                         continue;
                     };
-                    let error = line.deviation(&state.pose.translation, &pose_at(state.pose_ns));
-                    let cut = Cut {
-                        increment: cuts.len() + 1,
-                        t_s: ns_to_s(state.pose_ns.saturating_sub(start_ns)),
-                        error_mm: error * 1e3,
-                    };
-                    println!(
-                        "increment {:2}: error {:.2} mm at t = {:.2} s",
-                        cut.increment, cut.error_mm, cut.t_s
-                    );
-                    cuts.push(cut);
-                    if error > cfg.tasks.cutting.disengage_m {
-                        stopped = Some(format!(
-                            "increment {}: the scissors left the gauze ({:.1} mm from the line, limit {:.1} mm)",
-                            cut.increment,
-                            cut.error_mm,
-                            cfg.tasks.cutting.disengage_m * 1e3
-                        ));
-                    }
+                    pending.push(PendingCut {
+                        tip: state.pose.translation,
+                        at_ns: state.pose_ns,
+                    });
                 }
                 SyncEvent::StepDone { step, .. } if step == last_step => {
                     finished = stopped.is_none()
@@ -709,6 +790,47 @@ fn cutting_trial(
                     }
                 }
                 _ => {}
+            }
+        }
+        // Each cut is scored once the drives' feedback around its instant is in.
+        let mut k = 0;
+        while k < pending.len() {
+            if !measured.settled(pending[k].at_ns, t) {
+                k += 1;
+                continue;
+            }
+            let p = pending.remove(k);
+            let command = pose_at(p.at_ns);
+            let (pose, basis) = measured.pose_at(p.at_ns, command);
+            let error = line.deviation(&p.tip, &pose);
+            let cut = Cut {
+                increment: cuts.len() + 1,
+                t_s: ns_to_s(p.at_ns.saturating_sub(start_ns)),
+                error_mm: error * 1e3,
+                pose: basis,
+                commanded_error_mm: line.deviation(&p.tip, &command) * 1e3,
+                platform_offset_mm: basis.is_measured().then(|| offset_m(&pose, &command) * 1e3),
+                platform_m: position_m(&pose),
+            };
+            println!(
+                "increment {:2}: error {:.2} mm at t = {:.2} s{}",
+                cut.increment,
+                cut.error_mm,
+                cut.t_s,
+                if basis.is_measured() {
+                    String::new()
+                } else {
+                    format!(" (against {})", basis.line())
+                }
+            );
+            cuts.push(cut);
+            if error > cfg.tasks.cutting.disengage_m {
+                stopped = Some(format!(
+                    "increment {}: the scissors left the gauze ({:.1} mm from the line, limit {:.1} mm)",
+                    cut.increment,
+                    cut.error_mm,
+                    cfg.tasks.cutting.disengage_m * 1e3
+                ));
             }
         }
         let elapsed = began.elapsed().as_secs_f64();
@@ -774,6 +896,13 @@ fn cutting_trial(
     };
 
     let errors: Vec<f64> = cuts.iter().map(|c| c.error_mm).collect();
+    let on_feedback = cuts.iter().filter(|c| c.pose.is_measured()).count();
+    let errors_against = match on_feedback {
+        _ if cuts.is_empty() => "none",
+        n if n == cuts.len() => "drive-feedback",
+        0 => "commanded",
+        _ => "mixed",
+    };
     let ms = |ns: u64| ns as f64 * 1e-6;
     let summary = RunSummary {
         mode: cfg.sync.mode,
@@ -785,6 +914,7 @@ fn cutting_trial(
         mean_error_mm: (!errors.is_empty())
             .then(|| errors.iter().sum::<f64>() / errors.len() as f64),
         cuts,
+        errors_against,
         duration_s: began.elapsed().as_secs_f64(),
         releases: report.counters.releases,
         deferred: report.counters.total_deferrals(),

@@ -40,7 +40,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapProd, HeapRb};
-use serde::Serialize;
 use thiserror::Error;
 
 use crate::config::FirmwareConfig;
@@ -57,15 +56,14 @@ use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
 use crate::record::{EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap};
 use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
 use crate::session::adapters::{CompletionInbox, newer_pose};
-use crate::session::scoring::{CutLine, in_tissue};
+use crate::session::task::{self, TaskDriver};
+pub use crate::session::task::{Cut, Grasp, Stopped, Task};
 use crate::sim::camera::CameraModel;
-use crate::sim::grasp::{GraspConfig, Phantom};
 use crate::sim::platform::SimPlatform;
 use crate::sync::{
     ArmCommand, ArmPort, ArmSendError, Inbox, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
     Scheduler, ServoDelaySummary, Step, SyncEvent,
 };
-use crate::tasks::{self, CuttingConfig, DebridementConfig, cut_count, cutting_steps};
 use crate::vision::Observation;
 use crate::vision::registration::Registration;
 
@@ -101,16 +99,6 @@ impl SimError {
     }
 }
 
-/// The task a trial performs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Task {
-    /// `tasks.cutting`: cut the line in increments; scored per cut.
-    Cutting,
-    /// `tasks.debridement`: grasp and remove each inclusion; scored per grasp.
-    Debridement,
-}
-
 /// What one trial runs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrialSpec {
@@ -120,61 +108,6 @@ pub struct TrialSpec {
     pub seed: u64,
     /// Simulated seconds after which an unfinished trial is stopped.
     pub time_limit_s: f64,
-}
-
-/// Why a trial ended before its last step.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Stopped {
-    /// Cut `increment` (1-based) was `error_mm` from the line, beyond `disengage_m`.
-    Disengaged { increment: usize, error_mm: f64 },
-    /// The arm failed a command (fault, not homed, not enabled, timeout).
-    ArmFailure(String),
-    /// The scheduler refused a goal (workspace box or maximum correction) before sending it.
-    GoalRefused(String),
-    /// The platform stopped on a drive fault (the CAN monitor's line).
-    PlatformFault(String),
-    /// The trial's time limit passed.
-    TimeLimit,
-}
-
-impl std::fmt::Display for Stopped {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Stopped::Disengaged {
-                increment,
-                error_mm,
-            } => write!(
-                f,
-                "cut {increment} was {error_mm:.1} mm from the line: the scissors left the gauze"
-            ),
-            Stopped::ArmFailure(why) => write!(f, "arm: {why}"),
-            Stopped::GoalRefused(line) => write!(f, "{line}"),
-            Stopped::PlatformFault(line) => write!(f, "platform: {line}"),
-            Stopped::TimeLimit => write!(f, "time limit reached"),
-        }
-    }
-}
-
-/// One cut of a cutting trial.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Cut {
-    /// Simulated time since the profile's start, s.
-    pub t_s: f64,
-    /// Distance of the scissor tip from the line in the moving tissue frame, mm.
-    pub error_mm: f64,
-}
-
-/// One grasp attempt of a debridement trial.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Grasp {
-    /// Index into `tasks.debridement.inclusions_m`.
-    pub inclusion: usize,
-    /// When the jaw closed, simulated s since the profile's start.
-    pub t_s: f64,
-    /// Distance of the gripper from the inclusion at that instant, in the moving tissue
-    /// frame, mm (registration error included).
-    pub error_mm: f64,
-    pub success: bool,
 }
 
 /// One trial's outcome.
@@ -580,13 +513,12 @@ pub fn run_trial_recorded(
     };
 
     // The task and the release loop.
-    let mut driver: Box<dyn TaskDriver> = match spec.task {
-        Task::Cutting => Box::new(Cutting::new(&cfg.tasks.cutting)),
-        Task::Debridement => Box::new(Debridement::new(
-            &cfg.tasks.debridement,
-            mix(cfg.tasks.debridement.grasp.seed, seed),
-        )),
-    };
+    let mut driver = task::driver(
+        spec.task,
+        &cfg.tasks,
+        mix(cfg.tasks.debridement.grasp.seed, seed),
+        START_NS,
+    );
     let mut sync = cfg.sync.clone();
     sync.mode = mode;
     let (mut step_tx, step_rx) = HeapRb::<Step>::new(driver.queue_capacity()).split();
@@ -721,7 +653,13 @@ pub fn run_trial_recorded(
         holds: release.scheduler().counters().holds,
         no_window,
     };
-    driver.finish(&mut result);
+    let outcome = driver.finish(result.stopped.is_some());
+    result.finished = outcome.finished;
+    result.cuts = outcome.cuts;
+    result.max_error_mm = outcome.max_error_mm;
+    result.grasps = outcome.grasps;
+    result.inclusions = outcome.inclusions;
+    result.removed = outcome.removed;
     let summary = recorder.map(Recorder::finish).transpose()?;
     Ok((result, summary))
 }
@@ -735,259 +673,8 @@ fn completions(
     let mut stopped = None;
     for (id, tip, at_ns) in arm.borrow_mut().done.drain(..) {
         if stopped.is_none() {
-            stopped = driver.on_completion(id, &tip, at_ns, &pose_at(at_ns));
+            stopped = driver.on_completion(id, &tip, at_ns, &pose_at(at_ns)).stop;
         }
     }
     stopped
-}
-
-/// A task on the closed loop: the steps it queues, and how it scores what the arm did.
-trait TaskDriver {
-    /// The most steps the task ever has queued at once.
-    fn queue_capacity(&self) -> usize;
-    /// The point the tissue turns about (the scoring's centre): the 6-D correction's pivot
-    /// unless `sync.marker_origin_m` is set.
-    fn centre(&self) -> [f64; 3];
-    /// Queue the first steps.
-    fn start(&mut self, steps: &mut HeapProd<Step>);
-    /// The release loop sent `cmd`.
-    fn on_sent(&mut self, cmd: &ArmCommand);
-    /// Step `step` (0-based, in queue order) is done; true when the task is complete.
-    fn on_step_done(&mut self, step: u64, steps: &mut HeapProd<Step>) -> bool;
-    /// Command `id` completed with the tool tip at `tip` at `at_ns`, the platform then at
-    /// `pose`; a stop ends the trial.
-    fn on_completion(
-        &mut self,
-        id: u64,
-        tip: &[f64; 3],
-        at_ns: u64,
-        pose: &Pose,
-    ) -> Option<Stopped>;
-    /// Fill in the task's part of the result (`finished` included).
-    fn finish(&mut self, result: &mut TrialResult);
-}
-
-/// Simulated seconds since the profile's start.
-fn since_start_s(t_ns: u64) -> f64 {
-    ns_to_s(t_ns.saturating_sub(START_NS))
-}
-
-/// Pattern cutting: each closing of the jaw on a cut point is a cut, scored against the line;
-/// a cut off the gauze ends the trial.
-struct Cutting {
-    steps: Vec<Step>,
-    planned: usize,
-    closed_rad: f64,
-    line: CutLine,
-    disengage_m: f64,
-    cut_ids: Vec<u64>,
-    cuts: Vec<Cut>,
-    last_done: bool,
-}
-
-impl Cutting {
-    fn new(cfg: &CuttingConfig) -> Cutting {
-        let steps = cutting_steps(cfg);
-        Cutting {
-            planned: cut_count(&steps),
-            steps,
-            closed_rad: cfg.jaw_closed_rad,
-            line: CutLine::of(cfg),
-            disengage_m: cfg.disengage_m,
-            cut_ids: Vec::new(),
-            cuts: Vec::new(),
-            last_done: false,
-        }
-    }
-}
-
-impl TaskDriver for Cutting {
-    fn queue_capacity(&self) -> usize {
-        self.steps.len().max(1)
-    }
-
-    fn centre(&self) -> [f64; 3] {
-        self.line.centre()
-    }
-
-    fn start(&mut self, steps: &mut HeapProd<Step>) {
-        for step in self.steps.iter().copied() {
-            let _ = steps.try_push(step);
-        }
-    }
-
-    fn on_sent(&mut self, cmd: &ArmCommand) {
-        if let ArmCommand::Jaw { angle_rad, id } = *cmd
-            && angle_rad == self.closed_rad
-        {
-            self.cut_ids.push(id);
-        }
-    }
-
-    fn on_step_done(&mut self, step: u64, _: &mut HeapProd<Step>) -> bool {
-        self.last_done |= step + 1 == self.steps.len() as u64;
-        self.last_done
-    }
-
-    fn on_completion(
-        &mut self,
-        id: u64,
-        tip: &[f64; 3],
-        at_ns: u64,
-        pose: &Pose,
-    ) -> Option<Stopped> {
-        if !self.cut_ids.contains(&id) {
-            return None;
-        }
-        let error = self.line.deviation(tip, pose);
-        self.cuts.push(Cut {
-            t_s: since_start_s(at_ns),
-            error_mm: error * 1e3,
-        });
-        (error > self.disengage_m).then_some(Stopped::Disengaged {
-            increment: self.cuts.len(),
-            error_mm: error * 1e3,
-        })
-    }
-
-    fn finish(&mut self, result: &mut TrialResult) {
-        result.finished =
-            self.last_done && result.stopped.is_none() && self.cuts.len() == self.planned;
-        result.max_error_mm = self.cuts.iter().map(|c| c.error_mm).reduce(f64::max);
-        result.cuts = std::mem::take(&mut self.cuts);
-    }
-}
-
-/// Debridement: one attempt at a time on the first inclusion still there, aimed at where the
-/// vision system registers it; the grasp is judged by [`GraspConfig::holds`] when the jaw has
-/// closed, and the next attempt is queued when this one's last step is done.
-struct Debridement {
-    task: tasks::Debridement,
-    inclusions_m: Vec<[f64; 3]>,
-    grasp: GraspConfig,
-    phantom: Phantom,
-    /// The tissue's centre of rotation: the middle of the layout.
-    centre: [f64; 3],
-    closed_rad: f64,
-    /// Steps queued so far.
-    queued: u64,
-    /// The attempt under way: its inclusion, its last step, its grasp's jaw command id once
-    /// sent, and whether that grasp held.
-    attempt: Option<AttemptState>,
-    grasps: Vec<Grasp>,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct AttemptState {
-    inclusion: usize,
-    last_step: u64,
-    grasp_id: Option<u64>,
-    held: bool,
-}
-
-impl Debridement {
-    fn new(cfg: &DebridementConfig, seed: u64) -> Debridement {
-        Debridement {
-            task: tasks::Debridement::new(cfg.clone()),
-            inclusions_m: cfg.inclusions_m.clone(),
-            grasp: cfg.grasp.clone(),
-            phantom: Phantom::new(&cfg.grasp, cfg.inclusions_m.len(), seed),
-            centre: cfg.centre(),
-            closed_rad: cfg.jaw_closed_rad,
-            queued: 0,
-            attempt: None,
-            grasps: Vec::new(),
-        }
-    }
-
-    /// Queue the next attempt; false when there is none (all removed, or the budget spent).
-    fn queue_next(&mut self, steps: &mut HeapProd<Step>) -> bool {
-        let Some(mut attempt) = self.task.next_attempt() else {
-            self.attempt = None;
-            return false;
-        };
-        for step in attempt.steps.iter_mut() {
-            if let Step::Tissue { target, .. } = step {
-                *target = self.phantom.register(target);
-            }
-        }
-        for step in attempt.steps {
-            let _ = steps.try_push(step);
-        }
-        self.queued += attempt.steps.len() as u64;
-        self.attempt = Some(AttemptState {
-            inclusion: attempt.inclusion,
-            last_step: self.queued - 1,
-            grasp_id: None,
-            held: false,
-        });
-        true
-    }
-}
-
-impl TaskDriver for Debridement {
-    fn queue_capacity(&self) -> usize {
-        tasks::debridement::ATTEMPT_STEPS
-    }
-
-    fn centre(&self) -> [f64; 3] {
-        self.centre
-    }
-
-    fn start(&mut self, steps: &mut HeapProd<Step>) {
-        self.queue_next(steps);
-    }
-
-    fn on_sent(&mut self, cmd: &ArmCommand) {
-        if let (ArmCommand::Jaw { angle_rad, id }, Some(a)) = (*cmd, self.attempt.as_mut())
-            && angle_rad == self.closed_rad
-            && a.grasp_id.is_none()
-        {
-            a.grasp_id = Some(id);
-        }
-    }
-
-    fn on_step_done(&mut self, step: u64, steps: &mut HeapProd<Step>) -> bool {
-        let Some(a) = self.attempt else {
-            return true;
-        };
-        if step != a.last_step {
-            return false;
-        }
-        // The attempt is the task's current one, so the record is accepted.
-        let _ = self.task.record(a.inclusion, a.held);
-        !self.queue_next(steps)
-    }
-
-    fn on_completion(
-        &mut self,
-        id: u64,
-        tip: &[f64; 3],
-        at_ns: u64,
-        pose: &Pose,
-    ) -> Option<Stopped> {
-        let a = self.attempt.as_mut()?;
-        if a.grasp_id != Some(id) {
-            return None;
-        }
-        let centre = self.inclusions_m[a.inclusion];
-        let at = in_tissue(tip, pose, &self.centre);
-        let offset: [f64; 3] = std::array::from_fn(|i| at[i] - centre[i]);
-        a.held = self.grasp.holds(&offset, self.phantom.yaw_rad(a.inclusion));
-        self.grasps.push(Grasp {
-            inclusion: a.inclusion,
-            t_s: since_start_s(at_ns),
-            error_mm: offset.iter().map(|d| d * d).sum::<f64>().sqrt() * 1e3,
-            success: a.held,
-        });
-        None
-    }
-
-    fn finish(&mut self, result: &mut TrialResult) {
-        let outcome = self.task.outcome();
-        result.finished = outcome.finished && result.stopped.is_none();
-        result.inclusions = outcome.inclusions;
-        result.removed = outcome.removed;
-        result.grasps = std::mem::take(&mut self.grasps);
-    }
 }
