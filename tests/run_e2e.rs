@@ -56,6 +56,16 @@ fn a_short_intermittent_trial_finishes_with_small_errors() {
     assert!(v["releases"].as_u64().unwrap() >= 3, "{v}");
     assert!(v["deferred"].as_u64().is_some());
     assert!(v["duration_s"].as_f64().unwrap() > 1.0);
+    // Scored against FK of the drives' feedback; the default drives (3 ms) follow closely.
+    assert_eq!(v["errors_against"], "drive-feedback", "{v}");
+    for c in v["cuts"].as_array().unwrap() {
+        assert_eq!(c["pose"]["basis"], "drive-feedback", "{c}");
+        let offset = c["platform_offset_mm"].as_f64().unwrap();
+        assert!(
+            offset < 0.5,
+            "the platform was {offset} mm off its command: {c}"
+        );
+    }
     let lateness = &v["release_lateness_ms"];
     for key in ["p50", "p99", "max"] {
         assert!(lateness[key].as_f64().unwrap() >= 0.0, "{key}");
@@ -75,6 +85,103 @@ fn a_short_intermittent_trial_finishes_with_small_errors() {
         "{stderr}"
     );
     assert!(stderr.contains("CAN sim0: tx "), "{stderr}");
+    no_interleaved_lines(&stderr);
+}
+
+/// Not a terminal: one plain line per event. No carriage return (no status drawn in place),
+/// and no line carries a second line's start (the trial's status and the platform monitor's
+/// lines, which come from different threads, on one line).
+fn no_interleaved_lines(stderr: &str) {
+    assert!(!stderr.contains('\r'), "{stderr}");
+    let mut status = 0;
+    let mut monitor = 0;
+    for line in stderr.lines() {
+        for start in ["run: ", "platform: ", "parts: ", "CAN sim0: "] {
+            assert!(
+                line.match_indices(start).all(|(i, _)| i == 0),
+                "two lines in one: {line:?}\n{stderr}"
+            );
+        }
+        status += usize::from(line.starts_with("run: ") && line.contains(", estimator "));
+        monitor += usize::from(line.starts_with("platform: ") && line.contains(" cycles, "));
+    }
+    // The status said when the estimator locked, and the monitor spoke once a second.
+    assert!(status >= 2, "{status} status lines\n{stderr}");
+    assert!(monitor >= 5, "{monitor} monitor lines\n{stderr}");
+}
+
+#[test]
+fn a_short_debridement_finishes_with_grasp_counts() {
+    let dir = temp_dir("debridement");
+    let cfg = run_common::short_config(
+        &dir,
+        "debridement.toml",
+        "127.0.0.1:0",
+        "\n[tasks.debridement]\ninclusions_m = [[0.0, -0.005, -0.1], [0.0, 0.005, -0.1]]\nmax_attempts = 4\n",
+    );
+    let json = dir.join("summary.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args(["run", "--task", "debridement", "--config"])
+        .arg(&cfg)
+        .arg("--json")
+        .arg(&json)
+        .args(["--time-limit", "80"])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("grasp  1: inclusion 0, error "), "{stdout}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["task"], "debridement");
+    // The fields both tasks have.
+    for key in [
+        "finished",
+        "stopped",
+        "max_error_mm",
+        "mean_error_mm",
+        "duration_s",
+        "releases",
+    ] {
+        assert!(v.get(key).is_some(), "{key} missing: {v}");
+    }
+    assert!(v["stopped"].is_null(), "{v}");
+    assert!(v.get("increments").is_none(), "no cutting fields: {v}");
+    let grasps = v["grasps"].as_array().unwrap();
+    let attempts = v["grasp_attempts"].as_u64().unwrap();
+    let successes = v["grasp_successes"].as_u64().unwrap();
+    assert_eq!(attempts as usize, grasps.len(), "{v}");
+    assert_eq!(
+        successes as usize,
+        grasps.iter().filter(|g| g["success"] == true).count(),
+        "{v}"
+    );
+    assert_eq!(v["inclusions"], 2);
+    assert_eq!(
+        v["removed"], successes,
+        "each hold removes one inclusion: {v}"
+    );
+    // It ended because every inclusion was out or the attempt budget was spent.
+    let finished = v["finished"].as_bool().unwrap();
+    assert!(
+        (finished && successes == 2) || (!finished && attempts == 4),
+        "{v}"
+    );
+    assert!(attempts >= 2 && attempts <= 4, "{v}");
+    // Each grasp is a synchronised release, scored against the platform's measured pose.
+    assert!(v["releases"].as_u64().unwrap() >= attempts, "{v}");
+    assert_eq!(v["errors_against"], "drive-feedback", "{v}");
+    for g in grasps {
+        assert_eq!(g["pose"]["basis"], "drive-feedback", "{g}");
+        assert!(g["inclusion"].as_u64().unwrap() < 2, "{g}");
+        assert!(g["error_mm"].as_f64().unwrap() >= 0.0, "{g}");
+    }
+    let max = v["max_error_mm"].as_f64().unwrap();
+    assert!(max < 10.0, "grasps within a few mm of the inclusion: {v}");
+    no_interleaved_lines(&stderr);
 }
 
 #[test]

@@ -3,6 +3,7 @@
 //! Exit status: 0 on success, 2 for bad input (config, CSV, unreachable pose), 1 when the
 //! machine itself fails (I/O, privileges).
 
+mod console;
 mod estimate;
 mod kinematics;
 mod motion;

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use super::console::CONSOLE;
 use super::motion::MotionArgs;
 use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
@@ -200,14 +201,14 @@ pub(super) fn run_loop(
         .canopen_csp
         .drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);
     let (sink, link) = CanLink::start(&can_cfg, period_ns, &drive_limits, latch.clone(), |fault| {
-        eprintln!("{}", fault.line);
+        CONSOLE.err(&fault.line);
     })
     .map_err(Failure::system)?;
     for (node, code) in &link.cleared_faults {
-        eprintln!(
+        CONSOLE.err(&format!(
             "warning: CAN node {node} was in Fault at boot with 0x{code:04X} ({}); fault-reset as allowed (--clear-faults / can.canopen_csp.clear_faults_at_boot)",
             crate::can::canopen::emcy_meaning(*code)
-        );
+        ));
     }
     if let (Some(cell), Some(reader)) = (feedback, &link.feedback) {
         let _ = cell.set(reader.clone());
@@ -237,7 +238,7 @@ pub(super) fn run_loop(
         quick_stop_cycles: (cfg.rt.stop_ramp_s * 1e9 / period_ns as f64).ceil() as u64,
         max_latency_us,
     };
-    let result = run.run(controller, sink, |line| eprintln!("{line}"));
+    let result = run.run(controller, sink, |line| CONSOLE.err(line));
     let can_name = link.name.clone();
     let can = link.finish();
     Ok(PlatformOutcome {

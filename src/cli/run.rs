@@ -1,11 +1,12 @@
 //! `intersync run`: the main job. Starts the platform loop (CAN drives), the camera, the
-//! estimator, the dVRK link and the release scheduler, performs one cutting trial in real
-//! time, and reports each cut's error against the platform's measured pose: FK of the
-//! drives' feedback at the instant of the cut, as `sim` scores (the commanded pose only where
-//! the feedback cannot be had, and the summary says so).
+//! estimator, the dVRK link and the release scheduler, performs one trial (`--task cutting`
+//! or `debridement`, the same task driver as `sim`: `session::task`) in real time, and
+//! reports each contact's error against the platform's measured pose: FK of the drives'
+//! feedback at the instant of the cut or grasp, as `sim` scores (the commanded pose only
+//! where the feedback cannot be had, and the summary says so).
 
 use std::cell::RefCell;
-use std::io::Write;
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::OnceLock;
@@ -13,9 +14,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use ringbuf::HeapRb;
-use ringbuf::traits::{Consumer, Producer, Split};
+use ringbuf::traits::{Consumer, Split};
 use serde::Serialize;
 
+use super::console::CONSOLE;
 use super::motion::MotionArgs;
 use super::platform::{
     MAX_LATENCY_US, Shared, can_text, checked_profile, rt_settings, run_loop, summary_text,
@@ -39,10 +41,11 @@ use crate::safety::{Latch, ProgressWatch, Source};
 use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox, PoseInbox};
 use crate::session::measured::{MeasuredPlatform, PoseBasis, offset_m, position_m};
 use crate::session::scoring::CutLine;
+use crate::session::task::{self, Contact, Grasp, Task};
 use crate::sim::camera;
 use crate::sync::thread::Inbox;
 use crate::sync::{
-    ArmCommand, Mode, ReleaseInputs, ReleaseLoop, Scheduler, ServoDelaySummary, Step, SyncEvent,
+    Mode, ReleaseInputs, ReleaseLoop, Scheduler, ServoDelaySummary, Step, SyncEvent,
 };
 use crate::tasks::{cut_count, cutting_steps};
 use crate::vision::validate::DropCounters;
@@ -89,6 +92,9 @@ pub struct RunArgs {
     /// Synchronisation mode (default: sync.mode).
     #[arg(long, value_parser = parse_mode)]
     mode: Option<Mode>,
+    /// The task: cutting (`[tasks.cutting]`) or debridement (`[tasks.debridement]`).
+    #[arg(long, value_parser = Task::parse, default_value = "cutting")]
+    task: Task,
     /// Write the summary as JSON to PATH.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -128,36 +134,72 @@ pub struct LatenessMs {
     pub max: f64,
 }
 
-/// One cut: when it happened, how far the tip was from the line and against which pose of
-/// the platform that was measured.
+/// The platform pose a contact was scored against.
 #[derive(Debug, Clone, Copy, Serialize)]
-pub struct Cut {
-    pub increment: usize,
-    pub t_s: f64,
-    /// Against the pose `pose` says.
-    pub error_mm: f64,
+pub struct ScoredAt {
     /// What the error is against: FK of the drives' feedback, or the commanded pose (why).
     pub pose: PoseBasis,
-    /// The same cut against the commanded pose, for comparison.
-    pub commanded_error_mm: f64,
     /// How far the measured platform was from its commanded position (`None`: not measured).
     pub platform_offset_mm: Option<f64>,
     /// The platform's position the error is against, m.
     pub platform_m: [f64; 3],
 }
 
+/// One cut: when it happened, how far the tip was from the line and against which pose of
+/// the platform.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Cut {
+    pub increment: usize,
+    pub t_s: f64,
+    /// Against the pose `pose` says.
+    pub error_mm: f64,
+    /// The same cut against the commanded pose, for comparison.
+    pub commanded_error_mm: f64,
+    #[serde(flatten)]
+    pub at: ScoredAt,
+}
+
+/// One grasp attempt (debridement): inclusion, time, the gripper's distance from the
+/// inclusion in the tissue frame, whether it held, and against which pose of the platform.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct GraspScore {
+    #[serde(flatten)]
+    pub grasp: Grasp,
+    #[serde(flatten)]
+    pub at: ScoredAt,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct RunSummary {
+    pub task: Task,
     pub mode: Mode,
+    /// Cutting: every planned cut made. Debridement: every inclusion removed within the
+    /// attempt budget. Never when the trial stopped.
     pub finished: bool,
-    /// Why the trial ended before its last cut, if it did.
+    /// Why the trial ended early, if it did.
     pub stopped: Option<String>,
-    pub increments: usize,
-    pub planned_increments: usize,
+    /// Cutting only: cuts made and planned.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub increments: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub planned_increments: Option<usize>,
     pub cuts: Vec<Cut>,
-    /// What the errors are against: `drive-feedback` (every cut against FK of the drives'
-    /// feedback), `commanded` (none), `mixed`, or `none` without cuts.
+    /// Debridement only: each grasp attempt.
+    pub grasps: Vec<GraspScore>,
+    /// Debridement only: grasp attempts, those that held, inclusions and removed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grasp_attempts: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grasp_successes: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub inclusions: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub removed: Option<usize>,
+    /// What the errors are against: `drive-feedback` (every contact against FK of the
+    /// drives' feedback), `commanded` (none), `mixed`, or `none` without contacts.
     pub errors_against: &'static str,
+    /// Over the cuts (cutting) or the grasps (debridement: the gripper's distance from the
+    /// inclusion), mm.
     pub max_error_mm: Option<f64>,
     pub mean_error_mm: Option<f64>,
     pub duration_s: f64,
@@ -248,7 +290,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         let trial = if start_ns == 0 {
             Err(Failure::system("the platform loop did not start"))
         } else {
-            cutting_trial(
+            trial(
                 &cfg,
                 args,
                 Truth {
@@ -291,8 +333,22 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
 
 fn summary_lines(s: &RunSummary) -> String {
     let mm = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2} mm"));
+    let progress = match s.task {
+        Task::Cutting => format!(
+            "{}/{} increments",
+            s.increments.unwrap_or(0),
+            s.planned_increments.unwrap_or(0)
+        ),
+        Task::Debridement => format!(
+            "{}/{} inclusions removed, {} grasp attempts ({} held)",
+            s.removed.unwrap_or(0),
+            s.inclusions.unwrap_or(0),
+            s.grasp_attempts.unwrap_or(0),
+            s.grasp_successes.unwrap_or(0)
+        ),
+    };
     let mut out = format!(
-        "run: mode {:?}, {} in {:.1} s: {}/{} increments, max error {}, mean error {}\n",
+        "run: mode {:?}, {} in {:.1} s: {progress}, max error {}, mean error {}\n",
         s.mode,
         if s.finished {
             "finished"
@@ -300,15 +356,20 @@ fn summary_lines(s: &RunSummary) -> String {
             "not finished"
         },
         s.duration_s,
-        s.increments,
-        s.planned_increments,
         mm(s.max_error_mm),
         mm(s.mean_error_mm)
     );
     if let Some(why) = &s.stopped {
         out.push_str(&format!("run: stopped: {why}\n"));
     }
-    out.push_str(&basis_line(&s.cuts));
+    let scored: Vec<ScoredAt> = s
+        .cuts
+        .iter()
+        .map(|c| c.at)
+        .chain(s.grasps.iter().map(|g| g.at))
+        .collect();
+    let commanded: Vec<f64> = s.cuts.iter().map(|c| c.commanded_error_mm).collect();
+    out.push_str(&basis_line(&scored, &commanded));
     let l = s.release_lateness_ms;
     out.push_str(&format!(
         "run: {} releases, {} deferred, {} held at the gate; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
@@ -330,32 +391,38 @@ fn summary_lines(s: &RunSummary) -> String {
     out
 }
 
-/// What the cut errors are against: how many against FK of the drives' feedback, why the
-/// others were not; the same cuts against the commanded pose, and how far the platform was
-/// from its command.
-fn basis_line(cuts: &[Cut]) -> String {
-    if cuts.is_empty() {
+/// What the errors are against: how many contacts against FK of the drives' feedback, why
+/// the others were not; the cuts' errors against the commanded pose (`commanded`), and how
+/// far the platform was from its command.
+fn basis_line(scored: &[ScoredAt], commanded: &[f64]) -> String {
+    if scored.is_empty() {
         return String::new();
     }
-    let measured = cuts.iter().filter(|c| c.pose.is_measured()).count();
+    let measured = scored.iter().filter(|c| c.pose.is_measured()).count();
     let mut out = format!(
-        "run: errors against the platform's measured pose (FK of drive feedback) for {measured}/{} cuts",
-        cuts.len()
+        "run: errors against the platform's measured pose (FK of drive feedback) for {measured}/{} {}",
+        scored.len(),
+        if commanded.is_empty() {
+            "grasps"
+        } else {
+            "cuts"
+        }
     );
-    if let Some(other) = cuts.iter().find(|c| !c.pose.is_measured()) {
+    if let Some(other) = scored.iter().find(|c| !c.pose.is_measured()) {
         out.push_str(&format!(
             "; {} against {}",
-            cuts.len() - measured,
+            scored.len() - measured,
             other.pose.line()
         ));
     }
-    let commanded: Vec<f64> = cuts.iter().map(|c| c.commanded_error_mm).collect();
-    out.push_str(&format!(
-        "; against the commanded pose: max {:.2} mm, mean {:.2} mm",
-        commanded.iter().copied().fold(0.0, f64::max),
-        commanded.iter().sum::<f64>() / commanded.len() as f64
-    ));
-    if let Some(off) = cuts
+    if !commanded.is_empty() {
+        out.push_str(&format!(
+            "; against the commanded pose: max {:.2} mm, mean {:.2} mm",
+            commanded.iter().copied().fold(0.0, f64::max),
+            commanded.iter().sum::<f64>() / commanded.len() as f64
+        ));
+    }
+    if let Some(off) = scored
         .iter()
         .filter_map(|c| c.platform_offset_mm)
         .reduce(f64::max)
@@ -478,16 +545,22 @@ struct Truth<'a> {
     feedback: Option<FeedbackReader>,
 }
 
-/// A cut waiting for the drives' feedback around its instant.
+/// What the task driver is told, in the release loop's order: a contact is scored only once
+/// the drives' feedback around its instant is in, and what came after it waits behind it.
 #[derive(Debug, Clone, Copy)]
-struct PendingCut {
-    tip: [f64; 3],
-    at_ns: u64,
+enum Deferred {
+    /// Command `id` completed with the tip at `tip` at `at_ns`.
+    Contact {
+        id: u64,
+        tip: [f64; 3],
+        at_ns: u64,
+    },
+    StepDone(u64),
 }
 
-/// One cutting trial on a running platform (RT settings `platform_rt`) whose profile's t = 0
-/// is `start_ns`.
-fn cutting_trial(
+/// One trial of `args.task` on a running platform (RT settings `platform_rt`) whose
+/// profile's t = 0 is `start_ns`.
+fn trial(
     cfg: &FirmwareConfig,
     args: &RunArgs,
     truth: Truth<'_>,
@@ -592,20 +665,23 @@ fn cutting_trial(
     let link_timeout_ns = (cfg.dvrk.link_timeout_s * 1e9) as u64;
     let arm_state = client.state_reader();
 
-    let steps = cutting_steps(&cfg.tasks.cutting);
-    let closed = cfg.tasks.cutting.jaw_closed_rad;
-    let planned = cut_count(&steps);
-    let (mut step_tx, step_rx) = HeapRb::<Step>::new(steps.len().max(1)).split();
+    let mut driver = task::driver(
+        args.task,
+        &cfg.tasks,
+        cfg.tasks.debridement.grasp.seed,
+        start_ns,
+    );
+    let planned = match args.task {
+        Task::Cutting => cut_count(&cutting_steps(&cfg.tasks.cutting)),
+        Task::Debridement => cfg.tasks.debridement.inclusions_m.len(),
+    };
+    let (mut step_tx, step_rx) = HeapRb::<Step>::new(driver.queue_capacity()).split();
     let (event_tx, mut events) =
         HeapRb::<SyncEvent>::new(cfg.sync.queue_capacity.max(4096)).split();
     let (failure_tx, mut failures) = HeapRb::<CommandFailure>::new(16).split();
     let arm_ready = Arc::new(AtomicBool::new(true));
-    let scheduler = Scheduler::new(
-        &cfg.sync,
-        ready.pose.translation,
-        cfg.tasks.cutting.centre(),
-    )
-    .map_err(Failure::input)?;
+    let scheduler = Scheduler::new(&cfg.sync, ready.pose.translation, driver.centre())
+        .map_err(Failure::input)?;
     if let Some(r) = recorder.as_mut() {
         r.session(&SessionMsg {
             command: "run".into(),
@@ -615,7 +691,7 @@ fn cutting_trial(
                 estimator: cfg.estimator.clone(),
                 sync: cfg.sync.clone(),
                 arm_start_m: ready.pose.translation,
-                centre_m: cfg.tasks.cutting.centre(),
+                centre_m: driver.centre(),
             }),
         })
         .map_err(Failure::system)?;
@@ -675,9 +751,7 @@ fn cutting_trial(
     )
     .spawn(Arc::new(release_clock), Some(release_rt), None)
     .map_err(|e| Failure::system(format!("cannot start the release thread: {e}")))?;
-    for step in steps.iter().copied() {
-        let _ = step_tx.try_push(step);
-    }
+    driver.start(&mut step_tx);
     // Heartbeats of the pipeline threads, beaten here when a thread's progress counter
     // moved; the platform's monitor checks them with the RT loop's and raises the latch for
     // a thread that stalls (the platform ramps home, exit 3). The supervisor beats its own.
@@ -721,16 +795,14 @@ fn cutting_trial(
 
     let line = CutLine::of(&cfg.tasks.cutting);
     let began = Instant::now();
-    let mut cut_ids = Vec::with_capacity(planned);
     let mut no_window_said = false;
     let mut cuts = Vec::with_capacity(planned);
-    let mut pending: Vec<PendingCut> = Vec::with_capacity(planned);
+    let mut grasps = Vec::new();
+    let mut deferred: VecDeque<Deferred> = VecDeque::with_capacity(64);
     let mut stopped: Option<String> = None;
     let mut next_status = began;
-    let last_step = steps.len() as u64 - 1;
-    let mut finished = false;
-    // Finished once the last step is done and its cuts are scored.
-    while stopped.is_none() && !(finished && pending.is_empty()) {
+    let mut done = false;
+    while stopped.is_none() && !done {
         std::thread::sleep(DRIVER_PERIOD);
         let t = now();
         supervisor_iterations += 1;
@@ -763,22 +835,18 @@ fn cutting_trial(
         while let Some(event) = events.try_pop() {
             taps.session.put(SessionItem::Decision(event));
             match event {
-                SyncEvent::Sent {
-                    cmd: ArmCommand::Jaw { angle_rad, id },
-                    ..
-                } if angle_rad == closed => cut_ids.push(id),
-                SyncEvent::Completed { completion, .. } if cut_ids.contains(&completion.id) => {
+                SyncEvent::Sent { cmd, .. } => driver.on_sent(&cmd),
+                SyncEvent::Completed { completion, .. } if driver.scores(completion.id) => {
                     let Some(state) = arm_state.read() else {
                         continue;
                     };
-                    pending.push(PendingCut {
+                    deferred.push_back(Deferred::Contact {
+                        id: completion.id,
                         tip: state.pose.translation,
                         at_ns: state.pose_ns,
                     });
                 }
-                SyncEvent::StepDone { step, .. } if step == last_step => {
-                    finished = stopped.is_none()
-                }
+                SyncEvent::StepDone { step, .. } => deferred.push_back(Deferred::StepDone(step)),
                 SyncEvent::GoalRefused { .. } => {
                     latch.raise(Source::Release, "an arm goal was refused");
                     stopped = stopped.or_else(|| event.refusal_line());
@@ -786,52 +854,68 @@ fn cutting_trial(
                 SyncEvent::NoWindow { .. } if !no_window_said => {
                     no_window_said = true;
                     if let Some(line) = event.no_window_line() {
-                        println!("{line}");
+                        CONSOLE.out(&line);
                     }
                 }
                 _ => {}
             }
         }
-        // Each cut is scored once the drives' feedback around its instant is in.
-        let mut k = 0;
-        while k < pending.len() {
-            if !measured.settled(pending[k].at_ns, t) {
-                k += 1;
-                continue;
-            }
-            let p = pending.remove(k);
-            let command = pose_at(p.at_ns);
-            let (pose, basis) = measured.pose_at(p.at_ns, command);
-            let error = line.deviation(&p.tip, &pose);
-            let cut = Cut {
-                increment: cuts.len() + 1,
-                t_s: ns_to_s(p.at_ns.saturating_sub(start_ns)),
-                error_mm: error * 1e3,
-                pose: basis,
-                commanded_error_mm: line.deviation(&p.tip, &command) * 1e3,
-                platform_offset_mm: basis.is_measured().then(|| offset_m(&pose, &command) * 1e3),
-                platform_m: position_m(&pose),
-            };
-            println!(
-                "increment {:2}: error {:.2} mm at t = {:.2} s{}",
-                cut.increment,
-                cut.error_mm,
-                cut.t_s,
-                if basis.is_measured() {
-                    String::new()
-                } else {
-                    format!(" (against {})", basis.line())
+        // The task hears of each contact once the drives' feedback around its instant is in
+        // (scored against FK of it), and of what followed only after that.
+        while let Some(&next) = deferred.front() {
+            match next {
+                Deferred::Contact { at_ns, .. } if !measured.settled(at_ns, t) => break,
+                Deferred::Contact { id, tip, at_ns } => {
+                    let command = pose_at(at_ns);
+                    let (pose, basis) = measured.pose_at(at_ns, command);
+                    let at = ScoredAt {
+                        pose: basis,
+                        platform_offset_mm: basis
+                            .is_measured()
+                            .then(|| offset_m(&pose, &command) * 1e3),
+                        platform_m: position_m(&pose),
+                    };
+                    let scored = driver.on_completion(id, &tip, at_ns, &pose);
+                    let against = if basis.is_measured() {
+                        String::new()
+                    } else {
+                        format!(" (against {})", basis.line())
+                    };
+                    match scored.contact {
+                        Some(Contact::Cut(c)) => {
+                            let cut = Cut {
+                                increment: cuts.len() + 1,
+                                t_s: c.t_s,
+                                error_mm: c.error_mm,
+                                commanded_error_mm: line.deviation(&tip, &command) * 1e3,
+                                at,
+                            };
+                            CONSOLE.out(&format!(
+                                "increment {:2}: error {:.2} mm at t = {:.2} s{against}",
+                                cut.increment, cut.error_mm, cut.t_s
+                            ));
+                            cuts.push(cut);
+                        }
+                        Some(Contact::Grasp(g)) => {
+                            CONSOLE.out(&format!(
+                                "grasp {:2}: inclusion {}, error {:.2} mm at t = {:.2} s, {}{against}",
+                                grasps.len() + 1,
+                                g.inclusion,
+                                g.error_mm,
+                                g.t_s,
+                                if g.success { "held" } else { "missed" }
+                            ));
+                            grasps.push(GraspScore { grasp: g, at });
+                        }
+                        None => {}
+                    }
+                    if let Some(stop) = scored.stop {
+                        stopped.get_or_insert_with(|| stop.to_string());
+                    }
                 }
-            );
-            cuts.push(cut);
-            if error > cfg.tasks.cutting.disengage_m {
-                stopped = Some(format!(
-                    "increment {}: the scissors left the gauze ({:.1} mm from the line, limit {:.1} mm)",
-                    cut.increment,
-                    cut.error_mm,
-                    cfg.tasks.cutting.disengage_m * 1e3
-                ));
+                Deferred::StepDone(step) => done |= driver.on_step_done(step, &mut step_tx),
             }
+            deferred.pop_front();
         }
         let elapsed = began.elapsed().as_secs_f64();
         if elapsed > args.time_limit {
@@ -863,15 +947,25 @@ fn cutting_trial(
                 .reader()
                 .latest()
                 .map_or(LockState::Acquiring, |p| p.estimate.state);
-            eprint!(
-                "\rrun: {elapsed:5.1} s, estimator {lock:?}, {}/{planned} increments   ",
-                cuts.len()
+            let progress = match args.task {
+                Task::Cutting => format!("{}/{planned} increments", cuts.len()),
+                Task::Debridement => format!(
+                    "{} grasps ({} held) of {planned} inclusions",
+                    grasps.len(),
+                    grasps
+                        .iter()
+                        .filter(|g: &&GraspScore| g.grasp.success)
+                        .count()
+                ),
+            };
+            CONSOLE.status(
+                &format!("run: {elapsed:5.1} s, estimator {lock:?}, {progress}"),
+                &format!("{lock:?} {progress}"),
             );
-            let _ = std::io::stderr().flush();
             next_status += Duration::from_secs(1);
         }
     }
-    eprintln!();
+    CONSOLE.end_status();
     // The threads stop on purpose from here.
     for (w, _) in watches {
         w.retire();
@@ -895,25 +989,43 @@ fn cutting_trial(
         send: link_counters.send(),
     };
 
-    let errors: Vec<f64> = cuts.iter().map(|c| c.error_mm).collect();
-    let on_feedback = cuts.iter().filter(|c| c.pose.is_measured()).count();
+    let outcome = driver.finish(stopped.is_some());
+    let scored: Vec<&ScoredAt> = cuts
+        .iter()
+        .map(|c| &c.at)
+        .chain(grasps.iter().map(|g| &g.at))
+        .collect();
+    let errors: Vec<f64> = cuts
+        .iter()
+        .map(|c| c.error_mm)
+        .chain(grasps.iter().map(|g| g.grasp.error_mm))
+        .collect();
+    let on_feedback = scored.iter().filter(|c| c.pose.is_measured()).count();
     let errors_against = match on_feedback {
-        _ if cuts.is_empty() => "none",
-        n if n == cuts.len() => "drive-feedback",
+        _ if scored.is_empty() => "none",
+        n if n == scored.len() => "drive-feedback",
         0 => "commanded",
         _ => "mixed",
     };
+    let cutting = args.task == Task::Cutting;
+    let debridement = |v: usize| (!cutting).then_some(v);
     let ms = |ns: u64| ns as f64 * 1e-6;
     let summary = RunSummary {
+        task: args.task,
         mode: cfg.sync.mode,
-        finished: finished && cuts.len() == planned,
+        finished: outcome.finished,
         stopped,
-        increments: cuts.len(),
-        planned_increments: planned,
+        increments: cutting.then_some(cuts.len()),
+        planned_increments: cutting.then_some(planned),
+        grasp_attempts: debridement(grasps.len()),
+        grasp_successes: debridement(grasps.iter().filter(|g| g.grasp.success).count()),
+        inclusions: debridement(outcome.inclusions),
+        removed: debridement(outcome.removed),
         max_error_mm: errors.iter().copied().reduce(f64::max),
         mean_error_mm: (!errors.is_empty())
             .then(|| errors.iter().sum::<f64>() / errors.len() as f64),
         cuts,
+        grasps,
         errors_against,
         duration_s: began.elapsed().as_secs_f64(),
         releases: report.counters.releases,
