@@ -170,7 +170,7 @@ fn a_short_debridement_finishes_with_grasp_counts() {
         (finished && successes == 2) || (!finished && attempts == 4),
         "{v}"
     );
-    assert!(attempts >= 2 && attempts <= 4, "{v}");
+    assert!((2..=4).contains(&attempts), "{v}");
     // Each grasp is a synchronised release, scored against the platform's measured pose.
     assert!(v["releases"].as_u64().unwrap() >= attempts, "{v}");
     assert_eq!(v["errors_against"], "drive-feedback", "{v}");

@@ -228,17 +228,8 @@ impl CanLink {
                 .collect()
         });
         let monitor = booted.map(|_| Monitor::new(&cfg.canopen_csp, fault.clone(), clock()));
-        let (publish, feedback) = match monitor {
-            Some(_) => {
-                let (writer, reader) = drive_feedback();
-                (
-                    Some(Publish {
-                        writer,
-                        last: [0; 6],
-                    }),
-                    Some(reader),
-                )
-            }
+        let (monitor, feedback) = match monitor.map(Monitored::new) {
+            Some((m, reader)) => (Some(m), Some(reader)),
             None => (None, None),
         };
         let stop = Arc::new(AtomicBool::new(false));
@@ -259,7 +250,6 @@ impl CanLink {
                             rx,
                             rx_tap,
                             monitor,
-                            publish,
                             watched,
                             Supervision {
                                 stop: &stop,
@@ -343,23 +333,37 @@ impl Watched {
     }
 }
 
-/// The monitor's feedback, published whenever a TPDO1 moved it.
-struct Publish {
+/// The monitor, and its drive feedback published whenever a TPDO1 moved it.
+struct Monitored {
+    monitor: Monitor,
     writer: FeedbackWriter,
     /// The report times last published.
     last: [u64; 6],
 }
 
-impl Publish {
-    fn after(&mut self, m: &Monitor) {
-        if m.feedback_ns == self.last {
-            return;
+impl Monitored {
+    fn new(monitor: Monitor) -> (Monitored, FeedbackReader) {
+        let (writer, reader) = drive_feedback();
+        let m = Monitored {
+            monitor,
+            writer,
+            last: [0; 6],
+        };
+        (m, reader)
+    }
+
+    /// The monitor's verdict on `ev`; a new position is published.
+    fn on_event(&mut self, ev: &BusEvent) -> Option<FaultReport> {
+        let report = self.monitor.on_event(ev);
+        let m = &self.monitor;
+        if m.feedback_ns != self.last {
+            self.last = m.feedback_ns;
+            self.writer.write(&DriveFeedback {
+                counts: m.feedback.map(|f| f.map_or(0, |(_, position)| position)),
+                at_ns: m.feedback_ns,
+            });
         }
-        self.last = m.feedback_ns;
-        self.writer.write(&DriveFeedback {
-            counts: m.feedback.map(|f| f.map_or(0, |(_, position)| position)),
-            at_ns: m.feedback_ns,
-        });
+        report
     }
 }
 
@@ -374,13 +378,12 @@ struct Supervision<'a> {
 /// and watches heartbeats, EMCY and statuswords, and the faults the RT send path
 /// latches (a persistently full transmit queue, bus-off), so that every fault stops the
 /// platform loop through the latch and `on_fault`. Each drive position a TPDO reports is
-/// published through `publish`. A receive failure (backend closed, an
+/// published (`Monitored`). A receive failure (backend closed, an
 /// slcan peer gone, its reader or writer failing) is a fault too, and ends the watch.
 fn watch(
     mut rx: Box<dyn CanRx>,
     mut tap: Option<super::candump::CandumpTap>,
-    mut monitor: Option<Monitor>,
-    mut publish: Option<Publish>,
+    mut monitor: Option<Monitored>,
     watched: Watched,
     sup: Supervision<'_>,
     clock: &bus::Clock,
@@ -406,9 +409,6 @@ fn watch(
                     tap.record(*t_ns, frame);
                 }
                 report(monitor.as_mut().and_then(|m| m.on_event(&event)));
-                if let (Some(p), Some(m)) = (publish.as_mut(), monitor.as_ref()) {
-                    p.after(m);
-                }
             }
             Ok(None) => {}
             Err(e) => {
@@ -423,7 +423,7 @@ fn watch(
                 break;
             }
         }
-        report(monitor.as_mut().and_then(|m| m.poll(clock())));
+        report(monitor.as_mut().and_then(|m| m.monitor.poll(clock())));
         if !reported.get() && watched.fault.is_set() {
             // the flag is latched, so nothing else can report: this runs once
             reported.set(true);
@@ -462,8 +462,7 @@ mod tests {
         let lines = watch(
             Box::new(Closed),
             None,
-            Some(Monitor::new(&cfg, fault.clone(), 0)),
-            None,
+            Some(Monitored::new(Monitor::new(&cfg, fault.clone(), 0)).0),
             Watched {
                 fault: fault.clone(),
                 max_tx_fail_cycles: 3,

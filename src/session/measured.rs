@@ -255,7 +255,7 @@ mod tests {
         MeasuredPlatform,
         FirmwareConfig,
     ) {
-        let cfg = FirmwareConfig::default();
+        let cfg = FirmwareConfig::embedded_default().unwrap();
         let (w, r) = drive_feedback();
         let m = MeasuredPlatform::new(Some(r), &cfg.platform, &cfg.can.canopen_csp, MS);
         (w, m, cfg)
