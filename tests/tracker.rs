@@ -10,10 +10,10 @@
 //! Needs a python with OpenCV and numpy in INTERSYNC_HIL_PYTHON, which tools/test.sh sets
 //! up; without it this test fails (it is the tracker's proof).
 
+use intersync::rt::clock::monotonic_ns;
 use intersync::vision::Observation;
 use intersync::vision::auth::AuthKey;
 use intersync::vision::datagram::{DatagramError, decode, decode_with};
-use intersync::vision::ingest::monotonic_now_ns;
 use nalgebra::Rotation3;
 use serde_json::Value;
 use std::net::UdpSocket;
@@ -198,7 +198,7 @@ fn run_tracker(args: &[&str]) -> (Vec<Received>, Output) {
         match rx.recv_from(&mut buf) {
             Ok((n, _)) => got.push(Received {
                 bytes: buf[..n].to_vec(),
-                arrival_ns: monotonic_now_ns(),
+                arrival_ns: monotonic_ns(),
             }),
             // One quiet read timeout after the exit: everything sent has arrived.
             Err(_) if exited => break,
@@ -387,7 +387,7 @@ fn with_a_key_it_sends_authenticated_datagrams_paced_at_the_frame_times() {
     let v = short_video();
     let dir = TempDir::new("signed");
     let (path, key) = key_file(&dir.0);
-    let before = monotonic_now_ns();
+    let before = monotonic_ns();
     let (got, out) = run_tracker(&[
         "--video",
         v.video.to_str().unwrap(),

@@ -3,10 +3,11 @@
 //! HMAC-tagged datagrams (good, bad, missing), and the Python reference sender's version-2
 //! datagrams decoded by the Rust receiver.
 
+use intersync::rt::clock::monotonic_ns;
 use intersync::vision::auth::AuthKey;
 use intersync::vision::config::VisionConfig;
 use intersync::vision::datagram::{DatagramError, decode_with, encode, encode_signed};
-use intersync::vision::ingest::{IngestHandle, monotonic_now_ns, spawn};
+use intersync::vision::ingest::{IngestHandle, spawn};
 use intersync::vision::validate::DropCounters;
 use intersync::vision::{ALL_AXES_VALID, Observation, Received};
 use ringbuf::HeapCons;
@@ -25,14 +26,14 @@ fn start(cfg: VisionConfig) -> (IngestHandle, HeapCons<Received>) {
         poll_interval_ms: 5,
         ..cfg
     };
-    spawn(&cfg, WINDOW_NS, monotonic_now_ns, None).unwrap()
+    spawn(&cfg, WINDOW_NS, monotonic_ns, None).unwrap()
 }
 
 /// A camera-like observation: captured 40 ms before now.
 fn genuine(seq: u64, x: f64) -> Observation {
     Observation {
         seq,
-        t_ns: monotonic_now_ns() - LATENCY_NS,
+        t_ns: monotonic_ns() - LATENCY_NS,
         pose: [x, 0.0, 0.02, 0.0, 0.0, 0.0],
         valid: ALL_AXES_VALID,
         quality: 1.0,
@@ -41,10 +42,10 @@ fn genuine(seq: u64, x: f64) -> Observation {
 
 /// Wait until `done(counters)` holds (at most 5 s) and return the counters.
 fn wait_for(h: &IngestHandle, done: impl Fn(&DropCounters) -> bool) -> DropCounters {
-    let deadline = monotonic_now_ns() + 5_000_000_000;
+    let deadline = monotonic_ns() + 5_000_000_000;
     loop {
         let c = h.counters();
-        if done(&c) || monotonic_now_ns() > deadline {
+        if done(&c) || monotonic_ns() > deadline {
             return c;
         }
         std::thread::sleep(Duration::from_millis(2));
@@ -107,7 +108,7 @@ fn a_second_sender_stamping_now_cannot_displace_the_camera() {
     let mut got = drain(&mut cons);
     for k in 1..frames {
         // The forger leads the camera: its frames carry no latency, a mirror-image pose.
-        let now = monotonic_now_ns();
+        let now = monotonic_ns();
         let forged = Observation {
             seq: 10_000 + k,
             t_ns: now,
@@ -212,7 +213,7 @@ fn a_bad_key_file_is_refused_naming_the_file() {
             hmac_key_file: Some(path.display().to_string()),
             ..VisionConfig::default()
         };
-        let Err(e) = spawn(&cfg, WINDOW_NS, monotonic_now_ns, None) else {
+        let Err(e) = spawn(&cfg, WINDOW_NS, monotonic_ns, None) else {
             panic!("{} accepted as a key file", path.display())
         };
         let text = e.to_string();

@@ -5,8 +5,8 @@
 
 mod run_common;
 
+use intersync::rt::clock::monotonic_ns;
 use intersync::vision::datagram::encode;
-use intersync::vision::ingest::monotonic_now_ns;
 use intersync::vision::{ALL_AXES_VALID, Observation};
 use std::io::Read;
 use std::net::UdpSocket;
@@ -78,12 +78,12 @@ fn forged_datagrams_during_run_are_dropped_counted_and_reported() {
     let forging = {
         let (sent, stop) = (Arc::clone(&sent), Arc::clone(&stop));
         std::thread::spawn(move || {
-            let t0 = monotonic_now_ns();
+            let t0 = monotonic_ns();
             for k in 0u64.. {
                 if stop.load(Ordering::Acquire) {
                     break;
                 }
-                let now = monotonic_now_ns();
+                let now = monotonic_ns();
                 let t = (now - t0) as f64 * 1e-9;
                 // The mirror image of the platform's 20 mm, 0.25 Hz sine, stamped "now".
                 let mut pose = [

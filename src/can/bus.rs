@@ -3,34 +3,19 @@
 //! allocates, locks or prints — it is a non-blocking socket write or a lock-free ring
 //! push, and every refusal is a typed `TxError` that is also counted. The receive half
 //! (`CanRx::recv`) belongs to the off-RT master / monitor thread. `open` builds a
-//! backend from the configuration; `Clock` is the injected monotonic time source.
+//! backend from the configuration; a [`SharedClock`] is the injected monotonic time source.
 
 use crate::can::config::{Backend, CanConfig};
 use crate::can::frame::Frame;
+use crate::rt::clock::{MonotonicClock, SharedClock};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 
-/// Monotonic time in ns, injected (the real clock on the box, a simulated one in tests).
-pub type Clock = Arc<dyn Fn() -> u64 + Send + Sync>;
-
-/// CLOCK_MONOTONIC in ns.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
-
-/// The monotonic clock as a `Clock`.
-pub fn monotonic_clock() -> Clock {
-    Arc::new(monotonic_ns)
+/// The monotonic clock as the backends' [`SharedClock`].
+pub fn monotonic_clock() -> SharedClock {
+    Arc::new(MonotonicClock)
 }
 
 /// Why a frame was not queued. `Copy` and allocation-free for the RT path.
@@ -228,7 +213,7 @@ pub enum OpenError {
 
 /// Opens the configured backend (`sim` builds the six simulated drives from the
 /// canopen-csp node ids).
-pub fn open(cfg: &CanConfig, clock: Clock) -> Result<Bus, OpenError> {
+pub fn open(cfg: &CanConfig, clock: SharedClock) -> Result<Bus, OpenError> {
     match &cfg.backend {
         Backend::Sim => Ok(crate::can::sim::open(&cfg.canopen_csp, &cfg.sim, clock)),
         Backend::Slcan { path } => crate::can::slcan::open(path, cfg.bitrate_bps, clock),

@@ -4,8 +4,9 @@
 //! on its own thread and is fed through lock-free SPSC taps (one per producing thread),
 //! so the RT transmit path only pushes; a full tap drops the entry and counts it.
 
-use crate::can::bus::{CanTx, Clock, TxError};
+use crate::can::bus::{CanTx, TxError};
 use crate::can::frame::Frame;
+use crate::rt::clock::SharedClock;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::fmt::Write as _;
@@ -142,13 +143,13 @@ impl CandumpTap {
 pub struct TappedTx<T: CanTx> {
     pub inner: T,
     pub tap: CandumpTap,
-    pub clock: Clock,
+    pub clock: SharedClock,
 }
 
 impl<T: CanTx> CanTx for TappedTx<T> {
     fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
         self.inner.try_send(frame)?;
-        self.tap.record((self.clock)(), frame);
+        self.tap.record(self.clock.now_ns(), frame);
         Ok(())
     }
 }
@@ -237,20 +238,6 @@ impl CandumpWriter {
             None => Ok(0),
         }
     }
-}
-
-/// realtime − monotonic now, for `spawn`'s `epoch_offset_ns`.
-pub fn epoch_offset_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
-    let real = (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64);
-    real.saturating_sub(crate::can::bus::monotonic_ns())
 }
 
 #[cfg(test)]

@@ -16,12 +16,13 @@ use std::time::Duration;
 use thiserror::Error;
 
 use super::bus::{self, BusEvent, BusStatsSnapshot, CanRx, CanTx, OpenError, TxError};
-use super::candump::{CandumpWriter, TappedTx, epoch_offset_ns};
+use super::candump::{CandumpWriter, TappedTx};
 use super::config::{CanConfig, DriveLimits, ProfileKind};
 use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
 use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
 use crate::kinematics::Actuators;
+use crate::rt::clock::{SharedClock, epoch_offset_ns};
 use crate::rt::sink::{SetpointSink, SinkError};
 use crate::safety::{Latch, Source};
 
@@ -222,7 +223,7 @@ impl CanLink {
                 .filter_map(|(&n, c)| Some((n, c?)))
                 .collect()
         });
-        let monitor = booted.map(|_| Monitor::new(&cfg.canopen_csp, fault.clone(), clock()));
+        let monitor = booted.map(|_| Monitor::new(&cfg.canopen_csp, fault.clone(), clock.now_ns()));
         let stop = Arc::new(AtomicBool::new(false));
         let sink_latch = latch.clone();
         let handle = {
@@ -234,8 +235,11 @@ impl CanLink {
             std::thread::Builder::new()
                 .name("can-monitor".into())
                 .spawn(move || {
-                    let hb =
-                        latch.heartbeat(Source::CanMonitor, MONITOR_HEARTBEAT_TIMEOUT_NS, clock());
+                    let hb = latch.heartbeat(
+                        Source::CanMonitor,
+                        MONITOR_HEARTBEAT_TIMEOUT_NS,
+                        clock.now_ns(),
+                    );
                     let lines = crate::safety::guard(&latch, Source::CanMonitor, || {
                         watch(
                             rx,
@@ -341,7 +345,7 @@ fn watch(
     mut monitor: Option<Monitor>,
     watched: Watched,
     sup: Supervision<'_>,
-    clock: &bus::Clock,
+    clock: &SharedClock,
     on_fault: impl Fn(&FaultReport),
 ) -> Vec<String> {
     let mut lines = Vec::new();
@@ -356,7 +360,7 @@ fn watch(
     };
     while !sup.stop.load(Ordering::Acquire) {
         if let Some(hb) = sup.heartbeat {
-            hb.beat(clock());
+            hb.beat(clock.now_ns());
         }
         match rx.recv(MONITOR_POLL) {
             Ok(Some(event)) => {
@@ -378,7 +382,7 @@ fn watch(
                 break;
             }
         }
-        report(monitor.as_mut().and_then(|m| m.poll(clock())));
+        report(monitor.as_mut().and_then(|m| m.poll(clock.now_ns())));
         if !reported.get() && watched.fault.is_set() {
             // the flag is latched, so nothing else can report: this runs once
             reported.set(true);

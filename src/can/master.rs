@@ -11,7 +11,7 @@
 //! - `Monitor`, off the RT thread: heartbeats, EMCY, TPDO statuswords and bus errors;
 //!   the first fault raises the flag and yields a `FaultReport` with one clear line.
 
-use crate::can::bus::{BusError, BusEvent, CanRx, CanTx, Clock, RxError, TxError};
+use crate::can::bus::{BusError, BusEvent, CanRx, CanTx, RxError, TxError};
 use crate::can::canopen::{
     self, NmtCommand, NmtState, Received, SdoClient, SdoDone, SdoError, emcy_meaning,
 };
@@ -19,6 +19,7 @@ use crate::can::cia402::{self, State, cw, obj};
 use crate::can::config::{CspConfig, DriveLimits};
 use crate::can::cycle::{CycleEncoder, CycleError, CycleFrames, SendOutcome, send_cycle};
 use crate::can::frame::Frame;
+use crate::rt::clock::{SharedClock, s_to_ns};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::Duration;
@@ -294,7 +295,7 @@ impl Boot {
                 Op::Walk { node: i },
             ]);
         }
-        let sdo_ns = (cfg.sdo_timeout_s * 1e9) as u64;
+        let sdo_ns = s_to_ns(cfg.sdo_timeout_s);
         Self {
             nodes: cfg.node_ids,
             ops,
@@ -307,7 +308,7 @@ impl Boot {
                 .collect(),
             boot_seen: [false; 6],
             boot_deadline_ns: 0,
-            boot_timeout_ns: (cfg.boot_timeout_s * 1e9) as u64,
+            boot_timeout_ns: s_to_ns(cfg.boot_timeout_s),
             actual: [0; 6],
             last_cw: [0; 6],
             walk_steps: 0,
@@ -549,14 +550,14 @@ pub fn boot(
     limits: &DriveLimits,
     tx: &mut dyn CanTx,
     rx: &mut dyn CanRx,
-    clock: &Clock,
+    clock: &SharedClock,
 ) -> Result<Booted, BootError> {
     let mut b = Boot::new(cfg, cycle_ns, limits);
     let mut out = Vec::new();
     let mut frame: Option<Frame> = None;
     loop {
         out.clear();
-        let r = b.step(clock(), frame.as_ref(), &mut out)?;
+        let r = b.step(clock.now_ns(), frame.as_ref(), &mut out)?;
         for f in &out {
             let mut tries = 0;
             loop {

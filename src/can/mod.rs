@@ -23,7 +23,7 @@ pub mod sim_drive;
 pub mod slcan;
 pub mod socketcan;
 
-pub use bus::{Bus, BusEvent, BusStats, CanRx, CanTx, Clock, OpenError, TxError};
+pub use bus::{Bus, BusEvent, BusStats, CanRx, CanTx, OpenError, TxError};
 pub use config::{Backend, CanConfig};
 pub use cycle::{CycleEncoder, CycleError, CycleFrames};
 pub use frame::Frame;

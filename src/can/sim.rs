@@ -6,12 +6,12 @@
 //! after the first SYNC; tests can also reach the drives through `SimRx::network_mut`,
 //! and can force bus-off.
 
-use crate::can::bus::{Bus, BusError, BusEvent, BusStats, CanRx, CanTx, Clock, RxError, TxError};
+use crate::can::bus::{Bus, BusError, BusEvent, BusStats, CanRx, CanTx, RxError, TxError};
 use crate::can::canopen::cob;
 use crate::can::config::{CspConfig, SimConfig, SimFault, SimInjection};
 use crate::can::frame::Frame;
 use crate::can::sim_drive::{DriveParams, InjectedFault, SimDrive, SimNetwork};
-use crate::rt::clock::s_to_ns;
+use crate::rt::clock::{SharedClock, s_to_ns};
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::collections::VecDeque;
@@ -31,7 +31,7 @@ pub struct SimTx {
     stats: Arc<BusStats>,
     /// An injected `rt-panic` or `rt-stall` of the sending (RT) thread: (the fault,
     /// seconds after the first SYNC sent, the clock).
-    rt_fault: Option<(SimFault, f64, Clock)>,
+    rt_fault: Option<(SimFault, f64, SharedClock)>,
     /// How long an `rt-stall` blocks the RT thread, s.
     stall_s: f64,
     first_sync_ns: Option<u64>,
@@ -43,7 +43,7 @@ impl SimTx {
         let Some((fault, at_s, clock)) = &self.rt_fault else {
             return;
         };
-        let now = clock();
+        let now = clock.now_ns();
         if self.first_sync_ns.is_none()
             && !frame.extended()
             && frame.raw_id() == u32::from(cob::SYNC)
@@ -82,7 +82,7 @@ impl CanTx for SimTx {
 pub struct SimRx {
     cons: HeapCons<Frame>,
     net: SimNetwork,
-    clock: Clock,
+    clock: SharedClock,
     stats: Arc<BusStats>,
     queue: VecDeque<BusEvent>,
     scratch: Vec<Frame>,
@@ -193,14 +193,14 @@ impl SimRx {
         };
         self.stats.note_bus_error(error);
         self.queue.push_back(BusEvent::Error {
-            t_ns: (self.clock)(),
+            t_ns: self.clock.now_ns(),
             error,
         });
     }
 
     /// Runs the drives on everything queued so far, at the current time.
     pub fn pump(&mut self) {
-        let now = (self.clock)();
+        let now = self.clock.now_ns();
         self.scratch.clear();
         self.inject_due(now);
         if !self.injections.bus_stalled(now) {
@@ -246,13 +246,13 @@ impl CanRx for SimRx {
 pub fn open_parts(
     cfg: &CspConfig,
     params: DriveParams,
-    clock: Clock,
+    clock: SharedClock,
 ) -> (SimTx, SimRx, Arc<BusStats>) {
     open_network(SimNetwork::new(&cfg.node_ids, params), clock)
 }
 
 /// The simulated bus over the drives of `net`.
-fn open_network(net: SimNetwork, clock: Clock) -> (SimTx, SimRx, Arc<BusStats>) {
+fn open_network(net: SimNetwork, clock: SharedClock) -> (SimTx, SimRx, Arc<BusStats>) {
     let stats = Arc::new(BusStats::default());
     let (prod, cons) = HeapRb::<Frame>::new(TX_RING).split();
     let tx = SimTx {
@@ -276,7 +276,7 @@ fn open_network(net: SimNetwork, clock: Clock) -> (SimTx, SimRx, Arc<BusStats>) 
 }
 
 /// The simulated bus as a generic `Bus`, with `sim`'s drive model and faults.
-pub fn open(cfg: &CspConfig, sim: &SimConfig, clock: Clock) -> Bus {
+pub fn open(cfg: &CspConfig, sim: &SimConfig, clock: SharedClock) -> Bus {
     let net = SimNetwork {
         drives: cfg
             .node_ids
@@ -315,17 +315,12 @@ pub fn open(cfg: &CspConfig, sim: &SimConfig, clock: Clock) -> Bus {
 mod tests {
     use super::*;
     use crate::can::canopen::{self, NmtState};
-    use std::sync::atomic::AtomicU64;
+    use crate::rt::clock::{Clock, SimClock};
 
-    /// The simulated bus with the default drives, on a clock the test sets (ns).
-    fn bus() -> (Arc<AtomicU64>, SimTx, SimRx, Arc<BusStats>) {
-        let t = Arc::new(AtomicU64::new(0));
-        let tc = t.clone();
-        let (tx, rx, stats) = open_parts(
-            &CspConfig::default(),
-            DriveParams::default(),
-            Arc::new(move || tc.load(Ordering::Relaxed)),
-        );
+    /// The simulated bus with the default drives, on a clock the test moves.
+    fn bus() -> (Arc<SimClock>, SimTx, SimRx, Arc<BusStats>) {
+        let t = Arc::new(SimClock::default());
+        let (tx, rx, stats) = open_parts(&CspConfig::default(), DriveParams::default(), t.clone());
         (t, tx, rx, stats)
     }
 
@@ -390,16 +385,16 @@ mod tests {
             inj(Some(3), 0.5, SimFault::Emcy, Some(0x2310), None),
         ]);
         assert_eq!(drain(&mut rx).len(), 6, "boot-ups");
-        t.store(600 * MS, Ordering::Relaxed);
+        t.sleep_until(600 * MS);
         assert!(
             drain(&mut rx).is_empty(),
             "nothing fires before the first SYNC"
         );
         tx.try_send(&canopen::sync(Some(1))).unwrap();
         assert!(drain(&mut rx).is_empty(), "the drives are pre-operational");
-        t.store(1_099 * MS, Ordering::Relaxed);
+        t.sleep_until(1_099 * MS);
         assert!(drain(&mut rx).is_empty(), "0.499 s after the first SYNC");
-        t.store(1_100 * MS, Ordering::Relaxed);
+        t.sleep_until(1_100 * MS);
         let emcy = canopen::Emcy {
             node: 3,
             code: 0x2310,
@@ -408,19 +403,19 @@ mod tests {
         }
         .frame();
         assert_eq!(drain(&mut rx), vec![emcy]);
-        t.store(1_600 * MS, Ordering::Relaxed);
+        t.sleep_until(1_600 * MS);
         drain(&mut rx);
         for _ in 0..TX_RING {
             tx.try_send(&canopen::sync(None)).unwrap();
         }
-        t.store(1_700 * MS, Ordering::Relaxed);
+        t.sleep_until(1_700 * MS);
         drain(&mut rx);
         assert_eq!(
             tx.try_send(&Frame::EMPTY),
             Err(TxError::QueueFull),
             "stalled bus"
         );
-        t.store(1_801 * MS, Ordering::Relaxed);
+        t.sleep_until(1_801 * MS);
         drain(&mut rx);
         tx.try_send(&Frame::EMPTY).unwrap();
         assert_eq!(stats.snapshot().tx_queue_full, 1);

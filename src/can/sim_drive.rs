@@ -12,6 +12,7 @@
 use crate::can::canopen::{self, NmtCommand, NmtState, cob};
 use crate::can::cia402::{self, State, obj};
 use crate::can::frame::Frame;
+use crate::rt::clock::ns_to_s;
 
 /// Physical behaviour of the simulated actuator.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -314,7 +315,7 @@ impl SimDrive {
     /// Advances the actuator to `now_ns`.
     fn advance(&mut self, now_ns: u64) {
         let last = self.last_step_ns.replace(now_ns).unwrap_or(now_ns);
-        let dt = now_ns.saturating_sub(last) as f64 * 1e-9;
+        let dt = ns_to_s(now_ns.saturating_sub(last));
         if dt <= 0.0 || self.stalled || self.state != State::OperationEnabled {
             return;
         }

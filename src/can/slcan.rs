@@ -7,9 +7,10 @@
 //! lock-free SPSC ring (ringbuf) that the RT thread pushes into, and a reader thread
 //! parses incoming lines for the monitor. The RT side never touches the fd.
 
-use crate::can::bus::{Bus, BusEvent, BusStats, CanRx, CanTx, Clock, OpenError, RxError, TxError};
+use crate::can::bus::{Bus, BusEvent, BusStats, CanRx, CanTx, OpenError, RxError, TxError};
 use crate::can::config::SLCAN_BITRATES;
 use crate::can::frame::Frame;
+use crate::rt::clock::SharedClock;
 use nix::sys::termios;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
@@ -202,7 +203,7 @@ fn write_all(fd: &OwnedFd, mut bytes: &[u8]) -> std::io::Result<()> {
 }
 
 /// Opens the adapter at `path`, sets `bitrate_bps` and opens the channel.
-pub fn open(path: &Path, bitrate_bps: u32, clock: Clock) -> Result<Bus, OpenError> {
+pub fn open(path: &Path, bitrate_bps: u32, clock: SharedClock) -> Result<Bus, OpenError> {
     let err = |reason: String| OpenError::Slcan {
         path: path.display().to_string(),
         reason,
@@ -228,7 +229,7 @@ pub fn open(path: &Path, bitrate_bps: u32, clock: Clock) -> Result<Bus, OpenErro
 }
 
 /// Starts the writer and reader threads on an already configured fd.
-pub fn from_fd(fd: OwnedFd, name: &str, clock: Clock) -> std::io::Result<Bus> {
+pub fn from_fd(fd: OwnedFd, name: &str, clock: SharedClock) -> std::io::Result<Bus> {
     let fd = Arc::new(fd);
     let stats = Arc::new(BusStats::default());
     let (prod, cons) = HeapRb::<Frame>::new(TX_RING).split();
@@ -323,7 +324,7 @@ fn reader(
     fd: Arc<OwnedFd>,
     events: SyncSender<RxItem>,
     stats: Arc<BusStats>,
-    clock: Clock,
+    clock: SharedClock,
     alive: Arc<AtomicBool>,
     critical_drop: Arc<AtomicBool>,
 ) {
@@ -356,7 +357,7 @@ fn reader(
                 return;
             }
         };
-        let t_ns = clock();
+        let t_ns = clock.now_ns();
         for &b in &buf[..n] {
             match parser.push(b) {
                 Some(Ok(Line::Frame(frame))) => {

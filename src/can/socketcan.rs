@@ -5,9 +5,10 @@
 //! machines) get a clear `OpenError::SocketCanUnavailable`, probed before anything else.
 
 use crate::can::bus::{
-    Bus, BusError, BusEvent, BusStats, CanRx, CanTx, Clock, OpenError, RxError, TxError,
+    Bus, BusError, BusEvent, BusStats, CanRx, CanTx, OpenError, RxError, TxError,
 };
 use crate::can::frame::{Frame, from_embedded};
+use crate::rt::clock::SharedClock;
 use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Socket, SocketOptions};
 use std::os::fd::{AsRawFd, OwnedFd};
 use std::sync::Arc;
@@ -28,7 +29,7 @@ pub fn probe_af_can() -> Result<(), OpenError> {
 }
 
 /// Opens `iface` for the RT writer and the monitor reader.
-pub fn open(iface: &str, clock: Clock) -> Result<Bus, OpenError> {
+pub fn open(iface: &str, clock: SharedClock) -> Result<Bus, OpenError> {
     probe_af_can()?;
     let err = |source| OpenError::SocketCan {
         iface: iface.to_string(),
@@ -93,7 +94,7 @@ impl CanTx for SocketCanTx {
 struct SocketCanRx {
     sock: CanSocket,
     stats: Arc<BusStats>,
-    clock: Clock,
+    clock: SharedClock,
     iface: String,
 }
 
@@ -119,7 +120,7 @@ impl CanRx for SocketCanRx {
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(None),
             Err(e) => return Err(io(e)),
         };
-        let t_ns = (self.clock)();
+        let t_ns = self.clock.now_ns();
         match f {
             CanFrame::Error(e) => {
                 let error = BusError::from_error_frame(e.error_bits(), e.data());

@@ -11,8 +11,8 @@ use crate::estimator::montecarlo::{BenchReport, Camera, run_reference};
 use crate::estimator::service::{EstimatorService, LatencyQuantiles, ServiceSummary};
 use crate::estimator::traces::{Trace, TraceReport, read_interact, run_trace};
 use crate::estimator::{Estimator, EstimatorConfig, LockState};
+use crate::rt::clock::monotonic_ns;
 use crate::vision::csv::{CsvError, read_csv_file};
-use crate::vision::ingest::monotonic_now_ns;
 use crate::vision::sender::{SineStream, send_sine};
 
 /// Loopback stream of the latency bench: 200 datagrams/s of a 1 Hz, 25 mm sine on z with
@@ -376,12 +376,12 @@ fn loopback(
         ..estimator.clone()
     };
     let log = (stream.rate_hz * stream.duration_s).ceil() as usize + 16;
-    let svc = EstimatorService::spawn(&vision, &estimator, monotonic_now_ns, log)
+    let svc = EstimatorService::spawn(&vision, &estimator, monotonic_ns, log)
         .map_err(|e| Failure::system(format!("estimator service: {e}")))?;
     let addr = svc
         .local_addr()
         .ok_or_else(|| Failure::system("estimator service: no ingest socket"))?;
-    send_sine(stream, addr, monotonic_now_ns)
+    send_sine(stream, addr, monotonic_ns)
         .map_err(|e| Failure::system(format!("loopback sender: {e}")))?;
     std::thread::sleep(E2E_DRAIN);
     svc.stop()

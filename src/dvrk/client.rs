@@ -23,6 +23,7 @@ use super::link::{
 use super::message::{Command, CommandKind, Frame};
 use super::snapshot::shared_counters;
 use super::snapshot::{WordsReader, WordsWriter, words};
+use crate::rt::clock::s_to_ns;
 use nix::sys::socket::{MsgFlags, SockaddrStorage, sendto};
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapRb};
@@ -33,10 +34,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
-
-fn s_to_ns(s: f64) -> u64 {
-    (s * 1e9).round().clamp(0.0, u64::MAX as f64) as u64
-}
 
 /// A cloneable, lock-free view of the latest arm state (for monitor or task threads).
 #[derive(Debug, Clone)]

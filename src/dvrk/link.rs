@@ -36,6 +36,7 @@ use super::config::DvrkConfig;
 use super::error::{ARM_TEXT_MAX, ArmError, ArmText, CommandFailure, LinkFault};
 use super::message::{ArmMode, Command, CommandKind, Frame, OperatingState};
 use super::snapshot::shared_counters;
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use std::net::{IpAddr, SocketAddr};
 
 /// The latest arm state as reported by the streamer, with arrival times (`…_ns == 0`: never).
@@ -412,7 +413,7 @@ impl LinkChecks {
     /// The checks `cfg` configures.
     pub fn of(cfg: &DvrkConfig) -> LinkChecks {
         LinkChecks {
-            command_timeout_ns: (cfg.command_timeout_s * 1e9).round() as u64,
+            command_timeout_ns: s_to_ns(cfg.command_timeout_s),
             goal_tolerance_m: cfg.goal_tolerance_m,
             jaw_goal_tolerance_rad: cfg.jaw_goal_tolerance_rad,
             pose_bound_m: cfg.pose_bound_m,
@@ -572,7 +573,7 @@ impl LinkCore {
             });
         }
         if self.state.pose_ns != 0 {
-            let dt_s = t_ns.saturating_sub(self.state.pose_ns) as f64 * 1e-9;
+            let dt_s = ns_to_s(t_ns.saturating_sub(self.state.pose_ns));
             let jump = distance(&pose.translation, &self.state.pose.translation);
             let limit = c.pose_jump_slack_m + c.max_pose_speed_m_per_s * dt_s;
             if jump > limit {

@@ -24,6 +24,7 @@ use super::config::{SimArmConfig, SimFault};
 use super::error::StartError;
 use super::sim_model::{SimArmModel, Transition};
 use super::snapshot::shared_counters;
+use crate::rt::clock::ns_to_s;
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
@@ -159,7 +160,7 @@ impl Shell {
     }
 
     fn stamp(&self, t_ns: u64) -> f64 {
-        t_ns.saturating_sub(self.t0_ns) as f64 * 1e-9
+        ns_to_s(t_ns.saturating_sub(self.t0_ns))
     }
 
     fn report_pose(&mut self, model: &SimArmModel, t_ns: u64) {

@@ -32,19 +32,14 @@
 
 use super::config::{LatencyConfig, SimArmConfig, SimFault};
 use super::message::{ArmMode, Command, Frame, OperatingState};
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 
-const NS_PER_S: f64 = 1e9;
-
 /// The real arm's text when a Cartesian goal has no joint solution.
 pub const IK_FAILURE: &str = "unable to solve inverse kinematics";
-
-fn s_to_ns(s: f64) -> u64 {
-    (s * NS_PER_S).round().clamp(0.0, u64::MAX as f64) as u64
-}
 
 /// A trapezoidal velocity profile over a distance of 1 (callers scale it).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -616,7 +611,7 @@ impl SimArmModel {
         }
         match self.activity {
             Activity::Move { start_ns, plan } => {
-                self.joints = plan.at((t_ns.saturating_sub(start_ns)) as f64 / NS_PER_S);
+                self.joints = plan.at(ns_to_s(t_ns.saturating_sub(start_ns)));
             }
             Activity::Jaw {
                 start_ns,
@@ -624,7 +619,7 @@ impl SimArmModel {
                 to,
                 profile,
             } => {
-                let t = (t_ns.saturating_sub(start_ns)) as f64 / NS_PER_S;
+                let t = ns_to_s(t_ns.saturating_sub(start_ns));
                 if let Some(p) = profile {
                     self.jaw = from + (to - from) * p.position(t);
                     self.jaw_rate = (to - from) * p.velocity(t);
@@ -632,7 +627,7 @@ impl SimArmModel {
             }
             Activity::Idle => {
                 if let Some(target) = self.servo_target {
-                    let dt = (t_ns - self.t_ns) as f64 / NS_PER_S;
+                    let dt = ns_to_s(t_ns - self.t_ns);
                     let s = 1.0 - (-dt / self.servo_tau_s).exp();
                     self.joints = self.joints.toward(&target, s);
                 }

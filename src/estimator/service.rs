@@ -262,7 +262,7 @@ pub struct EstimatorService {
 
 impl EstimatorService {
     /// Bind the ingest socket and start both threads. `clock` returns CLOCK_MONOTONIC ns
-    /// (e.g. [`ingest::monotonic_now_ns`]); `latency_log` is the number of latency samples
+    /// (e.g. [`monotonic_ns`](crate::rt::clock::monotonic_ns)); `latency_log` is the number of latency samples
     /// kept (allocated here).
     pub fn spawn<C>(
         vision: &VisionConfig,
@@ -406,7 +406,7 @@ impl Drop for EstimatorService {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::ingest::monotonic_now_ns;
+    use crate::rt::clock::monotonic_ns;
     use crate::vision::sender::{SineStream, send_sine};
 
     fn reader_with(p: Published) -> EstimateReader {
@@ -466,7 +466,7 @@ mod tests {
             refit_period_s: 0.25,
             ..EstimatorConfig::default()
         };
-        let svc = EstimatorService::spawn(&vision, &est, monotonic_now_ns, 4096).unwrap();
+        let svc = EstimatorService::spawn(&vision, &est, monotonic_ns, 4096).unwrap();
         let reader = svc.reader();
         assert!(reader.latest().unwrap().locked().is_none());
         let stream = SineStream {
@@ -478,15 +478,15 @@ mod tests {
             axis: 2,
             seed: 4,
         };
-        let sent = send_sine(&stream, svc.local_addr().unwrap(), monotonic_now_ns).unwrap();
+        let sent = send_sine(&stream, svc.local_addr().unwrap(), monotonic_ns).unwrap();
         let e = reader
-            .locked(monotonic_now_ns())
+            .locked(monotonic_ns())
             .expect("locked right after the stream");
         assert!((e.frequency_hz - 2.0).abs() < 0.01, "{}", e.frequency_hz);
         assert_eq!(e.dominant_axis, 2);
         // No datagram for longer than missing_timeout_s: the published state must drop.
         std::thread::sleep(Duration::from_secs_f64(est.missing_timeout_s * 1.5));
-        let now = monotonic_now_ns();
+        let now = monotonic_ns();
         assert!(reader.locked(now).is_none());
         let p = reader.latest().unwrap();
         assert_eq!(p.estimate.state, LockState::Lost);

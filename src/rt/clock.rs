@@ -1,8 +1,13 @@
-//! Where the controller gets time: CLOCK_MONOTONIC on the box, a simulated clock elsewhere.
+//! Where the program gets time, and the one place seconds and nanoseconds are converted:
+//! CLOCK_MONOTONIC on the box, a simulated clock elsewhere.
 //!
 //! Times are u64 nanoseconds. The loop only ever asks "what time is it" and "wake me at
 //! this absolute deadline", so the same loop runs in real time and on simulated time.
+//! Pure code takes `now` as a parameter; shells that only read time take a `Fn() -> u64`
+//! (e.g. [`monotonic_ns`] or `|| clock.now_ns()`), shells shared across threads a
+//! [`SharedClock`].
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use nix::sys::time::TimeSpec;
@@ -15,16 +20,41 @@ pub fn ns_to_s(ns: u64) -> f64 {
     ns as f64 * 1e-9
 }
 
-/// Seconds to nanoseconds, saturating at 0 and u64::MAX.
+/// Seconds to nanoseconds, rounded to the nearest ns and saturating: negative → 0, beyond
+/// u64 → u64::MAX, NaN → 0 (configuration is validated before it gets here; this only keeps
+/// a bad value from wrapping).
 pub fn s_to_ns(s: f64) -> u64 {
     (s * 1e9).round().clamp(0.0, u64::MAX as f64) as u64
 }
 
+/// CLOCK_MONOTONIC in ns. It cannot fail on Linux; a 0 here would show as a huge latency.
+pub fn monotonic_ns() -> u64 {
+    clock_gettime(ClockId::CLOCK_MONOTONIC).map_or(0, timespec_ns)
+}
+
+fn timespec_ns(t: TimeSpec) -> u64 {
+    (t.tv_sec() as u64)
+        .saturating_mul(NS_PER_S)
+        .saturating_add(t.tv_nsec() as u64)
+}
+
+/// CLOCK_REALTIME − CLOCK_MONOTONIC now: adds to a monotonic time to give wall-clock ns
+/// since the epoch (for logs read by other tools, e.g. candump).
+pub fn epoch_offset_ns() -> u64 {
+    let real = clock_gettime(ClockId::CLOCK_REALTIME).map_or(0, timespec_ns);
+    real.saturating_sub(monotonic_ns())
+}
+
+/// A time source: real ([`MonotonicClock`]), simulated ([`SimClock`]) or wrapped (the
+/// recorder's `RecordedClock`).
 pub trait Clock: Send + Sync {
     fn now_ns(&self) -> u64;
     /// Blocks until `now_ns() ≥ deadline_ns` (returns at once if it already is).
     fn sleep_until(&self, deadline_ns: u64);
 }
+
+/// A clock shared by the threads of one backend (the CAN readers and writers, the monitor).
+pub type SharedClock = Arc<dyn Clock>;
 
 /// CLOCK_MONOTONIC, with absolute-deadline sleeps (`clock_nanosleep(TIMER_ABSTIME)`).
 #[derive(Debug, Clone, Copy, Default)]
@@ -32,9 +62,7 @@ pub struct MonotonicClock;
 
 impl Clock for MonotonicClock {
     fn now_ns(&self) -> u64 {
-        // CLOCK_MONOTONIC cannot fail on Linux; a zero here would show as a huge latency.
-        clock_gettime(ClockId::CLOCK_MONOTONIC)
-            .map_or(0, |t| t.tv_sec() as u64 * NS_PER_S + t.tv_nsec() as u64)
+        monotonic_ns()
     }
 
     fn sleep_until(&self, deadline_ns: u64) {
@@ -107,6 +135,9 @@ mod tests {
     fn conversions() {
         assert_eq!(s_to_ns(1.5), 1_500_000_000);
         assert_eq!(s_to_ns(-1.0), 0);
+        assert_eq!(s_to_ns(f64::NAN), 0);
+        assert_eq!(s_to_ns(1e30), u64::MAX);
+        assert_eq!(s_to_ns(0.1 + 0.2), 300_000_000);
         assert!((ns_to_s(2_500_000) - 0.0025).abs() < 1e-15);
     }
 }

@@ -14,7 +14,7 @@
 use crate::config::ActuatorLimits;
 use crate::kinematics::{Actuators, LEGS, Platform, Pose};
 
-use super::clock::ns_to_s;
+use super::clock::{ns_to_s, s_to_ns};
 use super::config::RtConfig;
 use super::limiter::{ClampCounts, RateLimiter};
 
@@ -327,7 +327,7 @@ impl<M: Fn(f64) -> Pose> PlatformController<M> {
             match self.state {
                 LoopState::RampingIn => {
                     self.state = LoopState::Running;
-                    let period_ns = (self.timing.period_s * 1e9).round() as u64;
+                    let period_ns = s_to_ns(self.timing.period_s);
                     self.profile_start_ns = Some(t_ns + period_ns);
                 }
                 LoopState::RampingHome(reason) => self.state = LoopState::Stopped(reason),

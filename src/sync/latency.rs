@@ -8,6 +8,7 @@
 //! `min_samples` durations answers with the configured prior.
 
 use super::config::{LATENCY_BUCKETS, LatencyConfig};
+use crate::rt::clock::s_to_ns;
 
 /// Execution-time histograms and their cached quantiles.
 #[derive(Debug, Clone)]
@@ -35,13 +36,13 @@ impl LatencyModel {
         let rows = cfg.length_bins + 1;
         let mut m = LatencyModel {
             quantile: cfg.quantile,
-            resolution_ns: ((cfg.resolution_s * 1e9).round() as u64).max(1),
+            resolution_ns: s_to_ns(cfg.resolution_s).max(1),
             length_bin_m: cfg.length_bin_m,
             length_bins: cfg.length_bins.max(1),
             min_samples: cfg.min_samples.max(1),
             memory: cfg.memory.max(2),
-            prior_move_ns: (cfg.initial_move_s * 1e9).round() as u64,
-            prior_jaw_ns: (cfg.initial_jaw_s * 1e9).round() as u64,
+            prior_move_ns: s_to_ns(cfg.initial_move_s),
+            prior_jaw_ns: s_to_ns(cfg.initial_jaw_s),
             counts: vec![0; rows * LATENCY_BUCKETS],
             totals: vec![0; rows],
             cached_ns: vec![0; rows],

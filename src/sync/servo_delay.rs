@@ -21,7 +21,7 @@
 //! [`ServoDelay::new`] and never grow.
 
 use super::config::{SERVO_SETPOINTS, ServoDelayConfig};
-use crate::rt::clock::s_to_ns;
+use crate::rt::clock::{ns_to_s, s_to_ns};
 
 /// Candidate delays on the grid over `[min_s, max_s]`.
 pub const CANDIDATES: usize = 101;
@@ -117,7 +117,7 @@ impl ServoDelay {
 
     pub fn summary(&self) -> ServoDelaySummary {
         ServoDelaySummary {
-            delay_s: self.delay_ns() as f64 * 1e-9,
+            delay_s: ns_to_s(self.delay_ns()),
             learned: self.learned_ns.is_some(),
             samples: self.samples,
         }

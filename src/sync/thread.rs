@@ -13,7 +13,7 @@ use super::forecast::MotionForecast;
 use super::scheduler::{Decision, LoadError, Scheduler, SyncCounters, SyncEvent};
 use super::servo_delay::{MeasuredPose, ServoDelaySummary};
 use super::step::Step;
-use crate::rt::clock::Clock;
+use crate::rt::clock::{Clock, s_to_ns};
 use crate::rt::setup::{RtReport, RtSettings, RtSetupError, make_current_thread_realtime};
 use crate::rt::stats::Histogram;
 use ringbuf::traits::{Consumer, Producer};
@@ -120,7 +120,7 @@ where
             port,
             events,
             forecast: None,
-            poll_ns: ((poll_period_s * 1e9).round() as u64).max(1),
+            poll_ns: s_to_ns(poll_period_s).max(1),
             lateness: Histogram::new(LATENESS_BIN_NS, LATENESS_BINS),
             events_dropped: 0,
             steps_rejected: 0,

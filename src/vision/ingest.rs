@@ -149,22 +149,6 @@ impl SharedCounters {
     }
 }
 
-/// CLOCK_MONOTONIC in nanoseconds: the clock the ingest shell passes in on the real box.
-pub fn monotonic_now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC is always available on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
-
 /// A running ingest thread.
 #[derive(Debug)]
 pub struct IngestHandle {
@@ -217,7 +201,7 @@ impl Drop for IngestHandle {
 }
 
 /// Bind the socket and start the ingest thread. `max_age_ns` is the estimator window;
-/// `clock` returns CLOCK_MONOTONIC ns (e.g. [`monotonic_now_ns`]) or a simulated clock;
+/// `clock` returns CLOCK_MONOTONIC ns (e.g. [`monotonic_ns`](crate::rt::clock::monotonic_ns)) or a simulated clock;
 /// `wake`, when given, is unparked after every observation pushed into the ring (the consumer
 /// thread parks while the ring is empty). Returns the handle and the consumer half of the ring.
 pub fn spawn<C>(
@@ -295,6 +279,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rt::clock::monotonic_ns;
     use crate::vision::Observation;
     use crate::vision::datagram::encode;
     use ringbuf::traits::Consumer;
@@ -389,17 +374,17 @@ mod tests {
             poll_interval_ms: 10,
             ..VisionConfig::default()
         };
-        let (h, mut cons) = spawn(&cfg, 60_000_000_000, monotonic_now_ns, None).unwrap();
+        let (h, mut cons) = spawn(&cfg, 60_000_000_000, monotonic_ns, None).unwrap();
         let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
-        let t0 = monotonic_now_ns();
+        let t0 = monotonic_ns();
         for k in 0..5u64 {
             tx.send_to(&encode(&obs(k, t0 + k)), h.local_addr())
                 .unwrap();
         }
         tx.send_to(b"junk", h.local_addr()).unwrap();
         let mut got = Vec::new();
-        let deadline = monotonic_now_ns() + 2_000_000_000;
-        while got.len() < 5 && monotonic_now_ns() < deadline {
+        let deadline = monotonic_ns() + 2_000_000_000;
+        while got.len() < 5 && monotonic_ns() < deadline {
             match cons.try_pop() {
                 Some(r) => got.push(r),
                 None => std::thread::sleep(Duration::from_millis(1)),
@@ -410,7 +395,7 @@ mod tests {
             vec![0, 1, 2, 3, 4]
         );
         assert!(got.iter().all(|r| r.arrival_ns >= r.obs.t_ns));
-        while h.counters().wrong_size == 0 && monotonic_now_ns() < deadline {
+        while h.counters().wrong_size == 0 && monotonic_ns() < deadline {
             std::thread::sleep(Duration::from_millis(1));
         }
         let final_counts = h.stop().unwrap();
@@ -424,7 +409,7 @@ mod tests {
             listen: "bad".into(),
             ..VisionConfig::default()
         };
-        let Err(e) = spawn(&cfg, 1, monotonic_now_ns, None) else {
+        let Err(e) = spawn(&cfg, 1, monotonic_ns, None) else {
             panic!("bad listen address accepted")
         };
         assert!(e.to_string().starts_with("vision.listen:"), "{e}");

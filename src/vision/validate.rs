@@ -17,6 +17,7 @@
 use super::Observation;
 use super::config::VisionConfig;
 use super::datagram::DatagramError;
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use serde::Serialize;
 use std::net::{IpAddr, SocketAddr};
 use thiserror::Error;
@@ -246,7 +247,7 @@ impl Validator {
             max_translation_m: cfg.max_translation_m,
             max_rotation_rad: cfg.max_rotation_rad,
             configured_sender,
-            sender_timeout_ns: (cfg.sender_timeout_s * 1e9) as u64,
+            sender_timeout_ns: s_to_ns(cfg.sender_timeout_s),
             max_time_jump_ns: cfg.max_time_jump_ns,
             max_jump_m: cfg.max_jump_m,
             max_speed_m_s: cfg.max_speed_m_s,
@@ -421,7 +422,7 @@ impl Validator {
             .map(|i| (obs.pose[i] - last.pose[i]).powi(2))
             .sum::<f64>()
             .sqrt();
-        let dt_s = (obs.t_ns - last.t_ns) as f64 * 1e-9;
+        let dt_s = ns_to_s(obs.t_ns - last.t_ns);
         let limit_m = self.max_jump_m + self.max_speed_m_s * dt_s;
         // Written so that NaN fails.
         if distance_m <= limit_m {
