@@ -14,6 +14,7 @@ pub mod motion;
 pub mod record;
 pub mod rt;
 pub mod safety;
+pub mod seqlock;
 pub mod session;
 pub mod sim;
 pub mod sync;

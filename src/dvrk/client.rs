@@ -22,8 +22,8 @@ use super::link::{
 };
 use super::message::{Command, CommandKind, Frame};
 use super::snapshot::shared_counters;
-use super::snapshot::{WordsReader, WordsWriter, words};
 use crate::rt::clock::s_to_ns;
+use crate::seqlock::{SeqReader, SeqWriter, seqlock};
 use nix::sys::socket::{MsgFlags, SockaddrStorage, sendto};
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapRb};
@@ -38,7 +38,7 @@ use std::time::Duration;
 /// A cloneable, lock-free view of the latest arm state (for monitor or task threads).
 #[derive(Debug, Clone)]
 pub struct StateReader {
-    words: WordsReader<ARM_STATE_WORDS>,
+    words: SeqReader<[u64; ARM_STATE_WORDS]>,
 }
 
 impl StateReader {
@@ -114,7 +114,7 @@ pub struct ArmClient {
     socket: UdpSocket,
     streamer: SocketAddr,
     learned_port: Arc<AtomicU32>,
-    sent: WordsWriter<SENT_WORDS>,
+    sent: SeqWriter<[u64; SENT_WORDS]>,
     state: StateReader,
     completions: HeapCons<CompletionEvent>,
     counters: Arc<SharedLinkCounters>,
@@ -170,8 +170,8 @@ impl ArmClient {
             source,
         })?;
 
-        let (mut state_w, state_r) = words(ArmState::default().to_words());
-        let (sent_w, sent_r) = words([0u64; SENT_WORDS]);
+        let (mut state_w, state_r) = seqlock(ArmState::default().to_words());
+        let (sent_w, sent_r) = seqlock([0u64; SENT_WORDS]);
         let (mut prod, completions) =
             HeapRb::<CompletionEvent>::new(cfg.completion_capacity).split();
         let counters = Arc::new(SharedLinkCounters::default());
@@ -219,7 +219,7 @@ impl ArmClient {
                                 {
                                     eprintln!("dVRK arm warning: {w}");
                                 }
-                                state_w.write(&core.state().to_words());
+                                state_w.write(core.state().to_words());
                                 if let Some(ev) = ev {
                                     deliver(&mut core, ev);
                                 }
@@ -340,7 +340,7 @@ impl ArmClient {
         let tracked = kind.is_tracked();
         if tracked {
             self.sent
-                .write(&SentUpdate::Sent(Sent::of(cmd, command_id, now_ns)).to_words());
+                .write(SentUpdate::Sent(Sent::of(cmd, command_id, now_ns)).to_words());
         }
         let dest = SockaddrStorage::from(addr);
         let sent = sendto(
@@ -358,7 +358,7 @@ impl ArmClient {
             Err(e) => {
                 if tracked {
                     self.sent
-                        .write(&SentUpdate::Cancelled { command_id }.to_words());
+                        .write(SentUpdate::Cancelled { command_id }.to_words());
                 }
                 self.send_counters.failed += 1;
                 Err(if e.kind() == ErrorKind::WouldBlock {

@@ -9,7 +9,7 @@
 //! seeded Monte-Carlo benchmarks ([`montecarlo`]) and the replay of recorded traces
 //! ([`traces`]);
 //! and, as its imperative shell, the estimator thread ([`service`]) that drains the ingest ring
-//! and publishes each snapshot through a seqlock ([`seqlock`]) to real-time readers.
+//! and publishes each snapshot through a seqlock ([`crate::seqlock`]) to real-time readers.
 //! Everything but `service` is pure and deterministic: time is a parameter (`u64` ns CLOCK_MONOTONIC at the interface,
 //! `f64` seconds from a reference inside the window for numerics), and after
 //! [`Estimator::new`] nothing allocates. May not touch: I/O, clocks, the platform's commanded
@@ -33,7 +33,6 @@ mod linalg;
 mod model;
 pub mod montecarlo;
 mod periodogram;
-pub mod seqlock;
 pub mod service;
 pub mod still;
 mod target;

@@ -14,8 +14,8 @@
 //! Per update it records the arrival time at the socket of the oldest datagram the update
 //! included and the publication time, in a log allocated at start (end-to-end latency).
 
-use super::seqlock::{SeqReader, SeqWriter, seqlock};
 use super::{ConfigError, Estimate, Estimator, EstimatorConfig, LockState};
+use crate::seqlock::{SeqReader, SeqWriter, seqlock};
 use crate::vision::Received;
 use crate::vision::config::VisionConfig;
 use crate::vision::ingest::{self, IngestError, IngestHandle};

@@ -14,7 +14,7 @@ use super::config::VisionConfig;
 use super::datagram::decode_with;
 use super::registration::Registration;
 use super::validate::{DropCounters, DropReason, Validator};
-use crate::estimator::seqlock::{SeqReader, seqlock};
+use crate::seqlock::{SeqReader, seqlock};
 use ringbuf::traits::{Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::io::ErrorKind;
