@@ -65,8 +65,29 @@ impl StopReason {
     }
 }
 
-/// A stop request level, as raised by signals: 0 none, 1 ramp home, ≥ 2 quick stop.
-pub type StopLevel = u8;
+/// The stop requested from outside the loop (signals, the CLI), read by the loop each cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum StopLevel {
+    /// Keep running.
+    None,
+    /// Ramp home over `stop_ramp_s`, then stop.
+    RampHome,
+    /// Quick-stop the drives now.
+    QuickStop,
+}
+
+impl StopLevel {
+    /// The level of `requests` stop requests, the count [`StopSignal`](super::periodic::StopSignal)
+    /// keeps in its `AtomicU8`: 0 none, 1 ramp home, 2 or more quick stop (a second signal
+    /// escalates).
+    pub fn of_requests(requests: u8) -> StopLevel {
+        match requests {
+            0 => StopLevel::None,
+            1 => StopLevel::RampHome,
+            _ => StopLevel::QuickStop,
+        }
+    }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerTiming {
@@ -284,9 +305,9 @@ impl<M: Fn(f64) -> Pose> PlatformController<M> {
     pub fn step(&mut self, t_ns: u64, stop: StopLevel) -> Option<Actuators> {
         let t_s = ns_to_s(t_ns);
         match stop {
-            0 => {}
-            1 => self.stop(t_s, StopReason::Requested),
-            _ => self.stop(t_s, StopReason::Immediate),
+            StopLevel::None => {}
+            StopLevel::RampHome => self.stop(t_s, StopReason::Requested),
+            StopLevel::QuickStop => self.stop(t_s, StopReason::Immediate),
         }
         let (target, ramp_done) = match self.state {
             LoopState::Stopped(_) => return None,

@@ -11,7 +11,7 @@ use ringbuf::HeapProd;
 use ringbuf::traits::Producer;
 
 use super::clock::Clock;
-use super::controller::{LoopState, PlatformController, StopReason};
+use super::controller::{LoopState, PlatformController, StopLevel, StopReason};
 use super::sink::{SetpointSink, SinkError};
 use super::stats::CycleSample;
 use crate::kinematics::Pose;
@@ -93,8 +93,8 @@ impl StopSignal {
             .compare_exchange(0, 1, Ordering::SeqCst, Ordering::SeqCst);
     }
 
-    pub fn level(&self) -> u8 {
-        self.requests.load(Ordering::SeqCst)
+    pub fn level(&self) -> StopLevel {
+        StopLevel::of_requests(self.requests.load(Ordering::SeqCst))
     }
 }
 
@@ -241,5 +241,32 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
                 .samples_dropped
                 .fetch_add(1, Ordering::Relaxed);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_escalate_and_a_ramp_request_never_does() {
+        let s = StopSignal::new();
+        assert_eq!(s.level(), StopLevel::None);
+        s.request_ramp();
+        s.request_ramp();
+        assert_eq!(s.level(), StopLevel::RampHome);
+        s.request();
+        assert_eq!(s.level(), StopLevel::QuickStop);
+        for _ in 0..300 {
+            s.request();
+        }
+        assert_eq!(
+            s.level(),
+            StopLevel::QuickStop,
+            "the count saturates, never wraps to 0"
+        );
+        let fresh = StopSignal::new();
+        fresh.request();
+        assert_eq!(fresh.level(), StopLevel::RampHome);
     }
 }

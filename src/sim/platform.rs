@@ -67,7 +67,7 @@ use crate::kinematics::{Actuators, FkParams, LEGS, Platform, Pose};
 use crate::motion::{Profile, ProfileError, Ramped};
 use crate::rt::clock::{ns_to_s, s_to_ns};
 use crate::rt::controller::{
-    ControllerCounts, ControllerTiming, LoopState, PlatformController, StopReason,
+    ControllerCounts, ControllerTiming, LoopState, PlatformController, StopLevel, StopReason,
 };
 
 /// How long the drive positions are kept for queries in the past.
@@ -615,7 +615,7 @@ impl SimPlatform {
             self.drive_fault_seen = true;
             self.controller.stop(t_s, StopReason::DriveFault);
         }
-        let setpoints = self.controller.step(loop_ns, 0);
+        let setpoints = self.controller.step(loop_ns, StopLevel::None);
         if let Some(sp) = setpoints {
             if self.csp.encode_cycle(&sp, &mut self.frames).is_ok() {
                 let before = self.queue.refused;
