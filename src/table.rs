@@ -1,10 +1,13 @@
 //! Numeric tables as read by `ik`, `fk`, `estimate` and playback: CSV with a fixed header,
 //! and headerless whitespace-separated columns (the IntERAct trace format).
 //!
-//! Every error names the 1-based line (a CSV header is line 1) and the reason. CSV fields
-//! are trimmed; an empty CSV field is `None`, so each caller decides whether it is allowed.
+//! Every error names the 1-based line (a CSV header is line 1) and the reason. CSV is split
+//! by the `csv` crate (RFC 4180 quoting); fields are trimmed; an empty field is `None`, so
+//! each caller decides whether it is allowed.
 
 use std::io::BufRead;
+
+use csv::StringRecord;
 
 use thiserror::Error;
 
@@ -64,30 +67,59 @@ pub enum TimeOrder {
     Any,
 }
 
-/// Reads every row of a table whose header is exactly `header` (blank lines are skipped).
-/// The first column is a time and may never be empty.
+/// Reads every row of a CSV table whose header is exactly `header` (blank lines are
+/// skipped). The first column is a time and may never be empty.
 pub fn read_rows<const N: usize>(
-    input: impl BufRead,
+    input: impl std::io::Read,
     header: &[&str; N],
     order: TimeOrder,
 ) -> Result<Vec<Row<N>>, TableError> {
-    let mut lines = input.lines().enumerate().map(|(i, l)| (i + 1, l));
-    let expected = header.join(",");
-    let (_, first) = lines.next().ok_or(TableError::NoRows)?;
-    let first = first.map_err(|e| TableError::Io {
-        line: 1,
-        reason: e.to_string(),
-    })?;
-    let found: Vec<&str> = first.trim().split(',').map(str::trim).collect();
-    if found != header[..] {
+    let mut records = csv_records(input);
+    let (_, first) = records.next().ok_or(TableError::NoRows)??;
+    if first.iter().ne(header.iter().copied()) {
         return Err(TableError::BadHeader {
-            expected,
-            found: first.trim().to_string(),
+            expected: header.join(","),
+            found: first.iter().collect::<Vec<_>>().join(","),
         });
     }
-    read_data(lines, header, order, |text| {
-        text.trim().split(',').map(str::trim).collect()
-    })
+    read_data(records, header, order)
+}
+
+/// The records of a CSV text with their 1-based line numbers: fields trimmed, rows of any
+/// length (the callers report a wrong count with its line), blank lines skipped. The line is
+/// counted from the record's byte offset (the `csv` crate's own line count skips blank
+/// lines).
+pub fn csv_records(
+    mut input: impl std::io::Read,
+) -> impl Iterator<Item = Result<(usize, StringRecord), TableError>> {
+    let mut bytes = Vec::new();
+    let read = input.read_to_end(&mut bytes).map_err(|e| TableError::Io {
+        line: 1 + bytes.iter().filter(|&&b| b == b'\n').count(),
+        reason: e.to_string(),
+    });
+    let newlines: Vec<usize> = bytes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &b)| (b == b'\n').then_some(i))
+        .collect();
+    let line_at = move |byte: u64| 1 + newlines.partition_point(|&n| (n as u64) < byte);
+    let reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(std::io::Cursor::new(bytes));
+    let records = reader.into_records().map(move |r| match r {
+        Ok(rec) => Ok((rec.position().map_or(0, |p| line_at(p.byte())), rec)),
+        Err(e) => Err(TableError::Io {
+            line: e.position().map_or(0, |p| line_at(p.byte())),
+            reason: e.to_string(),
+        }),
+    });
+    read.err()
+        .map(Err)
+        .into_iter()
+        .chain(records)
+        .filter(|r| !matches!(r, Ok((_, rec)) if rec.len() == 1 && rec[0].is_empty()))
 }
 
 /// Reads every row of a headerless table whose fields are separated by whitespace, one
@@ -98,30 +130,31 @@ pub fn read_whitespace_rows<const N: usize>(
     columns: &[&str; N],
     order: TimeOrder,
 ) -> Result<Vec<Row<N>>, TableError> {
-    let lines = input.lines().enumerate().map(|(i, l)| (i + 1, l));
-    read_data(lines, columns, order, |text| {
-        text.split_whitespace().collect()
-    })
+    let records = input.lines().enumerate().filter_map(|(i, text)| {
+        let line = i + 1;
+        match text {
+            Ok(t) if t.trim().is_empty() => None,
+            Ok(t) => Some(Ok((line, t.split_whitespace().collect()))),
+            Err(e) => Some(Err(TableError::Io {
+                line,
+                reason: e.to_string(),
+            })),
+        }
+    });
+    read_data(records, columns, order)
 }
 
-/// The data rows of `lines`, each split into fields by `split`.
+/// The data rows of `records` (line number and fields).
 fn read_data<const N: usize>(
-    lines: impl Iterator<Item = (usize, std::io::Result<String>)>,
+    records: impl Iterator<Item = Result<(usize, StringRecord), TableError>>,
     header: &[&str; N],
     order: TimeOrder,
-    split: impl for<'a> Fn(&'a str) -> Vec<&'a str>,
 ) -> Result<Vec<Row<N>>, TableError> {
     let mut rows = Vec::new();
     let mut previous_t = f64::NEG_INFINITY;
-    for (line, text) in lines {
-        let text = text.map_err(|e| TableError::Io {
-            line,
-            reason: e.to_string(),
-        })?;
-        if text.trim().is_empty() {
-            continue;
-        }
-        let row = parse_row(line, &split(&text), header)?;
+    for record in records {
+        let (line, fields) = record?;
+        let row = parse_row(line, &fields, header)?;
         let t = row.values[0].ok_or_else(|| TableError::Missing {
             line,
             column: header[0].to_string(),
@@ -144,7 +177,7 @@ fn read_data<const N: usize>(
 
 fn parse_row<const N: usize>(
     line: usize,
-    fields: &[&str],
+    fields: &StringRecord,
     header: &[&str; N],
 ) -> Result<Row<N>, TableError> {
     if fields.len() != N {

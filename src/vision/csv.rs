@@ -3,10 +3,11 @@
 //! Owns the offline format used by `intersync estimate --input`. `t` is the capture time in
 //! seconds (non-negative, strictly increasing, also once rounded to ns), the pose columns are metres and radians, and
 //! an empty field means the axis was not observed (its validity bit is cleared). The header
-//! line is required. Every error names the line (1-based) and the reason. Blank lines are
-//! skipped; no other leniency.
+//! line is required. Every error names the line (1-based) and the reason. The `csv` crate
+//! splits the fields (so a field may be quoted); blank lines are skipped; no other leniency.
 
 use super::{AXIS_NAMES, Observation};
+use crate::table::{TableError, csv_records};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -21,6 +22,8 @@ pub enum CsvError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("{0}")]
+    Read(TableError),
     #[error("line 1: missing header `t,x,y,z,roll,pitch,yaw` (file is empty)")]
     Empty,
     #[error("line 1: bad header `{found}`, expected `t,x,y,z,roll,pitch,yaw`")]
@@ -54,33 +57,31 @@ pub fn read_csv_file(path: &Path) -> Result<Vec<Observation>, CsvError> {
 
 /// Parse CSV text. Sequence numbers are the 0-based data-row index; quality is 1.
 pub fn parse_csv(text: &str) -> Result<Vec<Observation>, CsvError> {
-    let mut lines = text.lines().enumerate();
-    let header = lines.next().ok_or(CsvError::Empty)?.1;
+    let mut records = csv_records(text.as_bytes());
+    let (_, header) = records
+        .next()
+        .ok_or(CsvError::Empty)?
+        .map_err(CsvError::Read)?;
     let fields: Vec<&str> = header
-        .trim_start_matches('\u{feff}')
-        .split(',')
-        .map(str::trim)
+        .iter()
+        .map(|f| f.trim_start_matches('\u{feff}'))
         .collect();
     if fields != HEADER {
         return Err(CsvError::BadHeader {
-            found: header.to_string(),
+            found: fields.join(","),
         });
     }
     let mut out = Vec::new();
     let mut previous: Option<(f64, u64)> = None;
-    for (i, raw) in lines {
-        let line = i + 1;
-        if raw.trim().is_empty() {
-            continue;
-        }
-        let cols: Vec<&str> = raw.split(',').map(str::trim).collect();
+    for record in records {
+        let (line, cols) = record.map_err(CsvError::Read)?;
         if cols.len() != HEADER.len() {
             return Err(CsvError::FieldCount {
                 line,
                 found: cols.len(),
             });
         }
-        let t = number(cols[0], line, "t")?.ok_or(CsvError::MissingTime { line })?;
+        let t = number(&cols[0], line, "t")?.ok_or(CsvError::MissingTime { line })?;
         let t_ns = t * 1e9;
         if t < 0.0 || t_ns >= u64::MAX as f64 {
             return Err(CsvError::BadTime { line, t });
@@ -99,7 +100,7 @@ pub fn parse_csv(text: &str) -> Result<Vec<Observation>, CsvError> {
         previous = Some((t, t_ns));
         let mut pose = [0.0; 6];
         let mut valid = 0u8;
-        for (a, text) in cols[1..].iter().enumerate() {
+        for (a, text) in cols.iter().skip(1).enumerate() {
             if let Some(v) = number(text, line, AXIS_NAMES[a])? {
                 pose[a] = v;
                 valid |= 1 << a;
