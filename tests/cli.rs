@@ -1,4 +1,4 @@
-//! The CLI forms other tools depend on: check-config, ik, fk, their output and exit codes.
+//! The CLI forms other tools depend on: check-config, ik, fk, bench sync, their output and exit codes.
 
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
@@ -204,6 +204,29 @@ fn an_unreadable_input_file_exits_1() {
     assert_eq!(o.status.code(), Some(1));
     assert!(
         stderr(&o).contains("/nonexistent/poses.csv: "),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn bench_sync_reports_release_lateness_and_rejects_a_bad_duration() {
+    let o = intersync(&["bench", "sync", "--duration", "1.5", "--no-rt"], "");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let line = stdout(&o);
+    assert!(line.starts_with("mode Intermittent: "), "{line}");
+    let releases: u64 = line
+        .split_whitespace()
+        .nth(2)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no release count in {line}"));
+    assert!(releases > 0, "no timed release in 1.5 s: {line}");
+    assert!(line.contains("lateness p50 "), "{line}");
+
+    let o = intersync(&["bench", "sync", "--duration", "0", "--no-rt"], "");
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("duration_s = 0 is outside"),
         "{}",
         stderr(&o)
     );

@@ -3,6 +3,7 @@
 //! Exit status: 0 on success, 2 for bad input (config, CSV, unreachable pose), 1 when the
 //! machine itself fails (I/O, privileges).
 
+mod bench;
 mod estimate;
 mod kinematics;
 mod motion;
@@ -63,6 +64,8 @@ enum Bench {
     Latency(platform::LatencyArgs),
     /// Estimator accuracy vs the Cramér–Rao bound and end-to-end latency on loopback.
     Estimator(estimate::EstimatorBenchArgs),
+    /// The release thread's lateness against a loopback arm on CLOCK_MONOTONIC.
+    Sync(bench::SyncBenchArgs),
 }
 
 /// A command's failure: what to print and which exit status to return.
@@ -112,6 +115,7 @@ pub fn main() -> ExitCode {
         Command::Estimate(args) => estimate::estimate(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Bench(Bench::Estimator(args)) => estimate::bench(&args),
+        Command::Bench(Bench::Sync(args)) => bench::sync(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

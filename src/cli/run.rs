@@ -27,6 +27,7 @@ use crate::motion::Profile;
 use crate::record::channels::{ClockKind, PipelineMsg, RecordStatsMsg, SessionMsg};
 use crate::record::{Recorder, RecorderThread, SessionItem, Tap, Taps, sample_platform};
 use crate::rt::clock::{Clock, MonotonicClock, ns_to_s, s_to_ns};
+use crate::rt::controller::StopLevel;
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
@@ -105,7 +106,7 @@ pub struct RunArgs {
     record: Option<PathBuf>,
 }
 
-fn parse_mode(s: &str) -> Result<Mode, String> {
+pub(super) fn parse_mode(s: &str) -> Result<Mode, String> {
     match s {
         "none" => Ok(Mode::None),
         "full" => Ok(Mode::Full),
@@ -733,7 +734,7 @@ fn cutting_trial(
         }
         if let Some(trip) = latch.state() {
             stopped.get_or_insert_with(|| format!("the platform stopped: {}", trip.line()));
-        } else if PROCESS_STOP.level() > 0 {
+        } else if PROCESS_STOP.level() != StopLevel::None {
             stopped.get_or_insert_with(|| "stop requested".into());
         }
         if Instant::now() >= next_status {

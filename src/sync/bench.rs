@@ -13,7 +13,7 @@ use super::scheduler::{Scheduler, SyncConfigError};
 use super::servo_delay::MeasuredPose;
 use super::step::Step;
 use super::thread::{ReleaseInputs, ReleaseLoop, ReleaseReport};
-use crate::rt::clock::{Clock, MonotonicClock, NS_PER_S};
+use crate::rt::clock::{Clock, MonotonicClock, s_to_ns};
 use crate::rt::setup::{RtReport, RtSettings, RtSetupError};
 use crate::tasks::{CuttingConfig, cutting_steps};
 use ringbuf::HeapRb;
@@ -133,17 +133,19 @@ fn spawn_named<F: FnOnce() + Send + 'static>(
 
 /// Runs the bench for `b.duration_s` of real time.
 pub fn run_lateness_bench(b: &LatenessBench) -> Result<LatenessBenchReport, BenchError> {
-    let ok = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
-    if !(ok(b.duration_s, 0.1, 86_400.0)
-        && ok(b.motion_hz, 0.01, 20.0)
-        && ok(b.amplitude_m, 1e-5, 1.0)
-        && ok(b.delta_m, 0.0, 1.0)
-        && ok(b.arm_move_s, 0.0, 10.0)
-        && ok(b.arm_jaw_s, 0.0, 10.0))
-    {
-        return Err(BenchError::Invalid(format!(
-            "parameter out of range: {b:?}"
-        )));
+    for (name, v, lo, hi) in [
+        ("duration_s", b.duration_s, 0.1, 86_400.0),
+        ("motion_hz", b.motion_hz, 0.01, 20.0),
+        ("amplitude_m", b.amplitude_m, 1e-5, 1.0),
+        ("delta_m", b.delta_m, 0.0, 1.0),
+        ("arm_move_s", b.arm_move_s, 0.0, 10.0),
+        ("arm_jaw_s", b.arm_jaw_s, 0.0, 10.0),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(BenchError::Invalid(format!(
+                "{name} = {v} is outside [{lo}, {hi}]"
+            )));
+        }
     }
     let steps = cutting_steps(&b.cutting);
     if steps.is_empty() {
@@ -186,7 +188,7 @@ pub fn run_lateness_bench(b: &LatenessBench) -> Result<LatenessBenchReport, Benc
         }
     })?);
     let hs = Arc::clone(&helpers_stop);
-    let (move_ns, jaw_ns) = ((b.arm_move_s * 1e9) as u64, (b.arm_jaw_s * 1e9) as u64);
+    let (move_ns, jaw_ns) = (s_to_ns(b.arm_move_s), s_to_ns(b.arm_jaw_s));
     helpers.push(spawn_named("bench-arm", move || {
         let mut in_flight: Option<Completion> = None;
         while !hs.load(Ordering::Acquire) {
@@ -228,7 +230,7 @@ pub fn run_lateness_bench(b: &LatenessBench) -> Result<LatenessBenchReport, Benc
         e_tx,
         b.sync.poll_period_s,
     );
-    let until = t0 + (b.duration_s * NS_PER_S as f64) as u64;
+    let until = t0 + s_to_ns(b.duration_s);
     let handle = lp.spawn(Arc::clone(&clock), b.rt, Some(until))?;
     while !handle.is_finished() {
         while e_rx.try_pop().is_some() {}
