@@ -102,7 +102,15 @@ pub fn csv_records(
         .enumerate()
         .filter_map(|(i, &b)| (b == b'\n').then_some(i))
         .collect();
-    let line_at = move |byte: u64| 1 + newlines.partition_point(|&n| (n as u64) < byte);
+    // A record's position can be the blank lines before it: its line is that of its first
+    // byte that ends no line.
+    let ends: Vec<bool> = bytes.iter().map(|&b| b == b'\n' || b == b'\r').collect();
+    let line_at = move |byte: u64| {
+        let first = (byte as usize..ends.len())
+            .find(|&i| !ends[i])
+            .unwrap_or(ends.len());
+        1 + newlines.partition_point(|&n| n < first)
+    };
     let reader = csv::ReaderBuilder::new()
         .has_headers(false)
         .flexible(true)
