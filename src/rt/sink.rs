@@ -7,11 +7,8 @@
 //! [`FeedbackWriter`]: all atomics, no allocation, no lock, never waits; any thread reads it
 //! through a [`FeedbackReader`] (the scorer of `intersync run`, the simulated camera).
 
-use crate::dvrk::snapshot::{WordsReader, WordsWriter, words};
 use crate::kinematics::Actuators;
-
-/// Words of a published [`DriveFeedback`]: six positions, six arrival times.
-const FEEDBACK_WORDS: usize = 12;
+use crate::seqlock::{SeqReader, SeqWriter, seqlock};
 
 /// Why a setpoint could not be handed over. The loop counts these; it never waits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -66,41 +63,29 @@ impl DriveFeedback {
 
 /// The publishing half (one per link, on its receive thread).
 #[derive(Debug)]
-pub struct FeedbackWriter(WordsWriter<FEEDBACK_WORDS>);
+pub struct FeedbackWriter(SeqWriter<DriveFeedback>);
 
 /// A reading half; clone it for every reader.
 #[derive(Debug, Clone)]
-pub struct FeedbackReader(WordsReader<FEEDBACK_WORDS>);
+pub struct FeedbackReader(SeqReader<DriveFeedback>);
 
 /// A feedback cell holding "nothing reported yet", its writer and a first reader.
 pub fn drive_feedback() -> (FeedbackWriter, FeedbackReader) {
-    let (w, r) = words([0; FEEDBACK_WORDS]);
+    let (w, r) = seqlock(DriveFeedback::default());
     (FeedbackWriter(w), FeedbackReader(r))
 }
 
 impl FeedbackWriter {
     /// Publish `f`. Never blocks, allocates or locks.
     pub fn write(&mut self, f: &DriveFeedback) {
-        let w: [u64; FEEDBACK_WORDS] = std::array::from_fn(|i| {
-            if i < 6 {
-                // The i32's bits, widened without sign extension (read back with `as i32`).
-                u64::from(f.counts[i] as u32)
-            } else {
-                f.at_ns[i - 6]
-            }
-        });
-        self.0.write(&w);
+        self.0.write(*f);
     }
 }
 
 impl FeedbackReader {
     /// The latest published feedback (`None` after repeated torn reads: keep the last one).
     pub fn read(&self) -> Option<DriveFeedback> {
-        let w = self.0.read()?;
-        Some(DriveFeedback {
-            counts: std::array::from_fn(|i| w[i] as u32 as i32),
-            at_ns: std::array::from_fn(|i| w[6 + i]),
-        })
+        self.0.read()
     }
 
     /// Number of publications so far.
