@@ -6,6 +6,8 @@ mod run_common;
 
 use std::process::Command;
 
+use run_common::{RunOutcome, run_trial};
+
 /// The short trial of tests/run_common.
 fn short_config(dir: &std::path::Path) -> std::path::PathBuf {
     run_common::short_config(dir, "short.toml", "127.0.0.1:0", "")
@@ -22,30 +24,18 @@ fn a_short_intermittent_trial_finishes_with_small_errors() {
     let dir = temp_dir("intermittent");
     let cfg = short_config(&dir);
     let json = dir.join("summary.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .args([
-            "run",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-            "--time-limit",
-            "60",
-        ])
-        .output()
-        .unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
-    );
-    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let RunOutcome {
+        status,
+        stdout,
+        stderr,
+        summary: v,
+    } = run_trial(&cfg, &json, 60, &[]);
+    assert!(status.success(), "{stdout}\n{stderr}");
     assert!(stdout.contains("increment  1: error "), "{stdout}");
     assert!(
         stdout.contains("run: mode Intermittent, finished in "),
         "{stdout}"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["mode"], "intermittent");
     assert_eq!(v["finished"], true, "{v}");
     assert_eq!(v["increments"], 2);
@@ -120,22 +110,14 @@ fn a_short_debridement_finishes_with_grasp_counts() {
         "\n[tasks.debridement]\ninclusions_m = [[0.0, -0.005, -0.1], [0.0, 0.005, -0.1]]\nmax_attempts = 4\n",
     );
     let json = dir.join("summary.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .args(["run", "--task", "debridement", "--config"])
-        .arg(&cfg)
-        .arg("--json")
-        .arg(&json)
-        .args(["--time-limit", "80"])
-        .output()
-        .unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
-    );
-    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let RunOutcome {
+        status,
+        stdout,
+        stderr,
+        summary: v,
+    } = run_trial(&cfg, &json, 80, &["--task", "debridement"]);
+    assert!(status.success(), "{stdout}\n{stderr}");
     assert!(stdout.contains("grasp  1: inclusion 0, error "), "{stdout}");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["task"], "debridement");
     // The fields both tasks have.
     for key in [
@@ -193,25 +175,13 @@ fn a_goal_beyond_the_maximum_correction_stops_the_run_before_it_is_sent() {
         .replace("[sync]\n", "[sync]\nmax_correction_m = 0.002\n");
     std::fs::write(&cfg, bounded).unwrap();
     let json = dir.join("summary.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .args([
-            "run",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-            "--time-limit",
-            "60",
-        ])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let RunOutcome {
+        stdout, summary: v, ..
+    } = run_trial(&cfg, &json, 60, &[]);
     assert!(
         stdout.contains("refused before sending") && stdout.contains("max_correction_m"),
         "{stdout}"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["finished"], false, "{v}");
     assert_eq!(v["releases"], 0, "nothing synchronised was sent: {v}");
     assert_eq!(v["goals_refused"], 1, "{v}");
@@ -236,20 +206,17 @@ fn a_recorded_run_replays_identically() {
     let cfg = short_config(&dir);
     let json = dir.join("summary.json");
     let mcap = dir.join("run.mcap");
-    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .args(["run", "--config", cfg.to_str().unwrap()])
-        .args(["--json", json.to_str().unwrap(), "--time-limit", "60"])
-        .args(["--record", mcap.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    let RunOutcome {
+        status,
+        stderr,
+        summary,
+        ..
+    } = run_trial(&cfg, &json, 60, &["--record", mcap.to_str().unwrap()]);
+    assert_eq!(status.code(), Some(0), "{stderr}");
     assert!(
         stderr.contains("dropped: estimator 0, release 0, session 0"),
         "{stderr}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(summary["recorded"]["dropped_release"], 0, "{summary}");
     let replay = Command::new(env!("CARGO_BIN_EXE_intersync"))
         .args(["replay", mcap.to_str().unwrap()])

@@ -7,8 +7,6 @@
 
 mod run_common;
 
-use std::process::Command;
-
 use intersync::config::FirmwareConfig;
 use intersync::motion::Profile;
 
@@ -55,32 +53,19 @@ fn with_slow_drives_cuts_are_scored_against_the_lagging_platform() {
         .replace("disengage_m = 0.01 ", "disengage_m = 0.1 ");
     std::fs::write(&cfg, text).unwrap();
     let json = dir.join("summary.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .args([
-            "run",
-            "--mode",
-            "none",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--json",
-        ])
-        .arg(&json)
-        .args(["--time-limit", "60"])
-        .output()
-        .unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
-    );
-    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let run_common::RunOutcome {
+        status,
+        stdout,
+        stderr,
+        summary: v,
+    } = run_common::run_trial(&cfg, &json, 60, &["--mode", "none"]);
+    assert!(status.success(), "{stdout}\n{stderr}");
     assert!(
         stdout.contains(
             "errors against the platform's measured pose (FK of drive feedback) for 2/2 cuts"
         ),
         "{stdout}"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["finished"], true, "{v}");
     assert_eq!(v["errors_against"], "drive-feedback", "{v}");
     let cuts = v["cuts"].as_array().unwrap();

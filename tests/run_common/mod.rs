@@ -41,3 +41,36 @@ pub fn short_config(dir: &Path, name: &str, vision_listen: &str, extra: &str) ->
     std::fs::write(&path, format!("{text}{extra}")).unwrap();
     path
 }
+
+/// What one `intersync run` did: its exit status, its output, and the `--json` summary
+/// (`Null` when it wrote none).
+pub struct RunOutcome {
+    pub status: std::process::ExitStatus,
+    pub stdout: String,
+    pub stderr: String,
+    pub summary: serde_json::Value,
+}
+
+/// `intersync run --config cfg --json json --time-limit time_limit_s` with `extra` arguments.
+pub fn run_trial(cfg: &Path, json: &Path, time_limit_s: u32, extra: &[&str]) -> RunOutcome {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .arg("run")
+        .arg("--config")
+        .arg(cfg)
+        .arg("--json")
+        .arg(json)
+        .args(["--time-limit", &time_limit_s.to_string()])
+        .args(extra)
+        .output()
+        .unwrap();
+    let summary = std::fs::read_to_string(json)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(serde_json::Value::Null);
+    RunOutcome {
+        status: out.status,
+        stdout: String::from_utf8_lossy(&out.stdout).into(),
+        stderr: String::from_utf8_lossy(&out.stderr).into(),
+        summary,
+    }
+}
