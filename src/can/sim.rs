@@ -27,7 +27,10 @@ pub const TX_RING: usize = 1024;
 
 /// Transmit half of the simulated bus.
 pub struct SimTx {
-    prod: HeapProd<Frame>,
+    /// Each frame with the time it was sent: the drives act on it then, as real drives on
+    /// the bus would, however late the monitor thread that runs them gets to it.
+    prod: HeapProd<(u64, Frame)>,
+    clock: SharedClock,
     stats: Arc<BusStats>,
     /// An injected `rt-panic` or `rt-stall` of the sending (RT) thread: (the fault,
     /// seconds after the first SYNC sent, the clock).
@@ -72,7 +75,9 @@ impl CanTx for SimTx {
         } else if !self.prod.read_is_held() {
             Err(TxError::Closed)
         } else {
-            self.prod.try_push(*frame).map_err(|_| TxError::QueueFull)
+            self.prod
+                .try_push((self.clock.now_ns(), *frame))
+                .map_err(|_| TxError::QueueFull)
         };
         self.stats.count_tx(r)
     }
@@ -80,7 +85,7 @@ impl CanTx for SimTx {
 
 /// Receive half: runs the simulated drives.
 pub struct SimRx {
-    cons: HeapCons<Frame>,
+    cons: HeapCons<(u64, Frame)>,
     net: SimNetwork,
     clock: SharedClock,
     stats: Arc<BusStats>,
@@ -204,14 +209,16 @@ impl SimRx {
         self.scratch.clear();
         self.inject_due(now);
         if !self.injections.bus_stalled(now) {
-            while let Some(f) = self.cons.try_pop() {
+            while let Some((sent_ns, f)) = self.cons.try_pop() {
+                // On a real bus a frame reaches the drives microseconds after it was sent.
+                let at = sent_ns.min(now);
                 if self.first_sync_ns.is_none()
                     && !f.extended()
                     && f.raw_id() == u32::from(cob::SYNC)
                 {
-                    self.first_sync_ns = Some(now);
+                    self.first_sync_ns = Some(at);
                 }
-                self.net.deliver(&f, now, &mut self.scratch);
+                self.net.deliver(&f, at, &mut self.scratch);
             }
             self.inject_due(now);
             self.net.tick(now, &mut self.scratch);
@@ -254,9 +261,10 @@ pub fn open_parts(
 /// The simulated bus over the drives of `net`.
 fn open_network(net: SimNetwork, clock: SharedClock) -> (SimTx, SimRx, Arc<BusStats>) {
     let stats = Arc::new(BusStats::default());
-    let (prod, cons) = HeapRb::<Frame>::new(TX_RING).split();
+    let (prod, cons) = HeapRb::<(u64, Frame)>::new(TX_RING).split();
     let tx = SimTx {
         prod,
+        clock: clock.clone(),
         stats: stats.clone(),
         rt_fault: None,
         stall_s: 0.0,
@@ -366,6 +374,41 @@ mod tests {
         assert_eq!(
             (s.tx_bus_off, s.tx_queue_full, s.tx_frames),
             (1, 1, 1 + TX_RING as u64)
+        );
+    }
+
+    #[test]
+    fn the_drives_act_on_a_frame_at_the_time_it_was_sent() {
+        // Real drives see a frame microseconds after it is sent, however late the host's
+        // monitor thread (which runs the simulated ones) gets to it: a starved monitor thread
+        // must not look like a late bus (it made a loaded CI run trip a following error).
+        const MS: u64 = 1_000_000;
+        let (t, mut tx, mut rx, _) = bus();
+        rx.set_injections(&[SimInjection {
+            node: Some(3),
+            at_s: 0.5,
+            fault: SimFault::Emcy,
+            code: Some(0x2310),
+            for_s: None,
+        }]);
+        assert_eq!(drain(&mut rx).len(), 6, "boot-ups");
+        t.sleep_until(600 * MS);
+        tx.try_send(&canopen::sync(Some(1))).unwrap();
+        // The monitor thread gets to the SYNC 300 ms after it was sent.
+        t.sleep_until(900 * MS);
+        assert!(drain(&mut rx).is_empty(), "the drives are pre-operational");
+        t.sleep_until(1_100 * MS);
+        let emcy = canopen::Emcy {
+            node: 3,
+            code: 0x2310,
+            register: 0x01,
+            vendor: [0; 5],
+        }
+        .frame();
+        assert_eq!(
+            drain(&mut rx),
+            vec![emcy],
+            "0.5 s after the SYNC was sent (0.6 s), not after it was handled (0.9 s)"
         );
     }
 

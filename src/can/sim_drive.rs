@@ -381,8 +381,13 @@ impl SimDrive {
 
     /// Advances the actuator to `now_ns`.
     fn advance(&mut self, now_ns: u64) {
-        let last = self.last_step_ns.replace(now_ns).unwrap_or(now_ns);
-        let dt = ns_to_s(now_ns.saturating_sub(last));
+        // Never back in time: a frame sent before the last tick acts at that tick.
+        let last = *self.last_step_ns.get_or_insert(now_ns);
+        if now_ns <= last {
+            return;
+        }
+        self.last_step_ns = Some(now_ns);
+        let dt = ns_to_s(now_ns - last);
         if dt <= 0.0 || self.stalled || self.state != State::OperationEnabled {
             return;
         }
