@@ -46,7 +46,8 @@ fn forged_datagrams_during_run_are_dropped_counted_and_reported() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // The trial loop prints its status line once the camera is streaming; forge from then on.
+    // The trial loop prints its status ("run: …, estimator …", one whole line each when not a
+    // terminal) once the camera is streaming; forge from then on.
     let mut stderr = child.stderr.take().unwrap();
     let streaming = Arc::new(AtomicBool::new(false));
     let reader = {
@@ -58,7 +59,7 @@ fn forged_datagrams_during_run_are_dropped_counted_and_reported() {
                     break;
                 }
                 text.extend_from_slice(&buf[..n]);
-                if text.windows(5).any(|w| w == b"\rrun:") {
+                if text.windows(6).any(|w| w == b"\nrun: ") {
                     streaming.store(true, Ordering::Release);
                 }
             }
