@@ -377,6 +377,17 @@ mod tests {
         );
     }
 
+    /// The EMCY both injection tests configure: node 3, code 0x2310.
+    fn injected_emcy() -> Frame {
+        canopen::Emcy {
+            node: 3,
+            code: 0x2310,
+            register: 0x01,
+            vendor: [0; 5],
+        }
+        .frame()
+    }
+
     #[test]
     fn the_drives_act_on_a_frame_at_the_time_it_was_sent() {
         // Real drives see a frame microseconds after it is sent, however late the host's
@@ -398,16 +409,9 @@ mod tests {
         t.sleep_until(900 * MS);
         assert!(drain(&mut rx).is_empty(), "the drives are pre-operational");
         t.sleep_until(1_100 * MS);
-        let emcy = canopen::Emcy {
-            node: 3,
-            code: 0x2310,
-            register: 0x01,
-            vendor: [0; 5],
-        }
-        .frame();
         assert_eq!(
             drain(&mut rx),
-            vec![emcy],
+            vec![injected_emcy()],
             "0.5 s after the SYNC was sent (0.6 s), not after it was handled (0.9 s)"
         );
     }
@@ -438,14 +442,7 @@ mod tests {
         t.sleep_until(1_099 * MS);
         assert!(drain(&mut rx).is_empty(), "0.499 s after the first SYNC");
         t.sleep_until(1_100 * MS);
-        let emcy = canopen::Emcy {
-            node: 3,
-            code: 0x2310,
-            register: 0x01,
-            vendor: [0; 5],
-        }
-        .frame();
-        assert_eq!(drain(&mut rx), vec![emcy]);
+        assert_eq!(drain(&mut rx), vec![injected_emcy()]);
         t.sleep_until(1_600 * MS);
         drain(&mut rx);
         for _ in 0..TX_RING {
