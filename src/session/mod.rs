@@ -1,13 +1,20 @@
-//! The main job's glue: what connects the estimator, the release scheduler and the dVRK
-//! link into one trial, and how a trial is scored against the platform's pose.
+//! The one assembly of a trial and its two runtimes: the platform, the camera, the
+//! estimator, the release scheduler, the arm, the task and its scoring, joined once.
 //!
-//! `adapters` turns the arm client and the estimator's snapshots into the release loop's
-//! port and inboxes (all non-blocking, allocation-free). `measured` is the platform's
-//! measured pose (FK of the drives' published feedback) at the instant of a cut. `scoring`
-//! is pure: where a point of the moving tissue is at a pose, and how far the scissor tip
-//! was from the cut line.
+//! `supervisor` is the trial's decisions (events → task, contacts → scores, why it stops),
+//! pure and on the runtime's time; `outcome` what a trial reports (`sim`'s and `run`'s
+//! formats from one [`outcome::Outcome`]). `realtime` runs the assembly on threads and the
+//! monotonic clock (`intersync run`), `simulated` on one thread and a simulated clock (`sim`),
+//! both driving the same release loop, task and supervisor. `adapters` turns the arm client
+//! and the estimator's snapshots into the release loop's port and inboxes (non-blocking,
+//! allocation-free); `measured` is the platform's measured pose (FK of the drives' feedback);
+//! `scoring` where a point of the moving tissue is and how far the tip was from the line;
+//! `task` the tasks' steps and scores.
 
 pub mod adapters;
 pub mod measured;
+pub mod outcome;
 pub mod scoring;
+pub mod simulated;
+pub mod supervisor;
 pub mod task;

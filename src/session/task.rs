@@ -61,6 +61,12 @@ pub enum Stopped {
     PlatformFault(String),
     /// The trial's time limit passed.
     TimeLimit,
+    /// A thread of the real-time pipeline ended early (`run`: a panic; none ends on its own).
+    ThreadEnded(String),
+    /// The safety latch tripped (`run`: the trip's line); the platform ramps home.
+    Latched(String),
+    /// The process was asked to stop (a signal).
+    StopRequested,
 }
 
 impl std::fmt::Display for Stopped {
@@ -77,6 +83,9 @@ impl std::fmt::Display for Stopped {
             Stopped::GoalRefused(line) => write!(f, "{line}"),
             Stopped::PlatformFault(line) => write!(f, "platform: {line}"),
             Stopped::TimeLimit => write!(f, "time limit reached"),
+            Stopped::ThreadEnded(which) => write!(f, "the {which} ended early"),
+            Stopped::Latched(line) => write!(f, "the platform stopped: {line}"),
+            Stopped::StopRequested => write!(f, "stop requested"),
         }
     }
 }
@@ -108,6 +117,16 @@ pub struct Grasp {
 pub enum Contact {
     Cut(Cut),
     Grasp(Grasp),
+}
+
+impl Contact {
+    /// The contact's error, mm: the tip from the cut line, or the gripper from the inclusion.
+    pub fn error_mm(&self) -> f64 {
+        match self {
+            Contact::Cut(c) => c.error_mm,
+            Contact::Grasp(g) => g.error_mm,
+        }
+    }
 }
 
 /// What a completion did: the contact it scored (none for other commands) and the stop it
