@@ -14,6 +14,7 @@
 pub mod adapters;
 pub mod measured;
 pub mod outcome;
+pub mod realtime;
 pub mod scoring;
 pub mod simulated;
 pub mod supervisor;

@@ -213,7 +213,11 @@ impl RunSummary {
             }
         }
         let errors: Vec<f64> = o.contacts.iter().map(|c| c.contact.error_mm()).collect();
-        let on_feedback = o.contacts.iter().filter(|c| c.at.pose.is_measured()).count();
+        let on_feedback = o
+            .contacts
+            .iter()
+            .filter(|c| c.at.pose.is_measured())
+            .count();
         let errors_against = match on_feedback {
             _ if o.contacts.is_empty() => "none",
             n if n == o.contacts.len() => "drive-feedback",
