@@ -304,3 +304,161 @@ pub struct ReleaseFigures {
     pub lateness: LatenessSummary,
     pub servo_delay: ServoDelaySummary,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::FirmwareConfig;
+    use crate::sync::ArmCommand;
+
+    const START_NS: u64 = 1_000_000_000;
+
+    /// The platform a fixed `offset_m` along x from its command (at home), known from
+    /// `known_from_ns` on (`now_ns` at or after it).
+    struct Offset {
+        offset_m: f64,
+        known_from_ns: u64,
+    }
+
+    impl PlatformView for Offset {
+        fn at(&mut self, _at_ns: u64, now_ns: u64) -> Option<PlatformAt> {
+            (now_ns >= self.known_from_ns).then_some(PlatformAt {
+                pose: Pose {
+                    x: self.offset_m,
+                    ..Pose::ZERO
+                },
+                basis: PoseBasis::DriveFeedback { age_ms: 1.0 },
+                commanded: Pose::ZERO,
+            })
+        }
+    }
+
+    fn cutting(limit_s: f64) -> (Supervisor, TasksConfig) {
+        let cfg = FirmwareConfig::embedded_default().unwrap();
+        let (s, _) = Supervisor::new(
+            Task::Cutting,
+            Mode::Intermittent,
+            &cfg.tasks,
+            0,
+            START_NS,
+            (START_NS, limit_s),
+        );
+        (s, cfg.tasks)
+    }
+
+    fn cut(s: &mut Supervisor, tasks: &TasksConfig, id: u64, tip: [f64; 3], at_ns: u64) {
+        let sent = SyncEvent::Sent {
+            step: 1,
+            cmd: ArmCommand::Jaw {
+                angle_rad: tasks.cutting.jaw_closed_rad,
+                id,
+            },
+            due_ns: at_ns,
+            sent_ns: at_ns,
+            extremum_ns: None,
+        };
+        assert_eq!(s.on_event(&sent), None);
+        assert!(s.scores(id));
+        s.completed(id, tip, at_ns);
+    }
+
+    fn figures() -> ReleaseFigures {
+        ReleaseFigures {
+            counters: SyncCounters::default(),
+            lateness: LatenessSummary::default(),
+            servo_delay: ServoDelaySummary::default(),
+        }
+    }
+
+    #[test]
+    fn a_contact_and_the_steps_after_it_wait_for_the_platform_pose() {
+        let (mut s, tasks) = cutting(60.0);
+        let steps = cutting_steps(&tasks.cutting).len() as u64;
+        let centre = CutLine::of(&tasks.cutting).centre();
+        cut(&mut s, &tasks, 7, centre, START_NS + 5);
+        // The last step is done, but the cut before it is not scored yet: the task waits.
+        s.on_event(&SyncEvent::StepDone {
+            step: steps - 1,
+            t_ns: START_NS + 6,
+        });
+        let mut view = Offset {
+            offset_m: 0.002,
+            known_from_ns: START_NS + 100,
+        };
+        assert_eq!(s.settle(START_NS + 50, &mut view), 0);
+        assert!(!s.over() && s.contacts().is_empty());
+        assert_eq!(s.settle(START_NS + 100, &mut view), 1);
+        assert!(s.over() && s.stopped().is_none());
+        // Against the measured pose 2 mm off (across the line), 0 mm against the command.
+        let c = s.contacts()[0];
+        assert!((c.contact.error_mm() - 2.0).abs() < 1e-9, "{c:?}");
+        assert!(c.commanded_error_mm.unwrap().abs() < 1e-9, "{c:?}");
+        assert!(
+            (c.at.platform_offset_mm.unwrap() - 2.0).abs() < 1e-9,
+            "{c:?}"
+        );
+        let outcome = s.finish(START_NS + 200, figures());
+        assert_eq!(outcome.scored.cuts.len(), 1);
+        assert!((outcome.duration_s - 200e-9).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_stop_ends_scoring_and_names_its_first_reason() {
+        let (mut s, tasks) = cutting(60.0);
+        let centre = CutLine::of(&tasks.cutting).centre();
+        // Far off the line: the scissors left the gauze.
+        let mut view = Offset {
+            offset_m: 2.0 * tasks.cutting.disengage_m,
+            known_from_ns: 0,
+        };
+        cut(&mut s, &tasks, 3, centre, START_NS + 5);
+        cut(&mut s, &tasks, 4, centre, START_NS + 6);
+        assert_eq!(s.settle(START_NS + 10, &mut view), 1);
+        assert!(matches!(
+            s.stopped(),
+            Some(Stopped::Disengaged { increment: 1, .. })
+        ));
+        assert!(!s.stop(Stopped::TimeLimit));
+        assert!(s.arm_health(&Ok(())));
+        let outcome = s.finish(START_NS + 20, figures());
+        assert!(!outcome.finished && outcome.contacts.len() == 1);
+        assert!(outcome.stopped_line().unwrap().starts_with("cut 1 was "));
+    }
+
+    #[test]
+    fn arm_faults_stop_the_trial_and_a_missing_link_only_holds_it() {
+        let (mut s, _) = cutting(60.0);
+        assert!(!s.arm_health(&Err(ArmError::NotConnected)));
+        assert!(!s.over());
+        assert!(!s.arm_health(&Err(ArmError::Fault)));
+        assert_eq!(
+            s.stopped().map(ToString::to_string).as_deref(),
+            Some(format!("arm: {}", ArmError::Fault).as_str())
+        );
+    }
+
+    #[test]
+    fn the_time_limit_and_the_first_no_window_line() {
+        let (mut s, _) = cutting(2.0);
+        let no_window = |step| SyncEvent::NoWindow {
+            step,
+            since_ns: START_NS,
+            t_ns: START_NS + 1,
+            reason: None,
+        };
+        assert!(
+            s.on_event(&no_window(0))
+                .is_some_and(|l| l.starts_with("step 0:"))
+        );
+        assert_eq!(s.on_event(&no_window(1)), None);
+        assert!(!s.check_time(START_NS + 1_999_999_999));
+        assert!(s.check_time(START_NS + 2_000_000_000));
+        let outcome = s.finish(START_NS + 3_000_000_000, figures());
+        assert_eq!(outcome.duration_s, 2.0);
+        assert_eq!(
+            outcome.stopped_line().as_deref(),
+            Some("time limit of 2 s reached")
+        );
+        assert!(outcome.no_window.unwrap().starts_with("step 0:"));
+    }
+}
