@@ -287,8 +287,8 @@ impl Shape {
         refine: bool,
     ) -> Option<Local> {
         let mo = sums.moments(
-            lower_bound(win, t0.saturating_add(1)),
-            lower_bound(win, t1.saturating_add(1)),
+            win.first_at_or_after(t0.saturating_add(1)),
+            win.first_at_or_after(t1.saturating_add(1)),
         );
         if mo.count() < MIN_SAMPLES as f64 - 0.5 {
             return None;
@@ -345,20 +345,6 @@ impl Shape {
         });
         m
     }
-}
-
-/// First window index with time ≥ `t_ns`.
-fn lower_bound(win: &SampleWindow, t_ns: u64) -> usize {
-    let (mut lo, mut hi) = (0, win.len());
-    while lo < hi {
-        let mid = (lo + hi) / 2;
-        if win.get(mid).0 < t_ns {
-            lo = mid + 1;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
 }
 
 /// Solve a symmetric 3×3 system by Cramer's rule; `None` when singular.
@@ -443,7 +429,7 @@ pub(super) fn predict(
     let oldest = now_ns
         .saturating_sub(h + ((ORIGINS - 1) as f64 * ORIGIN_STEP * p) as u64)
         .saturating_sub((span_max * p) as u64);
-    sums.load(s, win, lower_bound(win, oldest.saturating_add(1)));
+    sums.load(s, win, win.first_at_or_after(oldest.saturating_add(1)));
     // Per origin: each member's fit and squared errors over the horizon, and the phase the
     // data showed over that horizon.
     let mut sse = [0.0f64; MEMBERS];
@@ -464,8 +450,8 @@ pub(super) fn predict(
             continue;
         }
         let ahead = sums.moments(
-            lower_bound(win, t0.saturating_add(1)),
-            lower_bound(win, t0 + h + 1),
+            win.first_at_or_after(t0.saturating_add(1)),
+            win.first_at_or_after(t0 + h + 1),
         );
         let w = DECAY.powi(j as i32);
         for k in 0..MEMBERS {

@@ -49,40 +49,45 @@ pub(super) fn rest_pose(window: &SampleWindow, cfg: &StillConfig) -> Option<[f64
         return None;
     }
     let from = newest - span_ns;
-    let mut signal_var = 0.0;
-    let mut rest = [0.0; 6];
-    for axis in 0..6 {
-        let bit = 1u8 << axis;
-        let (mut n, mut sum, mut sum2) = (0usize, 0.0, 0.0);
-        let (mut diffs, mut diff2, mut last) = (0usize, 0.0, None::<f64>);
-        for i in 0..window.len() {
-            let (t, y, valid) = window.get(i);
-            if t < from || valid & bit == 0 {
+    // One pass over the span (found by bisection: the rest of the window is older), every
+    // axis's sums in sample order.
+    let (mut n, mut sum, mut sum2) = ([0usize; 6], [0.0f64; 6], [0.0f64; 6]);
+    let (mut diffs, mut diff2, mut last) = ([0usize; 6], [0.0f64; 6], [None::<f64>; 6]);
+    for i in window.first_at_or_after(from)..window.len() {
+        let (_, y, valid) = window.get(i);
+        for axis in 0..6 {
+            if valid & (1u8 << axis) == 0 {
                 continue;
             }
             let v = y[axis];
-            n += 1;
-            sum += v;
-            sum2 += v * v;
-            if let Some(prev) = last {
-                diffs += 1;
-                diff2 += (v - prev) * (v - prev);
+            n[axis] += 1;
+            sum[axis] += v;
+            sum2[axis] += v * v;
+            if axis < 3 {
+                if let Some(prev) = last[axis] {
+                    diffs[axis] += 1;
+                    diff2[axis] += (v - prev) * (v - prev);
+                }
+                last[axis] = Some(v);
             }
-            last = Some(v);
         }
+    }
+    let mut signal_var = 0.0;
+    let mut rest = [0.0; 6];
+    for axis in 0..6 {
         if axis >= 3 {
             // Rotations do not decide stillness; they only place the rest pose.
-            if n > 0 {
-                rest[axis] = sum / n as f64;
+            if n[axis] > 0 {
+                rest[axis] = sum[axis] / n[axis] as f64;
             }
             continue;
         }
-        if n < MIN_SAMPLES {
+        if n[axis] < MIN_SAMPLES {
             return None;
         }
-        let mean = sum / n as f64;
-        let var = sum2 / n as f64 - mean * mean;
-        let noise_var = diff2 / (2.0 * diffs as f64);
+        let mean = sum[axis] / n[axis] as f64;
+        let var = sum2[axis] / n[axis] as f64 - mean * mean;
+        let noise_var = diff2[axis] / (2.0 * diffs[axis] as f64);
         // A huge or non-finite sample makes these inf or NaN (inf − inf): never still.
         if !(var.is_finite() && noise_var.is_finite()) {
             return None;

@@ -77,6 +77,20 @@ impl SampleWindow {
         }
     }
 
+    /// Index of the first sample at or after `t_ns` (`len()` when none is).
+    pub(super) fn first_at_or_after(&self, t_ns: u64) -> usize {
+        let (mut lo, mut hi) = (0, self.len);
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if self.t_ns[self.slot(mid)] < t_ns {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    }
+
     /// Sample `i` in time order (0 = oldest).
     pub(super) fn get(&self, i: usize) -> (u64, &[f64; 6], u8) {
         let s = self.slot(i);
@@ -97,6 +111,10 @@ mod tests {
         assert_eq!((w.len(), w.overwritten()), (3, 2));
         assert_eq!((w.oldest_t(), w.newest_t()), (Some(20), Some(40)));
         assert_eq!(w.get(1).0, 30);
+        assert_eq!(
+            [0, 20, 25, 30, 40, 41].map(|t| w.first_at_or_after(t)),
+            [0, 0, 1, 1, 2, 3]
+        );
         w.evict_before(35);
         assert_eq!((w.len(), w.oldest_t()), (1, Some(40)));
         w.evict_before(100);
