@@ -118,8 +118,10 @@ pub(super) struct Sums {
     rows: Vec<f64>,
 }
 
-/// One span's sums: basis Gram matrix, basis · (y − y_ref), Σ (y − y_ref)².
+/// One span's sums: basis Gram matrix, basis · (y − y_ref), Σ (y − y_ref)²; `m` basis
+/// functions in use (the rest of the arrays is zero).
 struct Moments {
+    m: usize,
     g: [[f64; MAX_M]; MAX_M],
     by: [f64; MAX_M],
     yy: f64,
@@ -177,6 +179,7 @@ impl Sums {
         let (r0, r1) = ((i0 - self.first) * w, (i1.max(i0) - self.first) * w);
         let d = |k: usize| self.rows[r1 + k] - self.rows[r0 + k];
         let mut mo = Moments {
+            m: self.m,
             g: [[0.0; MAX_M]; MAX_M],
             by: [0.0; MAX_M],
             yy: 0.0,
@@ -202,19 +205,19 @@ impl Moments {
         self.g[0][0]
     }
 
-    /// uᵀ G v.
+    /// uᵀ G v (over the `m` basis functions in use).
     fn form(&self, u: &[f64; MAX_M], v: &[f64; MAX_M]) -> f64 {
         let mut s = 0.0;
-        for j in 0..MAX_M {
+        for j in 0..self.m {
             if u[j] != 0.0 {
-                s += u[j] * (0..MAX_M).map(|l| self.g[j][l] * v[l]).sum::<f64>();
+                s += u[j] * (0..self.m).map(|l| self.g[j][l] * v[l]).sum::<f64>();
             }
         }
         s
     }
 
     fn dot_y(&self, u: &[f64; MAX_M]) -> f64 {
-        (0..MAX_M).map(|j| u[j] * self.by[j]).sum()
+        (0..self.m).map(|j| u[j] * self.by[j]).sum()
     }
 
     /// Σ (y − β·basis)² for the basis coefficients β (in y − y_ref).
