@@ -118,8 +118,10 @@ pub(super) struct Sums {
     rows: Vec<f64>,
 }
 
-/// One span's sums: basis Gram matrix, basis · (y − y_ref), Σ (y − y_ref)².
+/// One span's sums: basis Gram matrix, basis · (y − y_ref), Σ (y − y_ref)²; `m` basis
+/// functions in use (the rest of the arrays is zero).
 struct Moments {
+    m: usize,
     g: [[f64; MAX_M]; MAX_M],
     by: [f64; MAX_M],
     yy: f64,
@@ -177,6 +179,7 @@ impl Sums {
         let (r0, r1) = ((i0 - self.first) * w, (i1.max(i0) - self.first) * w);
         let d = |k: usize| self.rows[r1 + k] - self.rows[r0 + k];
         let mut mo = Moments {
+            m: self.m,
             g: [[0.0; MAX_M]; MAX_M],
             by: [0.0; MAX_M],
             yy: 0.0,
@@ -202,19 +205,19 @@ impl Moments {
         self.g[0][0]
     }
 
-    /// uᵀ G v.
+    /// uᵀ G v (over the `m` basis functions in use).
     fn form(&self, u: &[f64; MAX_M], v: &[f64; MAX_M]) -> f64 {
         let mut s = 0.0;
-        for j in 0..MAX_M {
+        for j in 0..self.m {
             if u[j] != 0.0 {
-                s += u[j] * (0..MAX_M).map(|l| self.g[j][l] * v[l]).sum::<f64>();
+                s += u[j] * (0..self.m).map(|l| self.g[j][l] * v[l]).sum::<f64>();
             }
         }
         s
     }
 
     fn dot_y(&self, u: &[f64; MAX_M]) -> f64 {
-        (0..MAX_M).map(|j| u[j] * self.by[j]).sum()
+        (0..self.m).map(|j| u[j] * self.by[j]).sum()
     }
 
     /// Σ (y − β·basis)² for the basis coefficients β (in y − y_ref).
@@ -287,8 +290,8 @@ impl Shape {
         refine: bool,
     ) -> Option<Local> {
         let mo = sums.moments(
-            lower_bound(win, t0.saturating_add(1)),
-            lower_bound(win, t1.saturating_add(1)),
+            win.first_at_or_after(t0.saturating_add(1)),
+            win.first_at_or_after(t1.saturating_add(1)),
         );
         if mo.count() < MIN_SAMPLES as f64 - 0.5 {
             return None;
@@ -345,20 +348,6 @@ impl Shape {
         });
         m
     }
-}
-
-/// First window index with time ≥ `t_ns`.
-fn lower_bound(win: &SampleWindow, t_ns: u64) -> usize {
-    let (mut lo, mut hi) = (0, win.len());
-    while lo < hi {
-        let mid = (lo + hi) / 2;
-        if win.get(mid).0 < t_ns {
-            lo = mid + 1;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
 }
 
 /// Solve a symmetric 3×3 system by Cramer's rule; `None` when singular.
@@ -443,7 +432,7 @@ pub(super) fn predict(
     let oldest = now_ns
         .saturating_sub(h + ((ORIGINS - 1) as f64 * ORIGIN_STEP * p) as u64)
         .saturating_sub((span_max * p) as u64);
-    sums.load(s, win, lower_bound(win, oldest.saturating_add(1)));
+    sums.load(s, win, win.first_at_or_after(oldest.saturating_add(1)));
     // Per origin: each member's fit and squared errors over the horizon, and the phase the
     // data showed over that horizon.
     let mut sse = [0.0f64; MEMBERS];
@@ -464,8 +453,8 @@ pub(super) fn predict(
             continue;
         }
         let ahead = sums.moments(
-            lower_bound(win, t0.saturating_add(1)),
-            lower_bound(win, t0 + h + 1),
+            win.first_at_or_after(t0.saturating_add(1)),
+            win.first_at_or_after(t0 + h + 1),
         );
         let w = DECAY.powi(j as i32);
         for k in 0..MEMBERS {
