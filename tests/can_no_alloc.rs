@@ -31,8 +31,15 @@ fn can_sink_write_on_the_sim_bus_does_not_allocate() {
         ..Default::default()
     };
     let limits = cfg.canopen_csp.drive_limits([-1.5, 1.5], 6.0);
-    let (mut sink, link) = CanLink::start(&cfg, 1_000_000, &limits, Default::default(), |_| {})
-        .expect("sim link starts");
+    let (mut sink, link) = CanLink::start(
+        &cfg,
+        1_000_000,
+        &limits,
+        Default::default(),
+        Default::default(),
+        |_| {},
+    )
+    .expect("sim link starts");
     let mut failed = 0u64;
     let ((), allocs) = alloc_counter::allocations_during(|| {
         for k in 0..CYCLES {

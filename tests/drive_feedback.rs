@@ -66,8 +66,15 @@ fn the_sim_link_publishes_the_positions_the_drives_reach() {
         ..Default::default()
     };
     let limits = cfg.canopen_csp.drive_limits([-1.5, 1.5], 6.0);
-    let (mut sink, link) = CanLink::start(&cfg, 1_000_000, &limits, Default::default(), |_| {})
-        .expect("sim link starts");
+    let (mut sink, link) = CanLink::start(
+        &cfg,
+        1_000_000,
+        &limits,
+        Default::default(),
+        Default::default(),
+        |_| {},
+    )
+    .expect("sim link starts");
     let reader = link
         .feedback
         .clone()

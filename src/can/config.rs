@@ -280,9 +280,11 @@ pub struct SimDriveConfig {
     pub max_velocity_counts_per_s: f64,
     /// |demand − actual| above this many counts is a following-error fault (EMCY 0x8611).
     pub following_error_window_counts: f64,
-    /// Where each drive powers on, counts (default: 0, the encoder's zero). Drives that
-    /// power on away from home are ramped there at start, never stepped.
-    pub initial_position_counts: [i32; 6],
+    /// Where each drive powers on, counts, on the sim bus and in `sim`'s simulated platform.
+    /// Unset: the sim bus's drives power on at 0 (the encoder's zero), the simulated
+    /// platform's at home (a platform parked there, as `sim`'s experiments assume). Drives
+    /// that power on away from home are ramped there at start, never stepped.
+    pub initial_position_counts: Option<[i32; 6]>,
     /// Per drive, an error code (0x603F) it is in Fault with at power-on, 0 for none (sim
     /// backend): boot then refuses to start unless faults may be cleared.
     pub power_on_fault_codes: [u16; 6],
@@ -295,7 +297,7 @@ impl Default for SimDriveConfig {
             time_constant_s: d.tau_s,
             max_velocity_counts_per_s: d.max_velocity,
             following_error_window_counts: d.following_error_window,
-            initial_position_counts: [d.initial_position; 6],
+            initial_position_counts: None,
             power_on_fault_codes: [0; 6],
         }
     }

@@ -19,6 +19,7 @@ use super::bus::{self, BusEvent, BusStatsSnapshot, CanRx, CanTx, OpenError, TxEr
 use super::candump::{CandumpWriter, TappedTx};
 use super::config::{CanConfig, DriveLimits, ProfileKind};
 use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
+use super::frame::Frame;
 use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
 use crate::kinematics::Actuators;
@@ -57,6 +58,68 @@ enum Encoder {
     Raw(RawEncoder),
 }
 
+/// What the link shows a recording (`crate::record` implements it on its lock-free rings):
+/// called on the RT thread (each cycle's setpoints, each frame queued) and on the monitor
+/// thread (each frame received, each drive report, each fault), so every call returns at
+/// once and never allocates, locks or blocks; a full ring drops and counts.
+pub trait LinkTap: Send {
+    /// The cycle's setpoints (actuator units) at the cycle's deadline, and the drive
+    /// targets its RPDOs carry (counts; `None` for the raw profile).
+    fn setpoints(&mut self, t_ns: u64, setpoints: &Actuators, targets: Option<&[i32; 6]>);
+    /// A frame queued for sending (`sent`) or received, at `t_ns`.
+    fn frame(&mut self, t_ns: u64, frame: &Frame, sent: bool);
+    /// Drive `drive`'s TPDO1 as the monitor decoded it.
+    fn feedback(&mut self, t_ns: u64, drive: usize, statusword: u16, position_counts: i32);
+    /// A fault the monitor raised.
+    fn fault(&mut self, t_ns: u64, report: &FaultReport);
+}
+
+/// The link's taps: the RT thread's (setpoints, frames sent) and the monitor thread's
+/// (frames received, drive feedback, faults). `None`: not recording.
+#[derive(Default)]
+pub struct LinkTaps {
+    pub sink: Option<Box<dyn LinkTap>>,
+    pub monitor: Option<Box<dyn LinkTap>>,
+}
+
+/// Hands `tap` each drive report `monitor` took since the report times `last`, and moves
+/// `last` on; true when any drive reported.
+pub fn tap_feedback<T: LinkTap + ?Sized>(
+    monitor: &Monitor,
+    last: &mut [u64; 6],
+    tap: Option<&mut T>,
+) -> bool {
+    if monitor.feedback_ns == *last {
+        return false;
+    }
+    if let Some(tap) = tap {
+        for (i, (&at, seen)) in monitor.feedback_ns.iter().zip(last.iter()).enumerate() {
+            if at != *seen
+                && let Some((statusword, position)) = monitor.feedback[i]
+            {
+                tap.feedback(at, i, statusword, position);
+            }
+        }
+    }
+    *last = monitor.feedback_ns;
+    true
+}
+
+/// A transmit half whose accepted frames also go to a tap (for one cycle's sends).
+struct TappedSend<'a> {
+    inner: &'a mut dyn CanTx,
+    tap: &'a mut dyn LinkTap,
+    clock: &'a SharedClock,
+}
+
+impl CanTx for TappedSend<'_> {
+    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+        self.inner.try_send(frame)?;
+        self.tap.frame(self.clock.now_ns(), frame, true);
+        Ok(())
+    }
+}
+
 /// Consecutive cycles with a saturated setpoint that raise the safety latch: the drives
 /// are no longer told where the platform should be.
 pub const SATURATION_FAULT_CYCLES: u32 = 10;
@@ -70,6 +133,9 @@ pub struct CanSink {
     saturated: Arc<AtomicU64>,
     saturated_cycles: u32,
     latch: Arc<Latch>,
+    /// `--record`: the setpoints and every frame queued, stamped on `clock`.
+    tap: Option<Box<dyn LinkTap>>,
+    clock: SharedClock,
 }
 
 impl CanSink {
@@ -91,27 +157,37 @@ impl CanSink {
 }
 
 impl SetpointSink for CanSink {
-    fn write(&mut self, _t_ns: u64, setpoints: &Actuators) -> Result<(), SinkError> {
+    fn write(&mut self, t_ns: u64, setpoints: &Actuators) -> Result<(), SinkError> {
         // The controller never hands over a non-finite setpoint; if one came, nothing is sent.
         let rejected = |_| SinkError::Rejected;
-        let outcome = match &mut self.encoder {
+        let mut tapped;
+        let tx: &mut dyn CanTx = match self.tap.as_deref_mut() {
+            Some(tap) => {
+                tapped = TappedSend {
+                    inner: self.tx.as_mut(),
+                    tap,
+                    clock: &self.clock,
+                };
+                &mut tapped
+            }
+            None => self.tx.as_mut(),
+        };
+        let (outcome, total, targets) = match &mut self.encoder {
             Encoder::Csp(c) => {
                 c.encode_cycle(setpoints, &mut self.frames)
                     .map_err(rejected)?;
-                let total = c.saturated;
-                let o = c.send(self.tx.as_mut(), &self.frames);
-                self.note_saturation(total);
-                o
+                (c.send(tx, &self.frames), c.saturated, Some(c.targets()))
             }
             Encoder::Raw(r) => {
                 r.encode_cycle(setpoints, &mut self.frames)
                     .map_err(rejected)?;
-                let total = r.saturated;
-                let o = send_cycle(self.tx.as_mut(), &self.frames);
-                self.note_saturation(total);
-                o
+                (send_cycle(tx, &self.frames), r.saturated, None)
             }
         };
+        if let Some(tap) = self.tap.as_deref_mut() {
+            tap.setpoints(t_ns, setpoints, targets.as_ref());
+        }
+        self.note_saturation(total);
         match outcome.first_error {
             None => Ok(()),
             Some(TxError::BusOff) => Err(SinkError::BusOff),
@@ -161,13 +237,15 @@ pub struct LinkReport {
 
 impl CanLink {
     /// Opens `cfg`'s backend, boots the drives for a `cycle_ns` loop (writing `limits` to
-    /// them, canopen-csp) and starts the monitor. `on_fault` runs on the monitor thread for each fault (once per fault),
-    /// after the fault raised `latch`.
+    /// them, canopen-csp) and starts the monitor. `on_fault` runs on the monitor thread for
+    /// each fault (once per fault), after the fault raised `latch`. `taps` see the cyclic
+    /// traffic from the end of boot on (`--record`).
     pub fn start(
         cfg: &CanConfig,
         cycle_ns: u64,
         limits: &DriveLimits,
         latch: Arc<Latch>,
+        taps: LinkTaps,
         on_fault: impl Fn(&FaultReport) + Send + 'static,
     ) -> Result<(CanSink, CanLink), LinkError> {
         let clock = bus::monotonic_clock();
@@ -184,7 +262,7 @@ impl CanLink {
             )?),
             ProfileKind::Raw => None,
         };
-        let (candump, mut taps) = match &cfg.candump_log {
+        let (candump, mut candump_taps) = match &cfg.candump_log {
             Some(path) => {
                 let (w, t) = CandumpWriter::spawn(
                     path,
@@ -201,8 +279,11 @@ impl CanLink {
             }
             None => (None, Vec::new()),
         };
-        let rx_tap = taps.pop();
-        if let Some(tap) = taps.pop() {
+        let rx_taps = RxTaps {
+            candump: candump_taps.pop(),
+            record: taps.monitor,
+        };
+        if let Some(tap) = candump_taps.pop() {
             tx = Box::new(TappedTx {
                 inner: tx,
                 tap,
@@ -235,6 +316,7 @@ impl CanLink {
         };
         let stop = Arc::new(AtomicBool::new(false));
         let sink_latch = latch.clone();
+        let sink_clock = clock.clone();
         let handle = {
             let stop = stop.clone();
             let watched = Watched {
@@ -252,7 +334,7 @@ impl CanLink {
                     let lines = crate::safety::guard(&latch, Source::CanMonitor, || {
                         watch(
                             rx,
-                            rx_tap,
+                            rx_taps,
                             monitor,
                             watched,
                             Supervision {
@@ -285,6 +367,8 @@ impl CanLink {
             saturated: saturated.clone(),
             saturated_cycles: 0,
             latch: sink_latch,
+            tap: taps.sink,
+            clock: sink_clock,
         };
         Ok((
             sink,
@@ -356,12 +440,15 @@ impl Monitored {
         (m, reader)
     }
 
-    /// The monitor's verdict on `ev`; a new position is published.
-    fn on_event(&mut self, ev: &BusEvent) -> Option<FaultReport> {
+    /// The monitor's verdict on `ev`; a new position is published (and tapped).
+    fn on_event<T: LinkTap + ?Sized>(
+        &mut self,
+        ev: &BusEvent,
+        tap: Option<&mut T>,
+    ) -> Option<FaultReport> {
         let report = self.monitor.on_event(ev);
         let m = &self.monitor;
-        if m.feedback_ns != self.last {
-            self.last = m.feedback_ns;
+        if tap_feedback(m, &mut self.last, tap) {
             self.writer.write(&DriveFeedback {
                 counts: m.feedback.map(|f| f.map_or(0, |(_, position)| position)),
                 at_ns: m.feedback_ns,
@@ -369,6 +456,12 @@ impl Monitored {
         }
         report
     }
+}
+
+/// Where the monitor thread copies what it receives: the candump log, the recording.
+struct RxTaps {
+    candump: Option<super::candump::CandumpTap>,
+    record: Option<Box<dyn LinkTap>>,
 }
 
 /// What the monitor thread reports to: its stop request, the latch and its heartbeat.
@@ -386,7 +479,7 @@ struct Supervision<'a> {
 /// slcan peer gone, its reader or writer failing) is a fault too, and ends the watch.
 fn watch(
     mut rx: Box<dyn CanRx>,
-    mut tap: Option<super::candump::CandumpTap>,
+    mut taps: RxTaps,
     mut monitor: Option<Monitored>,
     watched: Watched,
     sup: Supervision<'_>,
@@ -395,10 +488,13 @@ fn watch(
 ) -> Vec<String> {
     let mut lines = Vec::new();
     let reported = std::cell::Cell::new(false);
-    let mut report = |r: Option<FaultReport>| {
+    let mut report = |r: Option<FaultReport>, taps: &mut RxTaps| {
         if let Some(r) = r {
             reported.set(true);
             sup.latch.raise(Source::CanMonitor, r.kind.reason());
+            if let Some(tap) = taps.record.as_deref_mut() {
+                tap.fault(clock.now_ns(), &r);
+            }
             on_fault(&r);
             lines.push(r.line);
         }
@@ -409,21 +505,32 @@ fn watch(
         }
         match rx.recv(MONITOR_POLL) {
             Ok(Some(event)) => {
-                if let (Some(tap), BusEvent::Frame { t_ns, frame }) = (tap.as_mut(), &event) {
-                    tap.record(*t_ns, frame);
+                if let BusEvent::Frame { t_ns, frame } = &event {
+                    if let Some(tap) = taps.candump.as_mut() {
+                        tap.record(*t_ns, frame);
+                    }
+                    if let Some(tap) = taps.record.as_deref_mut() {
+                        tap.frame(*t_ns, frame, false);
+                    }
                 }
-                report(monitor.as_mut().and_then(|m| m.on_event(&event)));
+                let verdict = monitor
+                    .as_mut()
+                    .and_then(|m| m.on_event(&event, taps.record.as_deref_mut()));
+                report(verdict, &mut taps);
             }
             Ok(None) => {}
             Err(e) => {
                 watched.fault.raise(master::FaultKind::RxFailed);
                 reported.set(true);
-                report(Some(FaultReport {
-                    kind: master::FaultKind::RxFailed,
-                    node: None,
-                    code: None,
-                    line: format!("CAN fault: {e}; quick stop to every drive"),
-                }));
+                report(
+                    Some(FaultReport {
+                        kind: master::FaultKind::RxFailed,
+                        node: None,
+                        code: None,
+                        line: format!("CAN fault: {e}; quick stop to every drive"),
+                    }),
+                    &mut taps,
+                );
                 break;
             }
         }
@@ -431,11 +538,12 @@ fn watch(
             monitor
                 .as_mut()
                 .and_then(|m| m.monitor.poll(clock.now_ns())),
+            &mut taps,
         );
         if !reported.get() && watched.fault.is_set() {
             // the flag is latched, so nothing else can report: this runs once
             reported.set(true);
-            report(watched.rt_fault());
+            report(watched.rt_fault(), &mut taps);
         }
     }
     lines
@@ -469,7 +577,10 @@ mod tests {
         let seen = std::cell::RefCell::new(Vec::new());
         let lines = watch(
             Box::new(Closed),
-            None,
+            RxTaps {
+                candump: None,
+                record: None,
+            },
             Some(Monitored::new(Monitor::new(&cfg, fault.clone(), 0)).0),
             Watched {
                 fault: fault.clone(),

@@ -289,7 +289,11 @@ pub fn open(cfg: &CspConfig, sim: &SimConfig, clock: SharedClock) -> Bus {
         drives: cfg
             .node_ids
             .iter()
-            .zip(sim.drive.initial_position_counts)
+            .zip(
+                sim.drive
+                    .initial_position_counts
+                    .unwrap_or([DriveParams::default().initial_position; 6]),
+            )
             .zip(sim.drive.power_on_fault_codes)
             .map(|((&node, at), code)| {
                 let mut d = SimDrive::new(node, sim.drive.params(at));

@@ -7,7 +7,7 @@ use super::console::CONSOLE;
 use super::motion::MotionArgs;
 use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
-use crate::can::link::{CanLink, LinkReport};
+use crate::can::link::{CanLink, LinkReport, LinkTaps};
 use crate::config::FirmwareConfig;
 use crate::motion::{Profile, Ramped};
 use crate::record::record_platform;
@@ -52,7 +52,8 @@ pub struct PlatformArgs {
     /// without it (or can.canopen_csp.clear_faults_at_boot) boot refuses to start.
     #[arg(long)]
     clear_faults: bool,
-    /// Record RT statistics (once a second) and the safety state as MCAP.
+    /// Record as MCAP: RT statistics (once a second), the safety state, each cycle's
+    /// setpoints, the drives' feedback, every CAN frame and each drive fault.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
 }
@@ -112,6 +113,8 @@ pub(super) struct Shared<'a> {
     pub counters: &'a LoopCounters,
     pub latch: Arc<Latch>,
     pub feedback: Option<&'a OnceLock<FeedbackReader>>,
+    /// `--record`: the CAN link's taps.
+    pub link: LinkTaps,
 }
 
 /// What a platform run produced: the loop's summary, the CAN link's report and the
@@ -179,6 +182,7 @@ pub(super) fn run_loop(
         counters,
         latch,
         feedback,
+        link: link_taps,
     } = shared;
     let timing = ControllerTiming::of(&cfg.rt, period_ns);
     let duration_ns = profile.duration_s().map(s_to_ns);
@@ -200,9 +204,14 @@ pub(super) fn run_loop(
     let drive_limits = can_cfg
         .canopen_csp
         .drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);
-    let (sink, link) = CanLink::start(&can_cfg, period_ns, &drive_limits, latch.clone(), |fault| {
-        CONSOLE.err(&fault.line);
-    })
+    let (sink, link) = CanLink::start(
+        &can_cfg,
+        period_ns,
+        &drive_limits,
+        latch.clone(),
+        link_taps,
+        |fault| CONSOLE.err(&fault.line),
+    )
     .map_err(Failure::system)?;
     for (node, code) in &link.cleared_faults {
         CONSOLE.err(&format!(
@@ -267,7 +276,7 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let settings = rt_settings(&cfg, args.require_rt);
     let (counters, latch) = (LoopCounters::default(), Arc::new(Latch::new()));
-    let (outcome, recorded) = record_platform(args.record.as_deref(), &counters, &latch, || {
+    let (outcome, recorded) = record_platform(args.record.as_deref(), &counters, &latch, |link| {
         run_loop(
             &cfg,
             profile,
@@ -279,6 +288,7 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
                 counters: &counters,
                 latch: latch.clone(),
                 feedback: None,
+                link,
             },
         )
     })
@@ -385,6 +395,7 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
             counters: &LoopCounters::default(),
             latch: Arc::new(Latch::new()),
             feedback: None,
+            link: LinkTaps::default(),
         },
     )?;
     let summary = &outcome.run;

@@ -259,6 +259,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     }
     let (recorder, mut taps) = Recorder::start(args.record.as_deref()).map_err(Failure::system)?;
     let mut platform_tap = std::mem::replace(&mut taps.platform, Tap::off());
+    let link_taps = taps.can_link();
     let sampled = AtomicBool::new(false);
     let feedback = OnceLock::new();
     let (mut summary, platform_failure, recorder) = std::thread::scope(|scope| {
@@ -277,6 +278,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
                     counters: &counters,
                     latch: latch.clone(),
                     feedback: Some(&feedback),
+                    link: link_taps,
                 },
             )
         });

@@ -41,6 +41,17 @@ pub const RT_STATS: &str = "/rt/stats";
 pub const SAFETY: &str = "/safety/state";
 /// The last message: what the taps dropped.
 pub const RECORD_STATS: &str = "/record/stats";
+/// Each cycle's platform setpoints as the RPDOs carried them (from the end of boot).
+pub const SETPOINT: &str = "/platform/setpoint";
+/// The drives' TPDO1 reports (statusword, actual position), one message per round of
+/// reports: every drive's latest, written when a drive reports again.
+pub const FEEDBACK: &str = "/platform/feedback";
+/// Every CAN frame sent and received from the end of boot, one message each.
+pub const CAN_FRAME: &str = "/can/frame";
+/// Each fault the CAN monitor (or the simulated platform's) raised.
+pub const PLATFORM_FAULT: &str = "/platform/fault";
+/// After the last message: what the platform taps dropped, per channel.
+pub const PLATFORM_RECORD_STATS: &str = "/record/platform_stats";
 
 /// Every channel, with its schema's name and JSON Schema text.
 pub fn all() -> Vec<(&'static str, &'static str, String)> {
@@ -62,6 +73,11 @@ pub fn all() -> Vec<(&'static str, &'static str, String)> {
         of::<RtStatsMsg>(RT_STATS, "intersync.RtStats"),
         of::<SafetyMsg>(SAFETY, "intersync.SafetyState"),
         of::<RecordStatsMsg>(RECORD_STATS, "intersync.RecordStats"),
+        of::<SetpointMsg>(SETPOINT, "intersync.PlatformSetpoint"),
+        of::<FeedbackMsg>(FEEDBACK, "intersync.DriveFeedback"),
+        of::<CanFrameMsg>(CAN_FRAME, "intersync.CanFrame"),
+        of::<PlatformFaultMsg>(PLATFORM_FAULT, "intersync.PlatformFault"),
+        of::<PlatformDropsMsg>(PLATFORM_RECORD_STATS, "intersync.PlatformRecordStats"),
     ]
 }
 
@@ -602,6 +618,9 @@ pub struct RtStatsMsg {
     pub bus_off: u64,
     pub rejected: u64,
     pub samples_dropped: u64,
+    /// The profile's t = 0 on the recording's clock (0 while the legs still ramp in from
+    /// where the drives powered on).
+    pub profile_start_ns: u64,
 }
 
 impl RtStatsMsg {
@@ -616,6 +635,7 @@ impl RtStatsMsg {
             bus_off: c.bus_off,
             rejected: c.rejected,
             samples_dropped: c.samples_dropped,
+            profile_start_ns: 0,
         }
     }
 }
@@ -649,4 +669,77 @@ pub struct RecordStatsMsg {
     pub dropped_estimator: u64,
     pub dropped_release: u64,
     pub dropped_session: u64,
+}
+
+/// One cycle's setpoints.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SetpointMsg {
+    /// The cycle's deadline.
+    pub t_ns: u64,
+    /// Per actuator, the controller's setpoint: m (prismatic) or rad (rotary).
+    pub position: [f64; 6],
+    /// Per drive, the target its RPDO1 carried, counts (held during a quick stop; none for
+    /// the raw profile).
+    pub target_counts: Option<[i32; 6]>,
+}
+
+/// Every drive's latest TPDO1 report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct FeedbackMsg {
+    /// The newest report's receive time.
+    pub t_ns: u64,
+    /// Per drive: actual position (0x6064), counts; statusword (0x6041); receive time (0:
+    /// not reported yet).
+    pub position_counts: [i32; 6],
+    pub statusword: [u16; 6],
+    pub at_ns: [u64; 6],
+}
+
+/// A CAN frame.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct CanFrameMsg {
+    pub t_ns: u64,
+    /// `tx` (queued by the master) or `rx`.
+    pub direction: String,
+    pub id: u32,
+    pub extended: bool,
+    pub rtr: bool,
+    pub dlc: u8,
+    pub data: Vec<u8>,
+}
+
+impl CanFrameMsg {
+    pub fn of(t_ns: u64, f: &crate::can::frame::Frame, sent: bool) -> CanFrameMsg {
+        CanFrameMsg {
+            t_ns,
+            direction: if sent { "tx" } else { "rx" }.to_string(),
+            id: f.raw_id(),
+            extended: f.extended(),
+            rtr: f.rtr(),
+            dlc: f.len() as u8,
+            data: f.bytes().to_vec(),
+        }
+    }
+}
+
+/// A fault the platform's monitor raised.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct PlatformFaultMsg {
+    pub t_ns: u64,
+    /// What tripped (`Emcy`, `DriveFault`, `HeartbeatLost`, ...), and why, in words.
+    pub kind: String,
+    pub reason: String,
+    pub node: Option<u8>,
+    /// EMCY error code, statusword or NMT state, depending on `kind`.
+    pub code: Option<u32>,
+}
+
+/// What the platform taps dropped (full rings), per channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct PlatformDropsMsg {
+    pub dropped_setpoints: u64,
+    pub dropped_can_frames: u64,
+    pub dropped_feedback: u64,
+    /// Faults and the simulated platform's safety state.
+    pub dropped_faults: u64,
 }

@@ -12,7 +12,7 @@ pub mod tap;
 pub mod writer;
 
 pub use replay::{Divergence, ReplayError, ReplayReport, replay};
-pub use tap::{EstimatorItem, ReleaseTap, SessionItem, Tap};
+pub use tap::{EstimatorItem, PlatformItem, PlatformTap, ReleaseTap, SessionItem, Tap};
 pub use writer::{
     RecordError, RecordSummary, Recorder, RecorderThread, Taps, record_platform, sample_platform,
 };

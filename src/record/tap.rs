@@ -5,6 +5,10 @@
 //! A tap that is off ([`Tap::off`], [`ReleaseTap::off`]) costs one branch per call, so the
 //! pipeline is built the same way with or without `--record`.
 //!
+//! The platform's taps ([`PlatformTap`]) take the CAN link's setpoints, frames, drive
+//! feedback and faults: one ring per producing thread (the RT thread, the CAN monitor; the
+//! simulated platform's one thread), dropping and counting per channel.
+//!
 //! The release loop's clock, inboxes and arm port share one ring, so the calls keep the
 //! order they were made in: a bounded lock-free queue (`crossbeam_queue::ArrayQueue`), which
 //! every wrapper can push to through a shared reference, so the release thread takes no lock.
@@ -18,8 +22,12 @@ use crossbeam_queue::ArrayQueue;
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 
+use crate::can::frame::Frame as CanFrame;
+use crate::can::link::LinkTap;
+use crate::can::master::{FaultKind, FaultReport};
 use crate::dvrk::link::ArmState;
 use crate::estimator::Estimate;
+use crate::kinematics::Actuators;
 use crate::rt::clock::Clock;
 use crate::rt::periodic::CounterSnapshot;
 use crate::safety::Trip;
@@ -107,6 +115,8 @@ pub enum SessionItem {
     Rt {
         t_ns: u64,
         counters: CounterSnapshot,
+        /// The profile's t = 0 (0 until the legs have ramped in).
+        profile_start_ns: u64,
     },
     Safety {
         t_ns: u64,
@@ -280,5 +290,123 @@ where
     fn sleep_until(&self, deadline_ns: u64) {
         self.tap.put(ReleaseCall::Sleep(deadline_ns));
         self.inner.sleep_until(deadline_ns);
+    }
+}
+
+/// What the platform's CAN link (or the simulated platform) showed the recording.
+#[derive(Debug, Clone, Copy)]
+pub enum PlatformItem {
+    Setpoints {
+        t_ns: u64,
+        position: Actuators,
+        targets: Option<[i32; 6]>,
+    },
+    Frame {
+        t_ns: u64,
+        frame: CanFrame,
+        sent: bool,
+    },
+    Feedback {
+        t_ns: u64,
+        drive: usize,
+        statusword: u16,
+        position_counts: i32,
+    },
+    Fault {
+        t_ns: u64,
+        kind: FaultKind,
+        node: Option<u8>,
+        code: Option<u32>,
+    },
+    /// The simulated platform's safety state (the threaded runs sample the latch instead).
+    Safety { t_ns: u64, trip: Option<Trip> },
+}
+
+/// What the platform taps dropped, per channel (shared by the link's two taps).
+#[derive(Debug, Default)]
+pub(super) struct PlatformDrops {
+    pub(super) setpoints: AtomicU64,
+    pub(super) frames: AtomicU64,
+    pub(super) feedback: AtomicU64,
+    pub(super) faults: AtomicU64,
+}
+
+/// A platform tap: the producer end of one SPSC ring (one per producing thread) that drops
+/// and counts per channel when full; never blocks or allocates. Off: records nothing.
+pub struct PlatformTap(Option<(HeapProd<PlatformItem>, Arc<PlatformDrops>)>);
+
+/// A platform tap of `capacity` items counting into `drops`, and its consumer end.
+pub(super) fn platform_tap(
+    capacity: usize,
+    drops: &Arc<PlatformDrops>,
+) -> (PlatformTap, HeapCons<PlatformItem>) {
+    let (prod, cons) = HeapRb::new(capacity.max(1)).split();
+    (PlatformTap(Some((prod, Arc::clone(drops)))), cons)
+}
+
+impl PlatformTap {
+    pub fn off() -> PlatformTap {
+        PlatformTap(None)
+    }
+
+    pub fn is_on(&self) -> bool {
+        self.0.is_some()
+    }
+
+    /// Puts `item` in the ring, or counts it dropped on its channel.
+    pub fn put(&mut self, item: PlatformItem) {
+        let Some((prod, drops)) = &mut self.0 else {
+            return;
+        };
+        if prod.try_push(item).is_err() {
+            let counter = match item {
+                PlatformItem::Setpoints { .. } => &drops.setpoints,
+                PlatformItem::Frame { .. } => &drops.frames,
+                PlatformItem::Feedback { .. } => &drops.feedback,
+                PlatformItem::Fault { .. } | PlatformItem::Safety { .. } => &drops.faults,
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// As a CAN link tap (`None` when off, so the link skips it).
+    pub fn boxed(self) -> Option<Box<dyn LinkTap>> {
+        self.is_on().then(|| Box::new(self) as Box<dyn LinkTap>)
+    }
+}
+
+impl LinkTap for PlatformTap {
+    fn setpoints(&mut self, t_ns: u64, setpoints: &Actuators, targets: Option<&[i32; 6]>) {
+        self.put(PlatformItem::Setpoints {
+            t_ns,
+            position: *setpoints,
+            targets: targets.copied(),
+        });
+    }
+
+    fn frame(&mut self, t_ns: u64, frame: &CanFrame, sent: bool) {
+        self.put(PlatformItem::Frame {
+            t_ns,
+            frame: *frame,
+            sent,
+        });
+    }
+
+    fn feedback(&mut self, t_ns: u64, drive: usize, statusword: u16, position_counts: i32) {
+        self.put(PlatformItem::Feedback {
+            t_ns,
+            drive,
+            statusword,
+            position_counts,
+        });
+    }
+
+    fn fault(&mut self, t_ns: u64, report: &FaultReport) {
+        self.put(PlatformItem::Fault {
+            t_ns,
+            kind: report.kind,
+            node: report.node,
+            code: report.code,
+        });
     }
 }

@@ -14,13 +14,19 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use thiserror::Error;
 
+use ringbuf::HeapCons;
+use ringbuf::traits::Consumer;
+
 use super::channels::{
-    self, ArmCommandMsg, ArmStateMsg, CallMsg, CycleMsg, CyclesMsg, DecisionMsg, EstimateMsg,
-    ObservationMsg, RecordStatsMsg, RtStatsMsg, SafetyMsg, SessionMsg,
+    self, ArmCommandMsg, ArmStateMsg, CallMsg, CanFrameMsg, CycleMsg, CyclesMsg, DecisionMsg,
+    EstimateMsg, FeedbackMsg, ObservationMsg, PlatformDropsMsg, PlatformFaultMsg, RecordStatsMsg,
+    RtStatsMsg, SafetyMsg, SessionMsg, SetpointMsg,
 };
 use super::tap::{
-    EstimatorItem, ReleaseCall, ReleaseRing, ReleaseTap, SessionItem, Tap, TapOut, tap,
+    EstimatorItem, PlatformDrops, PlatformItem, PlatformTap, ReleaseCall, ReleaseRing, ReleaseTap,
+    SessionItem, Tap, TapOut, platform_tap, tap,
 };
+use crate::can::link::LinkTaps;
 use crate::rt::clock::{Clock, MonotonicClock};
 use crate::rt::periodic::LoopCounters;
 use crate::safety::Latch;
@@ -31,6 +37,10 @@ const ESTIMATOR_CAPACITY: usize = 4096;
 const RELEASE_CAPACITY: usize = 16_384;
 const SESSION_CAPACITY: usize = 4096;
 const PLATFORM_CAPACITY: usize = 256;
+/// Each CAN link tap: about 1.5 s of a 1 kHz cycle's setpoints and frames (the RT thread's:
+/// a setpoint and eight frames a cycle; the monitor's: six TPDOs, six reports, heartbeats),
+/// far beyond the recorder's drain period.
+const LINK_CAPACITY: usize = 16_384;
 /// Release cycles go out in batches spanning this much of the loop's clock.
 const CYCLE_BATCH_NS: u64 = 100_000_000;
 /// How often the platform sampler looks at the latch.
@@ -63,6 +73,11 @@ pub struct Taps {
     pub session: Tap<SessionItem>,
     /// The platform sampler's: RT statistics and the safety state ([`sample_platform`]).
     pub platform: Tap<SessionItem>,
+    /// The CAN link's RT-thread tap (setpoints, frames sent); in `sim`, the simulated
+    /// platform's one tap ([`crate::sim::platform::SimPlatform::record_into`]).
+    pub can_rt: PlatformTap,
+    /// The CAN link's monitor-thread tap (frames received, drive feedback, faults).
+    pub can_monitor: PlatformTap,
 }
 
 impl Taps {
@@ -73,6 +88,16 @@ impl Taps {
             release: ReleaseTap::off(),
             session: Tap::off(),
             platform: Tap::off(),
+            can_rt: PlatformTap::off(),
+            can_monitor: PlatformTap::off(),
+        }
+    }
+
+    /// The CAN link's taps, taken out of these (for `CanLink::start`).
+    pub fn can_link(&mut self) -> LinkTaps {
+        LinkTaps {
+            sink: std::mem::replace(&mut self.can_rt, PlatformTap::off()).boxed(),
+            monitor: std::mem::replace(&mut self.can_monitor, PlatformTap::off()).boxed(),
         }
     }
 }
@@ -82,19 +107,26 @@ impl Taps {
 pub struct RecordSummary {
     pub path: PathBuf,
     pub stats: RecordStatsMsg,
+    /// What the platform taps dropped, per channel.
+    pub platform: PlatformDropsMsg,
 }
 
 impl std::fmt::Display for RecordSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let s = &self.stats;
+        let (s, p) = (&self.stats, &self.platform);
         write!(
             f,
-            "recorded {} messages to {} (dropped: estimator {}, release {}, session {})",
+            "recorded {} messages to {} (dropped: estimator {}, release {}, session {}, \
+             setpoints {}, CAN frames {}, feedback {}, faults {})",
             s.messages,
             self.path.display(),
             s.dropped_estimator,
             s.dropped_release,
-            s.dropped_session
+            s.dropped_session,
+            p.dropped_setpoints,
+            p.dropped_can_frames,
+            p.dropped_feedback,
+            p.dropped_faults
         )
     }
 }
@@ -108,6 +140,13 @@ pub struct Recorder {
     release: Arc<ReleaseRing>,
     session: TapOut<SessionItem>,
     platform: TapOut<SessionItem>,
+    can_rt: HeapCons<PlatformItem>,
+    can_monitor: HeapCons<PlatformItem>,
+    platform_drops: Arc<PlatformDrops>,
+    /// The round of drive reports being assembled (see [`channels::FEEDBACK`]) and which
+    /// drives reported in it.
+    feedback: FeedbackMsg,
+    reported: [bool; 6],
     /// The release cycle being assembled (its calls on the absolute clock), and the batch
     /// of cycles it goes into.
     cycle: Vec<ReleaseCall>,
@@ -162,7 +201,10 @@ impl Recorder {
         let (estimator, estimator_out) = tap(ESTIMATOR_CAPACITY);
         let release = ReleaseRing::new(RELEASE_CAPACITY);
         let (session_tap, session_out) = tap(SESSION_CAPACITY);
-        let (platform_tap, platform_out) = tap(PLATFORM_CAPACITY);
+        let (sampler_tap, platform_out) = tap(PLATFORM_CAPACITY);
+        let platform_drops = Arc::new(PlatformDrops::default());
+        let (can_rt, can_rt_out) = platform_tap(LINK_CAPACITY, &platform_drops);
+        let (can_monitor, can_monitor_out) = platform_tap(LINK_CAPACITY, &platform_drops);
         let recorder = Recorder {
             path: path.to_path_buf(),
             out,
@@ -171,6 +213,16 @@ impl Recorder {
             release: Arc::clone(&release),
             session: session_out,
             platform: platform_out,
+            can_rt: can_rt_out,
+            can_monitor: can_monitor_out,
+            platform_drops,
+            feedback: FeedbackMsg {
+                t_ns: 0,
+                position_counts: [0; 6],
+                statusword: [0; 6],
+                at_ns: [0; 6],
+            },
+            reported: [false; 6],
             cycle: Vec::with_capacity(16),
             batch: Vec::new(),
             last_now_ns: 0,
@@ -181,7 +233,9 @@ impl Recorder {
             estimator,
             release: ReleaseTap::of(&release),
             session: session_tap,
-            platform: platform_tap,
+            platform: sampler_tap,
+            can_rt,
+            can_monitor,
         };
         Ok((recorder, taps))
     }
@@ -241,15 +295,97 @@ impl Recorder {
                     self.write(channels::ARM_STATE, s.pose_ns, &ArmStateMsg::of(&s))?;
                 }
                 SessionItem::Arm(_) => {}
-                SessionItem::Rt { t_ns, counters } => {
-                    self.write(channels::RT_STATS, t_ns, &RtStatsMsg::of(t_ns, &counters))?
-                }
+                SessionItem::Rt {
+                    t_ns,
+                    counters,
+                    profile_start_ns,
+                } => self.write(
+                    channels::RT_STATS,
+                    t_ns,
+                    &RtStatsMsg {
+                        profile_start_ns,
+                        ..RtStatsMsg::of(t_ns, &counters)
+                    },
+                )?,
                 SessionItem::Safety { t_ns, trip } => {
                     self.write(channels::SAFETY, t_ns, &SafetyMsg::of(t_ns, trip.as_ref()))?
                 }
             }
         }
+        while let Some(item) = self.can_rt.try_pop().or_else(|| self.can_monitor.try_pop()) {
+            self.on_platform(item)?;
+        }
         Ok(())
+    }
+
+    fn on_platform(&mut self, item: PlatformItem) -> Result<(), RecordError> {
+        match item {
+            PlatformItem::Setpoints {
+                t_ns,
+                position,
+                targets,
+            } => self.write(
+                channels::SETPOINT,
+                t_ns,
+                &SetpointMsg {
+                    t_ns,
+                    position,
+                    target_counts: targets,
+                },
+            ),
+            PlatformItem::Frame { t_ns, frame, sent } => self.write(
+                channels::CAN_FRAME,
+                t_ns,
+                &CanFrameMsg::of(t_ns, &frame, sent),
+            ),
+            PlatformItem::Feedback {
+                t_ns,
+                drive,
+                statusword,
+                position_counts,
+            } => {
+                let i = drive.min(5);
+                if self.reported[i] {
+                    self.write_feedback()?;
+                }
+                let f = &mut self.feedback;
+                f.t_ns = f.t_ns.max(t_ns);
+                f.position_counts[i] = position_counts;
+                f.statusword[i] = statusword;
+                f.at_ns[i] = t_ns;
+                self.reported[i] = true;
+                Ok(())
+            }
+            PlatformItem::Fault {
+                t_ns,
+                kind,
+                node,
+                code,
+            } => self.write(
+                channels::PLATFORM_FAULT,
+                t_ns,
+                &PlatformFaultMsg {
+                    t_ns,
+                    kind: format!("{kind:?}"),
+                    reason: kind.reason().to_string(),
+                    node,
+                    code,
+                },
+            ),
+            PlatformItem::Safety { t_ns, trip } => {
+                self.write(channels::SAFETY, t_ns, &SafetyMsg::of(t_ns, trip.as_ref()))
+            }
+        }
+    }
+
+    /// Writes the round of drive reports, if it has any.
+    fn write_feedback(&mut self) -> Result<(), RecordError> {
+        if !self.reported.contains(&true) {
+            return Ok(());
+        }
+        self.reported = [false; 6];
+        let msg = self.feedback;
+        self.write(channels::FEEDBACK, msg.t_ns, &msg)
     }
 
     /// Assembles release cycles: a cycle opens with a clock read and closes with its sleep
@@ -319,13 +455,23 @@ impl Recorder {
         self.drain()?;
         self.close_cycle()?;
         self.write_batch()?;
+        self.write_feedback()?;
+        let d = &self.platform_drops;
+        let load = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
+        let platform = PlatformDropsMsg {
+            dropped_setpoints: load(&d.setpoints),
+            dropped_can_frames: load(&d.frames),
+            dropped_feedback: load(&d.feedback),
+            dropped_faults: load(&d.faults),
+        };
+        let end_ns = self.last_now_ns.max(self.feedback.t_ns);
+        self.write(channels::PLATFORM_RECORD_STATS, end_ns, &platform)?;
         let mut stats = RecordStatsMsg {
             messages: self.messages + 1,
             dropped_estimator: self.estimator.dropped(),
             dropped_release: self.release.dropped(),
             dropped_session: self.session.dropped() + self.platform.dropped(),
         };
-        let end_ns = self.last_now_ns;
         self.write(channels::RECORD_STATS, end_ns, &stats)?;
         stats.messages = self.messages;
         let mcap_err = |path: &Path, source| RecordError::Mcap {
@@ -348,6 +494,22 @@ impl Recorder {
                     "dropped_session".to_string(),
                     stats.dropped_session.to_string(),
                 ),
+                (
+                    "dropped_setpoints".to_string(),
+                    platform.dropped_setpoints.to_string(),
+                ),
+                (
+                    "dropped_can_frames".to_string(),
+                    platform.dropped_can_frames.to_string(),
+                ),
+                (
+                    "dropped_feedback".to_string(),
+                    platform.dropped_feedback.to_string(),
+                ),
+                (
+                    "dropped_faults".to_string(),
+                    platform.dropped_faults.to_string(),
+                ),
             ]),
         };
         self.out
@@ -357,6 +519,7 @@ impl Recorder {
         Ok(RecordSummary {
             path: self.path,
             stats,
+            platform,
         })
     }
 
@@ -416,6 +579,7 @@ pub fn sample_platform(
             tap.put(SessionItem::Rt {
                 t_ns: now(),
                 counters: counters.snapshot(),
+                profile_start_ns: counters.start_ns.load(Ordering::Acquire),
             });
             next_stats += Duration::from_secs(1);
         }
@@ -431,16 +595,17 @@ pub fn sample_platform(
     }
 }
 
-/// `platform --record`: runs `body` (the platform loop on `counters` and `latch`) with the
-/// platform sampler recording into `path` beside it; without a path, just `body`.
+/// `platform --record`: runs `body` (the platform loop on `counters` and `latch`, handed the
+/// CAN link's taps) with the platform sampler recording into `path` beside it; without a
+/// path, just `body` with taps that record nothing.
 pub fn record_platform<T>(
     path: Option<&Path>,
     counters: &LoopCounters,
     latch: &Latch,
-    body: impl FnOnce() -> T,
+    body: impl FnOnce(LinkTaps) -> T,
 ) -> Result<(T, Option<RecordSummary>), RecordError> {
     let Some(path) = path else {
-        return Ok((body(), None));
+        return Ok((body(LinkTaps::default()), None));
     };
     let (mut recorder, mut taps) = Recorder::create(path)?;
     recorder.session(&SessionMsg {
@@ -453,10 +618,11 @@ pub fn record_platform<T>(
         path: path.to_path_buf(),
         source,
     })?;
+    let link = taps.can_link();
     let done = AtomicBool::new(false);
     let out = std::thread::scope(|scope| {
         let sampler = scope.spawn(|| sample_platform(counters, latch, &mut taps.platform, &done));
-        let out = body();
+        let out = body(link);
         done.store(true, Ordering::Release);
         sampler.join().map(|()| out)
     })

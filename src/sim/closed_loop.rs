@@ -530,6 +530,7 @@ pub fn run_trial_recorded(
     let scheduler = Scheduler::new(&sync, ready.translation, driver.centre())
         .map_err(|e| SimError::config(&format!("sync.{}", e.key), &e.reason))?;
     let (mut recorder, mut taps) = Recorder::start(record)?;
+    platform.borrow_mut().record_into(&mut taps);
     if let Some(r) = recorder.as_mut() {
         r.session(&SessionMsg {
             command: format!("sim {:?} {:?} seed {}", spec.task, mode, seed).to_lowercase(),

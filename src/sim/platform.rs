@@ -9,10 +9,16 @@
 //!   walk to Operation enabled. It is stepped every [`BOOT_STEP_NS`] (one received frame per
 //!   step, as the blocking `master::boot` shell reads them) and timed so that it ends one
 //!   loop period before the profile's t = 0, as the real loop starts one period after boot.
-//!   The drives power on at the controller's home position (the platform parked at home;
-//!   the threaded sim backend powers them on at 0 counts instead).
-//! - **Cycles**, every `rt.period_ns()` from `start_ns` (the profile's t = 0, also the time
-//!   of the first SYNC): [`PlatformController::step`] (profile → IK → clamp and rate
+//!   The drives power on at `[can.sim.drive] initial_position_counts`, the sim backend's
+//!   key (unset: at the controller's home position, the platform parked there; the sim
+//!   backend powers them on at 0 counts instead).
+//! - **Start**: as on the real boot path, boot reads each drive's actual position and the
+//!   controller ramps from there to home within the velocity and acceleration limits
+//!   ([`PlatformController::starting_at`]) before the profile's t = 0, which then comes
+//!   after `start_ns` ([`SimPlatform::profile_start_ns`]); drives at home start the profile
+//!   at `start_ns`.
+//! - **Cycles**, every `rt.period_ns()` from `start_ns` (the time of the first SYNC):
+//!   [`PlatformController::step`] (ramp in, or profile → IK → clamp and rate
 //!   limit), [`CspCycle::encode_cycle`] (SYNC + six RPDOs + the master heartbeat when due)
 //!   and [`CspCycle::send`] into a transmit queue of [`TX_RING`] frames, which the bus
 //!   drains into the drives at the cycle's time (an RPDO only to the drive consuming its
@@ -56,6 +62,7 @@ use crate::can::cia402::State;
 use crate::can::config::{CspConfig, DriveLimits, ProfileKind, SimDriveConfig};
 use crate::can::cycle::{CycleEncoder, CycleFrames};
 use crate::can::frame::Frame;
+use crate::can::link::{LinkTap, tap_feedback};
 use crate::can::master::{
     Boot, BootError, Booted, CspCycle, FaultFlag, FaultKind, FaultReport, Monitor,
     send_fault_report,
@@ -65,9 +72,11 @@ use crate::can::sim_drive::{SimDrive, SimNetwork};
 use crate::config::FirmwareConfig;
 use crate::kinematics::{Actuators, FkParams, LEGS, Platform, Pose};
 use crate::motion::{Profile, ProfileError, Ramped};
+use crate::record::{PlatformItem, PlatformTap, Taps};
 use crate::rt::clock::{ns_to_s, s_to_ns};
 use crate::rt::controller::{
-    ControllerCounts, ControllerTiming, LoopState, PlatformController, StopLevel, StopReason,
+    ControllerCounts, ControllerTiming, LoopState, PlatformController, StartError, StopLevel,
+    StopReason,
 };
 
 /// How long the drive positions are kept for queries in the past.
@@ -106,6 +115,8 @@ pub enum PlatformSimError {
     },
     #[error("CANopen boot of the simulated drives neither finished nor failed in {0:.0} s")]
     BootStalled(f64),
+    #[error("platform start refused: {0} (can.sim.drive.initial_position_counts)")]
+    Start(#[from] StartError),
 }
 
 fn config_error(key: &str, reason: impl std::fmt::Display) -> PlatformSimError {
@@ -242,6 +253,10 @@ pub struct SimPlatform {
     fk_evaluations: u64,
     fk_failures: u64,
     stale_queries: u64,
+    /// `--record` ([`SimPlatform::record_into`]): setpoints, frames, drive reports, faults
+    /// and the safety state; and the report times the tap has seen.
+    tap: PlatformTap,
+    tapped_feedback: [u64; 6],
 }
 
 /// Drive counts for a value in actuator units, if it fits i32.
@@ -322,10 +337,11 @@ fn run_boot(
 impl SimPlatform {
     /// Builds the platform of `cfg` with its configured motion profile
     /// (`cfg.motion.build(None, None)`), boots the drives so that boot ends one loop period
-    /// before `start_ns`, and makes `start_ns` the profile's t = 0 and the first cycle's
-    /// time. Fails when the config cannot be simulated (a `raw` CAN profile, counts that do
-    /// not fit), the profile cannot be built, boot fails, or boot needs more time than
-    /// `start_ns` leaves (the error says how long boot takes: about 20 ms on the embedded
+    /// before `start_ns`, and makes `start_ns` the first cycle's time (and the profile's
+    /// t = 0 for drives that power on at home; else the legs ramp in first). Fails when the
+    /// config cannot be simulated (a `raw` CAN profile, counts that do not fit), the
+    /// profile cannot be built, boot fails, the drives power on outside the actuator range,
+    /// or boot needs more time than `start_ns` leaves (the error says how long boot takes: about 20 ms on the embedded
     /// default; [`PlatformReport::boot`] has its times).
     pub fn new(cfg: &FirmwareConfig, start_ns: u64) -> Result<SimPlatform, PlatformSimError> {
         let profile = cfg.motion.build(None, None)?;
@@ -368,8 +384,8 @@ impl SimPlatform {
         let controller = PlatformController::new(cfg.platform.clone(), cfg.limits, timing, motion)
             .map_err(PlatformSimError::Home)?;
         let home = *controller.home();
-        let mut initial = [0i32; 6];
-        for (i, slot) in initial.iter_mut().enumerate() {
+        let mut at_home = [0i32; 6];
+        for (i, slot) in at_home.iter_mut().enumerate() {
             let scale = csp.counts_per_unit[i];
             *slot = counts(home[i], scale, csp.offset_counts[i]).ok_or_else(|| {
                 let key = if counts(home[i], scale, 0).is_some() {
@@ -389,6 +405,7 @@ impl SimPlatform {
                 )
             })?;
         }
+        let initial = drive.initial_position_counts.unwrap_or(at_home);
 
         // Boot is deterministic and independent of when it starts: a dry run measures it,
         // the real one ends one period before the first cycle.
@@ -414,6 +431,9 @@ impl SimPlatform {
 
         let fault = Arc::new(FaultFlag::default());
         let csp_cycle = CspCycle::new(csp, period_ns, &run.booted, Arc::clone(&fault));
+        // Boot read each drive's actual position: the loop ramps from there to home.
+        let actual = std::array::from_fn(|i| csp_cycle.to_units(i, run.booted.actual_counts[i]));
+        let controller = controller.starting_at(&actual)?;
         let monitor = Monitor::new(csp, Arc::clone(&fault), run.end_ns);
         let scale = csp.counts_per_unit;
         let offset = csp.offset_counts.map(f64::from);
@@ -464,19 +484,33 @@ impl SimPlatform {
             fk_evaluations: 0,
             fk_failures: 0,
             stale_queries: 0,
+            tap: PlatformTap::off(),
+            tapped_feedback: [0; 6],
         };
         // What the drives sent during boot's last steps reaches the monitor first.
         let end_ns = run.end_ns;
         for frame in run.unread {
             sim.frames_received += 1;
-            sim.on_fault(|m| {
+            sim.on_monitor(end_ns, |m| {
                 m.on_event(&BusEvent::Frame {
                     t_ns: end_ns,
                     frame,
                 })
             });
         }
+        sim.tapped_feedback = sim.monitor.feedback_ns;
         Ok(sim)
+    }
+
+    /// Records from now on into `taps` (it takes their `can_rt` tap): each cycle's
+    /// setpoints, every frame on the bus, the drives' reports, each fault, and the safety
+    /// state (now, and the trip of the first fault), as `run` and `platform` record them.
+    pub fn record_into(&mut self, taps: &mut Taps) {
+        self.tap = std::mem::replace(&mut taps.can_rt, PlatformTap::off());
+        self.tap.put(PlatformItem::Safety {
+            t_ns: self.now_ns(),
+            trip: self.faults.first().map(|r| trip_of(r)),
+        });
     }
 
     /// The first drive fault the monitor saw, if any (cheaper than [`SimPlatform::report`]).
@@ -490,9 +524,17 @@ impl SimPlatform {
         &self.profile
     }
 
-    /// The profile's t = 0 on the simulated clock (the first cycle's time).
+    /// The first cycle's time on the simulated clock (the first SYNC).
     pub fn start_ns(&self) -> u64 {
         self.start_ns
+    }
+
+    /// The profile's t = 0 on the simulated clock: `start_ns` for drives that powered on
+    /// at home, later after a ramp in; `None` while the legs still ramp in.
+    pub fn profile_start_ns(&self) -> Option<u64> {
+        self.controller
+            .profile_start_ns()
+            .map(|p| self.start_ns.saturating_add(p))
     }
 
     pub fn period_ns(&self) -> u64 {
@@ -582,11 +624,29 @@ impl SimPlatform {
         })
     }
 
-    /// Passes a monitor verdict on: a new fault is kept with its line.
-    fn on_fault(&mut self, f: impl FnOnce(&mut Monitor) -> Option<FaultReport>) {
-        if let Some(r) = f(&mut self.monitor) {
-            self.faults.push(r);
+    /// Passes a monitor verdict at `t_ns` on: the drive reports it took are tapped, a new
+    /// fault is kept with its line.
+    fn on_monitor(&mut self, t_ns: u64, f: impl FnOnce(&mut Monitor) -> Option<FaultReport>) {
+        let verdict = f(&mut self.monitor);
+        let tap = self.tap.is_on().then_some(&mut self.tap);
+        tap_feedback(&self.monitor, &mut self.tapped_feedback, tap);
+        if let Some(r) = verdict {
+            self.fault_found(t_ns, r);
         }
+    }
+
+    /// Keeps a fault's report; the first one trips the (recorded) safety state.
+    fn fault_found(&mut self, t_ns: u64, r: FaultReport) {
+        if self.tap.is_on() {
+            self.tap.fault(t_ns, &r);
+            if self.faults.is_empty() {
+                self.tap.put(PlatformItem::Safety {
+                    t_ns,
+                    trip: Some(trip_of(&r)),
+                });
+            }
+        }
+        self.faults.push(r);
     }
 
     /// One loop cycle at `t_ns`, the time of cycle `self.next_cycle`.
@@ -607,7 +667,12 @@ impl SimPlatform {
         let loop_ns = k * self.period_ns;
         let t_s = ns_to_s(loop_ns);
         // The periodic loop's stop conditions: the profile's end, a drive fault.
-        if !self.ramp_requested && self.duration_ns.is_some_and(|d| loop_ns >= d) {
+        if !self.ramp_requested
+            && let Some(p) = self.controller.profile_start_ns()
+            && self
+                .duration_ns
+                .is_some_and(|d| loop_ns >= p.saturating_add(d))
+        {
             self.ramp_requested = true;
             self.controller.stop(t_s, StopReason::Requested);
         }
@@ -622,13 +687,14 @@ impl SimPlatform {
                 let tx_was_ok = !self.fault.is_set();
                 self.csp.send(&mut self.queue, &self.frames);
                 self.frames_sent += self.frames.len() as u64 - (self.queue.refused - before);
+                self.tap.setpoints(t_ns, &sp, Some(&self.csp.targets()));
                 if tx_was_ok
                     && let Some(report) = self
                         .fault
                         .get()
                         .and_then(|kind| send_fault_report(kind, self.csp.max_tx_fail_cycles()))
                 {
-                    self.faults.push(report);
+                    self.fault_found(t_ns, report);
                 }
             } else {
                 self.rejected_cycles += 1;
@@ -660,6 +726,7 @@ impl SimPlatform {
         let stalled = self.injections.bus_stalled(t_ns);
         if !stalled {
             while let Some(f) = self.queue.frames.pop_front() {
+                self.tap.frame(t_ns, &f, true);
                 match self.route(&f).and_then(|i| self.net.drives.get_mut(i)) {
                     Some(drive) => drive.on_frame(&f, t_ns, &mut self.replies),
                     None => self.net.deliver(&f, t_ns, &mut self.replies),
@@ -670,9 +737,10 @@ impl SimPlatform {
         self.frames_received += self.replies.len() as u64;
         for i in 0..self.replies.len() {
             let frame = self.replies[i];
-            self.on_fault(|m| m.on_event(&BusEvent::Frame { t_ns, frame }));
+            self.tap.frame(t_ns, &frame, false);
+            self.on_monitor(t_ns, |m| m.on_event(&BusEvent::Frame { t_ns, frame }));
         }
-        self.on_fault(|m| m.poll(t_ns));
+        self.on_monitor(t_ns, |m| m.poll(t_ns));
     }
 
     /// The only drive a frame concerns, when that is certain: an RPDO whose COB-ID one
@@ -730,6 +798,15 @@ impl SimPlatform {
             fk_failures: self.fk_failures,
             stale_queries: self.stale_queries,
         }
+    }
+}
+
+/// The safety latch's trip for a platform fault (every one is the CAN monitor's, as in the
+/// threaded runs).
+fn trip_of(r: &FaultReport) -> crate::safety::Trip {
+    crate::safety::Trip {
+        source: crate::safety::Source::CanMonitor,
+        reason: r.kind.reason(),
     }
 }
 

@@ -1,0 +1,295 @@
+//! The platform channels of a recording: `platform --record` on the sim bus records each
+//! cycle's setpoints (the controller's IK of the profile, and the RPDO targets), every CAN
+//! frame (a SYNC, six RPDOs and the master heartbeat per cycle, the drives' TPDOs), the
+//! drives' feedback (following the setpoints, Operation enabled) and what the taps dropped;
+//! `sim cutting --record` records the platform and the safety channels too.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use intersync::config::FirmwareConfig;
+use intersync::motion::Profile;
+use intersync::record::channels::{
+    self, CanFrameMsg, FeedbackMsg, PlatformDropsMsg, RtStatsMsg, SafetyMsg, SetpointMsg,
+};
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("intersync-recplat-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// Every message of `path`, by topic (JSON values, in file order).
+fn messages(path: &Path) -> BTreeMap<String, Vec<serde_json::Value>> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out: BTreeMap<String, Vec<serde_json::Value>> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        out.entry(m.channel.topic.clone()).or_default().push(v);
+    }
+    out
+}
+
+fn parse<T: serde::de::DeserializeOwned>(
+    all: &BTreeMap<String, Vec<serde_json::Value>>,
+    topic: &str,
+) -> Vec<T> {
+    all.get(topic)
+        .map(|v| {
+            v.iter()
+                .map(|m| serde_json::from_value(m.clone()).unwrap())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The number after `key ` in `text`.
+fn number_after(text: &str, key: &str) -> u64 {
+    let at = text
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} in {text}"))
+        + key.len();
+    text[at..]
+        .trim_start()
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
+    const DURATION_S: f64 = 3.0;
+    let path = temp("platform.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args(["platform", "--can", "sim", "--duration", "3", "--record"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stdout}{stderr}");
+    let cycles = number_after(&stdout, "cycles");
+    let all = messages(&path);
+    let setpoints: Vec<SetpointMsg> = parse(&all, channels::SETPOINT);
+    let frames: Vec<CanFrameMsg> = parse(&all, channels::CAN_FRAME);
+    let feedback: Vec<FeedbackMsg> = parse(&all, channels::FEEDBACK);
+    let drops: Vec<PlatformDropsMsg> = parse(&all, channels::PLATFORM_RECORD_STATS);
+    let [drops] = drops[..] else {
+        panic!("one drop count message: {drops:?}")
+    };
+    assert!(
+        stderr.contains(&format!(
+            "CAN frames {}, feedback {}",
+            drops.dropped_can_frames, drops.dropped_feedback
+        )),
+        "the summary line carries the drops: {stderr}"
+    );
+
+    // One setpoint per cycle that sent one (the loop's last cycle, stopped, sends none).
+    let n = setpoints.len() as u64 + drops.dropped_setpoints;
+    assert!(
+        n == cycles || n + 1 == cycles,
+        "{n} setpoints, {cycles} cycles"
+    );
+    assert!(setpoints.len() > 2500, "{}", setpoints.len());
+
+    // The setpoints are the controller's IK of the profile from its t = 0 (the sim bus's
+    // drives power on at 0 counts, 14 mrad from home on the embedded default: the legs ramp
+    // in first), and the RPDO targets their counts.
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let profile = cfg.motion.build(None, Some(DURATION_S)).unwrap();
+    let period_ns = cfg.rt.period_ns();
+    let csp = &cfg.can.canopen_csp;
+    let stats: Vec<RtStatsMsg> = parse(&all, channels::RT_STATS);
+    let t0 = stats.last().expect("RT statistics").profile_start_ns;
+    assert!(
+        t0 > setpoints[0].t_ns,
+        "the profile starts after the ramp in"
+    );
+    assert_eq!(
+        setpoints[0].target_counts,
+        Some([0; 6]),
+        "from where the drives are"
+    );
+    let mut checked = 0;
+    for s in setpoints.iter().filter(|s| s.t_ns >= t0) {
+        assert_eq!((s.t_ns - t0) % period_ns, 0, "on the cycle grid");
+        let t_s = (s.t_ns - t0) as f64 * 1e-9;
+        if t_s < DURATION_S {
+            let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
+            for i in 0..6 {
+                assert!(
+                    (s.position[i] - q[i]).abs() < 1e-9,
+                    "leg {i} at {t_s} s: {} vs IK {}",
+                    s.position[i],
+                    q[i]
+                );
+            }
+            checked += 1;
+        }
+    }
+    for s in &setpoints {
+        let targets = s.target_counts.expect("canopen-csp targets");
+        for i in 0..6 {
+            let want = (s.position[i] * csp.counts_per_unit[i]).round() as i64
+                + i64::from(csp.offset_counts[i]);
+            assert_eq!(i64::from(targets[i]), want, "leg {i} counts");
+        }
+    }
+    assert!(checked > 2900, "{checked} setpoints checked");
+    let moved = setpoints
+        .iter()
+        .map(|s| s.position[0])
+        .fold(f64::NEG_INFINITY, f64::max)
+        - setpoints
+            .iter()
+            .map(|s| s.position[0])
+            .fold(f64::INFINITY, f64::min);
+    assert!(moved > 0.01, "the profile moves leg 1: {moved} rad");
+
+    // The frames: per cycle a SYNC, six RPDOs and, every 100 ms, the master heartbeat.
+    let sent = |id: u32| {
+        frames
+            .iter()
+            .filter(|f| f.direction == "tx" && f.id == id)
+            .count() as u64
+    };
+    let cycles_sent = setpoints.len() as u64 + drops.dropped_setpoints;
+    let heartbeat_every = u64::from(csp.producer_heartbeat_ms) * 1_000_000 / period_ns;
+    let mut expected_tx = 0;
+    for (id, count) in std::iter::once((0x080, cycles_sent))
+        .chain((1..=6).map(|n| (0x200 + n, cycles_sent)))
+        .chain(std::iter::once((
+            0x700 + u32::from(csp.master_node_id),
+            cycles_sent.div_ceil(heartbeat_every),
+        )))
+    {
+        let got = sent(id);
+        expected_tx += count;
+        assert!(
+            got <= count && got + drops.dropped_can_frames >= count,
+            "id 0x{id:03X}: {got} frames sent, {count} expected, {} dropped",
+            drops.dropped_can_frames
+        );
+    }
+    let tx = frames.iter().filter(|f| f.direction == "tx").count() as u64;
+    assert!(
+        tx <= expected_tx && tx + drops.dropped_can_frames >= expected_tx,
+        "{tx} frames sent, {expected_tx} expected"
+    );
+    for f in &frames {
+        assert_eq!(usize::from(f.dlc), f.data.len(), "{f:?}");
+    }
+    // Each RPDO carries Enable operation and its setpoint's target.
+    let rpdo1 = frames
+        .iter()
+        .filter(|f| f.direction == "tx" && f.id == 0x201);
+    for (f, s) in rpdo1.zip(&setpoints) {
+        assert_eq!(f.data[..2], [0x0F, 0x00], "Enable operation");
+        let target = i32::from_le_bytes(f.data[2..6].try_into().unwrap());
+        assert_eq!(Some(target), s.target_counts.map(|t| t[0]));
+    }
+
+    // The feedback: every drive's TPDO (one per 20 SYNCs), Operation enabled, following
+    // its targets within the drives' lag.
+    let tpdos = frames
+        .iter()
+        .filter(|f| f.direction == "rx" && (0x181..=0x186).contains(&f.id))
+        .count() as u64;
+    assert!(
+        tpdos + drops.dropped_can_frames >= cycles_sent / u64::from(csp.tpdo_every_n_sync) * 6,
+        "{tpdos} TPDOs"
+    );
+    assert!(feedback.len() as u64 + drops.dropped_feedback >= tpdos / 6 - 1);
+    let max_step: Vec<i64> = (0..6)
+        .map(|i| {
+            setpoints
+                .windows(2)
+                .map(|w| {
+                    let t = |s: &SetpointMsg| i64::from(s.target_counts.unwrap()[i]);
+                    (t(&w[1]) - t(&w[0])).abs()
+                })
+                .max()
+                .unwrap()
+        })
+        .collect();
+    let mut compared = 0;
+    for f in &feedback {
+        for i in 0..6 {
+            if f.at_ns[i] == 0 {
+                continue;
+            }
+            assert_eq!(f.statusword[i] & 0x6F, 0x27, "Operation enabled: {f:?}");
+            // The target in force when the drive reported (the latest setpoint before it).
+            let k = setpoints.partition_point(|s| s.t_ns <= f.at_ns[i]);
+            let Some(s) = k.checked_sub(1).map(|k| &setpoints[k]) else {
+                continue;
+            };
+            let target = i64::from(s.target_counts.unwrap()[i]);
+            let lag = (i64::from(f.position_counts[i]) - target).abs();
+            assert!(
+                lag <= 10 * max_step[i] + 10,
+                "drive {i}: at {} counts, target {target} (largest step {})",
+                f.position_counts[i],
+                max_step[i]
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared > 100 * 6, "{compared} reports compared");
+}
+
+#[test]
+fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
+    let dir = temp("sim-rec");
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args(["sim", "cutting", "--trials", "1", "--record"])
+        .arg(&dir)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let path = dir.join("cutting-intermittent-1.mcap");
+    let all = messages(&path);
+    let setpoints: Vec<SetpointMsg> = parse(&all, channels::SETPOINT);
+    let frames: Vec<CanFrameMsg> = parse(&all, channels::CAN_FRAME);
+    let feedback: Vec<FeedbackMsg> = parse(&all, channels::FEEDBACK);
+    let safety: Vec<SafetyMsg> = parse(&all, channels::SAFETY);
+    let drops: Vec<PlatformDropsMsg> = parse(&all, channels::PLATFORM_RECORD_STATS);
+    assert_eq!(
+        drops,
+        vec![PlatformDropsMsg::default()],
+        "sim drains every step"
+    );
+    assert!(setpoints.len() > 10_000, "{}", setpoints.len());
+    let period_ns = FirmwareConfig::embedded_default().unwrap().rt.period_ns();
+    assert!(
+        setpoints
+            .windows(2)
+            .all(|w| w[1].t_ns - w[0].t_ns == period_ns),
+        "one setpoint per cycle"
+    );
+    let syncs = frames
+        .iter()
+        .filter(|f| f.direction == "tx" && f.id == 0x080)
+        .count();
+    assert_eq!(syncs, setpoints.len(), "a SYNC per cycle");
+    assert!(frames.iter().any(|f| f.direction == "rx"));
+    assert!(feedback.len() > setpoints.len() / 40, "{}", feedback.len());
+    assert_eq!(
+        safety.first().map(|s| s.state.as_str()),
+        Some("ok"),
+        "{safety:?}"
+    );
+    assert!(all.get(channels::PLATFORM_FAULT).is_none(), "no fault");
+}
