@@ -1,0 +1,224 @@
+//! The simulated platform of `sim` powers its drives on where `[can.sim.drive]
+//! initial_position_counts` says, as the sim bus does, and runs the real boot path's start
+//! ramp: on both shipped configs, drives powered on away from home are ramped in from where
+//! boot found them (every setpoint step within the velocity and acceleration limits, no EMCY
+//! or following error, the drives in Operation enabled), then the profile starts; a whole
+//! simulated cutting trial on each config completes without a platform fault.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use intersync::config::FirmwareConfig;
+use intersync::motion::Profile;
+use intersync::record::Recorder;
+use intersync::record::channels::{self, FeedbackMsg, SafetyMsg, SetpointMsg};
+use intersync::sim::closed_loop::{Stopped, Task, TrialSpec, run_trial};
+use intersync::sim::platform::SimPlatform;
+use intersync::sync::Mode;
+
+const START_NS: u64 = 1_000_000_000;
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("intersync-simstart-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// The shipped linear-actuator config: its drives power on at 0 counts, fully retracted,
+/// 35 mm below home.
+fn linear() -> FirmwareConfig {
+    let mut cfg = FirmwareConfig::parse(
+        "linear_actuator.toml",
+        include_str!("../firmware_cfg/linear_actuator.toml"),
+    )
+    .unwrap();
+    cfg.can.sim.drive.initial_position_counts = Some([0; 6]);
+    cfg
+}
+
+/// The embedded default with horns up to 1.2 rad from home (1e6 counts per rad), on servos
+/// that can follow what `[limits]` allows (6 rad/s).
+fn rotary() -> FirmwareConfig {
+    let mut cfg = FirmwareConfig::embedded_default().unwrap();
+    cfg.can.sim.drive.initial_position_counts =
+        Some([1_200_000, -800_000, 300_000, -1_200_000, 0, 600_000]);
+    cfg.can.sim.drive.max_velocity_counts_per_s = 8.0e6;
+    cfg
+}
+
+/// Runs `cfg`'s simulated platform for `run_s` recorded, and returns the recording's
+/// messages by topic, and the profile's start.
+fn recorded_start(cfg: &FirmwareConfig, name: &str, run_s: f64) -> (Recorded, u64) {
+    let path = temp(name);
+    let (mut recorder, mut taps) = Recorder::create(&path).unwrap();
+    let mut p = SimPlatform::new(cfg, START_NS).unwrap();
+    p.record_into(&mut taps);
+    assert_eq!(p.profile_start_ns(), None, "{name}: ramping in");
+    let period = p.period_ns();
+    let end = START_NS + (run_s * 1e9) as u64;
+    let mut t = START_NS;
+    while t < end {
+        t += 100 * period;
+        p.advance(t);
+        recorder.drain().unwrap();
+    }
+    let r = p.report();
+    assert!(r.faults.is_empty(), "{name}: {:?}", r.faults);
+    assert_eq!(r.fault, None, "{name}");
+    let profile_start = p.profile_start_ns().expect("the profile started");
+    let summary = recorder.finish().unwrap();
+    assert_eq!(summary.platform, Default::default(), "{summary}");
+    let bytes = std::fs::read(&path).unwrap();
+    let mut all: Recorded = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        all.entry(m.channel.topic.clone())
+            .or_default()
+            .push(serde_json::from_slice(&m.data).unwrap());
+    }
+    (all, profile_start)
+}
+
+type Recorded = BTreeMap<String, Vec<serde_json::Value>>;
+
+fn parse<T: serde::de::DeserializeOwned>(all: &Recorded, topic: &str) -> Vec<T> {
+    all.get(topic)
+        .map(|v| {
+            v.iter()
+                .map(|m| serde_json::from_value(m.clone()).unwrap())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn ramps_in_then_runs_the_profile(cfg: &FirmwareConfig, name: &str) {
+    let (all, profile_start) = recorded_start(cfg, name, 3.0);
+    let setpoints: Vec<SetpointMsg> = parse(&all, channels::SETPOINT);
+    let csp = &cfg.can.canopen_csp;
+    let initial = cfg.can.sim.drive.initial_position_counts.unwrap();
+    let home = cfg
+        .platform
+        .inverse(&intersync::kinematics::Pose::ZERO)
+        .unwrap();
+    // From where the drives powered on: the first targets are their positions.
+    assert_eq!(setpoints[0].t_ns, START_NS);
+    assert_eq!(setpoints[0].target_counts, Some(initial), "{name}");
+    let far = (0..6)
+        .map(|i| (setpoints[0].position[i] - home[i]).abs())
+        .fold(0.0, f64::max);
+    assert!(far > 0.03, "{name}: powered on {far} from home");
+    // Every step within the limits, from the power-on position on.
+    let dt = cfg.rt.period_ns() as f64 * 1e-9;
+    let (v_max, a_max) = (
+        cfg.limits.max_velocity_per_s,
+        cfg.limits.max_acceleration_per_s2,
+    );
+    for i in 0..6 {
+        let q: Vec<f64> = setpoints.iter().map(|s| s.position[i]).collect();
+        let v: Vec<f64> = std::iter::once(0.0)
+            .chain(q.windows(2).map(|w| (w[1] - w[0]) / dt))
+            .collect();
+        let v_peak = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let a_peak = v
+            .windows(2)
+            .map(|w| ((w[1] - w[0]) / dt).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            v_peak <= v_max * (1.0 + 1e-9),
+            "{name} leg {i}: {v_peak} > {v_max}"
+        );
+        assert!(
+            a_peak <= a_max * (1.0 + 1e-6),
+            "{name} leg {i}: {a_peak} > {a_max}"
+        );
+    }
+    // At home when the profile starts, which then runs: IK of the profile from its t = 0.
+    let period = cfg.rt.period_ns();
+    assert!(
+        profile_start > START_NS + 10 * period,
+        "{name}: a ramp, not a step"
+    );
+    assert_eq!((profile_start - START_NS) % period, 0);
+    let profile = cfg.motion.build(None, None).unwrap();
+    let mut checked = 0;
+    for s in setpoints.iter().filter(|s| s.t_ns >= profile_start) {
+        let t_s = (s.t_ns - profile_start) as f64 * 1e-9;
+        let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
+        for i in 0..6 {
+            assert!(
+                (s.position[i] - q[i]).abs() < 1e-9,
+                "{name} leg {i} at profile t = {t_s} s: {} vs {}",
+                s.position[i],
+                q[i]
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked > 1000, "{name}: {checked} profile setpoints");
+    for s in &setpoints {
+        for i in 0..6 {
+            let want = (s.position[i] * csp.counts_per_unit[i]).round() as i64
+                + i64::from(csp.offset_counts[i]);
+            assert_eq!(Some(want), s.target_counts.map(|t| i64::from(t[i])));
+        }
+    }
+    // The drives follow in Operation enabled, and the safety state stays ok.
+    let feedback: Vec<FeedbackMsg> = parse(&all, channels::FEEDBACK);
+    assert!(feedback.len() > 100, "{name}: {} reports", feedback.len());
+    for f in &feedback {
+        for i in (0..6).filter(|&i| f.at_ns[i] > 0) {
+            assert_eq!(f.statusword[i] & 0x6F, 0x27, "{name}: {f:?}");
+        }
+    }
+    let safety: Vec<SafetyMsg> = parse(&all, channels::SAFETY);
+    assert_eq!(safety.len(), 1, "{name}: {safety:?}");
+    assert_eq!(safety[0].state, "ok");
+    assert!(all.get(channels::PLATFORM_FAULT).is_none(), "{name}");
+}
+
+#[test]
+fn linear_actuators_powered_on_retracted_are_ramped_in_then_run_the_profile() {
+    ramps_in_then_runs_the_profile(&linear(), "linear.mcap");
+}
+
+#[test]
+fn rotary_drives_powered_on_away_from_home_are_ramped_in_then_run_the_profile() {
+    ramps_in_then_runs_the_profile(&rotary(), "rotary.mcap");
+}
+
+#[test]
+fn a_sim_cutting_trial_with_drives_away_from_home_completes_on_both_configs() {
+    for (name, cfg) in [("linear", linear()), ("rotary", rotary())] {
+        let spec = TrialSpec {
+            task: Task::Cutting,
+            mode: Mode::Intermittent,
+            seed: 3,
+            time_limit_s: 300.0,
+        };
+        let r = run_trial(&cfg, &spec).unwrap();
+        assert!(
+            !matches!(r.stopped, Some(Stopped::PlatformFault(_))),
+            "{name}: {:?}",
+            r.stopped
+        );
+        assert!(r.finished, "{name}: {r:?}");
+        assert!(!r.cuts.is_empty(), "{name}");
+    }
+}
+
+#[test]
+fn drives_powered_on_outside_the_actuator_range_are_refused() {
+    let mut cfg = rotary();
+    // 2 rad: beyond the horns' ±π/2.
+    cfg.can.sim.drive.initial_position_counts = Some([2_000_000, 0, 0, 0, 0, 0]);
+    let e = SimPlatform::new(&cfg, START_NS).err().expect("refused");
+    let text = e.to_string();
+    assert!(
+        text.starts_with("platform start refused: leg 0: actual position 2 is outside"),
+        "{text}"
+    );
+    assert!(
+        text.ends_with("(can.sim.drive.initial_position_counts)"),
+        "{text}"
+    );
+}
