@@ -2,17 +2,23 @@
 //! cycle's setpoints (the controller's IK of the profile, and the RPDO targets), every CAN
 //! frame (a SYNC, six RPDOs and the master heartbeat per cycle, the drives' TPDOs), the
 //! drives' feedback (following the setpoints, Operation enabled) and what the taps dropped;
-//! `sim cutting --record` records the platform and the safety channels too.
+//! `sim cutting --record` records the platform and the safety channels too, and a fault of
+//! the simulated platform is recorded with the tripped safety state.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use intersync::can::config::{SimFault, SimInjection};
+use intersync::can::master::FaultKind;
 use intersync::config::FirmwareConfig;
 use intersync::motion::Profile;
+use intersync::record::Recorder;
 use intersync::record::channels::{
-    self, CanFrameMsg, FeedbackMsg, PlatformDropsMsg, RtStatsMsg, SafetyMsg, SetpointMsg,
+    self, CanFrameMsg, FeedbackMsg, PlatformDropsMsg, PlatformFaultMsg, RtStatsMsg, SafetyMsg,
+    SetpointMsg,
 };
+use intersync::sim::platform::SimPlatform;
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("intersync-recplat-{}", std::process::id()));
@@ -292,4 +298,57 @@ fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
         "{safety:?}"
     );
     assert!(all.get(channels::PLATFORM_FAULT).is_none(), "no fault");
+}
+
+#[test]
+fn a_fault_of_the_simulated_platform_is_recorded_with_the_tripped_safety_state() {
+    let mut cfg = FirmwareConfig::embedded_default().unwrap();
+    cfg.can.sim.inject = vec![SimInjection {
+        node: Some(4),
+        at_s: 0.5,
+        fault: SimFault::Emcy,
+        code: Some(0x8611),
+        for_s: None,
+    }];
+    let path = temp("sim-fault.mcap");
+    let (mut recorder, mut taps) = Recorder::create(&path).unwrap();
+    let start = 1_000_000_000;
+    let mut p = SimPlatform::new(&cfg, start).unwrap();
+    p.record_into(&mut taps);
+    for k in 1..=20 {
+        p.advance(start + k * 100_000_000);
+        recorder.drain().unwrap();
+    }
+    assert_eq!(p.report().fault, Some(FaultKind::Emcy));
+    recorder.finish().unwrap();
+    let all = messages(&path);
+    let faults: Vec<PlatformFaultMsg> = parse(&all, channels::PLATFORM_FAULT);
+    let [fault] = &faults[..] else {
+        panic!("one fault: {faults:?}")
+    };
+    assert_eq!(
+        (fault.kind.as_str(), fault.node, fault.code),
+        ("Emcy", Some(4), Some(0x8611))
+    );
+    assert!(fault.t_ns >= start + 500_000_000, "{fault:?}");
+    let safety: Vec<SafetyMsg> = parse(&all, channels::SAFETY);
+    let states: Vec<(&str, Option<&str>)> = safety
+        .iter()
+        .map(|s| (s.state.as_str(), s.source.as_deref()))
+        .collect();
+    assert_eq!(states, [("ok", None), ("tripped", Some("CAN monitor"))]);
+    assert_eq!(safety[1].t_ns, fault.t_ns);
+    // The drives were told Quick stop after it: the RPDOs' controlword changes.
+    let frames: Vec<CanFrameMsg> = parse(&all, channels::CAN_FRAME);
+    let emcy = frames
+        .iter()
+        .find(|f| f.direction == "rx" && f.id == 0x084)
+        .expect("the EMCY frame");
+    assert_eq!(emcy.data[..2], [0x11, 0x86]);
+    assert!(
+        frames
+            .iter()
+            .any(|f| f.direction == "tx" && f.id == 0x204 && f.data[..2] == [0x02, 0x00]),
+        "quick stop sent"
+    );
 }
