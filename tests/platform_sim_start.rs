@@ -144,23 +144,27 @@ fn ramps_in_then_runs_the_profile(cfg: &FirmwareConfig, name: &str) {
     for s in setpoints.iter().filter(|s| s.t_ns >= profile_start) {
         let t_s = (s.t_ns - profile_start) as f64 * 1e-9;
         let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
-        for i in 0..6 {
+        for (i, (got, want)) in s.position.iter().zip(q).enumerate() {
             assert!(
-                (s.position[i] - q[i]).abs() < 1e-9,
+                (got - want).abs() < 1e-9,
                 "{name} leg {i} at profile t = {t_s} s: {} vs {}",
-                s.position[i],
-                q[i]
+                got,
+                want
             );
         }
         checked += 1;
     }
     assert!(checked > 1000, "{name}: {checked} profile setpoints");
     for s in &setpoints {
-        for i in 0..6 {
-            let want = (s.position[i] * csp.counts_per_unit[i]).round() as i64
-                + i64::from(csp.offset_counts[i]);
-            assert_eq!(Some(want), s.target_counts.map(|t| i64::from(t[i])));
-        }
+        let want: [i32; 6] = std::array::from_fn(|i| {
+            ((s.position[i] * csp.counts_per_unit[i]).round() + f64::from(csp.offset_counts[i]))
+                as i32
+        });
+        assert_eq!(
+            s.target_counts,
+            Some(want),
+            "the RPDO targets are the counts"
+        );
     }
     // The drives follow in Operation enabled, and the safety state stays ok.
     let feedback: Vec<FeedbackMsg> = parse(&all, channels::FEEDBACK);
@@ -173,7 +177,7 @@ fn ramps_in_then_runs_the_profile(cfg: &FirmwareConfig, name: &str) {
     let safety: Vec<SafetyMsg> = parse(&all, channels::SAFETY);
     assert_eq!(safety.len(), 1, "{name}: {safety:?}");
     assert_eq!(safety[0].state, "ok");
-    assert!(all.get(channels::PLATFORM_FAULT).is_none(), "{name}");
+    assert!(!all.contains_key(channels::PLATFORM_FAULT), "{name}");
 }
 
 #[test]

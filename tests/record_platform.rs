@@ -127,24 +127,27 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
         let t_s = (s.t_ns - t0) as f64 * 1e-9;
         if t_s < DURATION_S {
             let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
-            for i in 0..6 {
+            for (i, (got, want)) in s.position.iter().zip(q).enumerate() {
                 assert!(
-                    (s.position[i] - q[i]).abs() < 1e-9,
+                    (got - want).abs() < 1e-9,
                     "leg {i} at {t_s} s: {} vs IK {}",
-                    s.position[i],
-                    q[i]
+                    got,
+                    want
                 );
             }
             checked += 1;
         }
     }
     for s in &setpoints {
-        let targets = s.target_counts.expect("canopen-csp targets");
-        for i in 0..6 {
-            let want = (s.position[i] * csp.counts_per_unit[i]).round() as i64
-                + i64::from(csp.offset_counts[i]);
-            assert_eq!(i64::from(targets[i]), want, "leg {i} counts");
-        }
+        let want: [i32; 6] = std::array::from_fn(|i| {
+            ((s.position[i] * csp.counts_per_unit[i]).round() + f64::from(csp.offset_counts[i]))
+                as i32
+        });
+        assert_eq!(
+            s.target_counts,
+            Some(want),
+            "the RPDO targets are the counts"
+        );
     }
     assert!(checked > 2900, "{checked} setpoints checked");
     let moved = setpoints
@@ -225,7 +228,7 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
         .collect();
     let mut compared = 0;
     for f in &feedback {
-        for i in 0..6 {
+        for (i, &step) in max_step.iter().enumerate() {
             if f.at_ns[i] == 0 {
                 continue;
             }
@@ -238,10 +241,9 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
             let target = i64::from(s.target_counts.unwrap()[i]);
             let lag = (i64::from(f.position_counts[i]) - target).abs();
             assert!(
-                lag <= 10 * max_step[i] + 10,
-                "drive {i}: at {} counts, target {target} (largest step {})",
+                lag <= 10 * step + 10,
+                "drive {i}: at {} counts, target {target} (largest step {step})",
                 f.position_counts[i],
-                max_step[i]
             );
             compared += 1;
         }
@@ -297,7 +299,7 @@ fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
         Some("ok"),
         "{safety:?}"
     );
-    assert!(all.get(channels::PLATFORM_FAULT).is_none(), "no fault");
+    assert!(!all.contains_key(channels::PLATFORM_FAULT), "no fault");
 }
 
 #[test]

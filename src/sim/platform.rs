@@ -509,7 +509,7 @@ impl SimPlatform {
         self.tap = std::mem::replace(&mut taps.can_rt, PlatformTap::off());
         self.tap.put(PlatformItem::Safety {
             t_ns: self.now_ns(),
-            trip: self.faults.first().map(|r| trip_of(r)),
+            trip: self.faults.first().map(trip_of),
         });
     }
 
