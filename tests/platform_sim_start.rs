@@ -5,16 +5,17 @@
 //! or following error, the drives in Operation enabled), then the profile starts; a whole
 //! simulated cutting trial on each config completes without a platform fault.
 
-use std::collections::BTreeMap;
+mod record_common;
+
 use std::path::PathBuf;
 
 use intersync::config::FirmwareConfig;
-use intersync::motion::Profile;
 use intersync::record::Recorder;
 use intersync::record::channels::{self, FeedbackMsg, SafetyMsg, SetpointMsg};
 use intersync::sim::closed_loop::{Stopped, Task, TrialSpec, run_trial};
 use intersync::sim::platform::SimPlatform;
 use intersync::sync::Mode;
+use record_common::{Recorded, check_setpoints, messages, parse};
 
 const START_NS: u64 = 1_000_000_000;
 
@@ -68,33 +69,12 @@ fn recorded_start(cfg: &FirmwareConfig, name: &str, run_s: f64) -> (Recorded, u6
     let profile_start = p.profile_start_ns().expect("the profile started");
     let summary = recorder.finish().unwrap();
     assert_eq!(summary.platform, Default::default(), "{summary}");
-    let bytes = std::fs::read(&path).unwrap();
-    let mut all: Recorded = BTreeMap::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        all.entry(m.channel.topic.clone())
-            .or_default()
-            .push(serde_json::from_slice(&m.data).unwrap());
-    }
-    (all, profile_start)
-}
-
-type Recorded = BTreeMap<String, Vec<serde_json::Value>>;
-
-fn parse<T: serde::de::DeserializeOwned>(all: &Recorded, topic: &str) -> Vec<T> {
-    all.get(topic)
-        .map(|v| {
-            v.iter()
-                .map(|m| serde_json::from_value(m.clone()).unwrap())
-                .collect()
-        })
-        .unwrap_or_default()
+    (messages(&path), profile_start)
 }
 
 fn ramps_in_then_runs_the_profile(cfg: &FirmwareConfig, name: &str) {
     let (all, profile_start) = recorded_start(cfg, name, 3.0);
     let setpoints: Vec<SetpointMsg> = parse(&all, channels::SETPOINT);
-    let csp = &cfg.can.canopen_csp;
     let initial = cfg.can.sim.drive.initial_position_counts.unwrap();
     let home = cfg
         .platform
@@ -140,32 +120,8 @@ fn ramps_in_then_runs_the_profile(cfg: &FirmwareConfig, name: &str) {
     );
     assert_eq!((profile_start - START_NS) % period, 0);
     let profile = cfg.motion.build(None, None).unwrap();
-    let mut checked = 0;
-    for s in setpoints.iter().filter(|s| s.t_ns >= profile_start) {
-        let t_s = (s.t_ns - profile_start) as f64 * 1e-9;
-        let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
-        for (i, (got, want)) in s.position.iter().zip(q).enumerate() {
-            assert!(
-                (got - want).abs() < 1e-9,
-                "{name} leg {i} at profile t = {t_s} s: {} vs {}",
-                got,
-                want
-            );
-        }
-        checked += 1;
-    }
+    let checked = check_setpoints(cfg, &profile, &setpoints, profile_start);
     assert!(checked > 1000, "{name}: {checked} profile setpoints");
-    for s in &setpoints {
-        let want: [i32; 6] = std::array::from_fn(|i| {
-            ((s.position[i] * csp.counts_per_unit[i]).round() + f64::from(csp.offset_counts[i]))
-                as i32
-        });
-        assert_eq!(
-            s.target_counts,
-            Some(want),
-            "the RPDO targets are the counts"
-        );
-    }
     // The drives follow in Operation enabled, and the safety state stays ok.
     let feedback: Vec<FeedbackMsg> = parse(&all, channels::FEEDBACK);
     assert!(feedback.len() > 100, "{name}: {} reports", feedback.len());

@@ -5,50 +5,26 @@
 //! `sim cutting --record` records the platform and the safety channels too, and a fault of
 //! the simulated platform is recorded with the tripped safety state.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+mod record_common;
+
+use std::path::PathBuf;
 use std::process::Command;
 
 use intersync::can::config::{SimFault, SimInjection};
 use intersync::can::master::FaultKind;
 use intersync::config::FirmwareConfig;
-use intersync::motion::Profile;
 use intersync::record::Recorder;
 use intersync::record::channels::{
     self, CanFrameMsg, FeedbackMsg, PlatformDropsMsg, PlatformFaultMsg, RtStatsMsg, SafetyMsg,
     SetpointMsg,
 };
 use intersync::sim::platform::SimPlatform;
+use record_common::{check_setpoints, messages, parse};
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("intersync-recplat-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(name)
-}
-
-/// Every message of `path`, by topic (JSON values, in file order).
-fn messages(path: &Path) -> BTreeMap<String, Vec<serde_json::Value>> {
-    let bytes = std::fs::read(path).unwrap();
-    let mut out: BTreeMap<String, Vec<serde_json::Value>> = BTreeMap::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        out.entry(m.channel.topic.clone()).or_default().push(v);
-    }
-    out
-}
-
-fn parse<T: serde::de::DeserializeOwned>(
-    all: &BTreeMap<String, Vec<serde_json::Value>>,
-    topic: &str,
-) -> Vec<T> {
-    all.get(topic)
-        .map(|v| {
-            v.iter()
-                .map(|m| serde_json::from_value(m.clone()).unwrap())
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 /// The number after `key ` in `text`.
@@ -108,8 +84,6 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
     // in first), and the RPDO targets their counts.
     let cfg = FirmwareConfig::embedded_default().unwrap();
     let profile = cfg.motion.build(None, Some(DURATION_S)).unwrap();
-    let period_ns = cfg.rt.period_ns();
-    let csp = &cfg.can.canopen_csp;
     let stats: Vec<RtStatsMsg> = parse(&all, channels::RT_STATS);
     let t0 = stats.last().expect("RT statistics").profile_start_ns;
     assert!(
@@ -121,34 +95,7 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
         Some([0; 6]),
         "from where the drives are"
     );
-    let mut checked = 0;
-    for s in setpoints.iter().filter(|s| s.t_ns >= t0) {
-        assert_eq!((s.t_ns - t0) % period_ns, 0, "on the cycle grid");
-        let t_s = (s.t_ns - t0) as f64 * 1e-9;
-        if t_s < DURATION_S {
-            let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
-            for (i, (got, want)) in s.position.iter().zip(q).enumerate() {
-                assert!(
-                    (got - want).abs() < 1e-9,
-                    "leg {i} at {t_s} s: {} vs IK {}",
-                    got,
-                    want
-                );
-            }
-            checked += 1;
-        }
-    }
-    for s in &setpoints {
-        let want: [i32; 6] = std::array::from_fn(|i| {
-            ((s.position[i] * csp.counts_per_unit[i]).round() + f64::from(csp.offset_counts[i]))
-                as i32
-        });
-        assert_eq!(
-            s.target_counts,
-            Some(want),
-            "the RPDO targets are the counts"
-        );
-    }
+    let checked = check_setpoints(&cfg, &profile, &setpoints, t0);
     assert!(checked > 2900, "{checked} setpoints checked");
     let moved = setpoints
         .iter()
@@ -160,6 +107,8 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
             .fold(f64::INFINITY, f64::min);
     assert!(moved > 0.01, "the profile moves leg 1: {moved} rad");
 
+    let period_ns = cfg.rt.period_ns();
+    let csp = &cfg.can.canopen_csp;
     // The frames: per cycle a SYNC, six RPDOs and, every 100 ms, the master heartbeat.
     let sent = |id: u32| {
         frames
