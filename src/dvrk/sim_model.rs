@@ -36,6 +36,7 @@ use crate::rt::clock::{ns_to_s, s_to_ns};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 use std::collections::VecDeque;
 
 /// The real arm's text when a Cartesian goal has no joint solution.
@@ -299,10 +300,7 @@ impl LatencySampler {
                 sigma,
                 max_s,
             } => {
-                // Box–Muller: u1 in (0, 1] so the logarithm is finite.
-                let u1 = 1.0 - self.rng.random::<f64>();
-                let u2 = self.rng.random::<f64>();
-                let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                let z: f64 = StandardNormal.sample(&mut self.rng);
                 (median_s * (sigma * z).exp()).min(max_s)
             }
         };

@@ -16,6 +16,7 @@ use super::{ConfigError, Estimator, LockState};
 use crate::vision::{ALL_AXES_VALID, Observation};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
@@ -80,11 +81,9 @@ impl Camera {
     }
 }
 
-/// Standard normal deviate (Box–Muller).
+/// Standard normal deviate (`rand_distr`'s ziggurat `StandardNormal`).
 pub fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    let u1 = 1.0 - rng.random::<f64>();
-    let u2 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
+    StandardNormal.sample(rng)
 }
 
 fn trial_rng(seed: u64, trial: u32) -> ChaCha8Rng {

@@ -573,14 +573,10 @@ fn peak_direct(
 mod tests {
     use super::super::window::SampleWindow;
     use super::*;
+    use crate::estimator::montecarlo::gaussian;
     use nalgebra::{Matrix3, Vector3};
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-
-    fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-        let (u, v): (f64, f64) = (rng.random(), rng.random());
-        (-2.0 * (1.0 - u).ln()).sqrt() * (TAU * v).cos()
-    }
 
     fn load(samples: &[(f64, [f64; 6], u8)]) -> FitData {
         let mut win = SampleWindow::new(samples.len());

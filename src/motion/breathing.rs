@@ -7,8 +7,9 @@
 //! are zero: position and velocity never jump. The cycle sequence is drawn once at
 //! construction to cover the horizon; beyond it the sequence repeats (again at a zero).
 
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use super::error::{Issue, finite, issue, positive, within};
@@ -108,11 +109,9 @@ pub struct Breathing {
     repeat_s: f64,
 }
 
-/// A standard normal deviate (Box–Muller), truncated at ±3.
+/// A standard normal deviate (`rand_distr`), truncated at ±3.
 fn truncated_normal(rng: &mut ChaCha8Rng) -> f64 {
-    let u1 = 1.0 - rng.random::<f64>(); // (0, 1]
-    let u2 = rng.random::<f64>();
-    let g = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+    let g: f64 = StandardNormal.sample(rng);
     g.clamp(-TRUNCATE_SIGMAS, TRUNCATE_SIGMAS)
 }
 
