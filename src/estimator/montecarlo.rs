@@ -535,26 +535,28 @@ pub fn run_reference(trials: u32, seed: u64) -> Result<BenchReport, ConfigError>
 mod tests {
     use super::*;
 
-    #[test]
-    fn offline_estimates_on_lujan_beat_the_fixed_fit() {
-        // The `intersync estimate` path: a fresh estimator sees all the data up to t and is
-        // updated once. 30 instants over 80 s of Lujan breathing, 5 % and 10 % variability.
-        for (v, seed) in [(0.05, 1u64), (0.10, 2)] {
-            let s = BreathingScenario {
-                variability: v,
-                camera: Camera {
-                    axes: 0b100,
-                    ..Camera::REFERENCE
-                },
-                ..BreathingScenario::REFERENCE
-            };
-            let mut rng = trial_rng(seed, 0);
+    /// The `intersync estimate` path: a fresh estimator sees all the data up to t and is
+    /// updated once, at 30 instants over 80 s of Lujan breathing (z only), in each of
+    /// `trials` seeded trials. Returns (locked instants, instants, the estimator's RMS
+    /// next-extremum error, the fixed fit's), pooled over the trials.
+    fn offline_errors(variability: f64, seed: u64, trials: u32) -> (usize, usize, f64, f64) {
+        let s = BreathingScenario {
+            variability,
+            camera: Camera {
+                axes: 0b100,
+                ..Camera::REFERENCE
+            },
+            ..BreathingScenario::REFERENCE
+        };
+        let cfg = EstimatorConfig::default();
+        let (mut et, mut eb, mut obs) = (vec![], vec![], vec![]);
+        let mut instants = 0;
+        for trial in 0..trials {
+            let mut rng = trial_rng(seed, trial);
             let t_end = T_BASE_S + 140.0;
-            let mut obs = vec![];
             let motion = Breathing::observed(&s, &mut rng, t_end, &mut obs);
-            let cfg = EstimatorConfig::default();
-            let (mut et, mut eb) = (vec![], vec![]);
             for k in 0..30 {
+                instants += 1;
                 let now = T_BASE_S + 60.0 + 2.63 * k as f64;
                 let now_ns = (now * 1e9) as u64;
                 let mut est = Estimator::new(cfg.clone()).unwrap();
@@ -573,8 +575,21 @@ mod tests {
                     eb.push(ty - motion.nearest(y.kind, ty));
                 }
             }
-            assert!(et.len() >= 25, "{v}: {} locked", et.len());
-            let (r, rb) = (rms(&et), rms(&eb));
+        }
+        (et.len(), instants, rms(&et), rms(&eb))
+    }
+
+    #[test]
+    fn offline_estimates_on_lujan_beat_the_fixed_fit() {
+        // Pooled over 16 trials: one trial's 30 instants see one draw of the motion, and its
+        // ratio swings with the draw (0.29–0.95 over seeds 1–10); pooled over 16 trials it
+        // stays at 0.50–0.64 (5 %) and 0.43–0.54 (10 %) over seeds 1–10.
+        for (v, seed) in [(0.05, 1u64), (0.10, 2)] {
+            let (locked, instants, r, rb) = offline_errors(v, seed, 16);
+            assert!(
+                locked * 6 >= instants * 5,
+                "{v}: {locked}/{instants} locked"
+            );
             assert!(r < 0.7 * rb, "{v}: {r} vs fixed {rb}");
         }
     }
