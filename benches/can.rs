@@ -4,7 +4,7 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use intersync::can::config::CspConfig;
 use intersync::can::master::{Booted, CspCycle, FaultFlag};
-use intersync::can::{CycleEncoder, CycleFrames, Frame, TxError, slcan};
+use intersync::can::{CanFrame, CycleEncoder, CycleFrames, TxError, slcan};
 use std::hint::black_box;
 use std::os::fd::AsFd;
 use std::sync::Arc;
@@ -29,7 +29,7 @@ fn encode(c: &mut Criterion) {
             black_box(&frames);
         })
     });
-    let f = Frame::data_frame(0x201, false, &[0x0F, 0, 1, 2, 3, 4]).unwrap();
+    let f = CanFrame::data_frame(0x201, false, &[0x0F, 0, 1, 2, 3, 4]).unwrap();
     let mut line = [0u8; slcan::MAX_LINE];
     c.bench_function("can/slcan_encode_line", |b| {
         b.iter(|| black_box(slcan::encode_line(black_box(&f), &mut line)))
@@ -59,7 +59,7 @@ fn slcan_write_path(c: &mut Criterion) {
     while lines.load(Ordering::Relaxed) < 3 {
         std::thread::yield_now(); // C, S8, O
     }
-    let f = Frame::data_frame(0x201, false, &[0x0F, 0, 1, 2, 3, 4]).unwrap();
+    let f = CanFrame::data_frame(0x201, false, &[0x0F, 0, 1, 2, 3, 4]).unwrap();
     const BATCH: u64 = 512;
     let mut g = c.benchmark_group("can");
     g.throughput(Throughput::Elements(BATCH));

@@ -7,7 +7,7 @@
 mod can_common;
 
 use can_common::*;
-use intersync::can::Frame;
+use intersync::can::CanFrame;
 use intersync::can::cia402::{State, cw};
 use std::time::Duration;
 
@@ -17,7 +17,7 @@ const NODES: [u16; 6] = [1, 2, 3, 4, 5, 6];
 
 struct FaultRun {
     run: Run,
-    log: Vec<(u64, Frame)>,
+    log: Vec<(u64, CanFrame)>,
 }
 
 /// `intersync platform --profile x --duration 6` on the sim bus with `inject` (the TOML
@@ -51,7 +51,7 @@ fn platform_with(tag: &str, inject: &str, edit: impl FnOnce(&mut toml::Table)) -
     FaultRun { run, log }
 }
 
-fn rpdos(log: &[(u64, Frame)], node: u16) -> Vec<(u64, u16, i32)> {
+fn rpdos(log: &[(u64, CanFrame)], node: u16) -> Vec<(u64, u16, i32)> {
     log.iter()
         .filter(|(_, f)| std_id(f) == Some(0x200 + node))
         .map(|(t, f)| {
@@ -61,7 +61,7 @@ fn rpdos(log: &[(u64, Frame)], node: u16) -> Vec<(u64, u16, i32)> {
         .collect()
 }
 
-fn tpdo_states(log: &[(u64, Frame)], node: u16, after_ns: u64) -> Vec<Option<State>> {
+fn tpdo_states(log: &[(u64, CanFrame)], node: u16, after_ns: u64) -> Vec<Option<State>> {
     log.iter()
         .filter(|(t, f)| *t > after_ns && std_id(f) == Some(0x180 + node))
         .map(|(_, f)| State::from_statusword(word_and_i32(f).0))
@@ -145,11 +145,11 @@ fn assert_quick_stopped(r: &FaultRun, line: &str, node: u16, faulted_state: Stat
 }
 
 /// Time of the first frame with standard id `id`.
-fn first(log: &[(u64, Frame)], id: u16) -> Option<u64> {
+fn first(log: &[(u64, CanFrame)], id: u16) -> Option<u64> {
     log.iter().find(|(_, f)| std_id(f) == Some(id)).map(|x| x.0)
 }
 
-fn first_sync(log: &[(u64, Frame)]) -> u64 {
+fn first_sync(log: &[(u64, CanFrame)]) -> u64 {
     first(log, 0x080).expect("a SYNC in the log")
 }
 

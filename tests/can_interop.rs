@@ -14,7 +14,7 @@
 mod can_common;
 
 use can_common::*;
-use intersync::can::Frame;
+use intersync::can::CanFrame;
 use intersync::can::cia402::{cw, obj};
 use intersync::can::config::DRIVE_VELOCITY_MARGIN;
 use intersync::config::FirmwareConfig;
@@ -45,7 +45,7 @@ struct Cycle {
 }
 
 /// Groups the log into cycles: each SYNC opens one, the RPDOs after it belong to it.
-fn cycles(log: &[(u64, Frame)], nodes: &[u8; 6]) -> Vec<Cycle> {
+fn cycles(log: &[(u64, CanFrame)], nodes: &[u8; 6]) -> Vec<Cycle> {
     let mut out: Vec<Cycle> = Vec::new();
     for (t, f) in log {
         match std_id(f) {

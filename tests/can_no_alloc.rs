@@ -9,7 +9,7 @@
 
 mod alloc_counter;
 
-use intersync::can::frame::Frame;
+use intersync::can::frame::CanFrame;
 use intersync::can::link::CanLink;
 use intersync::can::master::{FaultKind, FaultReport};
 use intersync::can::{Backend, CanConfig};
@@ -115,7 +115,7 @@ fn a_full_platform_tap_drops_and_counts_per_channel_without_allocating() {
         .can_link()
         .sink
         .expect("recording: the RT thread's tap is on");
-    let frame = Frame::std(0x181, &[0x27, 0, 1, 2, 3, 4]);
+    let frame = CanFrame::std(0x181, &[0x27, 0, 1, 2, 3, 4]);
     let fault = FaultReport {
         kind: FaultKind::Emcy,
         node: Some(3),

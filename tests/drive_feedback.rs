@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use intersync::can::bus::BusEvent;
-use intersync::can::frame::Frame;
+use intersync::can::frame::CanFrame;
 use intersync::can::link::CanLink;
 use intersync::can::master::{FaultFlag, Monitor};
 use intersync::can::{Backend, CanConfig};
@@ -23,7 +23,7 @@ fn tpdo1(node: u8, position: i32, t_ns: u64) -> BusEvent {
     data[2..].copy_from_slice(&position.to_le_bytes());
     BusEvent::Frame {
         t_ns,
-        frame: Frame::data_frame(0x180 + u32::from(node), false, &data).unwrap(),
+        frame: CanFrame::data_frame(0x180 + u32::from(node), false, &data).unwrap(),
     }
 }
 

@@ -7,7 +7,7 @@
 mod can_common;
 
 use can_common::*;
-use intersync::can::Frame;
+use intersync::can::CanFrame;
 use intersync::can::cia402::cw;
 use intersync::config::FirmwareConfig;
 use intersync::kinematics::Pose;
@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 const NODES: [u16; 6] = [1, 2, 3, 4, 5, 6];
 
 /// (controlword, target) of every RPDO1 of `node`, in order.
-fn rpdos(log: &[(u64, Frame)], node: u16) -> Vec<(u16, i32)> {
+fn rpdos(log: &[(u64, CanFrame)], node: u16) -> Vec<(u16, i32)> {
     log.iter()
         .filter(|(_, f)| std_id(f) == Some(0x200 + node))
         .map(|(_, f)| word_and_i32(f))
@@ -27,7 +27,7 @@ fn rpdos(log: &[(u64, Frame)], node: u16) -> Vec<(u16, i32)> {
 }
 
 /// EMCY frames with a non-zero error code.
-fn emcys(log: &[(u64, Frame)]) -> Vec<Frame> {
+fn emcys(log: &[(u64, CanFrame)]) -> Vec<CanFrame> {
     log.iter()
         .filter(|(_, f)| matches!(std_id(f), Some(0x81..=0xFF)) && f.bytes()[..2] != [0, 0])
         .map(|(_, f)| *f)
@@ -52,7 +52,7 @@ fn home_counts(cfg: &Path) -> ([i32; 6], [f64; 6], [f64; 6]) {
 /// Every node's targets start at its power-on position, move within the velocity and
 /// acceleration limits (one count of rounding each way), end at home, always with Enable
 /// operation.
-fn assert_ramped(log: &[(u64, Frame)], cfg: &Path, initial: [i32; 6]) {
+fn assert_ramped(log: &[(u64, CanFrame)], cfg: &Path, initial: [i32; 6]) {
     let (home, v_step, a_step) = home_counts(cfg);
     assert!(emcys(log).is_empty(), "EMCY in the log: {:?}", emcys(log));
     for (i, n) in NODES.into_iter().enumerate() {

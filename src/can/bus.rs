@@ -6,7 +6,7 @@
 //! backend from the configuration; a [`SharedClock`] is the injected monotonic time source.
 
 use crate::can::config::{Backend, CanConfig};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use crate::rt::clock::{MonotonicClock, SharedClock};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -72,7 +72,7 @@ impl BusError {
 /// What the receive side yields.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BusEvent {
-    Frame { t_ns: u64, frame: Frame },
+    Frame { t_ns: u64, frame: CanFrame },
     Error { t_ns: u64, error: BusError },
 }
 
@@ -169,11 +169,11 @@ impl BusStats {
 /// Transmit half: called from the RT thread.
 pub trait CanTx: Send {
     /// Queues one frame without blocking. Must not allocate, lock or print.
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError>;
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError>;
 }
 
 impl<T: CanTx + ?Sized> CanTx for Box<T> {
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         (**self).try_send(frame)
     }
 }

@@ -5,7 +5,7 @@
 //! so the RT transmit path only pushes; a full tap drops the entry and counts it.
 
 use crate::can::bus::{CanTx, TxError};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use crate::rt::clock::SharedClock;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
@@ -19,7 +19,7 @@ use std::time::Duration;
 use thiserror::Error;
 
 /// Appends one candump line (with `\n`) for `frame` at `epoch_ns` to `out`.
-pub fn format_line(out: &mut String, epoch_ns: u64, iface: &str, f: &Frame) {
+pub fn format_line(out: &mut String, epoch_ns: u64, iface: &str, f: &CanFrame) {
     let (s, us) = (epoch_ns / 1_000_000_000, (epoch_ns % 1_000_000_000) / 1000);
     let _ = if f.extended() {
         write!(out, "({s}.{us:06}) {iface} {:08X}#", f.raw_id())
@@ -53,7 +53,7 @@ pub struct CandumpError {
 pub struct Entry {
     pub epoch_ns: u64,
     pub iface: String,
-    pub frame: Frame,
+    pub frame: CanFrame,
 }
 
 /// Parses one candump line (`line_no` is 1-based, for the error).
@@ -100,7 +100,7 @@ pub fn parse_line(line: &str, line_no: usize) -> Result<Entry, CandumpError> {
             dlc.parse()
                 .map_err(|_| bad("remote length is not a digit"))?
         };
-        Frame::remote_frame(raw, ext, dlc)
+        CanFrame::remote_frame(raw, ext, dlc)
     } else {
         if data.len() % 2 != 0 || data.len() > 16 {
             return Err(bad("data must be 0..8 hex byte pairs"));
@@ -110,7 +110,7 @@ pub fn parse_line(line: &str, line_no: usize) -> Result<Entry, CandumpError> {
             *b = u8::from_str_radix(&data[2 * i..2 * i + 2], 16)
                 .map_err(|_| bad("data is not hex"))?;
         }
-        Frame::data_frame(raw, ext, &d[..data.len() / 2])
+        CanFrame::data_frame(raw, ext, &d[..data.len() / 2])
     }
     .map_err(|_| bad("id or length out of range"))?;
     let epoch_ns = sec
@@ -126,13 +126,13 @@ pub fn parse_line(line: &str, line_no: usize) -> Result<Entry, CandumpError> {
 
 /// Producer side of the log, owned by one thread. `record` never blocks or allocates.
 pub struct CandumpTap {
-    prod: HeapProd<(u64, Frame)>,
+    prod: HeapProd<(u64, CanFrame)>,
     dropped: Arc<AtomicU64>,
 }
 
 impl CandumpTap {
     /// Queues `frame` seen at monotonic `t_ns`; a full tap counts a drop.
-    pub fn record(&mut self, t_ns: u64, frame: &Frame) {
+    pub fn record(&mut self, t_ns: u64, frame: &CanFrame) {
         if self.prod.try_push((t_ns, *frame)).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
@@ -147,7 +147,7 @@ pub struct TappedTx<T: CanTx> {
 }
 
 impl<T: CanTx> CanTx for TappedTx<T> {
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         self.inner.try_send(frame)?;
         self.tap.record(self.clock.now_ns(), frame);
         Ok(())
@@ -175,7 +175,7 @@ impl CandumpWriter {
         let dropped = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
         let mut producers = Vec::new();
-        let mut consumers: Vec<HeapCons<(u64, Frame)>> = Vec::new();
+        let mut consumers: Vec<HeapCons<(u64, CanFrame)>> = Vec::new();
         for _ in 0..taps {
             let (p, c) = HeapRb::new(capacity.max(1)).split();
             producers.push(CandumpTap {
@@ -244,7 +244,7 @@ impl CandumpWriter {
 mod tests {
     use super::*;
 
-    fn line(ns: u64, f: &Frame) -> String {
+    fn line(ns: u64, f: &CanFrame) -> String {
         let mut s = String::new();
         format_line(&mut s, ns, "can0", f);
         s
@@ -252,7 +252,7 @@ mod tests {
 
     #[test]
     fn formats_like_candump_l() {
-        let f = Frame::data_frame(
+        let f = CanFrame::data_frame(
             0x181,
             false,
             &[0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77, 0x88],
@@ -265,16 +265,16 @@ mod tests {
         assert_eq!(
             line(
                 5_000_001_000,
-                &Frame::remote_frame(0x123, false, 0).unwrap()
+                &CanFrame::remote_frame(0x123, false, 0).unwrap()
             ),
             "(5.000001) can0 123#R\n"
         );
         assert_eq!(
-            line(0, &Frame::remote_frame(0x1ABCDEF, true, 4).unwrap()),
+            line(0, &CanFrame::remote_frame(0x1ABCDEF, true, 4).unwrap()),
             "(0.000000) can0 01ABCDEF#R4\n"
         );
         assert_eq!(
-            line(0, &Frame::data_frame(0x80, false, &[]).unwrap()),
+            line(0, &CanFrame::data_frame(0x80, false, &[]).unwrap()),
             "(0.000000) can0 080#\n"
         );
     }
@@ -282,10 +282,10 @@ mod tests {
     #[test]
     fn parses_what_it_formats_and_reports_bad_lines() {
         for f in [
-            Frame::data_frame(0x7FF, false, &[1, 2, 3]).unwrap(),
-            Frame::data_frame(0x1FFF_FFFF, true, &[0xFF; 8]).unwrap(),
-            Frame::remote_frame(0x701, false, 1).unwrap(),
-            Frame::data_frame(0x80, false, &[]).unwrap(),
+            CanFrame::data_frame(0x7FF, false, &[1, 2, 3]).unwrap(),
+            CanFrame::data_frame(0x1FFF_FFFF, true, &[0xFF; 8]).unwrap(),
+            CanFrame::remote_frame(0x701, false, 1).unwrap(),
+            CanFrame::data_frame(0x80, false, &[]).unwrap(),
         ] {
             let l = line(1_700_000_000_123_456_000, &f);
             let e = parse_line(l.trim_end(), 1).unwrap();
@@ -320,10 +320,10 @@ mod tests {
         let (w, mut taps) = CandumpWriter::spawn(&path, "can0", 2, 4, 1_000_000_000).unwrap();
         let mut b = taps.pop().unwrap();
         let mut a = taps.pop().unwrap();
-        a.record(2_000, &Frame::data_frame(0x2, false, &[2]).unwrap());
-        b.record(1_000, &Frame::data_frame(0x1, false, &[1]).unwrap());
+        a.record(2_000, &CanFrame::data_frame(0x2, false, &[2]).unwrap());
+        b.record(1_000, &CanFrame::data_frame(0x1, false, &[1]).unwrap());
         for _ in 0..10 {
-            b.record(3_000, &Frame::EMPTY);
+            b.record(3_000, &CanFrame::EMPTY);
         }
         drop((a, b));
         let dropped = w.dropped();

@@ -4,7 +4,7 @@
 //! an expedited SDO client state machine that checks every response and takes the
 //! time (u64 ns) as a parameter so timeouts are testable without a clock.
 
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use thiserror::Error;
 
 /// Function codes (COB-ID bases) of the predefined connection set.
@@ -44,15 +44,15 @@ impl NmtCommand {
 }
 
 /// An NMT frame; `node` 0 addresses every node.
-pub fn nmt(cmd: NmtCommand, node: u8) -> Frame {
-    Frame::std(cob::NMT, &[cmd as u8, node])
+pub fn nmt(cmd: NmtCommand, node: u8) -> CanFrame {
+    CanFrame::std(cob::NMT, &[cmd as u8, node])
 }
 
 /// A SYNC frame, with the optional 1-byte synchronous counter (CiA 301 0x1019).
-pub fn sync(counter: Option<u8>) -> Frame {
+pub fn sync(counter: Option<u8>) -> CanFrame {
     match counter {
-        Some(c) => Frame::std(cob::SYNC, &[c]),
-        None => Frame::std(cob::SYNC, &[]),
+        Some(c) => CanFrame::std(cob::SYNC, &[c]),
+        None => CanFrame::std(cob::SYNC, &[]),
     }
 }
 
@@ -86,8 +86,8 @@ impl NmtState {
 }
 
 /// A heartbeat (or boot-up, state `BootUp`) frame from `node`.
-pub fn heartbeat(node: u8, state: NmtState) -> Frame {
-    Frame::std(cob::HEARTBEAT + u16::from(node), &[state.byte()])
+pub fn heartbeat(node: u8, state: NmtState) -> CanFrame {
+    CanFrame::std(cob::HEARTBEAT + u16::from(node), &[state.byte()])
 }
 
 /// What a received frame is, seen from the master.
@@ -127,7 +127,7 @@ pub enum DecodeError {
 
 /// Classifies a frame by COB-ID (standard ids only; extended and RTR frames are
 /// `Other`).
-pub fn classify(f: &Frame) -> Result<Received, DecodeError> {
+pub fn classify(f: &CanFrame) -> Result<Received, DecodeError> {
     if f.extended() || f.rtr() {
         return Ok(Received::Other);
     }
@@ -189,10 +189,10 @@ pub struct Emcy {
 }
 
 impl Emcy {
-    pub fn frame(&self) -> Frame {
+    pub fn frame(&self) -> CanFrame {
         let c = self.code.to_le_bytes();
         let v = self.vendor;
-        Frame::std(
+        CanFrame::std(
             cob::EMCY + u16::from(self.node),
             &[c[0], c[1], self.register, v[0], v[1], v[2], v[3], v[4]],
         )
@@ -289,20 +289,20 @@ pub fn abort_meaning(code: u32) -> &'static str {
 
 /// RPDO1 payload of the CSP mapping: controlword 0x6040 (u16) + target position
 /// 0x607A (i32), little-endian.
-pub fn encode_rpdo1(node: u8, controlword: u16, target: i32) -> Frame {
+pub fn encode_rpdo1(node: u8, controlword: u16, target: i32) -> CanFrame {
     let c = controlword.to_le_bytes();
     let t = target.to_le_bytes();
-    Frame::std(
+    CanFrame::std(
         cob::RPDO1 + u16::from(node),
         &[c[0], c[1], t[0], t[1], t[2], t[3]],
     )
 }
 
 /// TPDO1 payload of the CSP mapping: statusword 0x6041 + position actual 0x6064.
-pub fn encode_tpdo1(node: u8, statusword: u16, position: i32) -> Frame {
+pub fn encode_tpdo1(node: u8, statusword: u16, position: i32) -> CanFrame {
     let s = statusword.to_le_bytes();
     let p = position.to_le_bytes();
-    Frame::std(
+    CanFrame::std(
         cob::TPDO1 + u16::from(node),
         &[s[0], s[1], p[0], p[1], p[2], p[3]],
     )
@@ -407,7 +407,7 @@ impl SdoClient {
         value: u32,
         size: u8,
         now_ns: u64,
-    ) -> Result<Frame, SdoError> {
+    ) -> Result<CanFrame, SdoError> {
         self.begin(index, sub, false, now_ns)?;
         let size = match size {
             1..=4 => size,
@@ -418,14 +418,14 @@ impl SdoClient {
         let [ilo, ihi] = index.to_le_bytes();
         let mut d = [cs, ilo, ihi, sub, 0, 0, 0, 0];
         d[4..4 + size as usize].copy_from_slice(&v[..size as usize]);
-        Ok(Frame::std(cob::SDO_RX + u16::from(self.node), &d))
+        Ok(CanFrame::std(cob::SDO_RX + u16::from(self.node), &d))
     }
 
     /// Starts an upload (read) request.
-    pub fn upload(&mut self, index: u16, sub: u8, now_ns: u64) -> Result<Frame, SdoError> {
+    pub fn upload(&mut self, index: u16, sub: u8, now_ns: u64) -> Result<CanFrame, SdoError> {
         self.begin(index, sub, true, now_ns)?;
         let [ilo, ihi] = index.to_le_bytes();
-        Ok(Frame::std(
+        Ok(CanFrame::std(
             cob::SDO_RX + u16::from(self.node),
             &[0x40, ilo, ihi, sub, 0, 0, 0, 0],
         ))
@@ -450,7 +450,7 @@ impl SdoClient {
 
     /// Feeds a received frame; returns the transfer's outcome when this frame ends it.
     /// Frames not addressed to this client are ignored (None).
-    pub fn on_frame(&mut self, f: &Frame) -> Option<Result<SdoDone, SdoError>> {
+    pub fn on_frame(&mut self, f: &CanFrame) -> Option<Result<SdoDone, SdoError>> {
         let p = self.pending?;
         if f.extended() || f.rtr() || f.raw_id() != u32::from(cob::SDO_TX + u16::from(self.node)) {
             return None;
@@ -527,10 +527,10 @@ impl SdoClient {
 }
 
 /// Builds an SDO server response (used by the simulated drive).
-pub fn sdo_abort(node: u8, index: u16, sub: u8, code: u32) -> Frame {
+pub fn sdo_abort(node: u8, index: u16, sub: u8, code: u32) -> CanFrame {
     let [ilo, ihi] = index.to_le_bytes();
     let c = code.to_le_bytes();
-    Frame::std(
+    CanFrame::std(
         cob::SDO_TX + u16::from(node),
         &[0x80, ilo, ihi, sub, c[0], c[1], c[2], c[3]],
     )
@@ -542,8 +542,8 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
-    fn resp(node: u8, d: [u8; 8]) -> Frame {
-        Frame::std(cob::SDO_TX + u16::from(node), &d)
+    fn resp(node: u8, d: [u8; 8]) -> CanFrame {
+        CanFrame::std(cob::SDO_TX + u16::from(node), &d)
     }
 
     #[test]
@@ -570,11 +570,11 @@ mod tests {
             })
         );
         assert!(matches!(
-            classify(&Frame::std(0x705, &[0x33])),
+            classify(&CanFrame::std(0x705, &[0x33])),
             Err(DecodeError::BadNmtState { node: 5, .. })
         ));
         assert!(matches!(
-            classify(&Frame::std(0x705, &[])),
+            classify(&CanFrame::std(0x705, &[])),
             Err(DecodeError::Short { .. })
         ));
         assert_eq!(classify(&sync(Some(1))), Ok(Received::Sync));
@@ -596,7 +596,7 @@ mod tests {
         assert_eq!(emcy_meaning(0x2311), "current");
         assert_eq!(emcy_meaning(0x4299), "temperature");
         assert!(matches!(
-            classify(&Frame::std(0x083, &[0x11, 0x86])),
+            classify(&CanFrame::std(0x083, &[0x11, 0x86])),
             Err(DecodeError::Short {
                 need: 8,
                 got: 2,
@@ -706,7 +706,7 @@ mod tests {
             c.on_frame(&resp(2, [0x60, 0x64, 0x60, 0, 0, 0, 0, 0])),
             Some(Err(SdoError::BadResponse { .. }))
         ));
-        assert!(c.on_frame(&Frame::std(0x582, &[0x60])).is_none());
+        assert!(c.on_frame(&CanFrame::std(0x582, &[0x60])).is_none());
     }
 
     #[test]
@@ -735,7 +735,7 @@ mod tests {
     fn classify_never_panics_on_arbitrary_frames() {
         for id in 0..0x800u32 {
             for len in 0..=8usize {
-                let f = Frame::data_frame(id, false, &[0xFF; 8][..len]).unwrap();
+                let f = CanFrame::data_frame(id, false, &[0xFF; 8][..len]).unwrap();
                 let _ = classify(&f);
             }
         }

@@ -4,7 +4,7 @@
 //! went out and the first refusal. Both profiles (`canopen-csp`, `raw`) implement it.
 
 use crate::can::bus::{CanTx, TxError};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use thiserror::Error;
 
 /// Most frames one cycle can produce (SYNC + 6 RPDO + master heartbeat).
@@ -13,14 +13,14 @@ pub const MAX_CYCLE_FRAMES: usize = 8;
 /// The frames of one cycle, in send order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CycleFrames {
-    frames: [Frame; MAX_CYCLE_FRAMES],
+    frames: [CanFrame; MAX_CYCLE_FRAMES],
     len: usize,
 }
 
 impl Default for CycleFrames {
     fn default() -> Self {
         Self {
-            frames: [Frame::EMPTY; MAX_CYCLE_FRAMES],
+            frames: [CanFrame::EMPTY; MAX_CYCLE_FRAMES],
             len: 0,
         }
     }
@@ -31,7 +31,7 @@ impl CycleFrames {
         self.len = 0;
     }
     /// Appends a frame; frames beyond the capacity are refused (false).
-    pub fn push(&mut self, f: Frame) -> bool {
+    pub fn push(&mut self, f: CanFrame) -> bool {
         match self.frames.get_mut(self.len) {
             Some(slot) => {
                 *slot = f;
@@ -41,7 +41,7 @@ impl CycleFrames {
             None => false,
         }
     }
-    pub fn as_slice(&self) -> &[Frame] {
+    pub fn as_slice(&self) -> &[CanFrame] {
         &self.frames[..self.len]
     }
     pub fn len(&self) -> usize {
@@ -98,7 +98,7 @@ mod tests {
 
     struct Fails(usize);
     impl CanTx for Fails {
-        fn try_send(&mut self, _: &Frame) -> Result<(), TxError> {
+        fn try_send(&mut self, _: &CanFrame) -> Result<(), TxError> {
             if self.0 == 0 {
                 return Err(TxError::QueueFull);
             }
@@ -111,9 +111,9 @@ mod tests {
     fn capacity_is_bounded_and_send_reports_first_error() {
         let mut c = CycleFrames::default();
         for _ in 0..MAX_CYCLE_FRAMES {
-            assert!(c.push(Frame::EMPTY));
+            assert!(c.push(CanFrame::EMPTY));
         }
-        assert!(!c.push(Frame::EMPTY));
+        assert!(!c.push(CanFrame::EMPTY));
         assert_eq!(c.len(), MAX_CYCLE_FRAMES);
         let o = send_cycle(&mut Fails(3), &c);
         assert_eq!(

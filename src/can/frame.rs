@@ -18,23 +18,23 @@ pub enum FrameError {
 
 /// A classic CAN frame (data or remote).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub struct Frame {
+pub struct CanFrame {
     id: Id,
     rtr: bool,
     dlc: u8,
     data: [u8; 8],
 }
 
-impl Default for Frame {
+impl Default for CanFrame {
     fn default() -> Self {
         Self::EMPTY
     }
 }
 
-impl Frame {
+impl CanFrame {
     /// A zero-length data frame with standard id 0 (an NMT frame slot); used to
     /// initialise fixed arrays of frames.
-    pub const EMPTY: Frame = Frame {
+    pub const EMPTY: CanFrame = CanFrame {
         id: Id::Standard(StandardId::ZERO),
         rtr: false,
         dlc: 0,
@@ -146,7 +146,7 @@ fn raw_id(id: Id) -> u32 {
     }
 }
 
-impl embedded_can::Frame for Frame {
+impl embedded_can::Frame for CanFrame {
     fn new(id: impl Into<Id>, data: &[u8]) -> Option<Self> {
         let id = id.into();
         Self::data_frame(raw_id(id), matches!(id, Id::Extended(_)), data).ok()
@@ -179,11 +179,11 @@ impl embedded_can::Frame for Frame {
 }
 
 /// Converts any `embedded_can::Frame` (e.g. a `socketcan::CanFrame`) into ours.
-pub fn from_embedded<F: embedded_can::Frame>(f: &F) -> Option<Frame> {
+pub fn from_embedded<F: embedded_can::Frame>(f: &F) -> Option<CanFrame> {
     if f.is_remote_frame() {
-        <Frame as embedded_can::Frame>::new_remote(f.id(), f.dlc())
+        <CanFrame as embedded_can::Frame>::new_remote(f.id(), f.dlc())
     } else {
-        <Frame as embedded_can::Frame>::new(f.id(), f.data())
+        <CanFrame as embedded_can::Frame>::new(f.id(), f.data())
     }
 }
 
@@ -194,14 +194,14 @@ mod tests {
 
     #[test]
     fn builds_standard_extended_and_remote_frames() {
-        let f = Frame::data_frame(0x181, false, &[1, 2, 3]).unwrap();
+        let f = CanFrame::data_frame(0x181, false, &[1, 2, 3]).unwrap();
         assert_eq!(
             (f.raw_id(), f.extended(), f.rtr(), f.bytes()),
             (0x181, false, false, &[1u8, 2, 3][..])
         );
-        let e = Frame::data_frame(0x1234_5678, true, &[]).unwrap();
+        let e = CanFrame::data_frame(0x1234_5678, true, &[]).unwrap();
         assert!(e.is_extended() && e.is_empty());
-        let r = Frame::remote_frame(0x701, false, 1).unwrap();
+        let r = CanFrame::remote_frame(0x701, false, 1).unwrap();
         assert!(r.is_remote_frame());
         assert_eq!((r.dlc(), r.data().len()), (1, 0));
     }
@@ -209,27 +209,27 @@ mod tests {
     #[test]
     fn rejects_bad_ids_and_lengths_without_panicking() {
         assert_eq!(
-            Frame::data_frame(0x800, false, &[]),
+            CanFrame::data_frame(0x800, false, &[]),
             Err(FrameError::IdOutOfRange {
                 id: 0x800,
                 extended: false
             })
         );
-        assert!(Frame::data_frame(0x2000_0000, true, &[]).is_err());
+        assert!(CanFrame::data_frame(0x2000_0000, true, &[]).is_err());
         assert_eq!(
-            Frame::data_frame(1, false, &[0; 9]),
+            CanFrame::data_frame(1, false, &[0; 9]),
             Err(FrameError::TooLong { id: 1, len: 9 })
         );
-        assert!(Frame::remote_frame(1, false, 9).is_err());
-        assert_eq!(Frame::std(0xFFFF, &[0; 12]).len(), 8);
+        assert!(CanFrame::remote_frame(1, false, 9).is_err());
+        assert_eq!(CanFrame::std(0xFFFF, &[0; 12]).len(), 8);
     }
 
     #[test]
     fn round_trips_through_socketcan_frames() {
-        let ours = Frame::data_frame(0x1ABC_DEF0, true, &[9, 8, 7]).unwrap();
+        let ours = CanFrame::data_frame(0x1ABC_DEF0, true, &[9, 8, 7]).unwrap();
         let theirs = socketcan::CanFrame::new(ours.id(), ours.data()).unwrap();
         assert_eq!(from_embedded(&theirs), Some(ours));
-        let rtr = Frame::remote_frame(0x123, false, 4).unwrap();
+        let rtr = CanFrame::remote_frame(0x123, false, 4).unwrap();
         let theirs = socketcan::CanFrame::new_remote(rtr.id(), 4).unwrap();
         assert_eq!(from_embedded(&theirs), Some(rtr));
     }

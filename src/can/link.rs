@@ -19,7 +19,7 @@ use super::bus::{self, BusEvent, BusStatsSnapshot, CanRx, CanTx, OpenError, TxEr
 use super::candump::{CandumpWriter, TappedTx};
 use super::config::{CanConfig, DriveLimits, ProfileKind};
 use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
-use super::frame::Frame;
+use super::frame::CanFrame;
 use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
 use crate::kinematics::Actuators;
@@ -67,7 +67,7 @@ pub trait LinkTap: Send {
     /// targets its RPDOs carry (counts; `None` for the raw profile).
     fn setpoints(&mut self, t_ns: u64, setpoints: &Actuators, targets: Option<&[i32; 6]>);
     /// A frame queued for sending (`sent`) or received, at `t_ns`.
-    fn frame(&mut self, t_ns: u64, frame: &Frame, sent: bool);
+    fn frame(&mut self, t_ns: u64, frame: &CanFrame, sent: bool);
     /// Drive `drive`'s TPDO1 as the monitor decoded it.
     fn feedback(&mut self, t_ns: u64, drive: usize, statusword: u16, position_counts: i32);
     /// A fault the monitor raised.
@@ -113,7 +113,7 @@ struct TappedSend<'a> {
 }
 
 impl CanTx for TappedSend<'_> {
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         self.inner.try_send(frame)?;
         self.tap.frame(self.clock.now_ns(), frame, true);
         Ok(())

@@ -26,5 +26,5 @@ pub mod socketcan;
 pub use bus::{Bus, BusEvent, BusStats, CanRx, CanTx, OpenError, TxError};
 pub use config::{Backend, CanConfig};
 pub use cycle::{CycleEncoder, CycleError, CycleFrames};
-pub use frame::Frame;
+pub use frame::CanFrame;
 pub use master::{Booted, CspCycle, FaultFlag, FaultKind, FaultReport, Monitor};

@@ -5,7 +5,7 @@
 
 use crate::can::config::RawConfig;
 use crate::can::cycle::{CycleEncoder, CycleError, CycleFrames};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 
 /// Encoder state: configuration plus the saturation counter.
 #[derive(Debug, Clone)]
@@ -50,7 +50,7 @@ impl CycleEncoder for RawEncoder {
             bytes[2 * axis..2 * axis + 2].copy_from_slice(&(c as i16).to_le_bytes());
         }
         for (i, chunk) in [&bytes[..8], &bytes[8..]].into_iter().enumerate() {
-            if let Ok(f) = Frame::data_frame(self.ids[i], self.extended, chunk) {
+            if let Ok(f) = CanFrame::data_frame(self.ids[i], self.extended, chunk) {
                 out.push(f);
             }
         }
@@ -103,7 +103,7 @@ mod tests {
         });
         let mut out = CycleFrames::default();
         e.encode_cycle(&[0.0; 6], &mut out).unwrap();
-        assert!(out.as_slice().iter().all(Frame::extended));
+        assert!(out.as_slice().iter().all(CanFrame::extended));
         assert_eq!(out.as_slice()[1].raw_id(), 0x1000_0001);
     }
 }

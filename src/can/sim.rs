@@ -9,7 +9,7 @@
 use crate::can::bus::{Bus, BusError, BusEvent, BusStats, CanRx, CanTx, RxError, TxError};
 use crate::can::canopen::cob;
 use crate::can::config::{CspConfig, SimConfig, SimFault, SimInjection};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use crate::can::sim_drive::{DriveParams, InjectedFault, SimDrive, SimNetwork};
 use crate::rt::clock::{SharedClock, s_to_ns};
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
@@ -29,7 +29,7 @@ pub const TX_RING: usize = 1024;
 pub struct SimTx {
     /// Each frame with the time it was sent: the drives act on it then, as real drives on
     /// the bus would, however late the monitor thread that runs them gets to it.
-    prod: HeapProd<(u64, Frame)>,
+    prod: HeapProd<(u64, CanFrame)>,
     clock: SharedClock,
     stats: Arc<BusStats>,
     /// An injected `rt-panic` or `rt-stall` of the sending (RT) thread: (the fault,
@@ -42,7 +42,7 @@ pub struct SimTx {
 
 impl SimTx {
     /// An injected panic or stall of the sending (RT) thread, when due.
-    fn rt_fault_if_due(&mut self, frame: &Frame) {
+    fn rt_fault_if_due(&mut self, frame: &CanFrame) {
         let Some((fault, at_s, clock)) = &self.rt_fault else {
             return;
         };
@@ -68,7 +68,7 @@ impl SimTx {
 }
 
 impl CanTx for SimTx {
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         self.rt_fault_if_due(frame);
         let r = if self.stats.is_bus_off() {
             Err(TxError::BusOff)
@@ -85,12 +85,12 @@ impl CanTx for SimTx {
 
 /// Receive half: runs the simulated drives.
 pub struct SimRx {
-    cons: HeapCons<(u64, Frame)>,
+    cons: HeapCons<(u64, CanFrame)>,
     net: SimNetwork,
     clock: SharedClock,
     stats: Arc<BusStats>,
     queue: VecDeque<BusEvent>,
-    scratch: Vec<Frame>,
+    scratch: Vec<CanFrame>,
     injections: Injections,
     first_sync_ns: Option<u64>,
 }
@@ -125,7 +125,7 @@ impl Injections {
         t0_ns: u64,
         now_ns: u64,
         net: &mut SimNetwork,
-        out: &mut Vec<Frame>,
+        out: &mut Vec<CanFrame>,
     ) {
         while let Some(next) = self.pending.front() {
             if t0_ns.saturating_add(s_to_ns(next.at_s)) > now_ns {
@@ -261,7 +261,7 @@ pub fn open_parts(
 /// The simulated bus over the drives of `net`.
 fn open_network(net: SimNetwork, clock: SharedClock) -> (SimTx, SimRx, Arc<BusStats>) {
     let stats = Arc::new(BusStats::default());
-    let (prod, cons) = HeapRb::<(u64, Frame)>::new(TX_RING).split();
+    let (prod, cons) = HeapRb::<(u64, CanFrame)>::new(TX_RING).split();
     let tx = SimTx {
         prod,
         clock: clock.clone(),
@@ -337,7 +337,7 @@ mod tests {
     }
 
     /// Every frame the bus has for the receiver now.
-    fn drain(rx: &mut SimRx) -> Vec<Frame> {
+    fn drain(rx: &mut SimRx) -> Vec<CanFrame> {
         let mut v = Vec::new();
         while let Some(BusEvent::Frame { frame, .. }) = rx.recv(Duration::ZERO).unwrap() {
             v.push(frame);
@@ -361,7 +361,7 @@ mod tests {
             matches!(ev, Some(BusEvent::Frame { frame, .. }) if frame == canopen::heartbeat(4, NmtState::BootUp))
         );
         rx.set_bus_off(true);
-        assert_eq!(tx.try_send(&Frame::EMPTY), Err(TxError::BusOff));
+        assert_eq!(tx.try_send(&CanFrame::EMPTY), Err(TxError::BusOff));
         assert!(matches!(
             rx.recv(Duration::ZERO).unwrap(),
             Some(BusEvent::Error {
@@ -371,9 +371,9 @@ mod tests {
         ));
         rx.set_bus_off(false);
         for _ in 0..TX_RING {
-            tx.try_send(&Frame::EMPTY).unwrap();
+            tx.try_send(&CanFrame::EMPTY).unwrap();
         }
-        assert_eq!(tx.try_send(&Frame::EMPTY), Err(TxError::QueueFull));
+        assert_eq!(tx.try_send(&CanFrame::EMPTY), Err(TxError::QueueFull));
         let s = stats.snapshot();
         assert_eq!(
             (s.tx_bus_off, s.tx_queue_full, s.tx_frames),
@@ -382,7 +382,7 @@ mod tests {
     }
 
     /// The EMCY both injection tests configure: node 3, code 0x2310.
-    fn injected_emcy() -> Frame {
+    fn injected_emcy() -> CanFrame {
         canopen::Emcy {
             node: 3,
             code: 0x2310,
@@ -455,13 +455,13 @@ mod tests {
         t.sleep_until(1_700 * MS);
         drain(&mut rx);
         assert_eq!(
-            tx.try_send(&Frame::EMPTY),
+            tx.try_send(&CanFrame::EMPTY),
             Err(TxError::QueueFull),
             "stalled bus"
         );
         t.sleep_until(1_801 * MS);
         drain(&mut rx);
-        tx.try_send(&Frame::EMPTY).unwrap();
+        tx.try_send(&CanFrame::EMPTY).unwrap();
         assert_eq!(stats.snapshot().tx_queue_full, 1);
     }
 }

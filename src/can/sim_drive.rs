@@ -11,7 +11,7 @@
 
 use crate::can::canopen::{self, NmtCommand, NmtState, cob};
 use crate::can::cia402::{self, State, obj};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use crate::rt::clock::ns_to_s;
 
 /// Physical behaviour of the simulated actuator.
@@ -312,7 +312,7 @@ impl SimDrive {
         self.values[at::MODES_DISPLAY] = self.values[at::MODES_OF_OPERATION];
     }
 
-    pub fn inject(&mut self, fault: InjectedFault, now_ns: u64, out: &mut Vec<Frame>) {
+    pub fn inject(&mut self, fault: InjectedFault, now_ns: u64, out: &mut Vec<CanFrame>) {
         match fault {
             InjectedFault::Emcy(code) => self.fault(code, now_ns, out),
             InjectedFault::StopHeartbeat => self.heartbeat_stopped = true,
@@ -320,7 +320,7 @@ impl SimDrive {
         }
     }
 
-    fn fault(&mut self, code: u16, _now_ns: u64, out: &mut Vec<Frame>) {
+    fn fault(&mut self, code: u16, _now_ns: u64, out: &mut Vec<CanFrame>) {
         let register = if code & 0xFF00 == 0x8100 { 0x11 } else { 0x01 };
         out.push(
             canopen::Emcy {
@@ -337,7 +337,7 @@ impl SimDrive {
         self.refresh_ro();
     }
 
-    fn apply_controlword(&mut self, cw: u16, out: &mut Vec<Frame>) {
+    fn apply_controlword(&mut self, cw: u16, out: &mut Vec<CanFrame>) {
         let before = self.state;
         self.state = cia402::drive_transition(self.state, cw, self.last_cw);
         self.last_cw = cw;
@@ -398,7 +398,7 @@ impl SimDrive {
     }
 
     /// Handles one frame from the bus at `now_ns`.
-    pub fn on_frame(&mut self, f: &Frame, now_ns: u64, out: &mut Vec<Frame>) {
+    pub fn on_frame(&mut self, f: &CanFrame, now_ns: u64, out: &mut Vec<CanFrame>) {
         self.advance(now_ns);
         if f.extended() || f.rtr() {
             return;
@@ -429,7 +429,7 @@ impl SimDrive {
         }
     }
 
-    fn on_nmt(&mut self, cmd: u8, out: &mut Vec<Frame>) {
+    fn on_nmt(&mut self, cmd: u8, out: &mut Vec<CanFrame>) {
         match NmtCommand::from_byte(cmd) {
             Some(NmtCommand::Start) => self.nmt = NmtState::Operational,
             Some(NmtCommand::Stop) => self.nmt = NmtState::Stopped,
@@ -466,7 +466,7 @@ impl SimDrive {
         m
     }
 
-    fn on_rpdo(&mut self, d: &[u8], out: &mut Vec<Frame>) {
+    fn on_rpdo(&mut self, d: &[u8], out: &mut Vec<CanFrame>) {
         let need: usize = self
             .mapping(at::RPDO_MAPPING)
             .iter()
@@ -497,7 +497,7 @@ impl SimDrive {
         }
     }
 
-    fn apply_rpdo(&mut self, buf: [u8; 8], out: &mut Vec<Frame>) {
+    fn apply_rpdo(&mut self, buf: [u8; 8], out: &mut Vec<CanFrame>) {
         let mut at = 0usize;
         for (index, sub, bits) in self.mapping(at::RPDO_MAPPING) {
             let n = usize::from(bits) / 8;
@@ -517,7 +517,7 @@ impl SimDrive {
         }
     }
 
-    fn on_sync(&mut self, counter: Option<u8>, now_ns: u64, out: &mut Vec<Frame>) {
+    fn on_sync(&mut self, counter: Option<u8>, now_ns: u64, out: &mut Vec<CanFrame>) {
         if let Some(buf) = self.pending_rpdo.take() {
             self.apply_rpdo(buf, out);
         }
@@ -563,11 +563,11 @@ impl SimDrive {
                 data[at..at + n].copy_from_slice(&v[..n]);
                 at += n;
             }
-            out.push(Frame::std((cob_id & 0x7FF) as u16, &data[..at]));
+            out.push(CanFrame::std((cob_id & 0x7FF) as u16, &data[..at]));
         }
     }
 
-    fn on_sdo(&mut self, d: &[u8], out: &mut Vec<Frame>) -> Option<Frame> {
+    fn on_sdo(&mut self, d: &[u8], out: &mut Vec<CanFrame>) -> Option<CanFrame> {
         if d.len() != 8 {
             return None;
         }
@@ -575,7 +575,7 @@ impl SimDrive {
         let sub = d[3];
         let node = self.node;
         let abort = |code| Some(canopen::sdo_abort(node, index, sub, code));
-        let resp = |data: [u8; 8]| Some(Frame::std(cob::SDO_TX + u16::from(node), &data));
+        let resp = |data: [u8; 8]| Some(CanFrame::std(cob::SDO_TX + u16::from(node), &data));
         let cs = d[0];
         let Some(slot) = Self::find(index, sub) else {
             let exists = OBJECTS.iter().any(|x| x.index == index);
@@ -651,7 +651,7 @@ impl SimDrive {
     }
 
     /// Time-driven behaviour: boot-up at power-on, heartbeat producer and consumer.
-    pub fn tick(&mut self, now_ns: u64, out: &mut Vec<Frame>) {
+    pub fn tick(&mut self, now_ns: u64, out: &mut Vec<CanFrame>) {
         self.advance(now_ns);
         if self.boot_pending {
             self.boot_pending = false;
@@ -696,13 +696,13 @@ impl SimNetwork {
     }
 
     /// Delivers a frame from the master to every drive.
-    pub fn deliver(&mut self, f: &Frame, now_ns: u64, out: &mut Vec<Frame>) {
+    pub fn deliver(&mut self, f: &CanFrame, now_ns: u64, out: &mut Vec<CanFrame>) {
         for d in &mut self.drives {
             d.on_frame(f, now_ns, out);
         }
     }
 
-    pub fn tick(&mut self, now_ns: u64, out: &mut Vec<Frame>) {
+    pub fn tick(&mut self, now_ns: u64, out: &mut Vec<CanFrame>) {
         for d in &mut self.drives {
             d.tick(now_ns, out);
         }
@@ -720,7 +720,12 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
-    fn sdo(d: &mut SimDrive, c: &mut SdoClient, req: Frame, t: u64) -> Result<SdoDone, SdoError> {
+    fn sdo(
+        d: &mut SimDrive,
+        c: &mut SdoClient,
+        req: CanFrame,
+        t: u64,
+    ) -> Result<SdoDone, SdoError> {
         let mut out = Vec::new();
         d.on_frame(&req, t, &mut out);
         out.iter()

@@ -9,7 +9,7 @@
 
 use crate::can::bus::{Bus, BusEvent, BusStats, CanRx, CanTx, OpenError, RxError, TxError};
 use crate::can::config::SLCAN_BITRATES;
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use crate::rt::clock::SharedClock;
 use nix::sys::termios;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
@@ -41,7 +41,7 @@ pub fn bitrate_code(bps: u32) -> Option<u8> {
 }
 
 /// Encodes one frame as an slcan line (CR-terminated) into `buf`; returns its length.
-pub fn encode_line(f: &Frame, buf: &mut [u8; MAX_LINE]) -> usize {
+pub fn encode_line(f: &CanFrame, buf: &mut [u8; MAX_LINE]) -> usize {
     let (kind, digits) = match (f.extended(), f.rtr()) {
         (false, false) => (b't', 3),
         (true, false) => (b'T', 8),
@@ -68,7 +68,7 @@ pub fn encode_line(f: &Frame, buf: &mut [u8; MAX_LINE]) -> usize {
 /// One complete item from the adapter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Line {
-    Frame(Frame),
+    CanFrame(CanFrame),
     /// CR: the last command succeeded.
     Ack,
     /// BEL: the last command failed.
@@ -130,15 +130,17 @@ pub fn parse_line(line: &[u8]) -> Result<Line, SlcanError> {
         return Err(bad("data is not hex"));
     }
     let frame = if rtr {
-        Frame::remote_frame(id, ext, dlc)
+        CanFrame::remote_frame(id, ext, dlc)
     } else {
         let mut d = [0u8; 8];
         for (i, b) in d.iter_mut().take(dlc).enumerate() {
             *b = hex_field(&rest[2 * i..2 * i + 2]).unwrap_or(0) as u8;
         }
-        Frame::data_frame(id, ext, &d[..dlc])
+        CanFrame::data_frame(id, ext, &d[..dlc])
     };
-    frame.map(Line::Frame).map_err(|_| bad("id out of range"))
+    frame
+        .map(Line::CanFrame)
+        .map_err(|_| bad("id out of range"))
 }
 
 /// Splits the adapter's byte stream into lines at CR (and BEL, which stands alone).
@@ -232,7 +234,7 @@ pub fn open(path: &Path, bitrate_bps: u32, clock: SharedClock) -> Result<Bus, Op
 pub fn from_fd(fd: OwnedFd, name: &str, clock: SharedClock) -> std::io::Result<Bus> {
     let fd = Arc::new(fd);
     let stats = Arc::new(BusStats::default());
-    let (prod, cons) = HeapRb::<Frame>::new(TX_RING).split();
+    let (prod, cons) = HeapRb::<CanFrame>::new(TX_RING).split();
     let (ev_tx, ev_rx) = sync_channel(RX_QUEUE);
     let (wfd, wstats, wevents) = (fd.clone(), stats.clone(), ev_tx.clone());
     std::thread::Builder::new()
@@ -278,7 +280,7 @@ fn caught(body: impl FnOnce()) -> bool {
 }
 
 /// Whether losing `f` loses supervision: an EMCY or a TPDO (statusword and position).
-fn is_critical(f: &Frame) -> bool {
+fn is_critical(f: &CanFrame) -> bool {
     let id = f.raw_id();
     !f.extended() && ((0x81..=0xFF).contains(&id) || (0x181..=0x1FF).contains(&id))
 }
@@ -289,7 +291,7 @@ fn is_critical(f: &Frame) -> bool {
 /// sees its frames refused as closed).
 fn writer(
     fd: Arc<OwnedFd>,
-    mut cons: HeapCons<Frame>,
+    mut cons: HeapCons<CanFrame>,
     stats: Arc<BusStats>,
     events: SyncSender<RxItem>,
 ) {
@@ -360,7 +362,7 @@ fn reader(
         let t_ns = clock.now_ns();
         for &b in &buf[..n] {
             match parser.push(b) {
-                Some(Ok(Line::Frame(frame))) => {
+                Some(Ok(Line::CanFrame(frame))) => {
                     stats.rx_frames.fetch_add(1, Ordering::Relaxed);
                     match events.try_send(Ok(BusEvent::Frame { t_ns, frame })) {
                         Ok(()) => {}
@@ -386,12 +388,12 @@ fn reader(
 }
 
 struct SlcanTx {
-    prod: HeapProd<Frame>,
+    prod: HeapProd<CanFrame>,
     stats: Arc<BusStats>,
 }
 
 impl CanTx for SlcanTx {
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         let r = if !self.prod.read_is_held() {
             Err(TxError::Closed)
         } else {
@@ -443,7 +445,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn line(f: &Frame) -> String {
+    fn line(f: &CanFrame) -> String {
         let mut b = [0u8; MAX_LINE];
         let n = encode_line(f, &mut b);
         String::from_utf8(b[..n].to_vec()).unwrap()
@@ -457,23 +459,23 @@ mod tests {
     #[test]
     fn encodes_all_four_kinds() {
         assert_eq!(
-            line(&Frame::data_frame(0x181, false, &[0x11, 0x22, 0xAB]).unwrap()),
+            line(&CanFrame::data_frame(0x181, false, &[0x11, 0x22, 0xAB]).unwrap()),
             "t18131122AB\r"
         );
         assert_eq!(
-            line(&Frame::data_frame(0x1234_5678, true, &[]).unwrap()),
+            line(&CanFrame::data_frame(0x1234_5678, true, &[]).unwrap()),
             "T123456780\r"
         );
         assert_eq!(
-            line(&Frame::remote_frame(0x701, false, 1).unwrap()),
+            line(&CanFrame::remote_frame(0x701, false, 1).unwrap()),
             "r7011\r"
         );
         assert_eq!(
-            line(&Frame::remote_frame(0x1F, true, 8).unwrap()),
+            line(&CanFrame::remote_frame(0x1F, true, 8).unwrap()),
             "R0000001F8\r"
         );
         assert_eq!(
-            line(&Frame::data_frame(0x1FFF_FFFF, true, &[0xFF; 8]).unwrap()).len(),
+            line(&CanFrame::data_frame(0x1FFF_FFFF, true, &[0xFF; 8]).unwrap()).len(),
             MAX_LINE
         );
         assert_eq!(bitrate_code(1_000_000), Some(8));
@@ -486,7 +488,7 @@ mod tests {
         let got = parse_all(
             b"t1813112233\r\x07\rz\rZ\rC\rS8\rO\rV1013\rT1234567820102\rr7000\rt0011AA1234\r",
         );
-        let f = |id, ext, d: &[u8]| Ok(Line::Frame(Frame::data_frame(id, ext, d).unwrap()));
+        let f = |id, ext, d: &[u8]| Ok(Line::CanFrame(CanFrame::data_frame(id, ext, d).unwrap()));
         assert_eq!(
             got,
             vec![
@@ -500,7 +502,9 @@ mod tests {
                 Ok(Line::Ignored),
                 Ok(Line::Ignored),
                 f(0x1234_5678, true, &[0x01, 0x02]),
-                Ok(Line::Frame(Frame::remote_frame(0x700, false, 0).unwrap())),
+                Ok(Line::CanFrame(
+                    CanFrame::remote_frame(0x700, false, 0).unwrap()
+                )),
                 f(0x001, false, &[0xAA]),
             ]
         );
@@ -531,7 +535,7 @@ mod tests {
         assert_eq!(got[0], Err(SlcanError::TooLong));
         assert_eq!(
             got[1],
-            Ok(Line::Frame(Frame::data_frame(1, false, &[]).unwrap()))
+            Ok(Line::CanFrame(CanFrame::data_frame(1, false, &[]).unwrap()))
         );
     }
 
@@ -539,10 +543,10 @@ mod tests {
         #[test]
         fn encode_parse_round_trip(id in 0u32..0x2000_0000, ext: bool, rtr: bool, data in proptest::collection::vec(any::<u8>(), 0..=8)) {
             let id = if ext { id } else { id & 0x7FF };
-            let f = if rtr { Frame::remote_frame(id, ext, data.len()).unwrap() } else { Frame::data_frame(id, ext, &data).unwrap() };
+            let f = if rtr { CanFrame::remote_frame(id, ext, data.len()).unwrap() } else { CanFrame::data_frame(id, ext, &data).unwrap() };
             let mut b = [0u8; MAX_LINE];
             let n = encode_line(&f, &mut b);
-            prop_assert_eq!(parse_line(&b[..n - 1]), Ok(Line::Frame(f)));
+            prop_assert_eq!(parse_line(&b[..n - 1]), Ok(Line::CanFrame(f)));
         }
 
         #[test]
@@ -557,8 +561,10 @@ mod tests {
         let path = nix::unistd::ttyname(&pty.slave).unwrap();
         let bus = open(&path, 500_000, crate::can::bus::monotonic_clock()).unwrap();
         let (mut tx, mut rx) = (bus.tx, bus.rx);
-        tx.try_send(&Frame::data_frame(0x601, false, &[0x40, 0x41, 0x60, 0, 0, 0, 0, 0]).unwrap())
-            .unwrap();
+        tx.try_send(
+            &CanFrame::data_frame(0x601, false, &[0x40, 0x41, 0x60, 0, 0, 0, 0, 0]).unwrap(),
+        )
+        .unwrap();
         let mut got = Vec::new();
         let mut buf = [0u8; 256];
         let want = b"C\rS6\rO\rt60184041600000000000\r";
@@ -583,7 +589,7 @@ mod tests {
         };
         assert_eq!(
             frame,
-            Frame::data_frame(0x581, false, &[0xAA, 0xBB, 0xCC, 0xDD]).unwrap()
+            CanFrame::data_frame(0x581, false, &[0xAA, 0xBB, 0xCC, 0xDD]).unwrap()
         );
         let t0 = std::time::Instant::now();
         while bus.stats.snapshot().adapter_nacks == 0 && t0.elapsed() < Duration::from_secs(5) {
@@ -598,19 +604,19 @@ mod tests {
 
     #[test]
     fn full_ring_is_counted_queue_full() {
-        let (prod, _cons) = HeapRb::<Frame>::new(4).split();
+        let (prod, _cons) = HeapRb::<CanFrame>::new(4).split();
         let stats = Arc::new(BusStats::default());
         let mut tx = SlcanTx {
             prod,
             stats: stats.clone(),
         };
         for _ in 0..4 {
-            tx.try_send(&Frame::EMPTY).unwrap();
+            tx.try_send(&CanFrame::EMPTY).unwrap();
         }
-        assert_eq!(tx.try_send(&Frame::EMPTY), Err(TxError::QueueFull));
+        assert_eq!(tx.try_send(&CanFrame::EMPTY), Err(TxError::QueueFull));
         assert_eq!(stats.snapshot().tx_queue_full, 1);
         drop(_cons);
-        assert_eq!(tx.try_send(&Frame::EMPTY), Err(TxError::Closed));
+        assert_eq!(tx.try_send(&CanFrame::EMPTY), Err(TxError::Closed));
     }
 
     #[test]

@@ -7,9 +7,9 @@
 use crate::can::bus::{
     Bus, BusError, BusEvent, BusStats, CanRx, CanTx, OpenError, RxError, TxError,
 };
-use crate::can::frame::{Frame, from_embedded};
+use crate::can::frame::{CanFrame, from_embedded};
 use crate::rt::clock::SharedClock;
-use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Socket, SocketOptions};
+use socketcan::{CanFrame as SocketCanFrame, CanSocket, EmbeddedFrame, Socket, SocketOptions};
 use std::os::fd::{AsRawFd, OwnedFd};
 use std::sync::Arc;
 use std::time::Duration;
@@ -71,14 +71,14 @@ fn tx_error(errno: i32) -> TxError {
 }
 
 impl CanTx for SocketCanTx {
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         if self.stats.is_bus_off() {
             return self.stats.count_tx(Err(TxError::BusOff));
         }
         let f = if frame.rtr() {
-            CanFrame::new_remote(embedded_can::Frame::id(frame), frame.len())
+            SocketCanFrame::new_remote(embedded_can::Frame::id(frame), frame.len())
         } else {
-            CanFrame::new(embedded_can::Frame::id(frame), frame.bytes())
+            SocketCanFrame::new(embedded_can::Frame::id(frame), frame.bytes())
         };
         let r = match f {
             Some(f) => self
@@ -122,7 +122,7 @@ impl CanRx for SocketCanRx {
         };
         let t_ns = self.clock.now_ns();
         match f {
-            CanFrame::Error(e) => {
+            SocketCanFrame::Error(e) => {
                 let error = BusError::from_error_frame(e.error_bits(), e.data());
                 self.stats.note_bus_error(error);
                 Ok(Some(BusEvent::Error { t_ns, error }))

@@ -709,7 +709,7 @@ pub struct CanFrameMsg {
 }
 
 impl CanFrameMsg {
-    pub fn of(t_ns: u64, f: &crate::can::frame::Frame, sent: bool) -> CanFrameMsg {
+    pub fn of(t_ns: u64, f: &crate::can::frame::CanFrame, sent: bool) -> CanFrameMsg {
         CanFrameMsg {
             t_ns,
             direction: if sent { "tx" } else { "rx" }.to_string(),

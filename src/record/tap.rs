@@ -22,7 +22,7 @@ use crossbeam_queue::ArrayQueue;
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 
-use crate::can::frame::Frame as CanFrame;
+use crate::can::frame::CanFrame;
 use crate::can::link::LinkTap;
 use crate::can::master::{FaultKind, FaultReport};
 use crate::dvrk::link::ArmState;

@@ -122,7 +122,7 @@ impl CameraConfig {
 
 /// One frame's fate: when it is captured, and whether the marker was detected.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Frame {
+pub struct CameraFrame {
     pub capture_ns: u64,
     pub detected: bool,
 }
@@ -145,11 +145,11 @@ impl CameraModel {
     }
 
     /// Frame `k` of a camera started at `start_ns`.
-    pub fn frame(&mut self, start_ns: u64, k: u64) -> Frame {
+    pub fn frame(&mut self, start_ns: u64, k: u64) -> CameraFrame {
         let nominal = start_ns + s_to_ns(k as f64 / self.cfg.fps);
         let jitter = (gaussian(&mut self.rng) * self.cfg.jitter_s * 1e9) as i64;
         let detected = self.rng.random::<f64>() >= self.cfg.drop_fraction;
-        Frame {
+        CameraFrame {
             capture_ns: nominal.saturating_add_signed(jitter),
             detected,
         }
@@ -261,7 +261,7 @@ mod tests {
     fn frames_keep_the_rate_and_drop_about_the_configured_fraction() {
         let cfg = CameraConfig::default();
         let mut m = CameraModel::new(&cfg);
-        let frames: Vec<Frame> = (0..15_000).map(|k| m.frame(1_000_000_000, k)).collect();
+        let frames: Vec<CameraFrame> = (0..15_000).map(|k| m.frame(1_000_000_000, k)).collect();
         let dropped = frames.iter().filter(|f| !f.detected).count() as f64 / frames.len() as f64;
         assert!((dropped - 0.1).abs() < 0.01, "{dropped}");
         let span = (frames.last().unwrap().capture_ns - frames[0].capture_ns) as f64 * 1e-9;

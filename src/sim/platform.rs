@@ -61,7 +61,7 @@ use crate::can::canopen::NmtState;
 use crate::can::cia402::State;
 use crate::can::config::{CspConfig, DriveLimits, ProfileKind, SimDriveConfig};
 use crate::can::cycle::{CycleEncoder, CycleFrames};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use crate::can::link::{LinkTap, tap_feedback};
 use crate::can::master::{
     Boot, BootError, Booted, CspCycle, FaultFlag, FaultKind, FaultReport, Monitor,
@@ -189,12 +189,12 @@ pub struct PlatformReport {
 
 /// The master's transmit queue: bounded like the sim backend's ring, drained by the bus.
 struct TxQueue {
-    frames: VecDeque<Frame>,
+    frames: VecDeque<CanFrame>,
     refused: u64,
 }
 
 impl CanTx for TxQueue {
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError> {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         if self.frames.len() >= TX_RING {
             self.refused += 1;
             return Err(TxError::QueueFull);
@@ -229,7 +229,7 @@ pub struct SimPlatform {
     broadcast_all: bool,
     queue: TxQueue,
     frames: CycleFrames,
-    replies: Vec<Frame>,
+    replies: Vec<CanFrame>,
     injections: Injections,
     /// The loop still runs (false once the controller stopped).
     running: bool,
@@ -284,7 +284,7 @@ struct BootRun {
     end_ns: u64,
     sent: u64,
     received: u64,
-    unread: VecDeque<Frame>,
+    unread: VecDeque<CanFrame>,
 }
 
 /// Runs [`Boot`] against `net` with steps at `t0_ns`, `t0_ns + BOOT_STEP_NS`, …, after
@@ -747,7 +747,7 @@ impl SimPlatform {
     /// drive consumes (every other drive ignores it, and the cycle's SYNC, delivered
     /// first, has already brought them all to this time). Everything else goes to every
     /// drive. This spares five of six drives the RPDOs of the others: a third of the cost.
-    fn route(&self, f: &Frame) -> Option<usize> {
+    fn route(&self, f: &CanFrame) -> Option<usize> {
         if self.broadcast_all || f.extended() || f.rtr() {
             return None;
         }

@@ -4,7 +4,7 @@
 
 #![allow(dead_code)] // each test crate uses a different subset
 
-use intersync::can::Frame;
+use intersync::can::CanFrame;
 use intersync::can::candump::parse_line;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -113,7 +113,7 @@ pub fn intersync(args: &[&str], limit: Duration) -> Run {
 }
 
 /// Every line of a candump log, parsed by the crate's reader: (epoch ns, frame).
-pub fn read_candump(path: &Path) -> Vec<(u64, Frame)> {
+pub fn read_candump(path: &Path) -> Vec<(u64, CanFrame)> {
     std::fs::read_to_string(path)
         .unwrap()
         .lines()
@@ -126,12 +126,12 @@ pub fn read_candump(path: &Path) -> Vec<(u64, Frame)> {
 }
 
 /// A standard-id frame's id (None for an extended one).
-pub fn std_id(f: &Frame) -> Option<u16> {
+pub fn std_id(f: &CanFrame) -> Option<u16> {
     (!f.extended()).then(|| f.raw_id() as u16)
 }
 
 /// (controlword, target) of an RPDO1 / (statusword, position) of a TPDO1.
-pub fn word_and_i32(f: &Frame) -> (u16, i32) {
+pub fn word_and_i32(f: &CanFrame) -> (u16, i32) {
     let d = f.bytes();
     assert_eq!(d.len(), 6, "PDO length: {f:?}");
     (

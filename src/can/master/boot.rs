@@ -8,7 +8,7 @@ use crate::can::canopen::{
 };
 use crate::can::cia402::{self, State, obj};
 use crate::can::config::{CspConfig, DriveLimits};
-use crate::can::frame::Frame;
+use crate::can::frame::CanFrame;
 use crate::rt::clock::{SharedClock, s_to_ns};
 use std::time::Duration;
 use thiserror::Error;
@@ -238,8 +238,8 @@ impl Boot {
     pub fn step(
         &mut self,
         now_ns: u64,
-        rx: Option<&Frame>,
-        out: &mut Vec<Frame>,
+        rx: Option<&CanFrame>,
+        out: &mut Vec<CanFrame>,
     ) -> Result<Option<Booted>, BootError> {
         loop {
             let Some(&op) = self.ops.get(self.pos) else {
@@ -265,7 +265,7 @@ impl Boot {
         &mut self,
         node: usize,
         now_ns: u64,
-        rx: Option<&Frame>,
+        rx: Option<&CanFrame>,
     ) -> Result<Option<SdoDone>, BootError> {
         if let Some(f) = rx
             && let Some(r) = self.clients[node].on_frame(f)
@@ -282,8 +282,8 @@ impl Boot {
         &mut self,
         op: Op,
         now_ns: u64,
-        rx: Option<&Frame>,
-        out: &mut Vec<Frame>,
+        rx: Option<&CanFrame>,
+        out: &mut Vec<CanFrame>,
     ) -> Result<(), BootError> {
         match op {
             Op::Nmt(cmd) => {
@@ -396,8 +396,8 @@ impl Boot {
         &mut self,
         node: usize,
         now_ns: u64,
-        rx: Option<&Frame>,
-        out: &mut Vec<Frame>,
+        rx: Option<&CanFrame>,
+        out: &mut Vec<CanFrame>,
     ) -> Result<(), BootError> {
         if !self.started {
             self.started = true;
@@ -464,7 +464,7 @@ pub fn boot(
 ) -> Result<Booted, BootError> {
     let mut b = Boot::new(cfg, cycle_ns, limits);
     let mut out = Vec::new();
-    let mut frame: Option<Frame> = None;
+    let mut frame: Option<CanFrame> = None;
     loop {
         out.clear();
         let r = b.step(clock.now_ns(), frame.as_ref(), &mut out)?;
@@ -504,7 +504,7 @@ mod tests {
     use crate::can::canopen::NmtState;
     use crate::can::cia402::State;
     use crate::can::config::CspConfig;
-    use crate::can::frame::Frame;
+    use crate::can::frame::CanFrame;
     use crate::can::master::test_support::*;
     use crate::can::sim_drive::{InjectedFault, SimNetwork};
 
@@ -598,7 +598,7 @@ mod tests {
         // the last boot-up starts the first SDO download: 0x6060 = 8 (CSP)
         assert_eq!(
             out.last(),
-            Some(&Frame::std(0x601, &[0x2F, 0x60, 0x60, 0, 8, 0, 0, 0]))
+            Some(&CanFrame::std(0x601, &[0x2F, 0x60, 0x60, 0, 8, 0, 0, 0]))
         );
         let e = b
             .step(

@@ -179,7 +179,7 @@ mod tests {
     use crate::can::cia402::State;
     use crate::can::config::CspConfig;
     use crate::can::cycle::{CycleEncoder, CycleFrames};
-    use crate::can::frame::Frame;
+    use crate::can::frame::CanFrame;
     use crate::can::master::test_support::*;
     use crate::can::master::{Booted, CspCycle, FaultFlag, FaultKind, Monitor};
     use std::sync::Arc;
@@ -278,7 +278,7 @@ mod tests {
     fn bus_off_and_full_queue_trip_after_consecutive_failed_cycles() {
         struct Refuse(TxError);
         impl CanTx for Refuse {
-            fn try_send(&mut self, _: &Frame) -> Result<(), TxError> {
+            fn try_send(&mut self, _: &CanFrame) -> Result<(), TxError> {
                 Err(self.0)
             }
         }

@@ -28,7 +28,7 @@ mod test_support {
     use crate::can::bus::BusEvent;
     use crate::can::config::{CspConfig, DriveLimits};
     use crate::can::cycle::{CycleEncoder, CycleFrames};
-    use crate::can::frame::Frame;
+    use crate::can::frame::CanFrame;
     use crate::can::sim_drive::{DriveParams, SimNetwork};
     use std::sync::Arc;
 
@@ -55,7 +55,7 @@ mod test_support {
     ) -> (Result<Booted, BootError>, u64) {
         let mut b = Boot::new(cfg, CYCLE, limits);
         let mut t = 0u64;
-        let mut pending: std::collections::VecDeque<Frame> = Default::default();
+        let mut pending: std::collections::VecDeque<CanFrame> = Default::default();
         let mut out = Vec::new();
         let mut replies = Vec::new();
         for _ in 0..200_000 {
