@@ -378,14 +378,16 @@ fn summary_lines(s: &RunSummary) -> String {
     ));
     let d = s.servo_delay;
     out.push_str(&format!(
-        "run: servo delay {:.3} s ({} from {} measured poses)\n",
+        "run: servo delay {:.3} s ({} from {} measured poses); tracking residual at the actions up to {:.2} mm, {} held on it\n",
         d.delay_s,
         if d.learned {
             "learned"
         } else {
             "the prior, not learned"
         },
-        d.samples
+        d.samples,
+        d.max_residual_mm,
+        d.tracking_holds
     ));
     out.push_str(&vision_lines(&s.vision));
     out.push_str(&dvrk_lines(&s.dvrk));
@@ -850,6 +852,10 @@ fn trial(
                 SyncEvent::StepDone { step, .. } => deferred.push_back(Deferred::StepDone(step)),
                 SyncEvent::GoalRefused { .. } => {
                     latch.raise(Source::Release, "an arm goal was refused");
+                    stopped = stopped.or_else(|| event.refusal_line());
+                }
+                SyncEvent::TrackingLost { .. } => {
+                    latch.raise(Source::Release, "the arm does not follow its set-points");
                     stopped = stopped.or_else(|| event.refusal_line());
                 }
                 SyncEvent::NoWindow { .. } if !no_window_said => {

@@ -84,6 +84,23 @@ pub enum SimFault {
     Silence,
 }
 
+/// `[dvrk.sim.servo_change]`: from `after_s` after the arm starts, `servo_cp` set-points
+/// take effect after `latency` (unset: unchanged), and with `follows = false` the arm accepts
+/// them (a running trajectory still stops) but stays where it is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoChange {
+    pub after_s: f64,
+    #[serde(default)]
+    pub latency: Option<LatencyConfig>,
+    #[serde(default = "follows")]
+    pub follows: bool,
+}
+
+fn follows() -> bool {
+    true
+}
+
 /// Distribution of the delay between a move command's arrival and the start of its motion.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "distribution", rename_all = "snake_case", deny_unknown_fields)]
@@ -188,6 +205,9 @@ pub struct SimArmConfig {
     /// they were sent (a later one never overtakes an earlier one). The default is `latency`'s:
     /// the paper streamed its tracking corrections through the same command path.
     pub servo_latency: LatencyConfig,
+    /// A change of the `servo_cp` path injected mid-run (none by default): a new latency,
+    /// or an arm that no longer follows its set-points.
+    pub servo_change: Option<ServoChange>,
     /// Fault injected `fault_after_s` after start (`none`: never).
     pub fault: SimFault,
     pub fault_after_s: f64,
@@ -228,6 +248,7 @@ impl Default for SimArmConfig {
                 min_s: 0.05,
                 max_s: 0.626,
             },
+            servo_change: None,
             fault: SimFault::None,
             fault_after_s: 0.0,
             state_encoding: StateEncoding::Name,
@@ -328,6 +349,18 @@ impl SimArmConfig {
         self.servo_latency
             .validate()
             .map_err(|(k, r)| (format!("servo_latency.{k}"), r))?;
+        if let Some(c) = &self.servo_change {
+            if !(c.after_s.is_finite() && (0.0..=1e6).contains(&c.after_s)) {
+                return Err((
+                    "servo_change.after_s".into(),
+                    format!("{} is outside [0, 1e6] s", c.after_s),
+                ));
+            }
+            if let Some(l) = &c.latency {
+                l.validate()
+                    .map_err(|(k, r)| (format!("servo_change.latency.{k}"), r))?;
+            }
+        }
         if !(0.0..=86_400.0).contains(&self.fault_after_s) {
             return Err((
                 "fault_after_s".into(),

@@ -67,7 +67,7 @@ pub mod snapshot;
 
 pub use client::{ArmClient, CounterReader, SendCounters, StateReader};
 pub use codec::{DecodeError, EncodeError, MAX_DATAGRAM};
-pub use config::{DvrkConfig, LatencyConfig, SimArmConfig, SimFault};
+pub use config::{DvrkConfig, LatencyConfig, ServoChange, SimArmConfig, SimFault};
 pub use error::{ArmError, ArmText, CommandFailure, LinkFault, StartError};
 pub use link::{ArmState, Completion, CompletionEvent, Goal, LinkChecks, LinkCounters};
 pub use message::{ArmMode, Command, CommandKind, Frame, OperatingState};

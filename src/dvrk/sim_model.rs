@@ -24,7 +24,9 @@
 //! Commands take effect after a seeded random latency, per kind, and always in the order they
 //! were received (one command path: a later command never overtakes an earlier one). A
 //! trajectory command that takes effect while another runs replaces it, from where the arm is
-//! (counted as superseded). Faults are injected by value or scheduled at a time.
+//! (counted as superseded). Faults are injected by value or scheduled at a time; so is a
+//! change of the `servo_cp` path (`servo_change`: a new latency for set-points received
+//! from then on, or an arm that takes set-points and no longer moves to them).
 //!
 //! Life of a model: [`SimArmModel::advance`] to the current time, repeatedly, until it
 //! returns `None` (each call stops at one transition, returned so the caller can report
@@ -371,6 +373,9 @@ pub struct SimArmModel {
     latency: LatencySampler,
     jaw_latency: LatencySampler,
     servo_latency: LatencySampler,
+    /// The injected change of the `servo_cp` path: from when, its latency, whether the arm
+    /// still follows.
+    servo_change: Option<(u64, Option<LatencySampler>, bool)>,
     t_ns: u64,
     joints: Joints,
     jaw: f64,
@@ -410,6 +415,14 @@ impl SimArmModel {
             latency: LatencySampler::new(cfg.latency, cfg.seed),
             jaw_latency: LatencySampler::new(cfg.jaw_latency, cfg.seed.wrapping_add(1)),
             servo_latency: LatencySampler::new(cfg.servo_latency, cfg.seed.wrapping_add(2)),
+            servo_change: cfg.servo_change.map(|c| {
+                (
+                    t0_ns.saturating_add(s_to_ns(c.after_s)),
+                    c.latency
+                        .map(|l| LatencySampler::new(l, cfg.seed.wrapping_add(3))),
+                    c.follows,
+                )
+            }),
             t_ns: t0_ns,
             joints,
             jaw: cfg.initial_jaw_rad,
@@ -589,7 +602,11 @@ impl SimArmModel {
             }
             Command::ServoCp(goal) => match Joints::solve(&goal, &self.limits) {
                 Ok(target) => {
-                    self.servo_target = Some(target);
+                    let ignored = self
+                        .servo_change
+                        .as_ref()
+                        .is_some_and(|&(from, _, follows)| at >= from && !follows);
+                    self.servo_target = (!ignored).then_some(target);
                     if self.stop_activity() {
                         self.counters.cancelled += 1;
                     }
@@ -667,7 +684,10 @@ impl SimArmModel {
         let delay = match cmd {
             Command::MoveCp(_) => self.latency.sample_ns(),
             Command::JawMoveJp(_) => self.jaw_latency.sample_ns(),
-            Command::ServoCp(_) => self.servo_latency.sample_ns(),
+            Command::ServoCp(_) => match &mut self.servo_change {
+                Some((from, Some(changed), _)) if t_ns >= *from => changed.sample_ns(),
+                _ => self.servo_latency.sample_ns(),
+            },
             Command::Hold => {
                 let changed = self.stop_motion();
                 return Ok(changed.then(|| self.transition(None)));

@@ -538,6 +538,24 @@ impl DecisionMsg {
                 reason: Some(format!("{reason:?}")),
                 ..Self::base("goal_refused", step, t_ns)
             },
+            SyncEvent::TrackingHeld {
+                step,
+                residual_m,
+                t_ns,
+            } => DecisionMsg {
+                miss_m: residual_m,
+                ..Self::base("tracking_held", step, t_ns)
+            },
+            SyncEvent::TrackingLost {
+                step,
+                residual_m,
+                t_ns,
+                ..
+            } => DecisionMsg {
+                miss_m: residual_m,
+                reason: e.refusal_line(),
+                ..Self::base("tracking_lost", step, t_ns)
+            },
             SyncEvent::NoWindow {
                 step,
                 since_ns,

@@ -57,6 +57,9 @@ pub enum Stopped {
     ArmFailure(String),
     /// The scheduler refused a goal (workspace box or maximum correction) before sending it.
     GoalRefused(String),
+    /// Full mode: the arm did not follow its `servo_cp` set-points (the tracking monitor's
+    /// hold timed out), so a cut would lead or trail the tissue.
+    NotTracking(String),
     /// The platform stopped on a drive fault (the CAN monitor's line).
     PlatformFault(String),
     /// The trial's time limit passed.
@@ -74,7 +77,7 @@ impl std::fmt::Display for Stopped {
                 "cut {increment} was {error_mm:.1} mm from the line: the scissors left the gauze"
             ),
             Stopped::ArmFailure(why) => write!(f, "arm: {why}"),
-            Stopped::GoalRefused(line) => write!(f, "{line}"),
+            Stopped::GoalRefused(line) | Stopped::NotTracking(line) => write!(f, "{line}"),
             Stopped::PlatformFault(line) => write!(f, "platform: {line}"),
             Stopped::TimeLimit => write!(f, "time limit reached"),
         }

@@ -608,6 +608,11 @@ pub fn run_trial_recorded(
                         stopped.get_or_insert(Stopped::GoalRefused(line));
                     }
                 }
+                SyncEvent::TrackingLost { .. } => {
+                    if let Some(line) = event.refusal_line() {
+                        stopped.get_or_insert(Stopped::NotTracking(line));
+                    }
+                }
                 SyncEvent::NoWindow { .. } if no_window.is_none() => {
                     no_window = event.no_window_line();
                 }

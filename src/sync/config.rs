@@ -211,6 +211,14 @@ pub struct ServoDelayConfig {
     /// A measured sample is informative when the set-points it is compared with (one per
     /// candidate delay) span at least this, m: without motion every delay fits alike.
     pub min_motion_m: f64,
+    /// The tracking monitor: full mode holds an action (the jaw stays open, tracking goes on)
+    /// while the measured pose is farther than this from the set-point stream delayed by the
+    /// delay in use (an RMS over `sync::servo_delay::TRACK_WINDOW_S`, the offset removed),
+    /// and re-learns the delay; 0 turns the monitor off. m.
+    pub track_tolerance_m: f64,
+    /// A hold on the tracking residual that lasts this long stops the task (the arm does not
+    /// follow its set-points), s.
+    pub track_timeout_s: f64,
 }
 
 impl Default for ServoDelayConfig {
@@ -222,6 +230,8 @@ impl Default for ServoDelayConfig {
             window_s: 5.0,
             min_samples: 50,
             min_motion_m: 0.001,
+            track_tolerance_m: 0.002,
+            track_timeout_s: 10.0,
         }
     }
 }
@@ -271,6 +281,18 @@ impl ServoDelayConfig {
             1_000_000,
         )?;
         within("servo_delay.min_motion_m", self.min_motion_m, 0.0, 0.1)?;
+        within(
+            "servo_delay.track_tolerance_m",
+            self.track_tolerance_m,
+            0.0,
+            0.1,
+        )?;
+        within(
+            "servo_delay.track_timeout_s",
+            self.track_timeout_s,
+            0.1,
+            3600.0,
+        )?;
         Ok(())
     }
 }

@@ -32,6 +32,16 @@
 //! against the set-points sent ([`ServoDelay`], fed by [`Scheduler::on_measured`]), with
 //! `servo_lookahead_s` as its prior; lead and settling follow the current estimate.
 //!
+//! The tracking monitor, full mode: when a step would act, the servo delay's tracking
+//! residual (the measured pose against the stream delayed by the delay in use,
+//! [`ServoDelay::tracking_residual_m`]) must be within `servo_delay.track_tolerance_m`;
+//! beyond it the jaw is not sent, the stream goes on, the delay is re-learned from fresh
+//! samples ([`SyncEvent::TrackingHeld`], once per hold; the jaw's lead is its own learned
+//! time plus the delay, so it follows), and the action goes once the
+//! residual is back inside (after a hold, only on a judged residual). A hold that lasts
+//! `track_timeout_s` halts the scheduler ([`SyncEvent::TrackingLost`]): the arm does not
+//! follow its set-points, and a cut would lead or trail the tissue.
+//!
 //! Bounds: every `move_cp` and `servo_cp` goal must lie in the workspace box and within
 //! `max_correction_m` of the step's target; otherwise it is refused before it is sent
 //! ([`SyncEvent::GoalRefused`], counted) and the scheduler halts.
@@ -202,6 +212,24 @@ pub enum SyncEvent {
         reason: GoalRefusal,
         t_ns: u64,
     },
+    /// Full mode held the action of `step`: the tracking residual was `residual_m` (`None`:
+    /// not yet judged again since an earlier hold), beyond `servo_delay.track_tolerance_m`.
+    /// Once per hold; the servo delay is re-learned.
+    TrackingHeld {
+        step: u64,
+        residual_m: Option<f64>,
+        t_ns: u64,
+    },
+    /// Full mode held the action of `step` on its tracking residual for `held_ns` without
+    /// it coming back within `tolerance_m`: the scheduler sends nothing more and whoever
+    /// drives the task stops it with [`SyncEvent::refusal_line`].
+    TrackingLost {
+        step: u64,
+        residual_m: Option<f64>,
+        tolerance_m: f64,
+        held_ns: u64,
+        t_ns: u64,
+    },
     /// The synchronised `step`, ready since `since_ns`, has found no window it could use for
     /// `no_window_report_s`; `reason` is the last one it was held back for (`None`: the
     /// forecast predicted no extremum ahead). Once per step.
@@ -223,8 +251,25 @@ pub enum GoalRefusal {
 }
 
 impl SyncEvent {
-    /// The one-line reason of a [`SyncEvent::GoalRefused`] (`None` for other events).
+    /// The one-line reason the scheduler halted: a [`SyncEvent::GoalRefused`] or a
+    /// [`SyncEvent::TrackingLost`] (`None` for other events).
     pub fn refusal_line(&self) -> Option<String> {
+        if let SyncEvent::TrackingLost {
+            step,
+            residual_m,
+            tolerance_m,
+            held_ns,
+            ..
+        } = *self
+        {
+            let residual =
+                residual_m.map_or("not judged".to_string(), |r| format!("{:.1} mm", r * 1e3));
+            return Some(format!(
+                "step {step}: the arm does not follow its servo_cp set-points: tracking residual {residual}, beyond sync.servo_delay.track_tolerance_m = {:.1} mm for {:.1} s",
+                tolerance_m * 1e3,
+                held_ns as f64 * 1e-9
+            ));
+        }
         let SyncEvent::GoalRefused {
             step,
             goal,
@@ -363,6 +408,8 @@ struct Active {
     /// The last reason the step was held back, and whether its lack of a window was reported.
     last_reason: Option<DeferReason>,
     reported: bool,
+    /// Full mode: since when the action is held on the tracking residual.
+    track_held_since: Option<u64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -402,7 +449,12 @@ pub struct Scheduler {
     action_tolerance_m: f64,
     workspace: [[f64; 3]; 2],
     max_correction_m: f64,
-    /// A goal was refused: nothing more is sent.
+    /// Full mode's tracking monitor: the tolerance (0: off), the longest hold, and whether
+    /// the last judgement was beyond it (then an unjudged residual holds too).
+    track_tolerance_m: f64,
+    track_timeout_ns: u64,
+    track_tripped: bool,
+    /// A goal was refused, or the arm lost its tracking: nothing more is sent.
     halted: bool,
     /// The refusal still to be reported by the current poll.
     refusal: Option<(GoalRefusal, [f64; 3], f64)>,
@@ -594,6 +646,9 @@ impl Scheduler {
             action_tolerance_m: cfg.action_tolerance_m,
             workspace: [cfg.workspace_min_m, cfg.workspace_max_m],
             max_correction_m: cfg.max_correction_m,
+            track_tolerance_m: cfg.servo_delay.track_tolerance_m,
+            track_timeout_ns: s_to_ns(cfg.servo_delay.track_timeout_s),
+            track_tripped: false,
             halted: false,
             refusal: None,
             slack_cache: None,
@@ -688,6 +743,7 @@ impl Scheduler {
             windows_missed: 0,
             last_reason: None,
             reported: false,
+            track_held_since: None,
         });
         self.pending = None;
         Ok(())
@@ -779,7 +835,7 @@ impl Scheduler {
         Decision::Send { cmd, due_ns, timed }
     }
 
-    /// Whether a goal was refused (nothing more is sent).
+    /// Whether a goal was refused or the arm lost its tracking (nothing more is sent).
     pub fn is_halted(&self) -> bool {
         self.halted
     }
@@ -1015,17 +1071,13 @@ impl Scheduler {
         self.send_move(goal, bin, now_ns, false, None)
     }
 
-    /// Full mode: how long a jaw command sent at the end of a servo stream takes to close,
-    /// as learned (the stream still in flight included), or before anything is learned, the
-    /// servo delay plus the jaw's prior.
+    /// Full mode: how long a jaw command sent at the end of a servo stream takes to close:
+    /// the servo delay (the set-points still in flight ahead of it) plus the jaw's own time,
+    /// learned net of that delay (its prior before), so that a delay that changes and is
+    /// learned again moves the lead at once.
     fn action_lead_ns(&self) -> u64 {
-        let bin = self.latency.jaw_bin();
-        let jaw = self.latency.predict_ns(bin);
-        if self.latency.is_learned(bin) {
-            jaw
-        } else {
-            jaw.saturating_add(self.servo_delay.delay_ns())
-        }
+        let jaw = self.latency.predict_ns(self.latency.jaw_bin());
+        jaw.saturating_add(self.servo_delay.delay_ns())
     }
 
     /// Full mode: how far ahead the set-points of `step` aim: the servo delay, or for a step
@@ -1066,7 +1118,15 @@ impl Scheduler {
         let Some(next) = a.servo_next_ns else {
             return Decision::Wait;
         };
-        if now_ns >= settled_ns {
+        let holding = now_ns >= settled_ns
+            && a.step.action_jaw_rad().is_some()
+            && self.tracking_hold(now_ns, events);
+        if self.halted {
+            return Decision::Wait;
+        }
+        // While held, the stream goes on at its ticks (the delay is re-learned from it).
+        let until = |t: u64| if holding { t } else { t.min(settled_ns) };
+        if now_ns >= settled_ns && !holding {
             if let Some(act) = self.active.as_mut() {
                 act.servo_next_ns = None;
                 act.phase = Phase::ActionReady {
@@ -1082,7 +1142,7 @@ impl Scheduler {
             return Decision::Wait;
         }
         if now_ns < next {
-            return Decision::WaitUntil(next.min(settled_ns));
+            return Decision::WaitUntil(until(next));
         }
         let goal = match self.usable(forecast, now_ns) {
             Ok(f) if arm_ready => self
@@ -1115,9 +1175,56 @@ impl Scheduler {
                 if let Some(a) = self.active.as_mut() {
                     a.servo_next_ns = Some(following);
                 }
-                Decision::WaitUntil(following.min(settled_ns))
+                Decision::WaitUntil(until(following))
             }
         }
+    }
+
+    /// Full mode, a step about to act: whether its action is held on the tracking residual
+    /// (see the module documentation). Starts a hold (re-learning the delay) and halts the
+    /// scheduler when one has lasted `track_timeout_s`.
+    fn tracking_hold(&mut self, now_ns: u64, events: &mut impl FnMut(SyncEvent)) -> bool {
+        if self.track_tolerance_m <= 0.0 {
+            return false;
+        }
+        let residual = self.servo_delay.tracking_residual_m(now_ns);
+        let beyond = residual.map_or(self.track_tripped, |r| r > self.track_tolerance_m);
+        let step = self.step_index;
+        let Some(a) = self.active.as_mut() else {
+            return false;
+        };
+        if !beyond {
+            if let Some(r) = residual {
+                self.servo_delay.judged(r);
+            }
+            self.track_tripped = false;
+            a.track_held_since = None;
+            return false;
+        }
+        self.track_tripped = true;
+        match a.track_held_since {
+            None => {
+                a.track_held_since = Some(now_ns);
+                self.servo_delay.relearn();
+                events(SyncEvent::TrackingHeld {
+                    step,
+                    residual_m: residual,
+                    t_ns: now_ns,
+                });
+            }
+            Some(since) if now_ns.saturating_sub(since) >= self.track_timeout_ns => {
+                self.halted = true;
+                events(SyncEvent::TrackingLost {
+                    step,
+                    residual_m: residual,
+                    tolerance_m: self.track_tolerance_m,
+                    held_ns: now_ns - since,
+                    t_ns: now_ns,
+                });
+            }
+            Some(_) => {}
+        }
+        true
     }
 
     /// The tissue point `target` carried by the motion predicted at `t_ns`.
@@ -1592,7 +1699,15 @@ impl Scheduler {
             return;
         }
         self.counters.completions += 1;
-        self.latency.record(bin, c.done_ns - c.sent_ns);
+        let mut duration = c.done_ns - c.sent_ns;
+        if self.mode == Mode::Full
+            && a.step.is_synchronised()
+            && matches!(a.phase, Phase::Acting { .. })
+        {
+            // The jaw's own time: it waited behind the stream's set-points still in flight.
+            duration = duration.saturating_sub(self.servo_delay.delay_ns());
+        }
+        self.latency.record(bin, duration);
         let step = self.step_index;
         events(SyncEvent::Completed {
             step,

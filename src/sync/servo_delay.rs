@@ -19,6 +19,15 @@
 //! [`CONTRAST`] of the measured pose's own variance (the stream explains the motion: an arm
 //! that does not follow its set-points is not fitted); until then, the configured prior. Pure: time is a parameter; the buffers are allocated in
 //! [`ServoDelay::new`] and never grow.
+//!
+//! The tracking monitor (SAFETY.md, *Arm goals*): one constant fitted over `window_s` cannot
+//! follow a delay that changes within seconds, and the prior stays in use for an arm that
+//! does not follow its set-points. So every informative sample is also judged against the
+//! delay in use: the residual m(t) − c(t − d̂), its slow mean (the offset) removed, as an RMS
+//! forgotten over [`TRACK_WINDOW_S`] ([`ServoDelay::tracking_residual_m`]). Full mode holds
+//! its action while that is beyond `track_tolerance_m` and asks for a fresh fit
+//! ([`ServoDelay::relearn`]: the sums restart, the value in use is kept until the new fit
+//! takes over).
 
 use super::config::{SERVO_SETPOINTS, ServoDelayConfig};
 use crate::rt::clock::{ns_to_s, s_to_ns};
@@ -28,6 +37,9 @@ pub const CANDIDATES: usize = 101;
 /// The best candidate's residual variance must be below this fraction of the measured
 /// pose's variance for the fit to be used.
 pub const CONTRAST: f64 = 0.25;
+/// Time constant of the tracking monitor's residual RMS, s: short enough that a change shows
+/// before the next cut, long enough that no single pose report decides.
+pub const TRACK_WINDOW_S: f64 = 0.5;
 
 /// One `measured_cp` as the release loop gets it: its arrival time and the tip position.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,6 +57,12 @@ pub struct ServoDelaySummary {
     pub learned: bool,
     /// Informative samples taken.
     pub samples: u64,
+    /// Full mode's tracking monitor: actions held because the residual was beyond
+    /// `track_tolerance_m` (once per hold), and the largest residual judged at an action, mm.
+    #[serde(default)]
+    pub tracking_holds: u64,
+    #[serde(default)]
+    pub max_residual_mm: f64,
 }
 
 /// The servo-delay learner. See the module documentation.
@@ -76,7 +94,17 @@ pub struct ServoDelay {
     /// c(t − d) of the sample being taken, per candidate (scratch).
     commanded: Box<[[f64; 3]]>,
     samples: u64,
+    /// Informative samples since the sums last restarted ([`ServoDelay::relearn`]).
+    fresh: u64,
     learned_ns: Option<u64>,
+    /// The tracking monitor: forgotten sum of the squared residual at the delay in use and
+    /// its weight, the samples since the last restart and the last one's time.
+    track_window_ns: f64,
+    track_sq: f64,
+    track_weight: f64,
+    track_last_ns: u64,
+    holds: u64,
+    max_residual_m: f64,
 }
 
 impl ServoDelay {
@@ -106,7 +134,14 @@ impl ServoDelay {
             last_sample_ns: 0,
             commanded: vec![[0.0; 3]; CANDIDATES].into_boxed_slice(),
             samples: 0,
+            fresh: 0,
             learned_ns: None,
+            track_window_ns: TRACK_WINDOW_S * 1e9,
+            track_sq: 0.0,
+            track_weight: 0.0,
+            track_last_ns: 0,
+            holds: 0,
+            max_residual_m: 0.0,
         }
     }
 
@@ -120,7 +155,45 @@ impl ServoDelay {
             delay_s: ns_to_s(self.delay_ns()),
             learned: self.learned_ns.is_some(),
             samples: self.samples,
+            tracking_holds: self.holds,
+            max_residual_mm: self.max_residual_m * 1e3,
         }
+    }
+
+    /// The tracking residual at `now_ns`, m: the RMS of the measured pose against the stream
+    /// delayed by the delay in use, its offset removed, over the last [`TRACK_WINDOW_S`].
+    /// `None` while it cannot be judged: fewer than `min_samples` informative samples since
+    /// the last restart, or none for four windows (the stream stood still: without motion a
+    /// delay error moves nothing).
+    pub fn tracking_residual_m(&self, now_ns: u64) -> Option<f64> {
+        let stale = now_ns.saturating_sub(self.track_last_ns) as f64 > 4.0 * self.track_window_ns;
+        (self.fresh >= self.min_samples && !stale && self.track_weight > 0.0)
+            .then(|| (self.track_sq / self.track_weight).sqrt())
+    }
+
+    /// An action was judged on `residual_m` (kept for the summary's largest).
+    pub fn judged(&mut self, residual_m: f64) {
+        self.max_residual_m = self.max_residual_m.max(residual_m);
+    }
+
+    /// An action is held on the residual: forget what was learned (the value in use is kept
+    /// until a fit of the new samples replaces it) and count the hold.
+    pub fn relearn(&mut self) {
+        self.holds += 1;
+        self.sum.fill([0.0; 3]);
+        self.sum_sq.fill(0.0);
+        self.measured_sum = [0.0; 3];
+        self.measured_sum_sq = 0.0;
+        self.weight = 0.0;
+        self.fresh = 0;
+        self.track_sq = 0.0;
+        self.track_weight = 0.0;
+    }
+
+    /// The grid candidate nearest `delay_ns`.
+    fn candidate_of(&self, delay_ns: u64) -> usize {
+        let k = delay_ns.saturating_sub(self.min_ns) as f64 / self.step_ns as f64;
+        (k.round() as usize).min(CANDIDATES - 1)
     }
 
     /// A `servo_cp` to `position` left at `t_ns`.
@@ -170,7 +243,7 @@ impl ServoDelay {
 
     /// Learns from one measured pose.
     pub fn on_measured(&mut self, m: MeasuredPose) {
-        if !self.learn || self.len == 0 || m.t_ns <= self.last_sample_ns {
+        if self.len == 0 || m.t_ns <= self.last_sample_ns {
             return;
         }
         if !m.position.iter().all(|v| v.is_finite()) {
@@ -223,7 +296,21 @@ impl ServoDelay {
             self.sum_sq[k] = self.sum_sq[k] * keep + e.iter().map(|v| v * v).sum::<f64>();
         }
         self.samples += 1;
-        if self.samples >= self.min_samples {
+        self.fresh += 1;
+        // The monitor: the residual at the delay in use, its offset (the slow mean) removed.
+        let k = self.candidate_of(self.delay_ns());
+        let r2: f64 = (0..3)
+            .map(|i| (m.position[i] - self.commanded[k][i] - self.sum[k][i] / self.weight).powi(2))
+            .sum();
+        let keep = if self.track_weight == 0.0 {
+            0.0
+        } else {
+            (-(m.t_ns.saturating_sub(self.track_last_ns) as f64) / self.track_window_ns).exp()
+        };
+        self.track_sq = self.track_sq * keep + r2;
+        self.track_weight = self.track_weight * keep + 1.0;
+        self.track_last_ns = m.t_ns;
+        if self.learn && self.fresh >= self.min_samples {
             self.refit();
         }
     }
@@ -403,6 +490,53 @@ mod tests {
             position: [9.0; 3],
         });
         assert_eq!(l.summary().samples, 0);
+    }
+
+    #[test]
+    fn a_delay_that_changes_shows_in_the_tracking_residual_and_is_learned_again() {
+        // 0.2 s, learned; then the arm lags 0.6 s: the residual at 0.2 s grows beyond 2 mm
+        // within a second, while the 5 s fit still says about 0.2 s; after a restart of the
+        // sums the new delay is fitted within a second and the residual falls back.
+        let cfg = ServoDelayConfig::default();
+        let mut l = ServoDelay::new(&cfg, 0.358, PERIOD_NS);
+        let start = 1_000_000_000u64;
+        let mut step = |l: &mut ServoDelay, i: u64, delay_ns: u64| {
+            let t = start + i * PERIOD_NS;
+            l.on_setpoint(t, path(t));
+            l.on_measured(MeasuredPose {
+                t_ns: t + 1,
+                position: path(t.saturating_sub(delay_ns).max(start)),
+            });
+            t + 1
+        };
+        let mut t = 0;
+        for i in 0..600 {
+            t = step(&mut l, i, 200_000_000);
+        }
+        let r = l.tracking_residual_m(t).unwrap();
+        assert!(r < 1e-4, "{r}");
+        for i in 600..700 {
+            t = step(&mut l, i, 600_000_000);
+        }
+        let r = l.tracking_residual_m(t).unwrap();
+        assert!(r > 0.002, "{r}");
+        assert!((l.summary().delay_s - 0.2).abs() < 0.1, "{:?}", l.summary());
+        l.relearn();
+        assert_eq!(
+            l.tracking_residual_m(t),
+            None,
+            "not judged right after a restart"
+        );
+        for i in 700..800 {
+            t = step(&mut l, i, 600_000_000);
+        }
+        let s = l.summary();
+        assert!(s.learned && (s.delay_s - 0.6).abs() < 0.01, "{s:?}");
+        assert_eq!(s.tracking_holds, 1);
+        let r = l.tracking_residual_m(t).unwrap();
+        assert!(r < 0.001, "{r}");
+        // No informative sample for four windows: nothing to judge.
+        assert_eq!(l.tracking_residual_m(t + 2_000_000_001), None);
     }
 
     #[test]

@@ -230,6 +230,7 @@ mod tests {
                     delay_s: 0.3 + c.param,
                     learned: c.mode == Mode::Full,
                     samples: 100,
+                    ..ServoDelaySummary::default()
                 };
                 vec![r]
             })
