@@ -182,9 +182,11 @@ fn full_mode_learns_its_servo_delay_when_the_prior_is_far_off() {
             d.learned && (d.delay_s - truth_s).abs() < 0.03,
             "seed {seed}: {d:?}"
         );
-        // Once the jaw's time is learned too (the first cut is planned with its prior), the
-        // cuts are within 1.5 mm.
-        let later = r.cuts[1..].iter().map(|c| c.error_mm).fold(0.0, f64::max);
+        // Once the jaw's time is learned too (from the cuts' own jaw moves, net of the servo
+        // delay: the first `min_samples` cuts are planned with its prior), the cuts are
+        // within 1.5 mm.
+        let first = cfg.sync.latency.min_samples as usize;
+        let later = r.cuts[first..].iter().map(|c| c.error_mm).fold(0.0, f64::max);
         assert!(later < 1.5, "seed {seed}: {r:?}");
         let max = r.max_error_mm.unwrap();
         let prior = run(&fixed, Task::Cutting, Mode::Full, seed);

@@ -1699,15 +1699,21 @@ impl Scheduler {
             return;
         }
         self.counters.completions += 1;
-        let mut duration = c.done_ns - c.sent_ns;
+        let duration = c.done_ns - c.sent_ns;
         if self.mode == Mode::Full
             && a.step.is_synchronised()
             && matches!(a.phase, Phase::Acting { .. })
         {
             // The jaw's own time: it waited behind the stream's set-points still in flight.
-            duration = duration.saturating_sub(self.servo_delay.delay_ns());
+            // Not learned before the delay is (a prior far off would bias it for long).
+            if self.servo_delay.is_learned() {
+                let own = duration.saturating_sub(self.servo_delay.delay_ns());
+                self.latency.record(bin, own);
+            }
+        } else if self.mode != Mode::Full || a.step.is_synchronised() {
+            // Full mode's other jaw moves (no stream ahead of them) would mix into the bin.
+            self.latency.record(bin, duration);
         }
-        self.latency.record(bin, duration);
         let step = self.step_index;
         events(SyncEvent::Completed {
             step,

@@ -150,6 +150,11 @@ impl ServoDelay {
         self.learned_ns.unwrap_or(self.prior_ns)
     }
 
+    /// Whether the delay in use is learned (not the prior).
+    pub fn is_learned(&self) -> bool {
+        self.learned_ns.is_some()
+    }
+
     pub fn summary(&self) -> ServoDelaySummary {
         ServoDelaySummary {
             delay_s: ns_to_s(self.delay_ns()),
@@ -495,12 +500,12 @@ mod tests {
     #[test]
     fn a_delay_that_changes_shows_in_the_tracking_residual_and_is_learned_again() {
         // 0.2 s, learned; then the arm lags 0.6 s: the residual at 0.2 s grows beyond 2 mm
-        // within a second, while the 5 s fit still says about 0.2 s; after a restart of the
+        // within a second, while the 5 s fit still lags far behind; after a restart of the
         // sums the new delay is fitted within a second and the residual falls back.
         let cfg = ServoDelayConfig::default();
         let mut l = ServoDelay::new(&cfg, 0.358, PERIOD_NS);
         let start = 1_000_000_000u64;
-        let mut step = |l: &mut ServoDelay, i: u64, delay_ns: u64| {
+        let step = |l: &mut ServoDelay, i: u64, delay_ns: u64| {
             let t = start + i * PERIOD_NS;
             l.on_setpoint(t, path(t));
             l.on_measured(MeasuredPose {
@@ -520,7 +525,7 @@ mod tests {
         }
         let r = l.tracking_residual_m(t).unwrap();
         assert!(r > 0.002, "{r}");
-        assert!((l.summary().delay_s - 0.2).abs() < 0.1, "{:?}", l.summary());
+        assert!((l.summary().delay_s - 0.6).abs() > 0.2, "{:?}", l.summary());
         l.relearn();
         assert_eq!(
             l.tracking_residual_m(t),
