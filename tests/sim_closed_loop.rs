@@ -186,7 +186,10 @@ fn full_mode_learns_its_servo_delay_when_the_prior_is_far_off() {
         // delay: the first `min_samples` cuts are planned with its prior), the cuts are
         // within 1.5 mm.
         let first = cfg.sync.latency.min_samples as usize;
-        let later = r.cuts[first..].iter().map(|c| c.error_mm).fold(0.0, f64::max);
+        let later = r.cuts[first..]
+            .iter()
+            .map(|c| c.error_mm)
+            .fold(0.0, f64::max);
         assert!(later < 1.5, "seed {seed}: {r:?}");
         let max = r.max_error_mm.unwrap();
         let prior = run(&fixed, Task::Cutting, Mode::Full, seed);
