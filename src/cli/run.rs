@@ -256,14 +256,16 @@ fn summary_lines(s: &RunSummary) -> String {
     ));
     let d = s.servo_delay;
     out.push_str(&format!(
-        "run: servo delay {:.3} s ({} from {} measured poses)\n",
+        "run: servo delay {:.3} s ({} from {} measured poses); tracking residual at the actions up to {:.2} mm, {} held on it\n",
         d.delay_s,
         if d.learned {
             "learned"
         } else {
             "the prior, not learned"
         },
-        d.samples
+        d.samples,
+        d.max_residual_mm,
+        d.tracking_holds
     ));
     out.push_str(&vision_lines(&s.vision));
     out.push_str(&dvrk_lines(&s.dvrk));

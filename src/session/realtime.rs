@@ -465,6 +465,9 @@ pub fn trial(
                 SyncEvent::GoalRefused { .. } => {
                     latch.raise(Source::Release, "an arm goal was refused");
                 }
+                SyncEvent::TrackingLost { .. } => {
+                    latch.raise(Source::Release, "the arm does not follow its set-points");
+                }
                 _ => {}
             }
             if let Some(line) = supervisor.on_event(&event) {

@@ -209,6 +209,11 @@ impl Supervisor {
                     self.stop(Stopped::GoalRefused(line));
                 }
             }
+            SyncEvent::TrackingLost { .. } => {
+                if let Some(line) = event.refusal_line() {
+                    self.stop(Stopped::NotTracking(line));
+                }
+            }
             SyncEvent::NoWindow { .. } if self.no_window.is_none() => {
                 self.no_window = event.no_window_line();
                 return self.no_window.as_deref();
