@@ -7,13 +7,13 @@ use intersync::dvrk::codec::{
 };
 use intersync::dvrk::link::{Handled, LinkCore};
 use intersync::dvrk::{
-    ArmMode, Command, CommandKind, DecodeError, EncodeError, Frame, MAX_DATAGRAM, OperatingState,
+    ArmMode, ArmPose, Command, CommandKind, DecodeError, EncodeError, MAX_DATAGRAM, OperatingState,
 };
 use std::net::SocketAddr;
 
-fn rotated(angle: f64, translation: [f64; 3]) -> Frame {
+fn rotated(angle: f64, translation: [f64; 3]) -> ArmPose {
     let (s, c) = angle.sin_cos();
-    Frame {
+    ArmPose {
         rotation: [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
         translation,
     }
@@ -21,7 +21,7 @@ fn rotated(angle: f64, translation: [f64; 3]) -> Frame {
 
 /// serde_json's default float parser may be 1 ulp off the shortest-repr text (exact only
 /// with its `float_roundtrip` feature), so decoded values are compared to 1e-15 relative.
-fn same_frame(a: &Frame, b: &Frame) -> bool {
+fn same_frame(a: &ArmPose, b: &ArmPose) -> bool {
     let close = |x: f64, y: f64| (x - y).abs() <= 1e-15 * x.abs().max(1.0);
     a.rotation
         .iter()
@@ -267,7 +267,7 @@ fn the_largest_messages_stay_under_one_kibibyte() {
     // Values whose shortest representation is longest (17 significant digits, exponent).
     let v = -0.123_456_789_012_345_67e-300;
     let (s, c) = (1.0f64 / 3.0).sin_cos();
-    let worst = Frame {
+    let worst = ArmPose {
         rotation: [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
         translation: [v, v, v],
     };

@@ -61,7 +61,7 @@ fn message_events_decode_and_an_error_fails_the_move_with_the_arms_text() {
         let h = core.on_datagram(&fixture(f), src, (i as u64 + 1) * 1_000_000);
         assert_eq!(h, Handled::Accepted(None), "{f}");
     }
-    let goal = intersync::dvrk::Frame::from_translation([0.3, 0.0, 0.0]);
+    let goal = intersync::dvrk::ArmPose::from_translation([0.3, 0.0, 0.0]);
     core.on_sent(intersync::dvrk::link::SentUpdate::Sent(
         intersync::dvrk::link::Sent::of(&intersync::dvrk::Command::MoveCp(goal), 9, 5_000_000),
     ));

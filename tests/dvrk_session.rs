@@ -4,7 +4,7 @@
 
 use intersync::dvrk::codec::decode_reports;
 use intersync::dvrk::{
-    self, ArmError, CommandKind, CompletionEvent, DvrkConfig, DvrkLink, Frame, LatencyConfig,
+    self, ArmError, ArmPose, CommandKind, CompletionEvent, DvrkConfig, DvrkLink, LatencyConfig,
     SimArmConfig, SimFault, move_duration_s,
 };
 use intersync::rt::clock::{Clock, MonotonicClock};
@@ -60,7 +60,7 @@ fn wait_until(what: &str, timeout_ns: u64, mut cond: impl FnMut() -> bool) {
     }
 }
 
-fn offset(f: &Frame, dx: f64) -> Frame {
+fn offset(f: &ArmPose, dx: f64) -> ArmPose {
     let mut g = *f;
     g.translation[0] += dx;
     g

@@ -20,7 +20,7 @@ use super::link::{
     ARM_STATE_WORDS, ArmState, CompletionEvent, Handled, LinkChecks, LinkCore, LinkCounters,
     SENT_WORDS, Sent, SentUpdate, SharedLinkCounters, health,
 };
-use super::message::{Command, CommandKind, Frame};
+use super::message::{ArmPose, Command, CommandKind};
 use super::snapshot::shared_counters;
 use crate::rt::clock::s_to_ns;
 use crate::seqlock::{SeqReader, SeqWriter, seqlock};
@@ -375,12 +375,12 @@ impl ArmClient {
     }
 
     /// `move_cp` to `goal`.
-    pub fn move_cp(&mut self, goal: &Frame, now_ns: u64) -> Result<u64, ArmError> {
+    pub fn move_cp(&mut self, goal: &ArmPose, now_ns: u64) -> Result<u64, ArmError> {
         self.send(&Command::MoveCp(*goal), now_ns)
     }
 
     /// `servo_cp` to `goal` (untracked: no completion).
-    pub fn servo_cp(&mut self, goal: &Frame, now_ns: u64) -> Result<u64, ArmError> {
+    pub fn servo_cp(&mut self, goal: &ArmPose, now_ns: u64) -> Result<u64, ArmError> {
         self.send(&Command::ServoCp(*goal), now_ns)
     }
 

@@ -22,7 +22,7 @@
 
 use super::error::ArmText;
 use super::message::{
-    ArmMode, Command, CommandKind, Frame, OperatingState, RECEIVE_ROTATION_TOLERANCE,
+    ArmMode, ArmPose, Command, CommandKind, OperatingState, RECEIVE_ROTATION_TOLERANCE,
     SEND_ROTATION_TOLERANCE,
 };
 use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, Visitor};
@@ -110,7 +110,7 @@ pub enum DecodeError {
 /// The reports one datagram carried.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Reports {
-    pub measured_cp: Option<Frame>,
+    pub measured_cp: Option<ArmPose>,
     pub operating_state: Option<OperatingState>,
     pub jaw_position_rad: Option<f64>,
     /// The arm's `error` event text.
@@ -165,7 +165,7 @@ impl Write for SliceWriter<'_> {
 #[derive(Serialize)]
 struct GoalFrame<'a> {
     #[serde(rename = "Goal")]
-    goal: &'a Frame,
+    goal: &'a ArmPose,
 }
 
 #[derive(Serialize)]
@@ -203,7 +203,7 @@ fn write_json<T: Serialize>(value: &T, buf: &mut [u8; MAX_DATAGRAM]) -> Result<u
     Ok(w.len())
 }
 
-fn check_goal(kind: CommandKind, goal: &Frame) -> Result<(), EncodeError> {
+fn check_goal(kind: CommandKind, goal: &ArmPose) -> Result<(), EncodeError> {
     if !goal.is_finite() {
         return Err(EncodeError::NotFinite { kind });
     }
@@ -256,7 +256,7 @@ fn default_valid() -> bool {
 #[derive(Deserialize)]
 struct MeasuredCpIn {
     #[serde(rename = "Position")]
-    position: Frame,
+    position: ArmPose,
     #[serde(rename = "Valid", default = "default_valid")]
     valid: bool,
 }
@@ -555,7 +555,7 @@ pub fn decode_reports(bytes: &[u8]) -> Result<Reports, DecodeError> {
 #[derive(Deserialize)]
 struct GoalFrameIn {
     #[serde(rename = "Goal")]
-    goal: Frame,
+    goal: ArmPose,
 }
 
 #[derive(Deserialize)]
@@ -657,7 +657,7 @@ struct MeasuredCpOut<'a> {
     #[serde(rename = "MovingFrame")]
     moving_frame: &'a str,
     #[serde(rename = "Position")]
-    position: &'a Frame,
+    position: &'a ArmPose,
     #[serde(rename = "ReferenceFrame")]
     reference_frame: ReferenceFrame<'a>,
     #[serde(rename = "Timestamp")]
@@ -758,7 +758,7 @@ fn check_arm_name(arm: &str) -> Result<(), EncodeError> {
 /// `{"measured_cp": …}` as the streamer sends it; `timestamp_s` is the arm's own clock.
 pub fn encode_measured_cp(
     arm: &str,
-    pose: &Frame,
+    pose: &ArmPose,
     timestamp_s: f64,
     buf: &mut [u8; MAX_DATAGRAM],
 ) -> Result<usize, EncodeError> {

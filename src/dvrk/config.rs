@@ -323,8 +323,8 @@ impl SimArmConfig {
             }
         }
         if super::sim_model::move_duration_s(
-            &super::message::Frame::from_translation(self.initial_translation_m),
-            &super::message::Frame::from_translation(self.initial_translation_m),
+            &super::message::ArmPose::from_translation(self.initial_translation_m),
+            &super::message::ArmPose::from_translation(self.initial_translation_m),
             &super::sim_model::JointLimits::from_config(self),
         )
         .is_err()

@@ -34,7 +34,7 @@
 use super::codec::{DecodeError, decode_reports};
 use super::config::DvrkConfig;
 use super::error::{ARM_TEXT_MAX, ArmError, ArmText, CommandFailure, LinkFault};
-use super::message::{ArmMode, Command, CommandKind, Frame, OperatingState};
+use super::message::{ArmMode, ArmPose, Command, CommandKind, OperatingState};
 use super::snapshot::shared_counters;
 use crate::rt::clock::{ns_to_s, s_to_ns};
 use std::net::{IpAddr, SocketAddr};
@@ -43,7 +43,7 @@ use std::net::{IpAddr, SocketAddr};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmState {
     /// Last accepted `measured_cp`.
-    pub pose: Frame,
+    pub pose: ArmPose,
     pub pose_ns: u64,
     /// Last `operating_state`.
     pub operating: OperatingState,
@@ -64,7 +64,7 @@ pub const ARM_STATE_WORDS: usize = 21 + TEXT_WORDS;
 impl Default for ArmState {
     fn default() -> Self {
         ArmState {
-            pose: Frame::from_translation([0.0; 3]),
+            pose: ArmPose::from_translation([0.0; 3]),
             pose_ns: 0,
             operating: OperatingState {
                 mode: ArmMode::Undefined,
@@ -155,7 +155,7 @@ impl ArmState {
     pub(crate) fn from_words(w: &[u64; ARM_STATE_WORDS]) -> ArmState {
         let f = |i: usize| f64::from_bits(w[i]);
         ArmState {
-            pose: Frame {
+            pose: ArmPose {
                 rotation: [[f(0), f(1), f(2)], [f(3), f(4), f(5)], [f(6), f(7), f(8)]],
                 translation: [f(9), f(10), f(11)],
             },
@@ -563,7 +563,7 @@ impl LinkCore {
     }
 
     /// Take `pose` unless it is implausible (then the fault, and the pose is not taken).
-    fn on_pose(&mut self, pose: Frame, t_ns: u64) -> Option<LinkFault> {
+    fn on_pose(&mut self, pose: ArmPose, t_ns: u64) -> Option<LinkFault> {
         let c = &self.checks;
         let r = distance(&pose.translation, &[0.0; 3]);
         if r > c.pose_bound_m {
@@ -745,8 +745,8 @@ mod tests {
 
     fn sent(id: u64, kind: CommandKind, t: u64) -> SentUpdate {
         let cmd = match kind {
-            CommandKind::MoveCp => Command::MoveCp(Frame::from_translation(HOME)),
-            CommandKind::ServoCp => Command::ServoCp(Frame::from_translation(HOME)),
+            CommandKind::MoveCp => Command::MoveCp(ArmPose::from_translation(HOME)),
+            CommandKind::ServoCp => Command::ServoCp(ArmPose::from_translation(HOME)),
             CommandKind::JawMoveJp => Command::JawMoveJp(0.0),
             CommandKind::Hold => Command::Hold,
         };
@@ -755,7 +755,7 @@ mod tests {
 
     fn pose_datagram(t: [f64; 3]) -> Vec<u8> {
         let mut buf = [0u8; MAX_DATAGRAM];
-        let n = encode_measured_cp("PSM1", &Frame::from_translation(t), 1.0, &mut buf).unwrap();
+        let n = encode_measured_cp("PSM1", &ArmPose::from_translation(t), 1.0, &mut buf).unwrap();
         buf[..n].to_vec()
     }
 
@@ -881,7 +881,7 @@ mod tests {
     fn a_busy_flap_away_from_the_goal_completes_nothing() {
         let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
         let goal = [0.02, 0.0, -0.12];
-        let cmd = Command::MoveCp(Frame::from_translation(goal));
+        let cmd = Command::MoveCp(ArmPose::from_translation(goal));
         accepted(core.on_datagram(&pose_datagram(HOME), SRC, 50_000_000));
         core.on_sent(SentUpdate::Sent(Sent::of(&cmd, 1, 100_000_000)));
         assert_eq!(feed(&mut core, true, 200_000_000), None);

@@ -11,7 +11,7 @@ use std::fmt;
 /// A Cartesian pose as the streamer serialises a cisst `vctFrm3`: a row-major 3×3 rotation
 /// matrix and a translation in metres, both in the arm's base (reference) frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Frame {
+pub struct ArmPose {
     #[serde(rename = "Rotation")]
     pub rotation: [[f64; 3]; 3],
     #[serde(rename = "Translation")]
@@ -24,10 +24,10 @@ pub const SEND_ROTATION_TOLERANCE: f64 = 1e-6;
 /// run its own re-orthonormalisation on a longer cycle).
 pub const RECEIVE_ROTATION_TOLERANCE: f64 = 1e-4;
 
-impl Frame {
+impl ArmPose {
     /// The identity rotation at `translation`.
-    pub fn from_translation(translation: [f64; 3]) -> Frame {
-        Frame {
+    pub fn from_translation(translation: [f64; 3]) -> ArmPose {
+        ArmPose {
             rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             translation,
         }
@@ -64,9 +64,9 @@ impl Frame {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Command {
     /// Plan and execute a trajectory to the goal; the arm is busy until it arrives.
-    MoveCp(Frame),
+    MoveCp(ArmPose),
     /// Track this set-point now (streamed, no trajectory, never busy).
-    ServoCp(Frame),
+    ServoCp(ArmPose),
     /// Move the jaw to this opening angle in rad (a trajectory; busy until it arrives).
     JawMoveJp(f64),
     /// Stop where the arm is (a void command: the payload is ignored).
@@ -221,7 +221,7 @@ mod tests {
 
     #[test]
     fn rotation_check_rejects_scaled_reflected_and_nan_matrices() {
-        let mut f = Frame::from_translation([0.0, 0.0, -0.1]);
+        let mut f = ArmPose::from_translation([0.0, 0.0, -0.1]);
         assert!(f.is_rotation(SEND_ROTATION_TOLERANCE));
         let (s, c) = (0.3f64.sin(), 0.3f64.cos());
         f.rotation = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]];

@@ -70,7 +70,7 @@ pub use codec::{DecodeError, EncodeError, MAX_DATAGRAM};
 pub use config::{DvrkConfig, LatencyConfig, ServoChange, SimArmConfig, SimFault};
 pub use error::{ArmError, ArmText, CommandFailure, LinkFault, StartError};
 pub use link::{ArmState, Completion, CompletionEvent, Goal, LinkChecks, LinkCounters};
-pub use message::{ArmMode, Command, CommandKind, Frame, OperatingState};
+pub use message::{ArmMode, ArmPose, Command, CommandKind, OperatingState};
 pub use sim::{SimArmHandle, SimCounters};
 pub use sim_model::{JointLimits, SimArmModel, move_duration_s};
 

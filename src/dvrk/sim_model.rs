@@ -33,7 +33,7 @@
 //! it), then [`SimArmModel::command`] any command received at that time. No I/O, no clock.
 
 use super::config::{LatencyConfig, SimArmConfig, SimFault};
-use super::message::{ArmMode, Command, Frame, OperatingState};
+use super::message::{ArmMode, ArmPose, Command, OperatingState};
 use crate::rt::clock::{ns_to_s, s_to_ns};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
@@ -173,7 +173,7 @@ struct Joints {
     r: UnitQuaternion<f64>,
 }
 
-fn rotation_of(f: &Frame) -> UnitQuaternion<f64> {
+fn rotation_of(f: &ArmPose) -> UnitQuaternion<f64> {
     let r = &f.rotation;
     let m = Matrix3::new(
         r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
@@ -183,18 +183,18 @@ fn rotation_of(f: &Frame) -> UnitQuaternion<f64> {
 
 impl Joints {
     /// The joint solution of `goal`.
-    fn solve(goal: &Frame, lim: &JointLimits) -> Result<Joints, &'static str> {
+    fn solve(goal: &ArmPose, lim: &JointLimits) -> Result<Joints, &'static str> {
         Ok(Joints {
             q: inverse(&Vector3::from(goal.translation), lim)?,
             r: rotation_of(goal),
         })
     }
 
-    fn frame(&self) -> Frame {
+    fn frame(&self) -> ArmPose {
         let m = self.r.to_rotation_matrix();
         let m = m.matrix();
         let p = forward(&self.q);
-        Frame {
+        ArmPose {
             rotation: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)])),
             translation: [p.x, p.y, p.z],
         }
@@ -263,8 +263,8 @@ impl JointMove {
 /// Duration in s of a `move_cp` from `from` to `to` under `limits` (excluding latency);
 /// `Err` with the arm's text when either pose is out of reach.
 pub fn move_duration_s(
-    from: &Frame,
-    to: &Frame,
+    from: &ArmPose,
+    to: &ArmPose,
     limits: &JointLimits,
 ) -> Result<f64, &'static str> {
     let plan = JointMove::plan(
@@ -399,7 +399,7 @@ impl SimArmModel {
         let scheduled_fault = (cfg.fault != SimFault::None)
             .then(|| (cfg.fault, t0_ns.saturating_add(s_to_ns(cfg.fault_after_s))));
         let limits = JointLimits::from_config(cfg);
-        let start = Frame::from_translation(cfg.initial_translation_m);
+        let start = ArmPose::from_translation(cfg.initial_translation_m);
         // A validated configuration starts in reach; the fallback keeps the model total.
         let joints = Joints::solve(&start, &limits).unwrap_or(Joints {
             q: [0.0, 0.0, limits.insertion_m[0]],
@@ -445,7 +445,7 @@ impl SimArmModel {
         self.t_ns
     }
 
-    pub fn measured_cp(&self) -> Frame {
+    pub fn measured_cp(&self) -> ArmPose {
         self.joints.frame()
     }
 
@@ -748,7 +748,7 @@ mod tests {
         std::iter::from_fn(|| m.advance(t)).collect()
     }
 
-    fn shifted(f: &Frame, d: [f64; 3]) -> Frame {
+    fn shifted(f: &ArmPose, d: [f64; 3]) -> ArmPose {
         let mut g = *f;
         for (t, d) in g.translation.iter_mut().zip(d) {
             *t += d;

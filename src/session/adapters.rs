@@ -6,7 +6,7 @@ use ringbuf::traits::{Consumer, Producer};
 use ringbuf::{HeapCons, HeapProd};
 
 use crate::dvrk::{
-    ArmClient, ArmError, ArmState, Command, CommandFailure, CompletionEvent, Frame, StateReader,
+    ArmClient, ArmError, ArmPose, ArmState, Command, CommandFailure, CompletionEvent, StateReader,
 };
 use crate::estimator::Estimate;
 use crate::estimator::service::EstimateReader;
@@ -23,7 +23,7 @@ pub struct DvrkPort {
 impl ArmPort for DvrkPort {
     fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
         let now = MonotonicClock.now_ns();
-        let frame = |goal: [f64; 3]| Frame {
+        let frame = |goal: [f64; 3]| ArmPose {
             rotation: self.rotation,
             translation: goal,
         };

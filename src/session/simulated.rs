@@ -46,7 +46,7 @@ use crate::dvrk::codec::{encode_jaw_measured_js, encode_measured_cp, encode_oper
 use crate::dvrk::link::{LinkCore, Sent, SentUpdate, health};
 use crate::dvrk::sim_model::Transition;
 use crate::dvrk::{
-    ArmError, Command, CommandFailure, CommandKind, CompletionEvent, EncodeError, Frame,
+    ArmError, ArmPose, Command, CommandFailure, CommandKind, CompletionEvent, EncodeError,
     MAX_DATAGRAM, SimArmModel,
 };
 use crate::estimator::{Estimate, Estimator, PushError};
@@ -245,7 +245,7 @@ impl SimArm {
 
     /// What `ArmClient::send_as` does, with the datagram reaching the arm at once.
     fn send(&mut self, cmd: &ArmCommand, now_ns: u64) -> Result<(), ArmSendError> {
-        let frame = |goal: [f64; 3]| Frame {
+        let frame = |goal: [f64; 3]| ArmPose {
             rotation: self.rotation,
             translation: goal,
         };
@@ -436,7 +436,7 @@ pub fn run_trial_recorded(
         period_ns: s_to_ns(1.0 / arm_cfg.rate_hz).max(1),
         next_report_ns: START_NS,
         link_timeout_ns: s_to_ns(cfg.dvrk.link_timeout_s),
-        rotation: Frame::from_translation([0.0; 3]).rotation,
+        rotation: ArmPose::from_translation([0.0; 3]).rotation,
         next_id: 1,
         buf: [0u8; MAX_DATAGRAM],
         completions: completion_tx,
