@@ -252,6 +252,49 @@ fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
 }
 
 #[test]
+fn a_pipeline_only_sim_recording_leaves_the_platform_out_and_still_replays() {
+    let dir = temp("sim-rec-pipeline");
+    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .args([
+            "sim",
+            "cutting",
+            "--trials",
+            "1",
+            "--record-pipeline-only",
+            "--record",
+        ])
+        .arg(&dir)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let path = dir.join("cutting-intermittent-1.mcap");
+    let all = messages(&path);
+    for channel in [
+        channels::SETPOINT,
+        channels::CAN_FRAME,
+        channels::FEEDBACK,
+        channels::SAFETY,
+    ] {
+        assert!(!all.contains_key(channel), "{channel} recorded");
+    }
+    let replayed = Command::new(env!("CARGO_BIN_EXE_intersync"))
+        .arg("replay")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&replayed.stdout).into_owned()
+        + &String::from_utf8_lossy(&replayed.stderr);
+    assert!(replayed.status.success(), "{text}");
+    assert!(text.contains("replay: identical"), "{text}");
+}
+
+#[test]
 fn a_fault_of_the_simulated_platform_is_recorded_with_the_tripped_safety_state() {
     let mut cfg = FirmwareConfig::embedded_default().unwrap();
     cfg.can.sim.inject = vec![SimInjection {

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use intersync::config::FirmwareConfig;
-use intersync::record::{ReplayError, channels, replay};
+use intersync::record::{Channels, ReplayError, channels, replay};
 use intersync::sim::closed_loop::{Task, TrialSpec, run_trial, run_trial_recorded};
 use intersync::sync::Mode;
 
@@ -116,7 +116,8 @@ fn a_fresh_recording_replays_identically_and_leaves_the_trial_unchanged() {
             time_limit_s: 300.0,
         };
         let path = temp(&format!("fresh-{mode:?}.mcap"));
-        let (recorded, summary) = run_trial_recorded(&cfg, &spec, Some(&path)).unwrap();
+        let (recorded, summary) =
+            run_trial_recorded(&cfg, &spec, Some(&path), Channels::All).unwrap();
         assert_eq!(recorded, run_trial(&cfg, &spec).unwrap(), "{mode:?}");
         let summary = summary.unwrap();
         assert_eq!(

@@ -10,6 +10,7 @@ mod run_common;
 use std::path::Path;
 
 use intersync::config::FirmwareConfig;
+use intersync::record::Channels;
 use intersync::record::channels::{self, CommandMsg, DecisionMsg};
 use intersync::sim::closed_loop::{Task, TrialSpec, run_trial_recorded};
 
@@ -52,7 +53,7 @@ fn the_realtime_and_the_simulated_runtime_make_the_same_decisions() {
         seed: 0,
         time_limit_s: 60.0,
     };
-    let (sim, _) = run_trial_recorded(&cfg, &spec, Some(&sim_mcap)).unwrap();
+    let (sim, _) = run_trial_recorded(&cfg, &spec, Some(&sim_mcap), Channels::All).unwrap();
 
     let run_mcap = dir.join("run.mcap");
     let json = dir.join("summary.json");

@@ -15,6 +15,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::Failure;
 use super::motion::MotionArgs;
 use crate::config::{ConfigError, DEFAULT_NAME, DEFAULT_TOML, FirmwareConfig};
+use crate::record::Channels;
 use crate::sim::closed_loop::SimError;
 use crate::sim::experiments::config::MAX_TRIALS;
 use crate::sim::experiments::shard::{self, ConfigText, RunIdentity, Shard, ShardFile};
@@ -60,6 +61,11 @@ pub struct SimArgs {
     /// `intersync replay`).
     #[arg(long, value_name = "DIR")]
     record: Option<PathBuf>,
+    /// With `--record`: only the pipeline's channels (what `intersync replay` needs), not
+    /// the platform's set-points, drive feedback, CAN frames, faults and safety state
+    /// (about 20× smaller).
+    #[arg(long, requires = "record")]
+    record_pipeline_only: bool,
     /// Run only slice K of N of the trials (1 ≤ K ≤ N; every N-th trial from the K-th) and
     /// write `EXPERIMENT.shard-K-of-N.json` into `--out`; `intersync sim merge` joins the N
     /// slices. For batch engines: e.g. `--shard $((JOB_COMPLETION_INDEX+1))/N`.
@@ -202,7 +208,14 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
         jobs,
         recording,
         traces: args.traces.clone(),
-        record: args.record.clone(),
+        record: args.record.clone().map(|dir| {
+            let channels = if args.record_pipeline_only {
+                Channels::Pipeline
+            } else {
+                Channels::All
+            };
+            (dir, channels)
+        }),
     };
     if let Some(dir) = &args.record {
         std::fs::create_dir_all(dir)

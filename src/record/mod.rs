@@ -11,6 +11,17 @@ pub mod replay;
 pub mod tap;
 pub mod writer;
 
+/// Which channels a `sim` trial's recording holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channels {
+    /// Every channel, the platform's set-points, drive feedback and CAN frames included.
+    All,
+    /// The pipeline's only (observations, estimates, decisions, the arm): what `intersync
+    /// replay` needs, without the platform's set-points, drive feedback, CAN frames, faults
+    /// and safety state; about 20× smaller than [`Channels::All`].
+    Pipeline,
+}
+
 pub use replay::{Divergence, ReplayError, ReplayReport, replay};
 pub use tap::{EstimatorItem, PlatformItem, PlatformTap, ReleaseTap, SessionItem, Tap};
 pub use writer::{

@@ -53,7 +53,9 @@ use crate::estimator::{Estimate, Estimator, PushError};
 use crate::kinematics::Pose;
 use crate::motion::Profile;
 use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
-use crate::record::{EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap};
+use crate::record::{
+    Channels, EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap,
+};
 use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
 use crate::session::adapters::{CompletionInbox, newer_pose};
 use crate::session::measured::PoseBasis;
@@ -393,14 +395,15 @@ impl Vision<'_> {
 
 /// Runs one trial of `cfg` on simulated time.
 pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, SimError> {
-    run_trial_recorded(cfg, spec, None).map(|(r, _)| r)
+    run_trial_recorded(cfg, spec, None, Channels::All).map(|(r, _)| r)
 }
 
-/// [`run_trial`], recorded to `record` (MCAP) when given.
+/// [`run_trial`], recorded to `record` (MCAP) when given, with `channels`.
 pub fn run_trial_recorded(
     cfg: &FirmwareConfig,
     spec: &TrialSpec,
     record: Option<&Path>,
+    channels: Channels,
 ) -> Result<(TrialResult, Option<RecordSummary>), SimError> {
     let TrialSpec {
         mode,
@@ -500,7 +503,9 @@ pub fn run_trial_recorded(
     let scheduler = Scheduler::new(&sync, ready.translation, supervisor.centre())
         .map_err(|e| SimError::config(&format!("sync.{}", e.key), &e.reason))?;
     let (mut recorder, mut taps) = Recorder::start(record)?;
-    platform.borrow_mut().record_into(&mut taps);
+    if channels == Channels::All {
+        platform.borrow_mut().record_into(&mut taps);
+    }
     if let Some(r) = recorder.as_mut() {
         r.session(&SessionMsg {
             command: format!("sim {:?} {:?} seed {}", spec.task, mode, seed).to_lowercase(),

@@ -40,6 +40,7 @@ pub use runner::{Progress, TrialError};
 
 use crate::config::FirmwareConfig;
 use crate::motion::PlaybackSpec;
+use crate::record::Channels;
 use crate::sim::closed_loop::TrialResult;
 use crate::sync::Mode;
 use report::RenderError;
@@ -107,8 +108,8 @@ pub struct Options {
     pub recording: Option<PlaybackSpec>,
     /// The traces of `patient`.
     pub traces: Option<PathBuf>,
-    /// Record each trial to `DIR/EXPERIMENT-CONDITION-TRIAL.mcap`.
-    pub record: Option<PathBuf>,
+    /// Record each trial to `DIR/EXPERIMENT-CONDITION-TRIAL.mcap`, with these channels.
+    pub record: Option<(PathBuf, Channels)>,
 }
 
 /// Which of an experiment's trials a call of [`run`] runs.
@@ -340,7 +341,7 @@ impl Run<'_> {
             self.cfg.experiments.time_limit_s,
             self.options.jobs,
             self.progress,
-            self.options.record.as_deref(),
+            self.options.record.as_ref().map(|(d, c)| (d.as_path(), *c)),
         )?)
     }
 

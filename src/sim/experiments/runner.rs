@@ -16,6 +16,7 @@ use super::mode_key;
 use super::recording::Recording;
 use super::seed::trial_seed;
 use crate::config::FirmwareConfig;
+use crate::record::Channels;
 use crate::sim::closed_loop::{SimError, Task, TrialResult, TrialSpec, run_trial_recorded};
 use crate::sync::Mode;
 
@@ -99,7 +100,7 @@ pub fn run_all<P: Sync>(
     time_limit_s: f64,
     jobs: usize,
     progress: &dyn Progress,
-    record: Option<&Path>,
+    record: Option<(&Path, Channels)>,
 ) -> Result<Vec<TrialResult>, TrialError> {
     progress.planned(work.len());
     let next = AtomicUsize::new(0);
@@ -126,9 +127,12 @@ pub fn run_all<P: Sync>(
                 seed: trial_seed(run_seed, experiment, &cond.key, trial),
                 time_limit_s,
             };
-            let file =
-                record.map(|dir| dir.join(format!("{experiment}-{}-{trial}.mcap", cond.key)));
-            let result = run_trial_recorded(&cfg, &spec, file.as_deref()).map(|(r, _)| r);
+            let file = record.map(|(dir, channels)| {
+                let name = format!("{experiment}-{}-{trial}.mcap", cond.key);
+                (dir.join(name), channels)
+            });
+            let (path, channels) = file.map_or((None, Channels::All), |(p, c)| (Some(p), c));
+            let result = run_trial_recorded(&cfg, &spec, path.as_deref(), channels).map(|(r, _)| r);
             if result.is_err() {
                 failed.store(true, Ordering::Relaxed);
             }
