@@ -262,13 +262,17 @@ impl SyncEvent {
             ..
         } = *self
         {
-            let residual =
-                residual_m.map_or("not judged".to_string(), |r| format!("{:.1} mm", r * 1e3));
-            return Some(format!(
-                "step {step}: the arm does not follow its servo_cp set-points: tracking residual {residual}, beyond sync.servo_delay.track_tolerance_m = {:.1} mm for {:.1} s",
-                tolerance_m * 1e3,
-                held_ns as f64 * 1e-9
-            ));
+            let held_s = held_ns as f64 * 1e-9;
+            let tolerance_mm = tolerance_m * 1e3;
+            return Some(match residual_m {
+                Some(r) => format!(
+                    "step {step}: the arm does not follow its servo_cp set-points: tracking residual {:.1} mm, beyond sync.servo_delay.track_tolerance_m = {tolerance_mm:.1} mm for {held_s:.1} s",
+                    r * 1e3
+                ),
+                None => format!(
+                    "step {step}: the arm does not follow its servo_cp set-points as far as can be judged: after a hold its tracking residual could not be judged again (too few moving set-points) for {held_s:.1} s (sync.servo_delay.track_tolerance_m = {tolerance_mm:.1} mm)"
+                ),
+            });
         }
         let SyncEvent::GoalRefused {
             step,
