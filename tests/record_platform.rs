@@ -200,11 +200,14 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
     assert!(compared > 100 * 6, "{compared} reports compared");
 }
 
-#[test]
-fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
-    let dir = temp("sim-rec");
+/// `sim cutting --trials 1` recorded with `extra` options into a fresh directory; the
+/// intermittent trial's file.
+fn sim_cutting_recorded(name: &str, extra: &[&str]) -> PathBuf {
+    let dir = temp(name);
     let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .args(["sim", "cutting", "--trials", "1", "--record"])
+        .args(["sim", "cutting", "--trials", "1"])
+        .args(extra)
+        .arg("--record")
         .arg(&dir)
         .arg("--out")
         .arg(dir.join("out"))
@@ -216,7 +219,12 @@ fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    let path = dir.join("cutting-intermittent-1.mcap");
+    dir.join("cutting-intermittent-1.mcap")
+}
+
+#[test]
+fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
+    let path = sim_cutting_recorded("sim-rec", &[]);
     let all = messages(&path);
     let setpoints: Vec<SetpointMsg> = parse(&all, channels::SETPOINT);
     let frames: Vec<CanFrameMsg> = parse(&all, channels::CAN_FRAME);
@@ -253,27 +261,7 @@ fn a_recorded_sim_trial_has_the_platform_and_safety_channels() {
 
 #[test]
 fn a_pipeline_only_sim_recording_leaves_the_platform_out_and_still_replays() {
-    let dir = temp("sim-rec-pipeline");
-    let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
-        .args([
-            "sim",
-            "cutting",
-            "--trials",
-            "1",
-            "--record-pipeline-only",
-            "--record",
-        ])
-        .arg(&dir)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let path = dir.join("cutting-intermittent-1.mcap");
+    let path = sim_cutting_recorded("sim-rec-pipeline", &["--record-pipeline-only"]);
     let all = messages(&path);
     for channel in [
         channels::SETPOINT,
