@@ -173,7 +173,8 @@ mod at {
 pub struct SimDrive {
     node: u8,
     params: DriveParams,
-    /// The value of each of [`OBJECTS`].
+    /// The stored value of each of [`OBJECTS`] (the read-only state objects' slots are not
+    /// used: [`SimDrive::value`] reads them from the live state).
     values: [u32; OBJECTS.len()],
     nmt: NmtState,
     state: State,
@@ -282,7 +283,21 @@ impl SimDrive {
 
     /// Reads an OD value (None when the object does not exist).
     pub fn read(&self, index: u16, sub: u8) -> Option<u32> {
-        Self::find(index, sub).map(|i| self.values[i])
+        Self::find(index, sub).map(|i| self.value(i))
+    }
+
+    /// The value of slot `i` now. The read-only state objects (statusword, error code,
+    /// position actual, modes display) are read from the drive's live state, as a real
+    /// drive's dictionary serves them at the instant of the access (SDO upload or TPDO),
+    /// never a copy taken at the last SYNC; the others are the stored values.
+    fn value(&self, i: usize) -> u32 {
+        match i {
+            at::STATUSWORD => u32::from(self.statusword()),
+            at::ERROR_CODE => u32::from(self.error_code),
+            at::POSITION_ACTUAL => self.position.round() as i32 as u32,
+            at::MODES_DISPLAY => self.values[at::MODES_OF_OPERATION],
+            _ => self.values[i],
+        }
     }
 
     fn set(&mut self, index: u16, sub: u8, value: u32) {
@@ -303,13 +318,6 @@ impl SimDrive {
             sw |= cia402::SW_INTERNAL_LIMIT;
         }
         sw
-    }
-
-    fn refresh_ro(&mut self) {
-        self.values[at::STATUSWORD] = u32::from(self.statusword());
-        self.values[at::ERROR_CODE] = u32::from(self.error_code);
-        self.values[at::POSITION_ACTUAL] = self.position.round() as i32 as u32;
-        self.values[at::MODES_DISPLAY] = self.values[at::MODES_OF_OPERATION];
     }
 
     pub fn inject(&mut self, fault: InjectedFault, now_ns: u64, out: &mut Vec<CanFrame>) {
@@ -334,7 +342,6 @@ impl SimDrive {
         self.state = State::Fault;
         self.error_code = code;
         self.demand = self.position;
-        self.refresh_ro();
     }
 
     fn apply_controlword(&mut self, cw: u16, out: &mut Vec<CanFrame>) {
@@ -359,7 +366,6 @@ impl SimDrive {
             // CSP starts from the target the master set; following error is checked from here
             self.demand = self.limited_target();
         }
-        self.refresh_ro();
     }
 
     /// The target (0x607A) within the software position limits (0x607D); records whether
@@ -443,7 +449,6 @@ impl SimDrive {
                 self.master_hb_ns = None;
                 self.tpdo_armed = false;
                 self.pending_rpdo = None;
-                self.refresh_ro();
                 if !self.heartbeat_stopped {
                     out.push(canopen::heartbeat(self.node, NmtState::BootUp));
                 }
@@ -532,7 +537,6 @@ impl SimDrive {
             }
             _ => self.demand = self.position,
         }
-        self.refresh_ro();
         let cob_id = self.values[at::TPDO_COB_ID];
         let ttype = self.values[at::TPDO_TYPE];
         if cob_id & 0x8000_0000 != 0 || !(1..=240).contains(&ttype) {
@@ -582,13 +586,11 @@ impl SimDrive {
             return abort(if exists { 0x0609_0011 } else { 0x0602_0000 });
         };
         let entry = OBJECTS[slot];
-        let value = self.values[slot];
         let [ilo, ihi] = index.to_le_bytes();
         match cs >> 5 {
             2 => {
                 // upload request
-                self.refresh_ro();
-                let v = value.to_le_bytes();
+                let v = self.value(slot).to_le_bytes();
                 let cs = 0x43 | ((4 - entry.size) << 2);
                 resp([cs, ilo, ihi, sub, v[0], v[1], v[2], v[3]])
             }
@@ -814,6 +816,43 @@ mod tests {
                 size: 2
             })
         );
+    }
+
+    #[test]
+    fn sdo_uploads_of_read_only_objects_return_the_live_state_not_the_last_sync() {
+        let mut d = booted(4);
+        let mut c = SdoClient::new(4, 10 * MS);
+        let mut out = Vec::new();
+        fn download(d: &mut SimDrive, c: &mut SdoClient, index: u16, value: u32, size: u8) {
+            let r = c.download(index, 0, value, size, 0).unwrap();
+            assert_eq!(sdo(d, c, r, 0), Ok(SdoDone::Downloaded));
+        }
+        fn upload(d: &mut SimDrive, c: &mut SdoClient, index: u16, t: u64) -> u32 {
+            let r = c.upload(index, 0, t).unwrap();
+            match sdo(d, c, r, t) {
+                Ok(SdoDone::Uploaded { value, .. }) => value,
+                other => panic!("upload 0x{index:04X}: {other:?}"),
+            }
+        }
+        // 0x6061 shows the mode just written to 0x6060
+        download(&mut d, &mut c, obj::MODES_OF_OPERATION, 8, 1);
+        assert_eq!(upload(&mut d, &mut c, obj::MODES_DISPLAY, 0), 8);
+        d.on_frame(&canopen::nmt(NmtCommand::Start, 0), 0, &mut out);
+        for cw in [0x06, 0x07, 0x0F] {
+            download(&mut d, &mut c, obj::CONTROLWORD, cw, 2);
+        }
+        download(&mut d, &mut c, obj::TARGET_POSITION, 10_000, 4);
+        d.on_frame(&canopen::sync(None), MS, &mut out);
+        assert_eq!(d.demand(), 10_000.0);
+        // 4 ms after the SYNC the actuator has moved; 0x6064 says where it is at the upload
+        let position = upload(&mut d, &mut c, obj::POSITION_ACTUAL, 5 * MS) as i32;
+        assert!(d.position() > 5000.0, "{}", d.position());
+        assert_eq!(position, d.position().round() as i32);
+        // a fault between SYNCs is in the statusword and 0x603F at once
+        d.inject(InjectedFault::Emcy(0x5530), 6 * MS, &mut out);
+        let sw = upload(&mut d, &mut c, obj::STATUSWORD, 6 * MS) as u16;
+        assert_eq!(State::from_statusword(sw), Some(State::Fault), "0x{sw:04X}");
+        assert_eq!(upload(&mut d, &mut c, obj::ERROR_CODE, 6 * MS), 0x5530);
     }
 
     #[test]
