@@ -7,6 +7,7 @@
 pub mod can;
 pub mod cli;
 pub mod config;
+pub mod counters;
 pub mod dvrk;
 pub mod estimator;
 pub mod kinematics;

@@ -7,9 +7,10 @@
 
 use crate::can::config::{Backend, CanConfig};
 use crate::can::frame::CanFrame;
+use crate::counters::Counter;
 use crate::rt::clock::{MonotonicClock, SharedClock};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 
@@ -88,21 +89,22 @@ pub enum RxError {
     },
 }
 
-/// Counters of everything sent, received and dropped; shared by both halves.
+/// Counters of everything sent, received and dropped, and the bus-off flag; shared by both
+/// halves (a [`crate::counters`] set by hand, for the flag its snapshot carries).
 #[derive(Debug, Default)]
 pub struct BusStats {
-    pub tx_frames: AtomicU64,
-    pub tx_queue_full: AtomicU64,
-    pub tx_bus_off: AtomicU64,
-    pub tx_errors: AtomicU64,
-    pub rx_frames: AtomicU64,
+    pub tx_frames: Counter,
+    pub tx_queue_full: Counter,
+    pub tx_bus_off: Counter,
+    pub tx_errors: Counter,
+    pub rx_frames: Counter,
     /// Lines/frames from the peer that could not be decoded.
-    pub rx_malformed: AtomicU64,
+    pub rx_malformed: Counter,
     /// Received frames dropped because the monitor did not keep up.
-    pub rx_dropped: AtomicU64,
-    pub bus_errors: AtomicU64,
+    pub rx_dropped: Counter,
+    pub bus_errors: Counter,
     /// slcan BEL (error) replies from the adapter.
-    pub adapter_nacks: AtomicU64,
+    pub adapter_nacks: Counter,
     /// Set while the controller is bus-off; `try_send` then refuses with `BusOff`.
     pub bus_off: AtomicBool,
 }
@@ -124,17 +126,16 @@ pub struct BusStatsSnapshot {
 
 impl BusStats {
     pub fn snapshot(&self) -> BusStatsSnapshot {
-        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
         BusStatsSnapshot {
-            tx_frames: l(&self.tx_frames),
-            tx_queue_full: l(&self.tx_queue_full),
-            tx_bus_off: l(&self.tx_bus_off),
-            tx_errors: l(&self.tx_errors),
-            rx_frames: l(&self.rx_frames),
-            rx_malformed: l(&self.rx_malformed),
-            rx_dropped: l(&self.rx_dropped),
-            bus_errors: l(&self.bus_errors),
-            adapter_nacks: l(&self.adapter_nacks),
+            tx_frames: self.tx_frames.get(),
+            tx_queue_full: self.tx_queue_full.get(),
+            tx_bus_off: self.tx_bus_off.get(),
+            tx_errors: self.tx_errors.get(),
+            rx_frames: self.rx_frames.get(),
+            rx_malformed: self.rx_malformed.get(),
+            rx_dropped: self.rx_dropped.get(),
+            bus_errors: self.bus_errors.get(),
+            adapter_nacks: self.adapter_nacks.get(),
             bus_off: self.bus_off.load(Ordering::Acquire),
         }
     }
@@ -147,13 +148,13 @@ impl BusStats {
             Err(TxError::BusOff) => &self.tx_bus_off,
             Err(TxError::Closed | TxError::Io(_)) => &self.tx_errors,
         };
-        c.fetch_add(1, Ordering::Relaxed);
+        c.incr();
         r
     }
 
     /// Records a controller condition (bus-off latches until `Restarted`).
     pub fn note_bus_error(&self, e: BusError) {
-        self.bus_errors.fetch_add(1, Ordering::Relaxed);
+        self.bus_errors.incr();
         match e {
             BusError::BusOff => self.bus_off.store(true, Ordering::Release),
             BusError::Restarted => self.bus_off.store(false, Ordering::Release),

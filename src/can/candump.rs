@@ -6,6 +6,7 @@
 
 use crate::can::bus::{CanTx, TxError};
 use crate::can::frame::CanFrame;
+use crate::counters::Counter;
 use crate::rt::clock::SharedClock;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
@@ -13,7 +14,7 @@ use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 use thiserror::Error;
@@ -127,14 +128,14 @@ pub fn parse_line(line: &str, line_no: usize) -> Result<Entry, CandumpError> {
 /// Producer side of the log, owned by one thread. `record` never blocks or allocates.
 pub struct CandumpTap {
     prod: HeapProd<(u64, CanFrame)>,
-    dropped: Arc<AtomicU64>,
+    dropped: Arc<Counter>,
 }
 
 impl CandumpTap {
     /// Queues `frame` seen at monotonic `t_ns`; a full tap counts a drop.
     pub fn record(&mut self, t_ns: u64, frame: &CanFrame) {
         if self.prod.try_push((t_ns, *frame)).is_err() {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
+            self.dropped.incr();
         }
     }
 }
@@ -157,7 +158,7 @@ impl<T: CanTx> CanTx for TappedTx<T> {
 /// The writer thread's handle.
 pub struct CandumpWriter {
     stop: Arc<AtomicBool>,
-    dropped: Arc<AtomicU64>,
+    dropped: Arc<Counter>,
     handle: Option<JoinHandle<std::io::Result<u64>>>,
 }
 
@@ -172,7 +173,7 @@ impl CandumpWriter {
         epoch_offset_ns: u64,
     ) -> std::io::Result<(Self, Vec<CandumpTap>)> {
         let file = std::fs::File::create(path)?;
-        let dropped = Arc::new(AtomicU64::new(0));
+        let dropped = Arc::new(Counter::new());
         let stop = Arc::new(AtomicBool::new(false));
         let mut producers = Vec::new();
         let mut consumers: Vec<HeapCons<(u64, CanFrame)>> = Vec::new();
@@ -226,7 +227,7 @@ impl CandumpWriter {
 
     /// Entries dropped because a tap was full.
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.dropped.get()
     }
 
     /// Drains what is queued, flushes and returns the number of lines written.

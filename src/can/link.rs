@@ -9,7 +9,7 @@
 //! rest of the crate.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -22,6 +22,7 @@ use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
 use super::frame::CanFrame;
 use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
+use crate::counters::Counter;
 use crate::kinematics::Actuators;
 use crate::rt::clock::{SharedClock, epoch_offset_ns};
 use crate::rt::sink::{
@@ -130,7 +131,7 @@ pub struct CanSink {
     encoder: Encoder,
     frames: CycleFrames,
     /// Setpoints clamped to the counts' range so far, published for the summary.
-    saturated: Arc<AtomicU64>,
+    saturated: Arc<Counter>,
     saturated_cycles: u32,
     latch: Arc<Latch>,
     /// `--record`: the setpoints and every frame queued, stamped on `clock`.
@@ -141,7 +142,7 @@ pub struct CanSink {
 impl CanSink {
     /// Publishes the encoder's saturation count; a run of saturated cycles is a fault.
     fn note_saturation(&mut self, total: u64) {
-        if total > self.saturated.load(Ordering::Relaxed) {
+        if total > self.saturated.get() {
             self.saturated_cycles += 1;
             if self.saturated_cycles >= SATURATION_FAULT_CYCLES {
                 self.latch.raise(
@@ -152,7 +153,7 @@ impl CanSink {
         } else {
             self.saturated_cycles = 0;
         }
-        self.saturated.store(total, Ordering::Relaxed);
+        self.saturated.set(total);
     }
 }
 
@@ -217,7 +218,7 @@ pub struct CanLink {
     /// monitor thread (canopen-csp; the raw profile reads nothing back).
     pub feedback: Option<FeedbackReader>,
     stats: Arc<bus::BusStats>,
-    saturated: Arc<AtomicU64>,
+    saturated: Arc<Counter>,
     stop: Arc<AtomicBool>,
     monitor: Option<JoinHandle<Vec<String>>>,
     candump: Option<CandumpWriter>,
@@ -359,7 +360,7 @@ impl CanLink {
                 })
                 .map_err(LinkError::Thread)?
         };
-        let saturated = Arc::new(AtomicU64::new(0));
+        let saturated = Arc::new(Counter::new());
         let sink = CanSink {
             tx,
             encoder,
@@ -401,7 +402,7 @@ impl CanLink {
         });
         LinkReport {
             stats: self.stats.snapshot(),
-            saturated: self.saturated.load(Ordering::Relaxed),
+            saturated: self.saturated.get(),
             faults,
             candump,
         }

@@ -16,7 +16,6 @@ use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::collections::VecDeque;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 /// An `rt-stall` without `for_s` blocks the RT thread this long (for good, in effect).
@@ -224,7 +223,7 @@ impl SimRx {
             self.net.tick(now, &mut self.scratch);
         }
         for frame in self.scratch.drain(..) {
-            self.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+            self.stats.rx_frames.incr();
             self.queue.push_back(BusEvent::Frame { t_ns: now, frame });
         }
     }

@@ -312,7 +312,7 @@ fn writer(
             continue;
         }
         if let Err(e) = write_all(&fd, &out) {
-            stats.tx_errors.fetch_add(1, Ordering::Relaxed);
+            stats.tx_errors.incr();
             let _ = events.send(Err(format!("writer: write failed: {e}")));
             return;
         }
@@ -363,11 +363,11 @@ fn reader(
         for &b in &buf[..n] {
             match parser.push(b) {
                 Some(Ok(Line::CanFrame(frame))) => {
-                    stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+                    stats.rx_frames.incr();
                     match events.try_send(Ok(BusEvent::Frame { t_ns, frame })) {
                         Ok(()) => {}
                         Err(TrySendError::Full(_)) => {
-                            stats.rx_dropped.fetch_add(1, Ordering::Relaxed);
+                            stats.rx_dropped.incr();
                             if is_critical(&frame) {
                                 critical_drop.store(true, Ordering::Release);
                             }
@@ -376,10 +376,10 @@ fn reader(
                     }
                 }
                 Some(Ok(Line::Nack)) => {
-                    stats.adapter_nacks.fetch_add(1, Ordering::Relaxed);
+                    stats.adapter_nacks.incr();
                 }
                 Some(Err(_)) => {
-                    stats.rx_malformed.fetch_add(1, Ordering::Relaxed);
+                    stats.rx_malformed.incr();
                 }
                 Some(Ok(Line::Ack | Line::Ignored)) | None => {}
             }

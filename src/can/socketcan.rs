@@ -129,15 +129,11 @@ impl CanRx for SocketCanRx {
             }
             other => match from_embedded(&other) {
                 Some(frame) => {
-                    self.stats
-                        .rx_frames
-                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    self.stats.rx_frames.incr();
                     Ok(Some(BusEvent::Frame { t_ns, frame }))
                 }
                 None => {
-                    self.stats
-                        .rx_malformed
-                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    self.stats.rx_malformed.incr();
                     Ok(None)
                 }
             },

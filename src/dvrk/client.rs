@@ -21,7 +21,7 @@ use super::link::{
     SENT_WORDS, Sent, SentUpdate, SharedLinkCounters, health,
 };
 use super::message::{ArmPose, Command, CommandKind};
-use super::snapshot::shared_counters;
+use crate::counters::{Counter, counters};
 use crate::rt::clock::s_to_ns;
 use crate::seqlock::{SeqReader, SeqWriter, seqlock};
 use nix::sys::socket::{MsgFlags, SockaddrStorage, sendto};
@@ -31,7 +31,7 @@ use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -54,7 +54,7 @@ impl StateReader {
     }
 }
 
-shared_counters! {
+counters! {
     /// The send path's counters (owned by the release thread, published after each send).
     SendCounters, SharedSendCounters;
     /// Datagrams sent.
@@ -75,24 +75,24 @@ pub struct CounterReader {
     send: Arc<SharedSendCounters>,
     streamer: SocketAddr,
     learned_port: Arc<AtomicU32>,
-    polls: Arc<AtomicU64>,
+    polls: Arc<Counter>,
 }
 
 impl CounterReader {
     /// Iterations of the receive thread so far: its progress, for the supervisor's
     /// heartbeat (it iterates at least every `dvrk.poll_interval_ms`).
     pub fn polls(&self) -> u64 {
-        self.polls.load(Ordering::Relaxed)
+        self.polls.get()
     }
 
     /// The receive side's counters.
     pub fn link(&self) -> LinkCounters {
-        self.link.load()
+        self.link.snapshot()
     }
 
     /// The send side's counters.
     pub fn send(&self) -> SendCounters {
-        self.send.load()
+        self.send.snapshot()
     }
 
     /// Where commands go (see [`ArmClient::peer`]).
@@ -118,7 +118,7 @@ pub struct ArmClient {
     state: StateReader,
     completions: HeapCons<CompletionEvent>,
     counters: Arc<SharedLinkCounters>,
-    polls: Arc<AtomicU64>,
+    polls: Arc<Counter>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     local_addr: SocketAddr,
@@ -177,7 +177,7 @@ impl ArmClient {
         let counters = Arc::new(SharedLinkCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
         let learned_port = Arc::new(AtomicU32::new(0));
-        let polls = Arc::new(AtomicU64::new(0));
+        let polls = Arc::new(Counter::new());
         let (stop_t, counters_t, port_t, polls_t) = (
             Arc::clone(&stop),
             Arc::clone(&counters),
@@ -241,7 +241,7 @@ impl ArmClient {
                         deliver(&mut core, ev);
                     }
                     counters_t.publish(core.counters());
-                    polls_t.fetch_add(1, Ordering::Relaxed);
+                    polls_t.incr();
                 }
                 counters_t.publish(core.counters());
             })
@@ -441,7 +441,7 @@ impl ArmClient {
 
     /// The receive side's counters, lock-free.
     pub fn counters(&self) -> LinkCounters {
-        self.counters.load()
+        self.counters.snapshot()
     }
 
     /// The send side's counters.
@@ -457,7 +457,7 @@ impl ArmClient {
                 thread: "dvrk-client-rx",
             })?;
         }
-        Ok(self.counters.load())
+        Ok(self.counters.snapshot())
     }
 }
 

@@ -35,7 +35,7 @@ use super::codec::{DecodeError, decode_reports};
 use super::config::DvrkConfig;
 use super::error::{ARM_TEXT_MAX, ArmError, ArmText, CommandFailure, LinkFault};
 use super::message::{ArmMode, ArmPose, Command, CommandKind, OperatingState};
-use super::snapshot::shared_counters;
+use crate::counters::counters;
 use crate::rt::clock::{ns_to_s, s_to_ns};
 use std::net::{IpAddr, SocketAddr};
 
@@ -313,7 +313,7 @@ impl Completion {
 /// What the receive thread hands the release thread for each tracked command.
 pub type CompletionEvent = Result<Completion, CommandFailure>;
 
-shared_counters! {
+counters! {
     /// Everything the receive side counted: datagrams, every reason one was dropped, and
     /// completion bookkeeping.
     LinkCounters, SharedLinkCounters;

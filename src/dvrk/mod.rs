@@ -5,9 +5,10 @@
 //! ([`config`]), the client's pure receive core ([`link`]: source pinning, arm state,
 //! completion rule, pose plausibility, latched arm errors, readiness) and its one-socket UDP
 //! shell ([`client`]), the simulated arm's pure motion model
-//! ([`sim_model`]) and its UDP shell ([`sim`]), lock-free publication ([`snapshot`]) and the
-//! errors ([`error`]). May not touch: the platform, the estimator, the scheduler's decisions
-//! (it reports completions; the scheduler learns from them), any other configuration section.
+//! ([`sim_model`]) and its UDP shell ([`sim`]), its counters (declared with
+//! [`crate::counters`]) and the errors ([`error`]). May not touch: the platform, the
+//! estimator, the scheduler's decisions (it reports completions; the scheduler learns from
+//! them), any other configuration section.
 //!
 //! # Protocol
 //!
@@ -63,7 +64,6 @@ pub mod link;
 pub mod message;
 pub mod sim;
 pub mod sim_model;
-pub mod snapshot;
 
 pub use client::{ArmClient, CounterReader, SendCounters, StateReader};
 pub use codec::{DecodeError, EncodeError, MAX_DATAGRAM};

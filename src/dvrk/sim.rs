@@ -23,7 +23,7 @@ use super::codec::{
 use super::config::{SimArmConfig, SimFault};
 use super::error::StartError;
 use super::sim_model::{SimArmModel, Transition};
-use super::snapshot::shared_counters;
+use crate::counters::counters;
 use crate::rt::clock::ns_to_s;
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
@@ -37,7 +37,7 @@ const MAX_WAIT_NS: u64 = 20_000_000;
 /// Shortest read timeout (a zero timeout is an error for the socket).
 const MIN_WAIT_NS: u64 = 20_000;
 
-shared_counters! {
+counters! {
     /// What the simulated arm's thread counted.
     SimCounters, SharedSimCounters;
     /// Command datagrams received.
@@ -113,7 +113,7 @@ impl SimArmHandle {
     }
 
     pub fn counters(&self) -> SimCounters {
-        self.counters.load()
+        self.counters.snapshot()
     }
 
     /// Stop the thread and return its final counters.
@@ -124,7 +124,7 @@ impl SimArmHandle {
                 thread: "dvrk-sim-arm",
             })?;
         }
-        Ok(self.counters.load())
+        Ok(self.counters.snapshot())
     }
 }
 

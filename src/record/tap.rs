@@ -15,7 +15,7 @@
 
 use std::ops::Deref;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crossbeam_queue::ArrayQueue;
 
@@ -25,6 +25,7 @@ use ringbuf::{HeapCons, HeapProd, HeapRb};
 use crate::can::frame::CanFrame;
 use crate::can::link::LinkTap;
 use crate::can::master::{FaultKind, FaultReport};
+use crate::counters::{Counter, counters};
 use crate::dvrk::link::ArmState;
 use crate::estimator::Estimate;
 use crate::kinematics::Actuators;
@@ -37,18 +38,18 @@ use crate::sync::{
 use crate::vision::Observation;
 
 /// The producer end of a tap (or nothing, when not recording).
-pub struct Tap<T>(Option<(HeapProd<T>, Arc<AtomicU64>)>);
+pub struct Tap<T>(Option<(HeapProd<T>, Arc<Counter>)>);
 
 /// The consumer end, read by the recorder.
 pub(super) struct TapOut<T> {
     pub(super) ring: HeapCons<T>,
-    pub(super) dropped: Arc<AtomicU64>,
+    pub(super) dropped: Arc<Counter>,
 }
 
 /// A tap of `capacity` items.
 pub(super) fn tap<T>(capacity: usize) -> (Tap<T>, TapOut<T>) {
     let (prod, ring) = HeapRb::new(capacity.max(1)).split();
-    let dropped = Arc::new(AtomicU64::new(0));
+    let dropped = Arc::new(Counter::new());
     (
         Tap(Some((prod, Arc::clone(&dropped)))),
         TapOut { ring, dropped },
@@ -66,7 +67,7 @@ impl<T> Tap<T> {
         if let Some((prod, dropped)) = &mut self.0
             && prod.try_push(item).is_err()
         {
-            dropped.fetch_add(1, Ordering::Relaxed);
+            dropped.incr();
         }
     }
 
@@ -77,7 +78,7 @@ impl<T> Tap<T> {
 
 impl<T> TapOut<T> {
     pub(super) fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.dropped.get()
     }
 
     pub(super) fn pop(&mut self) -> Option<T> {
@@ -154,7 +155,7 @@ pub struct ReleaseTap(Option<Arc<ReleaseRing>>);
 /// pops from it.
 pub(super) struct ReleaseRing {
     queue: ArrayQueue<ReleaseCall>,
-    dropped: AtomicU64,
+    dropped: Counter,
 }
 
 impl ReleaseRing {
@@ -162,7 +163,7 @@ impl ReleaseRing {
     pub(super) fn new(capacity: usize) -> Arc<ReleaseRing> {
         Arc::new(ReleaseRing {
             queue: ArrayQueue::new(capacity.max(1)),
-            dropped: AtomicU64::new(0),
+            dropped: Counter::new(),
         })
     }
 
@@ -171,7 +172,7 @@ impl ReleaseRing {
     }
 
     pub(super) fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.dropped.get()
     }
 }
 
@@ -188,7 +189,7 @@ impl ReleaseTap {
         if let Some(ring) = &self.0
             && ring.queue.push(call).is_err()
         {
-            ring.dropped.fetch_add(1, Ordering::Relaxed);
+            ring.dropped.incr();
         }
     }
 
@@ -322,13 +323,13 @@ pub enum PlatformItem {
     Safety { t_ns: u64, trip: Option<Trip> },
 }
 
-/// What the platform taps dropped, per channel (shared by the link's two taps).
-#[derive(Debug, Default)]
-pub(super) struct PlatformDrops {
-    pub(super) setpoints: AtomicU64,
-    pub(super) frames: AtomicU64,
-    pub(super) feedback: AtomicU64,
-    pub(super) faults: AtomicU64,
+counters! {
+    /// What the platform taps dropped, per channel (shared by the link's two taps).
+    PlatformDropCounts, PlatformDrops;
+    setpoints,
+    frames,
+    feedback,
+    faults,
 }
 
 /// A platform tap: the producer end of one SPSC ring (one per producing thread) that drops
@@ -365,7 +366,7 @@ impl PlatformTap {
                 PlatformItem::Feedback { .. } => &drops.feedback,
                 PlatformItem::Fault { .. } | PlatformItem::Safety { .. } => &drops.faults,
             };
-            counter.fetch_add(1, Ordering::Relaxed);
+            counter.incr();
         }
     }
 

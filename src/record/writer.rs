@@ -456,13 +456,12 @@ impl Recorder {
         self.close_cycle()?;
         self.write_batch()?;
         self.write_feedback()?;
-        let d = &self.platform_drops;
-        let load = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
+        let d = self.platform_drops.snapshot();
         let platform = PlatformDropsMsg {
-            dropped_setpoints: load(&d.setpoints),
-            dropped_can_frames: load(&d.frames),
-            dropped_feedback: load(&d.feedback),
-            dropped_faults: load(&d.faults),
+            dropped_setpoints: d.setpoints,
+            dropped_can_frames: d.frames,
+            dropped_feedback: d.feedback,
+            dropped_faults: d.faults,
         };
         let end_ns = self.last_now_ns.max(self.feedback.t_ns);
         self.write(channels::PLATFORM_RECORD_STATS, end_ns, &platform)?;

@@ -14,52 +14,25 @@ use super::clock::Clock;
 use super::controller::{LoopState, PlatformController, StopLevel, StopReason};
 use super::sink::{SetpointSink, SinkError};
 use super::stats::CycleSample;
+use crate::counters::counters;
 use crate::kinematics::Pose;
 use crate::safety::{Heartbeat, Latch, Source};
 
-/// Counters the RT thread publishes every cycle and anyone may read at any time.
-#[derive(Debug, Default)]
-pub struct LoopCounters {
-    /// CLOCK time of the loop's first deadline, t = 0 of the motion profile (0 until set).
-    pub start_ns: AtomicU64,
-    pub cycles: AtomicU64,
-    pub missed_deadlines: AtomicU64,
-    pub ik_faults: AtomicU64,
-    pub clamps: AtomicU64,
-    pub queue_full: AtomicU64,
-    pub bus_off: AtomicU64,
+counters! {
+    /// The RT loop's counters (a plain copy of [`LoopCounters`]).
+    CounterSnapshot, LoopCounters;
+    cycles,
+    missed_deadlines,
+    ik_faults,
+    clamps,
+    queue_full,
+    bus_off,
     /// Cycles whose setpoints the sink refused (nothing was sent for them).
-    pub rejected: AtomicU64,
-    pub samples_dropped: AtomicU64,
-}
-
-/// A plain copy of [`LoopCounters`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct CounterSnapshot {
-    pub cycles: u64,
-    pub missed_deadlines: u64,
-    pub ik_faults: u64,
-    pub clamps: u64,
-    pub queue_full: u64,
-    pub bus_off: u64,
-    pub rejected: u64,
-    pub samples_dropped: u64,
-}
-
-impl LoopCounters {
-    pub fn snapshot(&self) -> CounterSnapshot {
-        let r = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        CounterSnapshot {
-            cycles: r(&self.cycles),
-            missed_deadlines: r(&self.missed_deadlines),
-            ik_faults: r(&self.ik_faults),
-            clamps: r(&self.clamps),
-            queue_full: r(&self.queue_full),
-            bus_off: r(&self.bus_off),
-            rejected: r(&self.rejected),
-            samples_dropped: r(&self.samples_dropped),
-        }
-    }
+    rejected,
+    samples_dropped,
+    ;
+    /// CLOCK time of the loop's first deadline, t = 0 of the motion profile (0 until set).
+    start_ns: AtomicU64,
 }
 
 /// Stop requests raised from outside the loop: signals, the CLI. Faults go through the
@@ -168,17 +141,13 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
                 }
                 match self.sink.write(deadline, &setpoints) {
                     Ok(()) => {}
-                    Err(SinkError::QueueFull) => {
-                        _ = self.counters.queue_full.fetch_add(1, Ordering::Relaxed)
-                    }
+                    Err(SinkError::QueueFull) => self.counters.queue_full.incr(),
                     Err(SinkError::BusOff) => {
-                        self.counters.bus_off.fetch_add(1, Ordering::Relaxed);
+                        self.counters.bus_off.incr();
                         self.latch
                             .raise(Source::RtLoop, "CAN controller bus-off (transmit refused)");
                     }
-                    Err(SinkError::Rejected) => {
-                        _ = self.counters.rejected.fetch_add(1, Ordering::Relaxed)
-                    }
+                    Err(SinkError::Rejected) => self.counters.rejected.incr(),
                 }
             }
             let done = self.clock.now_ns();
@@ -226,20 +195,12 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
         sample: CycleSample,
     ) {
         let counts = controller.counts();
-        self.counters.cycles.fetch_add(1, Ordering::Relaxed);
-        self.counters
-            .missed_deadlines
-            .fetch_add(sample.missed, Ordering::Relaxed);
-        self.counters
-            .ik_faults
-            .store(counts.ik_faults, Ordering::Relaxed);
-        self.counters
-            .clamps
-            .store(counts.clamps.total(), Ordering::Relaxed);
+        self.counters.cycles.incr();
+        self.counters.missed_deadlines.add(sample.missed);
+        self.counters.ik_faults.set(counts.ik_faults);
+        self.counters.clamps.set(counts.clamps.total());
         if self.samples.try_push(sample).is_err() {
-            self.counters
-                .samples_dropped
-                .fetch_add(1, Ordering::Relaxed);
+            self.counters.samples_dropped.incr();
         }
     }
 }

@@ -15,7 +15,7 @@
 
 use std::cell::RefCell;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ringbuf::HeapRb;
@@ -24,6 +24,7 @@ use thiserror::Error;
 
 use crate::can::config::SimFault;
 use crate::config::FirmwareConfig;
+use crate::counters::Counter;
 use crate::dvrk::{self, CommandFailure};
 use crate::estimator::service::EstimatorService;
 use crate::estimator::{Estimate, LockState};
@@ -102,14 +103,14 @@ pub struct Platform<'a> {
 /// thread here, from `at_s` after the profile's t = 0 for `for_s`, or until the trial stops.
 struct Polled<I> {
     inner: I,
-    polls: Arc<AtomicU64>,
+    polls: Arc<Counter>,
     stall: Option<(u64, u64)>,
     stop: Arc<AtomicBool>,
 }
 
 impl<F, I: Inbox<F>> Inbox<F> for Polled<I> {
     fn take(&mut self) -> Option<F> {
-        self.polls.fetch_add(1, Ordering::Relaxed);
+        self.polls.incr();
         if let Some((from, until)) = self.stall
             && MonotonicClock.now_ns() >= from
         {
@@ -330,7 +331,7 @@ pub fn trial(
         .map(Recorder::spawn)
         .transpose()
         .map_err(|e| TrialError::system(format!("cannot start the recorder thread: {e}")))?;
-    let release_polls = Arc::new(AtomicU64::new(0));
+    let release_polls = Arc::new(Counter::new());
     let release_stall = stall_window(SimFault::ReleaseStall);
     let inputs = ReleaseInputs {
         forecasts: Polled {
@@ -432,7 +433,7 @@ pub fn trial(
         measured.sample();
         for (w, which) in &mut watches {
             let progress = match which {
-                Progress::Release => release_polls.load(Ordering::Relaxed),
+                Progress::Release => release_polls.get(),
                 Progress::Estimator => service.reader().version(),
                 Progress::Ingest => service.ingest_progress().unwrap_or(0),
                 Progress::DvrkReceiver => link_counters.polls(),

@@ -6,13 +6,14 @@
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 
+use crate::counters::Counter;
 use crate::estimator::montecarlo::gaussian;
 use crate::kinematics::Pose;
 use crate::rt::clock::{Clock, s_to_ns};
@@ -185,7 +186,7 @@ impl CameraModel {
 /// The running camera thread.
 pub struct CameraThread {
     stop: Arc<AtomicBool>,
-    sent: Arc<AtomicU64>,
+    sent: Arc<Counter>,
     handle: JoinHandle<std::io::Result<()>>,
 }
 
@@ -201,7 +202,7 @@ impl CameraThread {
         self.handle
             .join()
             .map_err(|_| std::io::Error::other("camera thread panicked"))??;
-        Ok(self.sent.load(Ordering::Relaxed))
+        Ok(self.sent.get())
     }
 }
 
@@ -226,7 +227,7 @@ where
     socket.connect(dest)?;
     let mut model = CameraModel::new(cfg);
     let stop = Arc::new(AtomicBool::new(false));
-    let sent = Arc::new(AtomicU64::new(0));
+    let sent = Arc::new(Counter::new());
     let (stop_flag, sent_count) = (stop.clone(), sent.clone());
     let handle = std::thread::Builder::new()
         .name("sim-camera".into())
@@ -245,7 +246,7 @@ where
                 clock.sleep_until(frame.capture_ns + latency);
                 // Loopback UDP to a listening ingest: a refused send means it has stopped.
                 if socket.send(&encode(&obs)).is_ok() {
-                    sent_count.fetch_add(1, Ordering::Relaxed);
+                    sent_count.incr();
                 }
             }
             Ok(())
