@@ -93,7 +93,6 @@ pub(crate) use counters;
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
 

@@ -25,6 +25,8 @@
 
 use std::sync::atomic::{AtomicU8, AtomicU64, AtomicUsize, Ordering};
 
+use crate::counters::Counter;
+
 /// Who raised the latch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[repr(u8)]
@@ -138,7 +140,7 @@ pub struct Latch {
     reason_ptr: AtomicUsize,
     reason_len: AtomicUsize,
     /// Raises after the first (ignored, counted).
-    later: AtomicU64,
+    later: Counter,
     hb_source: [AtomicU8; HEARTBEATS],
     hb_timeout_ns: [AtomicU64; HEARTBEATS],
     hb_last_ns: [AtomicU64; HEARTBEATS],
@@ -158,7 +160,7 @@ impl Latch {
             .compare_exchange(0, code | WRITING, Ordering::AcqRel, Ordering::Acquire)
             .is_err()
         {
-            self.later.fetch_add(1, Ordering::Relaxed);
+            self.later.incr();
             return false;
         }
         self.reason_ptr
@@ -197,7 +199,7 @@ impl Latch {
 
     /// Raises after the first one (each ignored).
     pub fn later_raises(&self) -> u64 {
-        self.later.load(Ordering::Relaxed)
+        self.later.get()
     }
 
     /// A heartbeat for `source` that counts as lost `timeout_ns` after its last beat (the
