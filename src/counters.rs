@@ -9,6 +9,9 @@
 //!   and its shared twin of [`Counter`]s with `snapshot()` (and `publish()` for a thread that
 //!   keeps the plain struct and publishes it). Each field of a snapshot is exact; the set is
 //!   not read at one instant (relaxed loads, one by one).
+//! - Names: a count's field says what was counted (`tx_frames`, `rx_dropped`, `refused`) and
+//!   is its JSON key and its summary label; the bump verbs are `incr`/`add` (`set` only to
+//!   publish a count kept elsewhere), the read is `snapshot()` for a set, `get()` for one.
 //! - A set that must be read consistently (the ingest counters, whose publication is also the
 //!   ingest thread's heartbeat) is published whole through [`crate::seqlock`] instead.
 //!
