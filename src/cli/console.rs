@@ -12,6 +12,8 @@
 use std::io::{IsTerminal, Write};
 use std::sync::{LazyLock, Mutex, MutexGuard};
 
+use crate::session::show::Show;
+
 /// Clears the terminal line the cursor is on and returns to its start.
 const CLEAR_LINE: &str = "\r\x1b[2K";
 
@@ -112,5 +114,24 @@ impl Console {
             let _ = err.flush();
         }
         state.last_key = None;
+    }
+}
+
+/// The session's lines and status line on the console.
+impl Show for Console {
+    fn line(&self, text: &str) {
+        self.out(text);
+    }
+
+    fn message(&self, text: &str) {
+        self.err(text);
+    }
+
+    fn status(&self, text: &str, key: &str) {
+        Console::status(self, text, key);
+    }
+
+    fn end_status(&self) {
+        Console::end_status(self);
     }
 }

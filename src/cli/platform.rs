@@ -1,5 +1,6 @@
-//! `intersync platform` and `intersync bench latency`: the RT platform loop on its own,
-//! for hardware-in-the-loop tests of the platform and for latency measurements.
+//! `intersync platform` and `intersync bench latency`: the RT platform loop on its own
+//! (`session::platform`), for hardware-in-the-loop tests of the platform and for latency
+//! measurements. Parses the arguments and prints the summaries.
 
 use std::path::PathBuf;
 
@@ -7,26 +8,11 @@ use super::console::CONSOLE;
 use super::motion::MotionArgs;
 use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
-use crate::can::link::{CanLink, LinkReport, LinkTaps};
-use crate::config::FirmwareConfig;
-use crate::motion::{Profile, Ramped};
-use crate::record::record_platform;
-use crate::rt::clock::{MonotonicClock, s_to_ns};
-use crate::rt::controller::{ControllerTiming, PlatformController, StopReason};
-use crate::rt::periodic::{LoopCounters, LoopEnd, StopSignal};
-use crate::rt::runner::{PlatformRun, RunSummary};
-use crate::rt::setup::{DmaLatencyGuard, RtSettings};
-use crate::rt::signals::install_stop_handlers;
-use crate::rt::sink::FeedbackReader;
-use crate::safety::{ExitStatus, Latch, Trip};
-use std::sync::{Arc, OnceLock};
-
-/// How far ahead an endless profile is checked against the platform before it starts.
-const CHECK_HORIZON_S: f64 = 300.0;
-/// Profile check resolution.
-const CHECK_STEP_S: f64 = 1e-3;
-/// Wake-up latency histogram range, µs, unless `bench latency --histogram` sets it.
-pub(super) const MAX_LATENCY_US: usize = 10_000;
+use crate::rt::setup::RtSettings;
+use crate::session::platform::{
+    MAX_LATENCY_US, PlatformOutcome, PlatformSpec, checked_profile, measure_latency, rt_settings,
+    run_platform,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct PlatformArgs {
@@ -86,185 +72,12 @@ pub struct LatencyArgs {
     can: Option<Backend>,
 }
 
-/// The profile `name` (or the configured one), checked against the platform's workspace
-/// and velocity limits over its whole run (or [`CHECK_HORIZON_S`] when it never ends).
-pub(super) fn checked_profile(
-    cfg: &FirmwareConfig,
-    name: Option<&str>,
-    duration_s: Option<f64>,
-) -> Result<Ramped, Failure> {
-    let profile = cfg.motion.build(name, duration_s).map_err(Failure::input)?;
-    let horizon = profile.duration_s().unwrap_or(CHECK_HORIZON_S);
-    crate::motion::validate(&profile, &cfg.platform, &cfg.limits, horizon, CHECK_STEP_S).map_err(
-        |e| {
-            Failure::input(format!(
-                "profile `{}`: {e}",
-                name.unwrap_or(&cfg.motion.profile)
-            ))
-        },
-    )?;
-    Ok(profile)
-}
-
-/// What the loop shares with the rest of the process while it runs: its counters
-/// (`start_ns` is the profile's t = 0), the process's safety latch and, when asked for, the
-/// drives' feedback once the link is up (set before the loop starts; canopen-csp only).
-pub(super) struct Shared<'a> {
-    pub counters: &'a LoopCounters,
-    pub latch: Arc<Latch>,
-    pub feedback: Option<&'a OnceLock<FeedbackReader>>,
-    /// `--record`: the CAN link's taps.
-    pub link: LinkTaps,
-}
-
-/// What a platform run produced: the loop's summary, the CAN link's report and the
-/// safety latch's trip, if any.
-pub(super) struct PlatformOutcome {
-    pub run: RunSummary,
-    pub can: LinkReport,
-    pub can_name: String,
-    pub trip: Option<Trip>,
-    /// Raises of the latch after the first (ignored, counted).
-    pub later_trips: u64,
-}
-
-impl PlatformOutcome {
-    /// What happened at the end, in words: how the platform stopped and why.
-    pub fn end_line(&self) -> String {
-        let trip = self
-            .trip
-            .map_or_else(|| "no fault latched".to_string(), |t| t.line());
-        match self.run.end {
-            LoopEnd::Completed => "completed, ramped home".into(),
-            LoopEnd::Stopped(StopReason::Requested) => "stopped on request, ramped home".into(),
-            LoopEnd::Stopped(StopReason::Immediate) => {
-                "quick-stopped (second stop request), not ramped".into()
-            }
-            LoopEnd::Stopped(StopReason::PersistentIkFault) => {
-                "stopped: IK kept failing, ramped home".into()
-            }
-            LoopEnd::Stopped(StopReason::DriveFault) => format!("quick-stopped: {trip}"),
-            LoopEnd::Stopped(StopReason::SafetyFault) => format!("stopped: {trip}; ramped home"),
-        }
-    }
-
-    /// The documented exit status (SAFETY.md, "Supervisor") and its one-line reason, when
-    /// the run must fail.
-    pub fn failure(&self) -> Option<Failure> {
-        let status = match self.run.end {
-            LoopEnd::Completed
-            | LoopEnd::Stopped(StopReason::Requested | StopReason::Immediate) => return None,
-            LoopEnd::Stopped(StopReason::PersistentIkFault | StopReason::SafetyFault) => {
-                ExitStatus::FaultRampedHome
-            }
-            LoopEnd::Stopped(StopReason::DriveFault) => ExitStatus::FaultQuickStop,
-        };
-        Some(Failure {
-            status: status as u8,
-            message: format!("platform stopped on a fault: {}", self.end_line()),
-        })
-    }
-}
-
-/// Runs the platform loop with its CAN link until the profile ends or a stop request (a
-/// signal, or `StopSignal::request` on [`PROCESS_STOP`] from another thread) ramps it home.
-/// `counters` are published as it runs (its `start_ns` is the profile's t = 0).
-pub(super) fn run_loop(
-    cfg: &FirmwareConfig,
-    profile: Ramped,
-    can: Option<&Backend>,
-    settings: RtSettings,
-    period_ns: u64,
-    max_latency_us: usize,
-    shared: Shared<'_>,
-) -> Result<PlatformOutcome, Failure> {
-    let Shared {
-        counters,
-        latch,
-        feedback,
-        link: link_taps,
-    } = shared;
-    let timing = ControllerTiming::of(&cfg.rt, period_ns);
-    let duration_ns = profile.duration_s().map(s_to_ns);
-    let controller = PlatformController::new(cfg.platform.clone(), cfg.limits, timing, move |t| {
-        profile.pose_at(t)
+/// The platform's exit status and reason when its run must fail (SAFETY.md, "Supervisor").
+pub(super) fn platform_failure(o: &PlatformOutcome) -> Option<Failure> {
+    o.failure().map(|(status, message)| Failure {
+        status: status as u8,
+        message,
     })
-    .map_err(|e| Failure::input(format!("home pose: {e}")))?;
-    let stop: &'static StopSignal = install_stop_handlers()
-        .map_err(|e| Failure::system(format!("cannot install signal handlers: {e}")))?;
-    let mut can_cfg = cfg.can.clone();
-    if let Some(backend) = can {
-        can_cfg.backend = backend.clone();
-    }
-    // Nothing but the RT loop on the RT CPU: the threads started from here on (the CAN
-    // monitor with the simulated drives, slcan, candump, the loop's monitor) inherit this.
-    if let Some(cpu) = settings.cpu {
-        crate::rt::setup::keep_current_thread_off_cpu(cpu);
-    }
-    let drive_limits = can_cfg
-        .canopen_csp
-        .drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);
-    let (sink, link) = CanLink::start(
-        &can_cfg,
-        period_ns,
-        &drive_limits,
-        latch.clone(),
-        link_taps,
-        |fault| CONSOLE.err(&fault.line),
-    )
-    .map_err(Failure::system)?;
-    for (node, code) in &link.cleared_faults {
-        CONSOLE.err(&format!(
-            "warning: CAN node {node} was in Fault at boot with 0x{code:04X} ({}); fault-reset as allowed (--clear-faults / can.canopen_csp.clear_faults_at_boot)",
-            crate::can::canopen::emcy_meaning(*code)
-        ));
-    }
-    if let (Some(cell), Some(reader)) = (feedback, &link.feedback) {
-        let _ = cell.set(reader.clone());
-    }
-    // Boot read each drive's actual position: the loop ramps from there to home.
-    let controller = match link.actual {
-        Some(actual) => match controller.starting_at(&actual) {
-            Ok(c) => c,
-            Err(e) => {
-                drop(sink);
-                link.finish();
-                return Err(Failure::system(format!(
-                    "platform start refused: {e} (the drives hold their positions)"
-                )));
-            }
-        },
-        None => controller,
-    };
-    let run = PlatformRun {
-        clock: &MonotonicClock,
-        settings,
-        period_ns,
-        duration_ns,
-        stop,
-        counters,
-        latch: &latch,
-        quick_stop_cycles: (cfg.rt.stop_ramp_s * 1e9 / period_ns as f64).ceil() as u64,
-        max_latency_us,
-    };
-    let result = run.run(controller, sink, |line| CONSOLE.err(line));
-    let can_name = link.name.clone();
-    let can = link.finish();
-    Ok(PlatformOutcome {
-        run: result.map_err(Failure::system)?,
-        can,
-        can_name,
-        trip: latch.state(),
-        later_trips: latch.later_raises(),
-    })
-}
-
-pub(super) fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings {
-    RtSettings {
-        cpu: cfg.rt.cpu,
-        priority: cfg.rt.priority,
-        require_rt: require_rt || cfg.rt.require_rt,
-    }
 }
 
 pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
@@ -274,32 +87,24 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     // The platform job uses only the CAN part.
     announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
-    let settings = rt_settings(&cfg, args.require_rt);
-    let (counters, latch) = (LoopCounters::default(), Arc::new(Latch::new()));
-    let (outcome, recorded) = record_platform(args.record.as_deref(), &counters, &latch, |link| {
-        run_loop(
-            &cfg,
+    let (outcome, recorded) = run_platform(
+        &cfg,
+        PlatformSpec {
             profile,
-            args.can.as_ref(),
-            settings,
-            cfg.rt.period_ns(),
-            MAX_LATENCY_US,
-            Shared {
-                counters: &counters,
-                latch: latch.clone(),
-                feedback: None,
-                link,
-            },
-        )
-    })
-    .map_err(Failure::system)?;
-    let outcome = outcome?;
+            can: args.can.as_ref(),
+            settings: rt_settings(&cfg, args.require_rt),
+            period_ns: cfg.rt.period_ns(),
+            max_latency_us: MAX_LATENCY_US,
+        },
+        args.record.as_deref(),
+        &*CONSOLE,
+    )?;
     if let Some(r) = recorded {
         eprintln!("platform: {r}");
     }
     print!("{}", summary_text(&outcome));
     println!("{}", can_text(&outcome));
-    outcome.failure().map_or(Ok(()), Err)
+    platform_failure(&outcome).map_or(Ok(()), Err)
 }
 
 /// The CAN link's counters and the faults it raised.
@@ -380,23 +185,16 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         require_rt: cfg.rt.require_rt,
     };
     let profile = checked_profile(&cfg, args.profile.as_deref(), Some(args.duration))?;
-    let _dma = DmaLatencyGuard::request_zero()
-        .map_err(|e| eprintln!("warning: {e}; C-states are not held off"))
-        .ok();
-    let max_us = args.histogram.unwrap_or(MAX_LATENCY_US);
-    let outcome = run_loop(
+    let outcome = measure_latency(
         &cfg,
-        profile,
-        args.can.as_ref(),
-        settings,
-        period_ns,
-        max_us,
-        Shared {
-            counters: &LoopCounters::default(),
-            latch: Arc::new(Latch::new()),
-            feedback: None,
-            link: LinkTaps::default(),
+        PlatformSpec {
+            profile,
+            can: args.can.as_ref(),
+            settings,
+            period_ns,
+            max_latency_us: args.histogram.unwrap_or(MAX_LATENCY_US),
         },
+        &*CONSOLE,
     )?;
     let summary = &outcome.run;
     println!(

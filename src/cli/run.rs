@@ -1,36 +1,25 @@
-//! `intersync run`: the main job. Parses the arguments, starts the platform loop (CAN drives)
-//! and, once it runs, one trial of the assembly on the real-time runtime
-//! (`session::realtime`: the camera, the estimator, the dVRK link, the release scheduler, the
-//! task — the same task driver and supervisor as `sim` — scored against the platform's
-//! measured pose, FK of the drives' feedback at the instant of each cut or grasp); then
-//! prints the summary (text, and `--json`).
+//! `intersync run`: the main job. Parses the arguments, runs the platform and one trial of
+//! the assembly on the real-time runtime (`session::realtime::run`: the platform loop on the
+//! CAN drives, the camera, the estimator, the dVRK link, the release scheduler, the task —
+//! the same task driver and supervisor as `sim` — scored against the platform's measured
+//! pose, FK of the drives' feedback at the instant of each cut or grasp), shows its lines on
+//! the console while it runs, then prints the summary (text, and `--json`).
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::OnceLock;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
 
 use super::console::CONSOLE;
 use super::motion::MotionArgs;
-use super::platform::{
-    MAX_LATENCY_US, Shared, can_text, checked_profile, rt_settings, run_loop, summary_text,
-};
+use super::platform::{can_text, platform_failure, summary_text};
 use super::{Failure, announce_parts, load_config};
 use crate::can::Backend;
-use crate::record::{Recorder, Tap, sample_platform};
-use crate::rt::periodic::LoopCounters;
-use crate::rt::signals::PROCESS_STOP;
-use crate::safety::Latch;
+use crate::session::error::TrialError;
 use crate::session::outcome::{DvrkSummary, RunSummary};
-use crate::session::realtime::{self, DRIVER_PERIOD, Platform, Show, TrialError, TrialSpec};
+use crate::session::platform::checked_profile;
+use crate::session::realtime::{self, RunSpec};
 use crate::session::supervisor::ScoredAt;
 use crate::session::task::Task;
 use crate::sync::Mode;
 use crate::vision::validate::DropCounters;
-
-/// How long the loop may take to boot the drives and start.
-const PLATFORM_START_TIMEOUT: Duration = Duration::from_secs(15);
 
 impl From<TrialError> for Failure {
     fn from(e: TrialError) -> Failure {
@@ -38,23 +27,6 @@ impl From<TrialError> for Failure {
             TrialError::Input(m) => Failure::input(m),
             TrialError::System(m) => Failure::system(m),
         }
-    }
-}
-
-/// The trial's lines and status line on the console.
-struct Console;
-
-impl Show for Console {
-    fn line(&self, text: &str) {
-        CONSOLE.out(text);
-    }
-
-    fn status(&self, text: &str, key: &str) {
-        CONSOLE.status(text, key);
-    }
-
-    fn end_status(&self) {
-        CONSOLE.end_status();
     }
 }
 
@@ -115,91 +87,23 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     }
     let profile = checked_profile(&cfg, None, None)?;
     announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
-    // The commanded motion, for scoring and for the simulated camera (the builds are
-    // deterministic: the same profile the platform runs).
-    let truth = Arc::new(cfg.motion.build(None, None).map_err(Failure::input)?);
-    let counters = LoopCounters::default();
-    let settings = rt_settings(&cfg, args.require_rt);
-    // The process's one safety latch: the platform loop stops on it (ramp home, or quick
-    // stop for a drive-side source); the trial stops on it too.
-    let latch = Arc::new(Latch::new());
-    // The RT CPU carries only the RT loop: every thread started from here inherits this.
-    if let Some(cpu) = settings.cpu {
-        crate::rt::setup::keep_current_thread_off_cpu(cpu);
-    }
-    let (recorder, mut taps) = Recorder::start(args.record.as_deref()).map_err(Failure::system)?;
-    let mut platform_tap = std::mem::replace(&mut taps.platform, Tap::off());
-    let link_taps = taps.can_link();
-    let sampled = AtomicBool::new(false);
-    let feedback = OnceLock::new();
-    let (mut summary, platform_failure, recorder) = std::thread::scope(|scope| {
-        let sampler = recorder.is_some().then(|| {
-            scope.spawn(|| sample_platform(&counters, &latch, &mut platform_tap, &sampled))
-        });
-        let platform = scope.spawn(|| {
-            run_loop(
-                &cfg,
-                profile,
-                args.can.as_ref(),
-                settings,
-                cfg.rt.period_ns(),
-                MAX_LATENCY_US,
-                Shared {
-                    counters: &counters,
-                    latch: latch.clone(),
-                    feedback: Some(&feedback),
-                    link: link_taps,
-                },
-            )
-        });
-        let started = Instant::now();
-        while counters.start_ns.load(Ordering::Acquire) == 0
-            && !platform.is_finished()
-            && started.elapsed() < PLATFORM_START_TIMEOUT
-        {
-            std::thread::sleep(DRIVER_PERIOD);
-        }
-        let start_ns = counters.start_ns.load(Ordering::Acquire);
-        let trial = if start_ns == 0 {
-            Err(Failure::system("the platform loop did not start"))
-        } else {
-            realtime::trial(
-                &cfg,
-                &TrialSpec {
-                    task: args.task,
-                    time_limit_s: args.time_limit,
-                    simulated_bus: *args.can.as_ref().unwrap_or(&cfg.can.backend) == Backend::Sim,
-                },
-                Platform {
-                    commanded: &truth,
-                    feedback: feedback.get().cloned(),
-                },
-                settings,
-                start_ns,
-                &latch,
-                (recorder, taps),
-                &Console,
-            )
-            .map_err(Failure::from)
-        };
-        // The trial is over: ramp home. Never a second request, which would quick-stop.
-        PROCESS_STOP.request_ramp();
-        let outcome = platform
-            .join()
-            .map_err(|_| Failure::system("the platform thread panicked"))??;
-        eprint!("{}", summary_text(&outcome));
-        eprintln!("{}", can_text(&outcome));
-        sampled.store(true, Ordering::Release);
-        if let Some(s) = sampler {
-            s.join()
-                .map_err(|_| Failure::system("the platform sampler panicked"))?;
-        }
-        trial.map(|(t, r)| (t, outcome.failure(), r))
-    })?;
-    if let Some(r) = recorder {
-        let recorded = r.finish().map_err(Failure::system)?;
+    let report = realtime::run(
+        &cfg,
+        RunSpec {
+            profile,
+            task: args.task,
+            time_limit_s: args.time_limit,
+            can: args.can.as_ref(),
+            require_rt: args.require_rt,
+            record: args.record.as_deref(),
+        },
+        &*CONSOLE,
+    )?;
+    eprint!("{}", summary_text(&report.platform));
+    eprintln!("{}", can_text(&report.platform));
+    let summary = report.trial?;
+    if let Some(recorded) = &report.recorded {
         eprintln!("run: {recorded}");
-        summary.recorded = Some(recorded.stats);
     }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&summary).map_err(Failure::system)?;
@@ -207,7 +111,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             .map_err(|e| Failure::system(format!("{}: {e}", path.display())))?;
     }
     print!("{}", summary_lines(&summary));
-    platform_failure.map_or(Ok(()), Err)
+    platform_failure(&report.platform).map_or(Ok(()), Err)
 }
 
 fn summary_lines(s: &RunSummary) -> String {

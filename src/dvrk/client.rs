@@ -6,7 +6,9 @@
 //! receive thread reads the socket, stamps each datagram with the injected clock, runs it
 //! through the core (source pinning, completion rule, pose checks, latched faults), publishes
 //! the latest [`ArmState`] through a lock-free cell and pushes each [`CompletionEvent`] into a
-//! fixed-capacity SPSC ring (full: counted, never waited on); it prints the arm's warnings.
+//! fixed-capacity SPSC ring (full: counted, never waited on), and each of the arm's warnings
+//! into another (full: dropped; `arm_warnings` counts them all) for the shell to print
+//! ([`ArmClient::take_warnings`]): the client prints nothing itself.
 //! [`ArmClient::send`] (called from the release thread) checks the arm state, encodes into a
 //! fixed buffer and sends once with `MSG_DONTWAIT` on the same socket, to the configured or
 //! pinned streamer address only: no allocation, no lock, no blocking. The command in flight
@@ -15,7 +17,7 @@
 
 use super::codec::{MAX_DATAGRAM, encode_command};
 use super::config::DvrkConfig;
-use super::error::{ArmError, StartError};
+use super::error::{ArmError, ArmText, StartError};
 use super::link::{
     ARM_STATE_WORDS, ArmState, CompletionEvent, Handled, LinkChecks, LinkCore, LinkCounters,
     SENT_WORDS, Sent, SentUpdate, SharedLinkCounters, health,
@@ -34,6 +36,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
+
+/// How many of the arm's warnings wait for the shell; more are dropped (and counted in
+/// `arm_warnings` with the others).
+const WARNING_CAPACITY: usize = 16;
 
 /// A cloneable, lock-free view of the latest arm state (for monitor or task threads).
 #[derive(Debug, Clone)]
@@ -117,6 +123,7 @@ pub struct ArmClient {
     sent: SeqWriter<[u64; SENT_WORDS]>,
     state: StateReader,
     completions: HeapCons<CompletionEvent>,
+    warnings: HeapCons<ArmText>,
     counters: Arc<SharedLinkCounters>,
     polls: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
@@ -174,6 +181,7 @@ impl ArmClient {
         let (sent_w, sent_r) = seqlock([0u64; SENT_WORDS]);
         let (mut prod, completions) =
             HeapRb::<CompletionEvent>::new(cfg.completion_capacity).split();
+        let (mut warning_tx, warning_rx) = HeapRb::<ArmText>::new(WARNING_CAPACITY).split();
         let counters = Arc::new(SharedLinkCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
         let learned_port = Arc::new(AtomicU32::new(0));
@@ -217,7 +225,7 @@ impl ArmClient {
                                 if core.counters().arm_warnings != warnings
                                     && let Some(w) = core.last_warning()
                                 {
-                                    eprintln!("dVRK arm warning: {w}");
+                                    let _ = warning_tx.try_push(w);
                                 }
                                 state_w.write(core.state().to_words());
                                 if let Some(ev) = ev {
@@ -256,6 +264,7 @@ impl ArmClient {
             sent: sent_w,
             state: StateReader { words: state_r },
             completions,
+            warnings: warning_rx,
             counters,
             polls,
             stop,
@@ -403,6 +412,12 @@ impl ArmClient {
     /// the same thread as the sends); afterwards [`ArmClient::try_completion`] finds nothing.
     pub fn take_completions(&mut self) -> HeapCons<CompletionEvent> {
         std::mem::replace(&mut self.completions, HeapRb::new(1).split().1)
+    }
+
+    /// Hands the arm's warnings (each `warning` event's text, in order) to another owner:
+    /// the shell, which prints them on its console. Afterwards this client keeps none.
+    pub fn take_warnings(&mut self) -> HeapCons<ArmText> {
+        std::mem::replace(&mut self.warnings, HeapRb::new(1).split().1)
     }
 
     /// The latest arm state (default, i.e. never received, if the read lost every race).

@@ -12,10 +12,13 @@
 //! `task` the tasks' steps and scores.
 
 pub mod adapters;
+pub mod error;
 pub mod measured;
 pub mod outcome;
+pub mod platform;
 pub mod realtime;
 pub mod scoring;
+pub mod show;
 pub mod simulated;
 pub mod supervisor;
 pub mod task;

@@ -14,15 +14,13 @@
 //! The supervisor loop is not real-time: it allocates and prints through [`Show`].
 
 use std::cell::RefCell;
-use std::sync::Arc;
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
-use ringbuf::HeapRb;
-use ringbuf::traits::{Consumer, Split};
-use thiserror::Error;
-
-use crate::can::config::SimFault;
+use crate::can::Backend;
+use crate::can::config::{SimFault, SimInjection};
 use crate::config::FirmwareConfig;
 use crate::dvrk::{self, CommandFailure};
 use crate::estimator::service::EstimatorService;
@@ -30,70 +28,55 @@ use crate::estimator::{Estimate, LockState};
 use crate::kinematics::Pose;
 use crate::motion::{Profile, Ramped};
 use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
-use crate::record::{Recorder, RecorderThread, SessionItem, Tap, Taps};
+use crate::record::{
+    RecordSummary, Recorder, RecorderThread, SessionItem, Tap, Taps, sample_platform,
+};
 use crate::rt::clock::{Clock, MonotonicClock, ns_to_s, s_to_ns};
 use crate::rt::controller::StopLevel;
+use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::RtSettings;
 use crate::rt::signals::PROCESS_STOP;
 use crate::rt::sink::FeedbackReader;
 use crate::safety::{Latch, ProgressWatch, Source};
 use crate::session::adapters::{CompletionInbox, DvrkPort, EstimateInbox, PoseInbox};
+use crate::session::error::TrialError;
 use crate::session::measured::MeasuredPlatform;
 use crate::session::outcome::{DvrkSummary, RunSummary};
+use crate::session::platform::{
+    MAX_LATENCY_US, PlatformOutcome, PlatformSpec, Shared, rt_settings, run_loop,
+};
+use crate::session::show::Show;
 use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Supervisor};
 use crate::session::task::{Contact, Stopped, Task};
-use crate::sim::camera;
+use crate::sim::camera::{self, CameraConfig};
 use crate::sync::thread::Inbox;
 use crate::sync::{ReleaseInputs, ReleaseLoop, Scheduler, SyncEvent};
+use ringbuf::HeapRb;
+use ringbuf::traits::{Consumer, Split};
 
+/// How long the platform loop may take to boot the drives and start.
+const PLATFORM_START_TIMEOUT: Duration = Duration::from_secs(15);
 /// How often the supervisor looks at events, the arm's health and the clock.
 pub const DRIVER_PERIOD: Duration = Duration::from_millis(5);
 /// The shortest heartbeat timeout of a pipeline thread; each gets at least four of its own
 /// iteration periods (SAFETY.md, "Supervisor").
 const MIN_STALL_TIMEOUT_S: f64 = 1.0;
 
-/// Why a trial could not be run: bad input (the configuration) or the machine.
-#[derive(Debug, Error)]
-pub enum TrialError {
-    #[error("{0}")]
-    Input(String),
-    #[error("{0}")]
-    System(String),
-}
-
-impl TrialError {
-    fn input(e: impl std::fmt::Display) -> TrialError {
-        TrialError::Input(e.to_string())
-    }
-
-    fn system(e: impl std::fmt::Display) -> TrialError {
-        TrialError::System(e.to_string())
-    }
-}
-
-/// Where the runtime shows what happens: whole lines, and one status line (on a terminal).
-pub trait Show {
-    fn line(&self, text: &str);
-    /// The status line `text`; `key` is what must change for a plain-text line to be written.
-    fn status(&self, text: &str, key: &str);
-    fn end_status(&self);
-}
-
 /// What the trial does.
 #[derive(Debug, Clone, Copy)]
-pub struct TrialSpec {
-    pub task: Task,
+struct TrialSpec {
+    task: Task,
     /// Wall seconds after which an unfinished trial is stopped.
-    pub time_limit_s: f64,
+    time_limit_s: f64,
     /// The CAN backend is the simulated bus (`[can.sim] inject` applies).
-    pub simulated_bus: bool,
+    simulated_bus: bool,
 }
 
 /// The platform as the trial sees it: the commanded motion, and the drives' feedback when
 /// the link publishes it (canopen-csp).
-pub struct Platform<'a> {
-    pub commanded: &'a Arc<Ramped>,
-    pub feedback: Option<FeedbackReader>,
+struct Platform<'a> {
+    commanded: &'a Arc<Ramped>,
+    feedback: Option<FeedbackReader>,
 }
 
 /// The release thread's forecast inbox, counting its polls: the release loop takes from it
@@ -166,6 +149,29 @@ enum Progress {
     Supervisor,
 }
 
+/// The simulator's settings this runtime uses, read in this one place ([`sim_settings`]):
+/// the simulated camera when it stands in for the real one, the injected stalls (the
+/// simulated bus only) and the grasp model's seed (debridement).
+struct SimSettings<'a> {
+    camera: Option<&'a CameraConfig>,
+    inject: &'a [SimInjection],
+    grasp_seed: u64,
+}
+
+/// The simulator's settings of `cfg` as this runtime uses them; `[can.sim] inject` applies
+/// on the simulated bus only.
+fn sim_settings(cfg: &FirmwareConfig, simulated_bus: bool) -> SimSettings<'_> {
+    SimSettings {
+        camera: cfg.camera.simulated.then_some(&cfg.camera),
+        inject: if simulated_bus {
+            &cfg.can.sim.inject
+        } else {
+            &[]
+        },
+        grasp_seed: cfg.tasks.debridement.grasp.seed,
+    }
+}
+
 /// The drives' feedback as the supervisor scores against it: FK of it around the instant
 /// once it is in, the commanded pose where it cannot be had.
 struct MeasuredView<'a, F: Fn(u64) -> Pose> {
@@ -188,11 +194,150 @@ impl<F: Fn(u64) -> Pose> PlatformView for MeasuredView<'_, F> {
     }
 }
 
+/// What `intersync run` runs: `profile` on the platform and one trial of `task`, stopped after `time_limit_s` wall
+/// seconds, on the CAN backend `can` (the configured one when `None`), recorded to `record`
+/// (MCAP) when given.
+pub struct RunSpec<'a> {
+    /// The checked profile (`session::platform::checked_profile`).
+    pub profile: Ramped,
+    pub task: Task,
+    pub time_limit_s: f64,
+    pub can: Option<&'a Backend>,
+    /// Refuse to start without SCHED_FIFO and mlockall (or `rt.require_rt`).
+    pub require_rt: bool,
+    pub record: Option<&'a Path>,
+}
+
+/// What a run produced: how the platform ran, and the trial's summary (with what was
+/// recorded) or why the trial could not be run.
+pub struct RunReport {
+    pub platform: PlatformOutcome,
+    pub trial: Result<RunSummary, TrialError>,
+    pub recorded: Option<RecordSummary>,
+}
+
+/// `intersync run`: starts the platform loop (its own thread, SCHED_FIFO on the RT CPU,
+/// every other thread kept off that CPU), waits until it runs, runs one trial beside it on
+/// the process's one safety latch (the loop ramps home, or quick-stops for a drive-side
+/// source, when it trips), then asks the platform to ramp home and joins it. Lines and the
+/// status go to `show`. Fails only when the platform could not be run; a trial that could not
+/// be run is in [`RunReport::trial`], after the platform went home.
+pub fn run(
+    cfg: &FirmwareConfig,
+    spec: RunSpec<'_>,
+    show: &'static dyn Show,
+) -> Result<RunReport, TrialError> {
+    let RunSpec {
+        profile,
+        task,
+        time_limit_s,
+        can,
+        require_rt,
+        record,
+    } = spec;
+    // The commanded motion, for scoring and for the simulated camera (the builds are
+    // deterministic: the same profile the platform runs).
+    let truth = Arc::new(cfg.motion.build(None, None).map_err(TrialError::input)?);
+    let counters = LoopCounters::default();
+    let settings = rt_settings(cfg, require_rt);
+    let latch = Arc::new(Latch::new());
+    // The RT CPU carries only the RT loop: every thread started from here inherits this.
+    if let Some(cpu) = settings.cpu {
+        crate::rt::setup::keep_current_thread_off_cpu(cpu);
+    }
+    let (recorder, mut taps) = Recorder::start(record).map_err(TrialError::system)?;
+    let mut platform_tap = std::mem::replace(&mut taps.platform, Tap::off());
+    let link_taps = taps.can_link();
+    let sampled = AtomicBool::new(false);
+    let feedback = OnceLock::new();
+    let trial_spec = TrialSpec {
+        task,
+        time_limit_s,
+        simulated_bus: *can.unwrap_or(&cfg.can.backend) == Backend::Sim,
+    };
+    let (platform, trial) = std::thread::scope(|scope| {
+        let sampler = recorder.is_some().then(|| {
+            scope.spawn(|| sample_platform(&counters, &latch, &mut platform_tap, &sampled))
+        });
+        let platform = scope.spawn(|| {
+            run_loop(
+                cfg,
+                PlatformSpec {
+                    profile,
+                    can,
+                    settings,
+                    period_ns: cfg.rt.period_ns(),
+                    max_latency_us: MAX_LATENCY_US,
+                },
+                Shared {
+                    counters: &counters,
+                    latch: latch.clone(),
+                    feedback: Some(&feedback),
+                    link: link_taps,
+                },
+                show,
+            )
+        });
+        let started = Instant::now();
+        while counters.start_ns.load(Ordering::Acquire) == 0
+            && !platform.is_finished()
+            && started.elapsed() < PLATFORM_START_TIMEOUT
+        {
+            std::thread::sleep(DRIVER_PERIOD);
+        }
+        let start_ns = counters.start_ns.load(Ordering::Acquire);
+        let trial = if start_ns == 0 {
+            Err(TrialError::system("the platform loop did not start"))
+        } else {
+            trial(
+                cfg,
+                &trial_spec,
+                Platform {
+                    commanded: &truth,
+                    feedback: feedback.get().cloned(),
+                },
+                settings,
+                start_ns,
+                &latch,
+                (recorder, taps),
+                show,
+            )
+        };
+        // The trial is over: ramp home. Never a second request, which would quick-stop.
+        PROCESS_STOP.request_ramp();
+        let outcome = platform
+            .join()
+            .map_err(|_| TrialError::system("the platform thread panicked"))?;
+        sampled.store(true, Ordering::Release);
+        let sampler = sampler.map_or(Ok(()), |s| {
+            s.join()
+                .map_err(|_| TrialError::system("the platform sampler panicked"))
+        });
+        Ok::<_, TrialError>((outcome?, sampler.and(trial)))
+    })?;
+    let (trial, recorded) = match trial {
+        Ok((mut summary, Some(r))) => match r.finish() {
+            Ok(recorded) => {
+                summary.recorded = Some(recorded.stats);
+                (Ok(summary), Some(recorded))
+            }
+            Err(e) => (Err(TrialError::system(e)), None),
+        },
+        Ok((summary, None)) => (Ok(summary), None),
+        Err(e) => (Err(e), None),
+    };
+    Ok(RunReport {
+        platform,
+        trial,
+        recorded,
+    })
+}
+
 /// One trial of `spec.task` on a running platform (RT settings `platform_rt`) whose
 /// profile's t = 0 is `start_ns`, stopping on `latch` (and raising it on a fault), recorded
 /// to `recorder` through `taps`.
 #[allow(clippy::too_many_arguments)]
-pub fn trial(
+fn trial(
     cfg: &FirmwareConfig,
     spec: &TrialSpec,
     truth: Platform<'_>,
@@ -215,22 +360,17 @@ pub fn trial(
     };
     let mut measured = measured_platform();
     let stop = Arc::new(AtomicBool::new(false));
-    let simulated_bus = spec.simulated_bus;
+    let sim = sim_settings(cfg, spec.simulated_bus);
     // From `at_s` after the profile's t = 0, for `for_s` or to the end.
     let stall_window = |fault| {
-        cfg.can
-            .sim
-            .inject
-            .iter()
-            .find(|i| simulated_bus && i.fault == fault)
-            .map(|i| {
-                let from = start_ns.saturating_add(s_to_ns(i.at_s));
-                (
-                    from,
-                    i.for_s
-                        .map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))),
-                )
-            })
+        sim.inject.iter().find(|i| i.fault == fault).map(|i| {
+            let from = start_ns.saturating_add(s_to_ns(i.at_s));
+            (
+                from,
+                i.for_s
+                    .map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))),
+            )
+        })
     };
     // The threads' names, as their modules spawn them.
     let stalls: Vec<ThreadStall> = [
@@ -266,14 +406,13 @@ pub fn trial(
         .ok_or_else(|| TrialError::system("the ingest socket is not bound"))?;
     // The simulated camera sees the platform as the drives last reported it (the command
     // until they have), as the simulator's camera sees FK of the drives' positions.
-    let camera = cfg
+    let camera = sim
         .camera
-        .simulated
-        .then(|| {
+        .map(|camera_cfg| {
             let commanded = Arc::clone(commanded);
             let seen = RefCell::new(measured_platform());
             camera::spawn(
-                &cfg.camera,
+                camera_cfg,
                 MonotonicClock,
                 start_ns,
                 ingest,
@@ -295,6 +434,7 @@ pub fn trial(
         .wait_ready(5_000_000_000, now)
         .map_err(TrialError::system)?;
     let link_counters = client.counter_reader();
+    let mut arm_warnings = client.take_warnings();
     let link_timeout_ns = (cfg.dvrk.link_timeout_s * 1e9) as u64;
     let arm_state = client.state_reader();
 
@@ -302,7 +442,7 @@ pub fn trial(
         spec.task,
         cfg.sync.mode,
         &cfg.tasks,
-        cfg.tasks.debridement.grasp.seed,
+        sim.grasp_seed,
         start_ns,
         (now(), spec.time_limit_s),
     );
@@ -448,6 +588,9 @@ pub fn trial(
             if let Err(dvrk::ArmError::Fault | dvrk::ArmError::Latched(_)) = health {
                 latch.raise(Source::Dvrk, "arm fault or dVRK link fault");
             }
+        }
+        while let Some(w) = arm_warnings.try_pop() {
+            show.message(&format!("dVRK arm warning: {w}"));
         }
         if let Some(f) = failures.try_pop() {
             latch.raise(Source::Dvrk, "a dVRK command failed");
