@@ -47,7 +47,7 @@ use crate::dvrk::link::{LinkCore, Sent, SentUpdate, health};
 use crate::dvrk::sim_model::Transition;
 use crate::dvrk::{
     ArmError, ArmPose, Command, CommandFailure, CommandKind, CompletionEvent, EncodeError,
-    MAX_DATAGRAM, SimArmModel,
+    MAX_DATAGRAM, SimArmConfig, SimArmModel,
 };
 use crate::estimator::{Estimate, Estimator, PushError};
 use crate::kinematics::Pose;
@@ -62,7 +62,7 @@ use crate::session::measured::PoseBasis;
 use crate::session::outcome::TrialResult;
 use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Supervisor};
 use crate::session::task::{Stopped, Task};
-use crate::sim::camera::CameraModel;
+use crate::sim::camera::{CameraConfig, CameraModel};
 use crate::sim::platform::SimPlatform;
 use crate::sync::{
     ArmCommand, ArmPort, ArmSendError, Inbox, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
@@ -117,6 +117,33 @@ pub struct TrialSpec {
 /// Mixes the trial seed into a configured seed (trial seed 0 keeps the configured one).
 fn mix(config_seed: u64, trial_seed: u64) -> u64 {
     config_seed ^ trial_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// The simulator's settings of one trial, read in this one place ([`sim_settings`]): the
+/// simulated arm, the camera model and the grasp model's seed, each seed mixed with the
+/// trial's.
+struct SimSettings {
+    arm: SimArmConfig,
+    camera: CameraConfig,
+    grasp_seed: u64,
+}
+
+/// The simulator's settings of `cfg` for the trial seed `seed`, checked.
+fn sim_settings(cfg: &FirmwareConfig, seed: u64) -> Result<SimSettings, SimError> {
+    let mut arm = cfg.dvrk.sim.clone();
+    arm.seed = mix(arm.seed, seed);
+    arm.validate()
+        .map_err(|(k, r)| SimError::config(&format!("dvrk.sim.{k}"), r))?;
+    let mut camera = cfg.camera.clone();
+    camera.seed = mix(camera.seed, seed);
+    camera
+        .validate()
+        .map_err(|(k, r)| SimError::config(&format!("camera.{k}"), r))?;
+    Ok(SimSettings {
+        arm,
+        camera,
+        grasp_seed: mix(cfg.tasks.debridement.grasp.seed, seed),
+    })
 }
 
 /// The simulated arm with the client's receive core listening to it.
@@ -418,12 +445,12 @@ pub fn run_trial_recorded(
     let pose_at = |t_ns: u64| platform.borrow_mut().pose_at(t_ns);
     let clock = SimClock::starting_at(START_NS);
 
+    let SimSettings {
+        arm: arm_cfg,
+        camera: camera_cfg,
+        grasp_seed,
+    } = sim_settings(cfg, seed)?;
     // The arm and the client's receive core.
-    let mut arm_cfg = cfg.dvrk.sim.clone();
-    arm_cfg.seed = mix(arm_cfg.seed, seed);
-    arm_cfg
-        .validate()
-        .map_err(|(k, r)| SimError::config(&format!("dvrk.sim.{k}"), r))?;
     let src = cfg
         .dvrk
         .streamer_addr()
@@ -459,11 +486,6 @@ pub fn run_trial_recorded(
     };
 
     // The camera and the estimator.
-    let mut camera_cfg = cfg.camera.clone();
-    camera_cfg.seed = mix(camera_cfg.seed, seed);
-    camera_cfg
-        .validate()
-        .map_err(|(k, r)| SimError::config(&format!("camera.{k}"), r))?;
     let latest = Cell::new(None);
     let mut camera = CameraModel::new(&camera_cfg);
     let latency_ns = camera.latency_ns();
@@ -490,7 +512,7 @@ pub fn run_trial_recorded(
         spec.task,
         mode,
         &cfg.tasks,
-        mix(cfg.tasks.debridement.grasp.seed, seed),
+        grasp_seed,
         START_NS,
         (START_NS, time_limit_s),
     );
