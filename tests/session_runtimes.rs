@@ -3,7 +3,8 @@
 //! simulated arm over loopback UDP) and by `sim::closed_loop::run_trial_recorded` (the
 //! simulated runtime: one thread, simulated time) drives the task through the same decisions:
 //! the same commands sent step by step, the same steps done in the same order, the same cuts
-//! scored against the drives' FK, and the same outcome.
+//! scored against the drives' FK, and the same outcome; and a fault of a simulated drive
+//! stops the trial in both, with the platform in its documented safe state (quick stop).
 
 mod run_common;
 
@@ -12,7 +13,7 @@ use std::path::Path;
 use intersync::config::FirmwareConfig;
 use intersync::record::Channels;
 use intersync::record::channels::{self, CommandMsg, DecisionMsg};
-use intersync::sim::closed_loop::{Task, TrialSpec, run_trial_recorded};
+use intersync::sim::closed_loop::{Stopped, Task, TrialSpec, run_trial, run_trial_recorded};
 
 /// The task's decisions in a recording, in order: each command sent (its kind, with the
 /// step) and each step done. Deferrals, holds and completions depend on timing and are left
@@ -82,4 +83,45 @@ fn the_realtime_and_the_simulated_runtime_make_the_same_decisions() {
         "{simulated:?}"
     );
     assert_eq!(realtime, simulated);
+}
+
+#[test]
+fn a_drive_fault_stops_the_trial_in_both_runtimes_and_quick_stops_the_platform() {
+    let dir = std::env::temp_dir().join(format!("intersync-runtimes-fault-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // An EMCY from drive 3 four seconds in: before the estimator's 12 s window allows a cut.
+    let inject = "[[can.sim.inject]]\nnode = 3\nat_s = 4.0\nfault = \"emcy\"\ncode = 0x2310\n";
+    let cfg_path = run_common::short_config(&dir, "fault.toml", "127.0.0.1:0", inject);
+    let text = std::fs::read_to_string(&cfg_path).unwrap();
+    let cfg = FirmwareConfig::parse("fault.toml", &text).unwrap();
+
+    let sim = run_trial(
+        &cfg,
+        &TrialSpec {
+            task: Task::Cutting,
+            mode: cfg.sync.mode,
+            seed: 0,
+            time_limit_s: 60.0,
+        },
+    )
+    .unwrap();
+    assert!(!sim.finished && sim.cuts.is_empty(), "{sim:?}");
+    match &sim.stopped {
+        Some(Stopped::PlatformFault(line)) => assert!(line.contains("0x2310"), "{line}"),
+        other => panic!("the simulated trial must stop on the drive fault: {other:?}"),
+    }
+
+    let json = dir.join("fault.json");
+    let run = run_common::run_trial(&cfg_path, &json, 60, &["--can", "sim"]);
+    let v = &run.summary;
+    // SAFETY.md, "Supervisor": a drive-side fault quick-stops the drives, exit status 4.
+    assert_eq!(run.status.code(), Some(4), "{}\n{}", run.stdout, run.stderr);
+    assert!(run.stderr.contains("quick-stopped"), "{}", run.stderr);
+    assert_eq!(v["finished"], false, "{v}");
+    assert_eq!(v["increments"].as_u64(), Some(0), "{v}");
+    let stopped = v["stopped"].as_str().unwrap_or_default();
+    assert!(
+        stopped.starts_with("the platform stopped: safety fault"),
+        "{v}"
+    );
 }
