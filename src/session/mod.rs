@@ -4,8 +4,10 @@
 //! `supervisor` is the trial's decisions (events → task, contacts → scores, why it stops),
 //! pure and on the runtime's time; `outcome` what a trial reports (`sim`'s and `run`'s
 //! formats from one [`outcome::Outcome`]). `realtime` runs the assembly on threads and the
-//! monotonic clock (`intersync run`), `simulated` on one thread and a simulated clock (`sim`),
-//! both driving the same release loop, task and supervisor. `adapters` turns the arm client
+//! monotonic clock (`intersync run`, with the platform loop of `platform`, which `intersync
+//! platform` also runs on its own), `simulated` on one thread and a simulated clock (`sim`),
+//! both driving the same release loop, task and supervisor; `show` is where they put their
+//! lines (the shell's console), `error` why a session could not run. `adapters` turns the arm client
 //! and the estimator's snapshots into the release loop's port and inboxes (non-blocking,
 //! allocation-free); `measured` is the platform's measured pose (FK of the drives' feedback);
 //! `scoring` where a point of the moving tissue is and how far the tip was from the line;

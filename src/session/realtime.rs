@@ -1,5 +1,6 @@
-//! The real-time runtime: one trial of the assembly on threads and CLOCK_MONOTONIC, on a
-//! platform whose RT loop already runs. Spawns the estimator service, the simulated camera
+//! The real-time runtime: one trial of the assembly on threads and CLOCK_MONOTONIC. [`run`]
+//! starts the platform's RT loop (`session::platform`) and, once it runs, the trial beside
+//! it; then ramps the platform home. The trial spawns the estimator service, the simulated camera
 //! (when configured), the dVRK link and the release thread (SCHED_FIFO just below the platform
 //! loop, off its CPU), then supervises: every [`DRIVER_PERIOD`] it beats the pipeline threads'
 //! heartbeats ([`ProgressWatch`]), feeds the [`Supervisor`] the arm's health, failed
@@ -11,7 +12,8 @@
 //!
 //! Real-time rules: the release thread runs `ReleaseLoop::spawn` with non-blocking inboxes
 //! and port (`session::adapters`); nothing here runs on it or on the platform's RT thread.
-//! The supervisor loop is not real-time: it allocates and prints through [`Show`].
+//! The supervisor loop is not real-time: it allocates, and shows its lines and the arm's
+//! warnings through [`Show`] (the shell's console).
 
 use std::cell::RefCell;
 use std::path::Path;
