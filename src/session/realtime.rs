@@ -222,8 +222,9 @@ pub struct RunReport {
 /// every other thread kept off that CPU), waits until it runs, runs one trial beside it on
 /// the process's one safety latch (the loop ramps home, or quick-stops for a drive-side
 /// source, when it trips), then asks the platform to ramp home and joins it. Lines and the
-/// status go to `show`. Fails only when the platform could not be run; a trial that could not
-/// be run is in [`RunReport::trial`], after the platform went home.
+/// status go to `show`. Fails when the platform could not be run (or the recording not
+/// started); a trial that could not be run is in [`RunReport::trial`], after the platform
+/// went home.
 pub fn run(
     cfg: &FirmwareConfig,
     spec: RunSpec<'_>,
