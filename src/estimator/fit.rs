@@ -53,7 +53,8 @@ pub(super) struct FitData {
     pub(super) w: [Vec<f64>; 6],
     pub(super) r: [Vec<f64>; 6],
     pub(super) basis: Vec<[f64; 2 * MAX_TERMS]>,
-    pub(super) tmp: Vec<f64>,
+    /// Bit patterns of non-negative values to take a median of (see [`median_of_bits`]).
+    pub(super) tmp: Vec<u64>,
     pub(super) valid_count: [usize; 6],
 }
 
@@ -69,7 +70,7 @@ impl FitData {
             w: [v(), v(), v(), v(), v(), v()],
             r: [v(), v(), v(), v(), v(), v()],
             basis: vec![[0.0; 2 * MAX_TERMS]; capacity],
-            tmp: v(),
+            tmp: vec![0; capacity],
             valid_count: [0; 6],
         }
     }
@@ -227,25 +228,28 @@ impl BatchFit {
     }
 }
 
-/// Median of `v` (reorders it). `v` must not be empty.
-fn median(v: &mut [f64]) -> f64 {
+/// Median of non-negative values given as their bit patterns (`f64::to_bits`; reorders
+/// them). For x, y ≥ 0 the patterns order as the values do (NaN above everything, as in
+/// `f64::total_cmp`), so the integer selection picks the same value, with cheaper
+/// comparisons. `v` must not be empty.
+fn median_of_bits(v: &mut [u64]) -> f64 {
     let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
+    let (_, m, _) = v.select_nth_unstable(mid);
+    f64::from_bits(*m)
 }
 
 fn robust_sigma(d: &mut FitData, a: usize) -> f64 {
     let mut k = 0;
     for i in 0..d.n {
         if d.mask[i] & (1 << a) != 0 {
-            d.tmp[k] = d.r[a][i].abs();
+            d.tmp[k] = d.r[a][i].abs().to_bits();
             k += 1;
         }
     }
     if k == 0 {
         return SIGMA_FLOOR;
     }
-    (MAD_TO_SIGMA * median(&mut d.tmp[..k])).max(SIGMA_FLOOR)
+    (MAD_TO_SIGMA * median_of_bits(&mut d.tmp[..k])).max(SIGMA_FLOOR)
 }
 
 /// (robust white-noise σ from successive residual differences, von Neumann ratio).
@@ -259,7 +263,7 @@ fn whiteness(d: &mut FitData, a: usize) -> (f64, f64) {
             sum_r2 += r * r;
             nr += 1;
             if let Some(p) = prev {
-                d.tmp[k] = (r - p).abs();
+                d.tmp[k] = (r - p).abs().to_bits();
                 sum_d2 += (r - p) * (r - p);
                 k += 1;
             }
@@ -269,8 +273,8 @@ fn whiteness(d: &mut FitData, a: usize) -> (f64, f64) {
     if k == 0 {
         return (SIGMA_FLOOR, 1.0);
     }
-    let sigma =
-        (MAD_TO_SIGMA * median(&mut d.tmp[..k]) / std::f64::consts::SQRT_2).max(SIGMA_FLOOR);
+    let sigma = (MAD_TO_SIGMA * median_of_bits(&mut d.tmp[..k]) / std::f64::consts::SQRT_2)
+        .max(SIGMA_FLOOR);
     let floor = SIGMA_FLOOR * SIGMA_FLOOR;
     let ratio = (sum_r2 / nr as f64 + floor) / (0.5 * sum_d2 / k as f64 + floor);
     (sigma, ratio)
@@ -570,13 +574,65 @@ fn normal_equations_5(
     (acc, rhs)
 }
 
+/// The residual pass of [`solve_axis_m`] at coefficients `coef`: stores the residuals,
+/// returns the variable-projection sums (Σ w g b, Σ w g², Σ w g r) and, with `CLIP`, sets the
+/// Huber weights at clip level `clip` from the new residuals and returns their largest change
+/// (else 0). Monomorphised on `CLIP`, with no branch in the loop body.
+fn residual_pass<const M: usize, const CLIP: bool>(
+    d: &mut FitData,
+    a: usize,
+    coef: &Vector,
+    clip: f64,
+) -> ([f64; M], f64, f64, f64) {
+    let n = d.n;
+    let terms = (M - 1) / 2;
+    let mut v = [0.0; M];
+    let (mut gg, mut gr) = (0.0, 0.0);
+    let mut change: f64 = 0.0;
+    let bit = 1u8 << a;
+    let samples = d.t[..n]
+        .iter()
+        .zip(&d.mask[..n])
+        .zip(&d.y[a][..n])
+        .zip(&d.basis[..n])
+        .zip(&mut d.r[a][..n])
+        .zip(&mut d.w[a][..n]);
+    for (((((&ti, &mk), &yi), bi), r_out), w) in samples {
+        let mut yhat = coef[0];
+        let mut dphase = 0.0;
+        for h in 0..terms {
+            let (c, s) = (bi[2 * h], bi[2 * h + 1]);
+            let (pc, qc) = (coef[1 + 2 * h], coef[2 + 2 * h]);
+            yhat += pc * c + qc * s;
+            dphase += (h + 1) as f64 * (qc * c - pc * s);
+        }
+        let seen = mk & bit != 0;
+        let r = if seen { yi - yhat } else { 0.0 };
+        *r_out = r;
+        let wi = *w;
+        let g = ti * dphase;
+        let wg = wi * g;
+        v[0] += wg;
+        for k in 1..M {
+            v[k] += wg * bi[k - 1];
+        }
+        gg += wg * g;
+        gr += wg * r;
+        if CLIP {
+            let wn = if seen { huber(r, clip) } else { wi };
+            change = change.max((wn - wi).abs());
+            *w = wn;
+        }
+    }
+    (v, gg, gr, change)
+}
+
 fn solve_axis_m<const M: usize>(
     d: &mut FitData,
     a: usize,
     clip: Option<f64>,
 ) -> Result<(AxisWork, f64), FitFailure> {
     let n = d.n;
-    let terms = (M - 1) / 2;
     // Samples this axis does not see have weight 0 and value 0 (see `FitData::load`), so
     // they add nothing.
     let (w, y, basis) = (&d.w[a][..n], &d.y[a][..n], &d.basis[..n]);
@@ -597,39 +653,10 @@ fn solve_axis_m<const M: usize>(
     }
     let chol = Cholesky::new(&mat, M).ok_or(FitFailure::Singular)?;
     let coef = chol.solve(&rhs_full);
-    let mut v = [0.0; M];
-    let (mut gg, mut gr) = (0.0, 0.0);
-    let mut change: f64 = 0.0;
-    let (t, mask, r_out, w) = (&d.t[..n], &d.mask[..n], &mut d.r[a][..n], &mut d.w[a][..n]);
-    let bit = 1u8 << a;
-    for i in 0..n {
-        let bi = &basis[i];
-        let b = |k: usize| if k == 0 { 1.0 } else { bi[k - 1] };
-        let mut yhat = coef[0];
-        let mut dphase = 0.0;
-        for h in 0..terms {
-            let (c, s) = (bi[2 * h], bi[2 * h + 1]);
-            let (pc, qc) = (coef[1 + 2 * h], coef[2 + 2 * h]);
-            yhat += pc * c + qc * s;
-            dphase += (h + 1) as f64 * (qc * c - pc * s);
-        }
-        let seen = mask[i] & bit != 0;
-        let r = if seen { y[i] - yhat } else { 0.0 };
-        r_out[i] = r;
-        let wi = w[i];
-        let g = t[i] * dphase;
-        let wg = wi * g;
-        for k in 0..M {
-            v[k] += wg * b(k);
-        }
-        gg += wg * g;
-        gr += wg * r;
-        if let (Some(c), true) = (clip, seen) {
-            let wn = huber(r, c);
-            change = change.max((wn - wi).abs());
-            w[i] = wn;
-        }
-    }
+    let (v, gg, gr, change) = match clip {
+        Some(c) => residual_pass::<M, true>(d, a, &coef, c),
+        None => residual_pass::<M, false>(d, a, &coef, 0.0),
+    };
     let mut v_full: Vector = [0.0; MAX_M];
     v_full[..M].copy_from_slice(&v);
     let u = chol.solve(&v_full);
@@ -669,6 +696,26 @@ mod tests {
         let mut d = FitData::new(1000);
         d.load(&win);
         d
+    }
+
+    #[test]
+    fn the_median_of_bit_patterns_is_the_median_of_the_values() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for len in [1, 2, 7, 900] {
+            // Ties and zeros included.
+            let mut x: Vec<f64> = (0..len)
+                .map(|i| {
+                    if i % 5 == 0 {
+                        0.0
+                    } else {
+                        (rng.random::<f64>() * 8.0).round() * 1e-3
+                    }
+                })
+                .collect();
+            let mut bits: Vec<u64> = x.iter().map(|v| v.to_bits()).collect();
+            x.sort_by(f64::total_cmp);
+            assert_eq!(median_of_bits(&mut bits), x[len / 2], "len {len}");
+        }
     }
 
     #[test]
