@@ -158,6 +158,16 @@ pub struct SyncConfig {
     /// The largest motion correction, m: a goal farther than this from the step's target (the
     /// point as the task gave it) is refused and the task stops before it is sent.
     pub max_correction_m: f64,
+    /// Intermittent: the touch-up before the jaw. The move arrives one servo delay
+    /// (`servo_lookahead_s`) earlier than the jaw must start; then the target the latest
+    /// observations measured (the gate's, carried to the moment the jaw has closed) is
+    /// compared with the goal, and a departure of more than 0.5 mm and at most this is
+    /// corrected by one `servo_cp` set-point before the jaw is sent (once the arm's measured
+    /// pose is on it). Refused when the jaw could no longer start in its window one servo
+    /// delay later, or outside the workspace box or `max_correction_m`. 0 (the default)
+    /// turns it off: on the patient traces under the simulated arm's `servo_cp` latency
+    /// (0.05–0.63 s) it did not lower the error (README, *Cutting on patient traces*). m.
+    pub touchup_max_m: f64,
     pub latency: LatencyConfig,
 }
 
@@ -185,6 +195,7 @@ impl Default for SyncConfig {
             workspace_min_m: [-0.1, -0.1, -0.22],
             workspace_max_m: [0.1, 0.1, -0.04],
             max_correction_m: 0.05,
+            touchup_max_m: 0.0,
             latency: LatencyConfig::default(),
         }
     }
@@ -374,6 +385,7 @@ impl SyncConfig {
         )?;
         within("action_tolerance_m", self.action_tolerance_m, 1e-5, 0.1)?;
         within("max_correction_m", self.max_correction_m, 0.0, 1.0)?;
+        within("touchup_max_m", self.touchup_max_m, 0.0, 0.02)?;
         let corners = self.workspace_min_m.iter().zip(&self.workspace_max_m);
         for (i, (&lo, &hi)) in corners.enumerate() {
             within(&format!("workspace_min_m[{i}]"), lo, -2.0, 2.0)?;

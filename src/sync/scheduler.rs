@@ -345,6 +345,10 @@ pub struct SyncCounters {
     pub no_window: u64,
     /// Goals refused before sending (`SyncEvent::GoalRefused`): the scheduler then halts.
     pub goals_refused: u64,
+    /// Intermittent touch-ups sent, and those refused (no time left in the window for one,
+    /// or a goal outside the workspace box or `max_correction_m`).
+    pub touchups: u64,
+    pub touchups_refused: u64,
     deferrals: [u64; DeferReason::ALL.len()],
 }
 
@@ -414,6 +418,19 @@ struct Active {
     reported: bool,
     /// Full mode: since when the action is held on the tracking residual.
     track_held_since: Option<u64>,
+    /// Intermittent: the touch-up of the move just made.
+    touch: TouchUp,
+}
+
+/// Intermittent: where the touch-up before the jaw stands (see [`SyncConfig::touchup_max_m`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum TouchUp {
+    /// Not yet decided for this move.
+    Due,
+    /// Sent at `sent_ns` to `goal`; the jaw waits for the arm's measured pose on it.
+    Sent { goal: [f64; 3], sent_ns: u64 },
+    /// Decided: made, not needed or refused.
+    Settled,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -430,6 +447,17 @@ enum PendingKind {
     Servo {
         goal: [f64; 3],
     },
+    TouchUp {
+        goal: [f64; 3],
+    },
+}
+
+/// What the touch-up leaves to do (see [`Scheduler::touch_up`]).
+enum Touch {
+    /// This first (its set-point sent, or a wait).
+    First(Decision),
+    /// On to the jaw.
+    Go,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -453,6 +481,9 @@ pub struct Scheduler {
     action_tolerance_m: f64,
     workspace: [[f64; 3]; 2],
     max_correction_m: f64,
+    touchup_max_m: f64,
+    /// The arm's latest measured pose.
+    arm_at: Option<MeasuredPose>,
     /// Full mode's tracking monitor: the tolerance (0: off), the longest hold, and whether
     /// the last judgement was beyond it (then an unjudged residual holds too).
     track_tolerance_m: f64,
@@ -507,6 +538,11 @@ const GATE_SPAN_NS: u64 = 300_000_000;
 /// Below this share of the time Locked or Still, the motion has no rhythm to synchronise
 /// with (see the module documentation).
 const RHYTHM_SHARE: f64 = 0.25;
+/// The touch-up corrects departures above this (the five-frame mean of the camera's noise is
+/// about 0.45 mm per axis), m.
+const TOUCHUP_MIN_M: f64 = 0.0005;
+/// The touch-up is done when the arm's measured pose is this close to its set-point, m.
+const TOUCHUP_ARRIVED_M: f64 = 0.0003;
 /// Valid bits of x, y and z.
 const TRANSLATION_AXES: u8 = 0b111;
 
@@ -650,6 +686,8 @@ impl Scheduler {
             action_tolerance_m: cfg.action_tolerance_m,
             workspace: [cfg.workspace_min_m, cfg.workspace_max_m],
             max_correction_m: cfg.max_correction_m,
+            touchup_max_m: cfg.touchup_max_m,
+            arm_at: None,
             track_tolerance_m: cfg.servo_delay.track_tolerance_m,
             track_timeout_ns: s_to_ns(cfg.servo_delay.track_timeout_s),
             track_tripped: false,
@@ -703,6 +741,9 @@ impl Scheduler {
     /// The arm's measured pose arrived: full mode learns its servo delay from it.
     pub fn on_measured(&mut self, m: MeasuredPose) {
         self.servo_delay.on_measured(m);
+        if self.arm_at.is_none_or(|a| m.t_ns > a.t_ns) && m.position.iter().all(|v| v.is_finite()) {
+            self.arm_at = Some(m);
+        }
     }
 
     /// Whether no step is active (the next one may be loaded).
@@ -748,6 +789,7 @@ impl Scheduler {
             last_reason: None,
             reported: false,
             track_held_since: None,
+            touch: TouchUp::Due,
         });
         self.pending = None;
         Ok(())
@@ -816,7 +858,10 @@ impl Scheduler {
     /// A goal outside the workspace box, or a correction beyond the maximum, is refused
     /// (the scheduler halts) instead.
     fn send(&mut self, cmd: ArmCommand, due_ns: u64, timed: bool, kind: PendingKind) -> Decision {
-        if let PendingKind::Move { goal, .. } | PendingKind::Servo { goal } = kind {
+        if let PendingKind::Move { goal, .. }
+        | PendingKind::Servo { goal }
+        | PendingKind::TouchUp { goal } = kind
+        {
             let target = self.active.map_or(goal, |a| a.goal);
             let correction = distance(&goal, &target);
             let [lo, hi] = self.workspace;
@@ -1023,6 +1068,11 @@ impl Scheduler {
                             };
                             self.back_to_planning(reason, &w, now_ns, events);
                             return Decision::Wait;
+                        }
+                        match self.touch_up(f, &a, start, last_start, action_ns, arm_ready, now_ns)
+                        {
+                            Touch::First(d) => return d,
+                            Touch::Go => {}
                         }
                         if due > now_ns {
                             return Decision::WaitUntil(due);
@@ -1414,6 +1464,24 @@ impl Scheduler {
         if self.gate_m <= 0.0 {
             return None;
         }
+        let miss = distance(
+            &self.measured_at(f, target, act_end_ns, true)?,
+            &self.last_goal,
+        );
+        (miss > self.gate_m).then_some(miss)
+    }
+
+    /// The tissue point `target` as the latest observations measured it, carried to
+    /// `act_end_ns` by the prediction (see the module documentation; `drift`: with the
+    /// departure's growth carried too, as the gate does); `None` without an observation to
+    /// judge by.
+    fn measured_at<F: MotionForecast>(
+        &self,
+        f: &F,
+        target: &[f64; 3],
+        act_end_ns: u64,
+        drift: bool,
+    ) -> Option<[f64; 3]> {
         let reference = self.reference_pose(f);
         let at = |pose: &[f64; 6]| {
             Some(TissueMotion::between(&reference, pose)?.carry(target, &self.pivot))
@@ -1429,15 +1497,106 @@ impl Scheduler {
         };
         let (newest, recent) = departure(u64::MAX)?;
         let drift = match departure(newest.saturating_sub(GATE_SPAN_NS + 1)) {
-            Some((_, earlier)) => sub(&recent, &earlier).map(|d| d / (GATE_SPAN_NS as f64 * 1e-9)),
-            None => [0.0; 3],
+            Some((_, earlier)) if drift => {
+                sub(&recent, &earlier).map(|d| d / (GATE_SPAN_NS as f64 * 1e-9))
+            }
+            _ => [0.0; 3],
         };
         let lead_s =
             act_end_ns.saturating_sub(newest) as f64 * 1e-9 + 0.5 * GATE_SPAN_NS as f64 * 1e-9;
         let ahead = add(&recent, &drift.map(|v| v * lead_s));
-        let measured = add(&at(&f.pose(act_end_ns)?)?, &ahead);
-        let miss = distance(&measured, &self.last_goal);
-        (miss > self.gate_m).then_some(miss)
+        Some(add(&at(&f.pose(act_end_ns)?)?, &ahead))
+    }
+
+    /// Intermittent: how much earlier than the jaw's start a move of `step` arrives, to leave
+    /// room for the touch-up: one servo delay, or 0 with the touch-up off or no action.
+    fn touchup_lead_ns(&self, step: &Step) -> u64 {
+        if self.touchup_max_m > 0.0 && step.action_jaw_rad().is_some() {
+            self.servo_delay.delay_ns()
+        } else {
+            0
+        }
+    }
+
+    /// Intermittent, the move done and the jaw's start at `start_ns` (at the latest
+    /// `last_start_ns`): the touch-up (see [`SyncConfig::touchup_max_m`]). One servo delay
+    /// before the jaw's start, the target the latest observations measured, carried to when
+    /// the jaw will have closed, is compared with the goal; a departure above
+    /// [`TOUCHUP_MIN_M`] and within `touchup_max_m` (beyond it, the gate's to hold) is sent
+    /// as one `servo_cp` set-point, and the jaw waits for the arm's measured pose within
+    /// [`TOUCHUP_ARRIVED_M`] of it. Refused (counted) when the jaw could no longer start in
+    /// the window one servo delay from now, or the goal is outside the workspace box or
+    /// `max_correction_m`; without an observation or a departure worth it, not needed.
+    #[allow(clippy::too_many_arguments)]
+    fn touch_up<F: MotionForecast>(
+        &mut self,
+        f: &F,
+        a: &Active,
+        start_ns: u64,
+        last_start_ns: u64,
+        action_ns: u64,
+        arm_ready: bool,
+        now_ns: u64,
+    ) -> Touch {
+        let lead_ns = self.touchup_lead_ns(&a.step);
+        match a.touch {
+            _ if lead_ns == 0 => Touch::Go,
+            TouchUp::Settled => Touch::Go,
+            TouchUp::Sent { goal, sent_ns } => {
+                let on = self.arm_at.is_some_and(|m| {
+                    m.t_ns > sent_ns && distance(&m.position, &goal) <= TOUCHUP_ARRIVED_M
+                });
+                if on || now_ns >= last_start_ns {
+                    self.settle_touch();
+                    Touch::Go
+                } else {
+                    Touch::First(Decision::WaitUntil(last_start_ns))
+                }
+            }
+            TouchUp::Due => {
+                let at_ns = start_ns.saturating_sub(lead_ns);
+                if now_ns < at_ns {
+                    return Touch::First(Decision::WaitUntil(at_ns));
+                }
+                if !arm_ready {
+                    return Touch::First(Decision::Wait);
+                }
+                let effective_ns = now_ns.saturating_add(lead_ns);
+                let close_ns = effective_ns.max(start_ns).saturating_add(action_ns);
+                let Some(m) = self.measured_at(f, &a.goal, close_ns, false) else {
+                    self.settle_touch();
+                    return Touch::Go;
+                };
+                let d = distance(&m, &self.last_goal);
+                if d <= TOUCHUP_MIN_M || d > self.touchup_max_m {
+                    self.settle_touch();
+                    return Touch::Go;
+                }
+                let [lo, hi] = self.workspace;
+                let inside = (0..3).all(|i| m[i] >= lo[i] && m[i] <= hi[i]);
+                if effective_ns > last_start_ns
+                    || !inside
+                    || distance(&m, &a.goal) > self.max_correction_m
+                {
+                    self.counters.touchups_refused += 1;
+                    self.settle_touch();
+                    return Touch::Go;
+                }
+                let id = self.take_id();
+                Touch::First(self.send(
+                    ArmCommand::ServoCp { goal: m, id },
+                    now_ns,
+                    false,
+                    PendingKind::TouchUp { goal: m },
+                ))
+            }
+        }
+    }
+
+    fn settle_touch(&mut self) {
+        if let Some(a) = self.active.as_mut() {
+            a.touch = TouchUp::Settled;
+        }
     }
 
     /// The gate holds the action at window `w`: counted and reported once per window.
@@ -1572,9 +1731,12 @@ impl Scheduler {
             };
             let goal = m.carry(&a.goal, &self.pivot);
             let bin = self.latency.move_bin(distance(&goal, &self.last_goal));
-            // Arrive when the jaw must start to close at the extremum; the move may be late by
-            // the slack and the jaw still close inside the window.
-            let arrival = e.t_ns.saturating_sub(action_ns);
+            // Arrive when the jaw must start to close at the extremum (one servo delay before,
+            // for the touch-up); the move may be late by the slack and the jaw still close
+            // inside the window.
+            let arrival = e
+                .t_ns
+                .saturating_sub(action_ns + self.touchup_lead_ns(&a.step));
             let release = arrival.saturating_sub(self.latency.predict_ns(bin));
             let slack = self.slack_ns(f, &a.goal, e.t_ns);
             if let Some(act) = self.active.as_mut() {
@@ -1636,6 +1798,7 @@ impl Scheduler {
                 a.phase = Phase::Moving { id, bin, window: w };
                 self.servo_delay.restart();
                 a.planned = None;
+                a.touch = TouchUp::Due;
                 self.last_goal = goal;
                 if a.step.is_synchronised() {
                     self.counters.releases += 1;
@@ -1653,6 +1816,11 @@ impl Scheduler {
                     self.counters.unsynchronised += 1;
                 }
                 window = w;
+            }
+            PendingKind::TouchUp { goal } => {
+                a.touch = TouchUp::Sent { goal, sent_ns };
+                self.last_goal = goal;
+                self.counters.touchups += 1;
             }
             PendingKind::Servo { goal } => {
                 self.servo_delay.on_setpoint(sent_ns, goal);
