@@ -61,6 +61,12 @@
 //! hold the action the step goes back to planning ([`DeferReason::GateHeld`]). A forecast
 //! without an observation is not gated.
 //!
+//! The touch-up, intermittent mode with `touchup_max_m` set: the move arrives one servo delay
+//! earlier; one servo delay before the jaw's start the gate's measured target (without the
+//! departure's growth) is compared with the goal, and a departure in (0.5 mm,
+//! `touchup_max_m`] is corrected by one `servo_cp`, the jaw waiting for the measured pose on
+//! it (see [`Scheduler::touch_up`]).
+//!
 //! A synchronised step that has found no usable window for `no_window_report_s` is reported
 //! once ([`SyncEvent::NoWindow`]) with the last reason it was held back.
 //!
