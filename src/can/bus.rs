@@ -5,7 +5,7 @@
 //! (`CanRx::recv`) belongs to the off-RT master / monitor thread. `open` builds a
 //! backend from the configuration; a [`SharedClock`] is the injected monotonic time source.
 
-use crate::can::config::{Backend, CanConfig};
+use crate::can::config::{Backend, CanConfig, SimDrivesConfig};
 use crate::can::frame::CanFrame;
 use crate::rt::clock::{MonotonicClock, SharedClock};
 use std::sync::Arc;
@@ -212,10 +212,14 @@ pub enum OpenError {
 }
 
 /// Opens the configured backend (`sim` builds the six simulated drives from the
-/// canopen-csp node ids).
-pub fn open(cfg: &CanConfig, clock: SharedClock) -> Result<Bus, OpenError> {
+/// canopen-csp node ids and `drives`, the simulator's `[drives]`, read only then).
+pub fn open(
+    cfg: &CanConfig,
+    drives: &SimDrivesConfig,
+    clock: SharedClock,
+) -> Result<Bus, OpenError> {
     match &cfg.backend {
-        Backend::Sim => Ok(crate::can::sim::open(&cfg.canopen_csp, &cfg.sim, clock)),
+        Backend::Sim => Ok(crate::can::sim::open(&cfg.canopen_csp, drives, clock)),
         Backend::Slcan { path } => crate::can::slcan::open(path, cfg.bitrate_bps, clock),
         Backend::SocketCan { iface } => crate::can::socketcan::open(iface, clock),
     }

@@ -1,10 +1,13 @@
 //! The `[can]` configuration section: backend (`sim`, `slcan:PATH`,
 //! `socketcan:IFACE`, also parsed from a `--can` CLI string), bitrate, the profile
 //! (`canopen-csp` with node ids, scaling, heartbeat and PDO timing, or `raw` with frame
-//! ids and scaling), the optional candump log and, for the sim backend, faults to inject
-//! into the simulated drives (`[can.sim]`). Defaults give the embedded default: sim
-//! backend, canopen-csp, nodes 1..6, 1 Mbit/s, no injected faults. `validate` names the
-//! offending key path relative to the section.
+//! ids and scaling) and the optional candump log. Defaults give the embedded default: sim
+//! backend, canopen-csp, nodes 1..6, 1 Mbit/s. `validate` names the offending key path
+//! relative to the section.
+//!
+//! Also the simulated drives' settings for the sim backend ([`SimDrivesConfig`]: their
+//! actuator and the faults to inject), which are the simulator's `[drives]`, not a
+//! firmware key.
 
 use crate::can::sim_drive::DriveParams;
 use crate::config::check::positive_up_to;
@@ -99,8 +102,6 @@ pub struct CanConfig {
     pub candump_log: Option<PathBuf>,
     pub canopen_csp: CspConfig,
     pub raw: RawConfig,
-    /// `[can.sim]`: fault injection into the simulated drives (sim backend only).
-    pub sim: SimConfig,
 }
 
 impl Default for CanConfig {
@@ -112,7 +113,6 @@ impl Default for CanConfig {
             candump_log: None,
             canopen_csp: CspConfig::default(),
             raw: RawConfig::default(),
-            sim: SimConfig::default(),
         }
     }
 }
@@ -235,10 +235,11 @@ impl Default for RawConfig {
     }
 }
 
-/// `[can.sim]`: what the simulated bus does besides behaving.
+/// The simulator's `[drives]`: the simulated drives of the sim backend (and of `sim`'s
+/// simulated platform), and what the simulated bus does besides behaving.
 ///
 /// ```toml
-/// [can.sim]
+/// [drives]
 /// inject = [
 ///     { node = 3, at_s = 0.5, fault = "emcy", code = 0x2310 },
 ///     { node = 5, at_s = 1.0, fault = "heartbeat-stop" },
@@ -262,10 +263,10 @@ impl Default for RawConfig {
 /// t = 0, to test that a stalled thread's lost heartbeat stops the platform.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SimConfig {
+pub struct SimDrivesConfig {
     pub inject: Vec<SimInjection>,
-    /// The simulated drives' actuator (`[can.sim.drive]`).
-    pub drive: SimDriveConfig,
+    /// The simulated drives' actuator (`[drives.actuator]`).
+    pub actuator: SimDriveConfig,
 }
 
 /// The simulated actuator behind each drive: a first-order position response with a
@@ -315,7 +316,7 @@ impl SimDriveConfig {
     }
 }
 
-/// One fault to inject, see [`SimConfig`].
+/// One fault to inject, see [`SimDrivesConfig`].
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimInjection {
@@ -481,8 +482,7 @@ impl CanConfig {
         if r.frame_ids[0] == r.frame_ids[1] {
             return e("raw.frame_ids[1]", "both frames use the same id".into());
         }
-        check_scale("raw.counts_per_unit", &r.counts_per_unit)?;
-        self.validate_sim()
+        check_scale("raw.counts_per_unit", &r.counts_per_unit)
     }
 
     /// The active profile's scale against the actuator `range`: every setpoint in range
@@ -538,22 +538,26 @@ impl CanConfig {
         }
         Ok(())
     }
+}
 
-    fn validate_sim(&self) -> Result<(), (String, String)> {
-        let d = &self.sim.drive;
-        positive_up_to("sim.drive.time_constant_s", d.time_constant_s, 10.0)?;
+impl SimDrivesConfig {
+    /// Checks values serde cannot, each injection's node against the drives' `node_ids`
+    /// (`can.canopen_csp.node_ids`); the error is (key path relative to `[drives]`, reason).
+    pub fn validate(&self, node_ids: &[u8; 6]) -> Result<(), (String, String)> {
+        let d = &self.actuator;
+        positive_up_to("actuator.time_constant_s", d.time_constant_s, 10.0)?;
         positive_up_to(
-            "sim.drive.max_velocity_counts_per_s",
+            "actuator.max_velocity_counts_per_s",
             d.max_velocity_counts_per_s,
             1e12,
         )?;
         positive_up_to(
-            "sim.drive.following_error_window_counts",
+            "actuator.following_error_window_counts",
             d.following_error_window_counts,
             1e12,
         )?;
-        for (i, inj) in self.sim.inject.iter().enumerate() {
-            let key = |k: &str| format!("sim.inject[{i}].{k}");
+        for (i, inj) in self.inject.iter().enumerate() {
+            let key = |k: &str| format!("inject[{i}].{k}");
             if !(inj.at_s.is_finite() && inj.at_s >= 0.0) {
                 return Err((
                     key("at_s"),
@@ -577,13 +581,10 @@ impl CanConfig {
                         format!("{:?} is not a drive fault (node {n})", inj.fault),
                     ));
                 }
-                Some(n) if !self.canopen_csp.node_ids.contains(&n) => {
+                Some(n) if !node_ids.contains(&n) => {
                     return Err((
                         key("node"),
-                        format!(
-                            "{n} is not one of canopen_csp.node_ids {:?}",
-                            self.canopen_csp.node_ids
-                        ),
+                        format!("{n} is not one of can.canopen_csp.node_ids {node_ids:?}"),
                     ));
                 }
                 _ => {}
@@ -786,14 +787,17 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().0, "canopen_csp.tpdo_every_n_sync");
     }
 
+    /// The default drives' node ids.
+    const NODES: [u8; 6] = [1, 2, 3, 4, 5, 6];
+
     #[test]
     fn sim_injections_parse_and_validate() {
-        let c: CanConfig = toml::from_str(
-            "[sim]\ninject = [{ node = 3, at_s = 0.5, fault = \"emcy\", code = 0x2310 },\n  { at_s = 1, fault = \"bus-stall\", for_s = 0.2 },\n  { node = 1, at_s = 0, fault = \"heartbeat-stop\" }, { node = 2, at_s = 2, fault = \"stall\" }]\n",
+        let c: SimDrivesConfig = toml::from_str(
+            "inject = [{ node = 3, at_s = 0.5, fault = \"emcy\", code = 0x2310 },\n  { at_s = 1, fault = \"bus-stall\", for_s = 0.2 },\n  { node = 1, at_s = 0, fault = \"heartbeat-stop\" }, { node = 2, at_s = 2, fault = \"stall\" }]\n",
         )
         .unwrap();
         assert_eq!(
-            c.sim.inject[0],
+            c.inject[0],
             SimInjection {
                 node: Some(3),
                 at_s: 0.5,
@@ -802,72 +806,71 @@ mod tests {
                 for_s: None
             }
         );
-        assert_eq!(c.sim.inject[1].fault, SimFault::BusStall);
-        assert_eq!(c.validate(), Ok(()));
+        assert_eq!(c.inject[1].fault, SimFault::BusStall);
+        assert_eq!(c.validate(&NODES), Ok(()));
         assert!(
-            toml::from_str::<CanConfig>("[sim]\ninject = [{ at_s = 1, fault = \"melt\" }]")
-                .is_err()
+            toml::from_str::<SimDrivesConfig>("inject = [{ at_s = 1, fault = \"melt\" }]").is_err()
         );
         assert!(
-            toml::from_str::<CanConfig>("[sim]\ninject = [{ at = 1, fault = \"stall\" }]").is_err()
+            toml::from_str::<SimDrivesConfig>("inject = [{ at = 1, fault = \"stall\" }]").is_err()
         );
         let bad = |toml: &str| {
-            let c: CanConfig = toml::from_str(toml).unwrap();
-            c.validate().unwrap_err().0
+            let c: SimDrivesConfig = toml::from_str(toml).unwrap();
+            c.validate(&NODES).unwrap_err().0
         };
         assert_eq!(
-            bad("[sim]\ninject = [{ at_s = 1, fault = \"emcy\" }]"),
-            "sim.inject[0].node"
+            bad("inject = [{ at_s = 1, fault = \"emcy\" }]"),
+            "inject[0].node"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ node = 9, at_s = 1, fault = \"emcy\" }]"),
-            "sim.inject[0].node"
+            bad("inject = [{ node = 9, at_s = 1, fault = \"emcy\" }]"),
+            "inject[0].node"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"bus-stall\" }]"),
-            "sim.inject[0].node"
+            bad("inject = [{ node = 1, at_s = 1, fault = \"bus-stall\" }]"),
+            "inject[0].node"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ node = 1, at_s = -1, fault = \"stall\" }]"),
-            "sim.inject[0].at_s"
+            bad("inject = [{ node = 1, at_s = -1, fault = \"stall\" }]"),
+            "inject[0].at_s"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"stall\", code = 5 }]"),
-            "sim.inject[0].code"
+            bad("inject = [{ node = 1, at_s = 1, fault = \"stall\", code = 5 }]"),
+            "inject[0].code"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"emcy\", code = 0 }]"),
-            "sim.inject[0].code"
+            bad("inject = [{ node = 1, at_s = 1, fault = \"emcy\", code = 0 }]"),
+            "inject[0].code"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ at_s = 1, fault = \"bus-stall\", for_s = 0 }]"),
-            "sim.inject[0].for_s"
+            bad("inject = [{ at_s = 1, fault = \"bus-stall\", for_s = 0 }]"),
+            "inject[0].for_s"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ node = 1, at_s = 1, fault = \"stall\", for_s = 1 }]"),
-            "sim.inject[0].for_s"
+            bad("inject = [{ node = 1, at_s = 1, fault = \"stall\", for_s = 1 }]"),
+            "inject[0].for_s"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ at_s = 1, fault = \"rt-panic\", for_s = 1 }]"),
-            "sim.inject[0].for_s"
+            bad("inject = [{ at_s = 1, fault = \"rt-panic\", for_s = 1 }]"),
+            "inject[0].for_s"
         );
         assert_eq!(
-            bad("[sim]\ninject = [{ node = 2, at_s = 1, fault = \"release-stall\" }]"),
-            "sim.inject[0].node"
+            bad("inject = [{ node = 2, at_s = 1, fault = \"release-stall\" }]"),
+            "inject[0].node"
         );
-        let c: CanConfig = toml::from_str(
-            "[sim]\ninject = [{ at_s = 1, fault = \"rt-stall\", for_s = 3 }, { at_s = 2, fault = \"release-stall\" }]",
+        let c: SimDrivesConfig = toml::from_str(
+            "inject = [{ at_s = 1, fault = \"rt-stall\", for_s = 3 }, { at_s = 2, fault = \"release-stall\" }]",
         )
         .unwrap();
-        assert_eq!(c.validate(), Ok(()));
-        assert_eq!(c.sim.inject[1].fault, SimFault::ReleaseStall);
-        let c: CanConfig = toml::from_str(
-            "[sim]\ninject = [{ at_s = 1, fault = \"estimator-stall\", for_s = 3 }, { at_s = 1, fault = \"ingest-stall\" }, { at_s = 1, fault = \"dvrk-stall\", for_s = 2 }]",
+        assert_eq!(c.validate(&NODES), Ok(()));
+        assert_eq!(c.inject[1].fault, SimFault::ReleaseStall);
+        let c: SimDrivesConfig = toml::from_str(
+            "inject = [{ at_s = 1, fault = \"estimator-stall\", for_s = 3 }, { at_s = 1, fault = \"ingest-stall\" }, { at_s = 1, fault = \"dvrk-stall\", for_s = 2 }]",
         )
         .unwrap();
-        c.validate().unwrap();
+        c.validate(&NODES).unwrap();
         assert_eq!(
-            c.sim.inject.iter().map(|i| i.fault).collect::<Vec<_>>(),
+            c.inject.iter().map(|i| i.fault).collect::<Vec<_>>(),
             [
                 SimFault::EstimatorStall,
                 SimFault::IngestStall,
@@ -877,15 +880,15 @@ mod tests {
         for stall in ["estimator-stall", "ingest-stall", "dvrk-stall"] {
             assert_eq!(
                 bad(&format!(
-                    "[sim]\ninject = [{{ node = 2, at_s = 1, fault = \"{stall}\" }}]"
+                    "inject = [{{ node = 2, at_s = 1, fault = \"{stall}\" }}]"
                 )),
-                "sim.inject[0].node"
+                "inject[0].node"
             );
             assert_eq!(
                 bad(&format!(
-                    "[sim]\ninject = [{{ at_s = 1, fault = \"{stall}\", for_s = -1 }}]"
+                    "inject = [{{ at_s = 1, fault = \"{stall}\", for_s = -1 }}]"
                 )),
-                "sim.inject[0].for_s"
+                "inject[0].for_s"
             );
         }
     }

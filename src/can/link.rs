@@ -17,7 +17,7 @@ use thiserror::Error;
 
 use super::bus::{self, BusEvent, BusStatsSnapshot, CanRx, CanTx, OpenError, TxError};
 use super::candump::{CandumpWriter, TappedTx};
-use super::config::{CanConfig, DriveLimits, ProfileKind};
+use super::config::{CanConfig, DriveLimits, ProfileKind, SimDrivesConfig};
 use super::cycle::{CycleEncoder, CycleFrames, send_cycle};
 use super::frame::CanFrame;
 use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
@@ -236,12 +236,13 @@ pub struct LinkReport {
 }
 
 impl CanLink {
-    /// Opens `cfg`'s backend, boots the drives for a `cycle_ns` loop (writing `limits` to
+    /// Opens `cfg`'s backend (`drives`: the simulated drives of the sim backend), boots the drives for a `cycle_ns` loop (writing `limits` to
     /// them, canopen-csp) and starts the monitor. `on_fault` runs on the monitor thread for
     /// each fault (once per fault), after the fault raised `latch`. `taps` see the cyclic
     /// traffic from the end of boot on (`--record`).
     pub fn start(
         cfg: &CanConfig,
+        drives: &SimDrivesConfig,
         cycle_ns: u64,
         limits: &DriveLimits,
         latch: Arc<Latch>,
@@ -249,7 +250,7 @@ impl CanLink {
         on_fault: impl Fn(&FaultReport) + Send + 'static,
     ) -> Result<(CanSink, CanLink), LinkError> {
         let clock = bus::monotonic_clock();
-        let opened = bus::open(cfg, clock.clone())?;
+        let opened = bus::open(cfg, drives, clock.clone())?;
         let (mut tx, mut rx) = (opened.tx, opened.rx);
         let booted = match cfg.profile {
             ProfileKind::CanopenCsp => Some(master::boot(

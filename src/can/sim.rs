@@ -1,14 +1,14 @@
 //! The in-process simulated bus (the embedded default backend): the RT side pushes
 //! frames into a lock-free SPSC ring; the receive side, on the monitor thread, drains
 //! the ring into six `SimDrive`s at the injected clock's time, ticks them (heartbeats,
-//! actuator motion) and returns what they send. Faults configured under `[can.sim]`
+//! actuator motion) and returns what they send. Faults configured under the simulator's `[drives]`
 //! (`SimInjection`: EMCY, heartbeat stop, stall, bus stall) are injected at their time
 //! after the first SYNC; tests can also reach the drives through `SimRx::network_mut`,
 //! and can force bus-off.
 
 use crate::can::bus::{Bus, BusError, BusEvent, BusStats, CanRx, CanTx, RxError, TxError};
 use crate::can::canopen::cob;
-use crate::can::config::{CspConfig, SimConfig, SimFault, SimInjection};
+use crate::can::config::{CspConfig, SimDrivesConfig, SimFault, SimInjection};
 use crate::can::frame::CanFrame;
 use crate::can::sim_drive::{DriveParams, InjectedFault, SimDrive, SimNetwork};
 use crate::rt::clock::{SharedClock, s_to_ns};
@@ -61,7 +61,7 @@ impl SimTx {
             if fault == SimFault::RtStall {
                 std::thread::sleep(Duration::from_secs_f64(self.stall_s));
             } else {
-                panic!("injected rt-panic ([can.sim] inject)");
+                panic!("injected rt-panic ([drives] inject)");
             }
         }
     }
@@ -98,7 +98,7 @@ pub struct SimRx {
 /// EMCY code of an `emcy` injection without one: generic error.
 const DEFAULT_INJECTED_EMCY: u16 = 0x1000;
 
-/// The `[can.sim]` faults still to come and the bus stall in force: one schedule for the
+/// The simulator's `[drives]` faults still to come and the bus stall in force: one schedule for the
 /// threaded sim bus and the simulated platform of the closed loop.
 #[derive(Debug, Clone, Default)]
 pub struct Injections {
@@ -284,19 +284,19 @@ fn open_network(net: SimNetwork, clock: SharedClock) -> (SimTx, SimRx, Arc<BusSt
 }
 
 /// The simulated bus as a generic `Bus`, with `sim`'s drive model and faults.
-pub fn open(cfg: &CspConfig, sim: &SimConfig, clock: SharedClock) -> Bus {
+pub fn open(cfg: &CspConfig, sim: &SimDrivesConfig, clock: SharedClock) -> Bus {
     let net = SimNetwork {
         drives: cfg
             .node_ids
             .iter()
             .zip(
-                sim.drive
+                sim.actuator
                     .initial_position_counts
                     .unwrap_or([DriveParams::default().initial_position; 6]),
             )
-            .zip(sim.drive.power_on_fault_codes)
+            .zip(sim.actuator.power_on_fault_codes)
             .map(|((&node, at), code)| {
-                let mut d = SimDrive::new(node, sim.drive.params(at));
+                let mut d = SimDrive::new(node, sim.actuator.params(at));
                 if code != 0 {
                     // found in Fault at boot; its power-on EMCY went to nobody
                     d.inject(InjectedFault::Emcy(code), 0, &mut Vec::new());

@@ -19,6 +19,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 use crate::config::{ConfigError, FirmwareConfig};
+use crate::sim::settings::SimSettings;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -150,6 +151,25 @@ fn announce_parts(
     cfg.deployment.check(parts).map_err(|(key, reason)| {
         Failure::input(format!("{}: deployment.{key}: {reason}", cfg.source))
     })
+}
+
+/// `--sim-config FILE`, on the commands that simulate a part of the box.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimConfigArg {
+    /// The simulator's settings: how the simulated parts behave ([camera], [arm], [drives],
+    /// [grasp], [experiments]; default: the embedded firmware_cfg/sim.toml).
+    #[arg(long, value_name = "FILE")]
+    pub(super) sim_config: Option<PathBuf>,
+}
+
+impl SimConfigArg {
+    /// The settings for the box `cfg`: the file, or the embedded ones.
+    pub fn load(&self, cfg: &FirmwareConfig) -> Result<SimSettings, Failure> {
+        Ok(SimSettings::load_or_default(
+            self.sim_config.as_deref(),
+            cfg,
+        )?)
+    }
 }
 
 /// The config at `path`, or the embedded default.

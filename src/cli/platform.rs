@@ -5,8 +5,9 @@ use std::path::PathBuf;
 
 use super::console::CONSOLE;
 use super::motion::MotionArgs;
-use super::{Failure, announce_parts, load_config};
+use super::{Failure, SimConfigArg, announce_parts, load_config};
 use crate::can::Backend;
+use crate::can::config::SimDrivesConfig;
 use crate::can::link::{CanLink, LinkReport, LinkTaps};
 use crate::config::FirmwareConfig;
 use crate::motion::{Profile, Ramped};
@@ -56,6 +57,9 @@ pub struct PlatformArgs {
     /// setpoints, the drives' feedback, every CAN frame and each drive fault.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// The simulated drives (`[drives]`, with the sim backend).
+    #[command(flatten)]
+    sim: SimConfigArg,
 }
 
 #[derive(Debug, clap::Args)]
@@ -84,6 +88,9 @@ pub struct LatencyArgs {
     /// CAN backend: socketcan:IFACE, slcan:PATH or sim (default: can.backend).
     #[arg(long, value_name = "BACKEND")]
     can: Option<Backend>,
+    /// The simulated drives (`[drives]`, with the sim backend).
+    #[command(flatten)]
+    sim: SimConfigArg,
 }
 
 /// The profile `name` (or the configured one), checked against the platform's workspace
@@ -168,11 +175,14 @@ impl PlatformOutcome {
 
 /// Runs the platform loop with its CAN link until the profile ends or a stop request (a
 /// signal, or `StopSignal::request` on [`PROCESS_STOP`] from another thread) ramps it home.
-/// `counters` are published as it runs (its `start_ns` is the profile's t = 0).
+/// `counters` are published as it runs (its `start_ns` is the profile's t = 0). `drives` are
+/// the simulated drives, read only with the sim backend.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn run_loop(
     cfg: &FirmwareConfig,
     profile: Ramped,
     can: Option<&Backend>,
+    drives: &SimDrivesConfig,
     settings: RtSettings,
     period_ns: u64,
     max_latency_us: usize,
@@ -206,6 +216,7 @@ pub(super) fn run_loop(
         .drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);
     let (sink, link) = CanLink::start(
         &can_cfg,
+        drives,
         period_ns,
         &drive_limits,
         latch.clone(),
@@ -274,6 +285,7 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     // The platform job uses only the CAN part.
     announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
+    let sim = args.sim.load(&cfg)?;
     let settings = rt_settings(&cfg, args.require_rt);
     let (counters, latch) = (LoopCounters::default(), Arc::new(Latch::new()));
     let (outcome, recorded) = record_platform(args.record.as_deref(), &counters, &latch, |link| {
@@ -281,6 +293,7 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
             &cfg,
             profile,
             args.can.as_ref(),
+            &sim.drives,
             settings,
             cfg.rt.period_ns(),
             MAX_LATENCY_US,
@@ -384,10 +397,12 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         .map_err(|e| eprintln!("warning: {e}; C-states are not held off"))
         .ok();
     let max_us = args.histogram.unwrap_or(MAX_LATENCY_US);
+    let sim = args.sim.load(&cfg)?;
     let outcome = run_loop(
         &cfg,
         profile,
         args.can.as_ref(),
+        &sim.drives,
         settings,
         period_ns,
         max_us,

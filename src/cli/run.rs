@@ -16,7 +16,7 @@ use super::motion::MotionArgs;
 use super::platform::{
     MAX_LATENCY_US, Shared, can_text, checked_profile, rt_settings, run_loop, summary_text,
 };
-use super::{Failure, announce_parts, load_config};
+use super::{Failure, SimConfigArg, announce_parts, load_config};
 use crate::can::Backend;
 use crate::record::{Recorder, Tap, sample_platform};
 use crate::rt::periodic::LoopCounters;
@@ -89,6 +89,9 @@ pub struct RunArgs {
     /// Record the session as MCAP (see `intersync replay` and the README).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// The simulated parts (camera, arm, drives) and the debridement grasp model.
+    #[command(flatten)]
+    sim: SimConfigArg,
 }
 
 pub(super) fn parse_mode(s: &str) -> Result<Mode, String> {
@@ -115,6 +118,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     }
     let profile = checked_profile(&cfg, None, None)?;
     announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
+    let sim = args.sim.load(&cfg)?;
     // The commanded motion, for scoring and for the simulated camera (the builds are
     // deterministic: the same profile the platform runs).
     let truth = Arc::new(cfg.motion.build(None, None).map_err(Failure::input)?);
@@ -141,6 +145,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
                 &cfg,
                 profile,
                 args.can.as_ref(),
+                &sim.drives,
                 settings,
                 cfg.rt.period_ns(),
                 MAX_LATENCY_US,
@@ -165,6 +170,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         } else {
             realtime::trial(
                 &cfg,
+                &sim,
                 &TrialSpec {
                     task: args.task,
                     time_limit_s: args.time_limit,

@@ -12,8 +12,8 @@ use std::time::Instant;
 use clap::builder::PossibleValuesParser;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::Failure;
 use super::motion::MotionArgs;
+use super::{Failure, SimConfigArg};
 use crate::config::{ConfigError, DEFAULT_NAME, DEFAULT_TOML, FirmwareConfig};
 use crate::record::Channels;
 use crate::sim::closed_loop::SimError;
@@ -23,6 +23,7 @@ use crate::sim::experiments::{
     self, Experiment, ExperimentError, Options, Output, Progress, TrialError, Trials, WriteError,
     prepare, write,
 };
+use crate::sim::settings::{SIM_NAME, SIM_TOML, SimSettings};
 
 /// The name that runs every experiment in turn.
 const ALL: &str = "all";
@@ -35,7 +36,8 @@ pub struct SimArgs {
     /// The experiment to run, or `all` for each in turn.
     #[arg(value_parser = experiment_names(), required = true)]
     experiment: Option<String>,
-    /// Trials per condition (default: the experiment's `[experiments]` setting).
+    /// Trials per condition (default: the experiment's `[experiments]` setting of the
+    /// simulator's settings).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=i64::from(MAX_TRIALS)))]
     trials: Option<u32>,
     /// Run seed; each trial's seed is derived from it, the experiment, condition and trial.
@@ -47,6 +49,8 @@ pub struct SimArgs {
     /// Firmware config (default: the embedded default).
     #[arg(long)]
     config: Option<PathBuf>,
+    #[command(flatten)]
+    sim: SimConfigArg,
     /// Worker threads (default: the available parallelism).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1024))]
     jobs: Option<u32>,
@@ -156,9 +160,9 @@ fn out_failure(e: WriteError) -> Failure {
     Failure::system(format!("--out {e}"))
 }
 
-/// The config at `path` (or the embedded default) as written, and validated.
-fn config_text(path: Option<&Path>) -> Result<(ConfigText, FirmwareConfig), Failure> {
-    let text = match path {
+/// The file at `path` as written, or the embedded `(name, text)`.
+fn read_text(path: Option<&Path>, (name, text): (&str, &str)) -> Result<ConfigText, Failure> {
+    Ok(match path {
         Some(p) => ConfigText {
             source: p.display().to_string(),
             text: std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
@@ -167,12 +171,23 @@ fn config_text(path: Option<&Path>) -> Result<(ConfigText, FirmwareConfig), Fail
             })?,
         },
         None => ConfigText {
-            source: DEFAULT_NAME.to_string(),
-            text: DEFAULT_TOML.to_string(),
+            source: name.to_string(),
+            text: text.to_string(),
         },
-    };
+    })
+}
+
+/// The firmware config at `path` (or the embedded default) and the simulator's settings at
+/// `sim_path` (or the embedded ones), as written and validated.
+fn config_texts(
+    path: Option<&Path>,
+    sim_path: Option<&Path>,
+) -> Result<(ConfigText, FirmwareConfig, ConfigText, SimSettings), Failure> {
+    let text = read_text(path, (DEFAULT_NAME, DEFAULT_TOML))?;
     let cfg = FirmwareConfig::parse(&text.source, &text.text)?;
-    Ok((text, cfg))
+    let sim_text = read_text(sim_path, (SIM_NAME, SIM_TOML))?;
+    let sim = SimSettings::parse(&sim_text.source, &sim_text.text, &cfg)?;
+    Ok((text, cfg, sim_text, sim))
 }
 
 pub fn sim(args: &SimArgs) -> Result<(), Failure> {
@@ -180,7 +195,8 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
         return merge(merge_args);
     }
     let name = args.experiment.as_deref().unwrap_or(ALL);
-    let (config, cfg) = config_text(args.config.as_deref())?;
+    let (config, cfg, sim_config, sim) =
+        config_texts(args.config.as_deref(), args.sim.sim_config.as_deref())?;
     let chosen: Vec<Experiment> = match Experiment::from_name(name) {
         Some(e) => vec![e],
         None => Experiment::ALL.to_vec(),
@@ -225,7 +241,7 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
     for experiment in chosen {
         let bar = TrialBar::new(experiment);
         let started = Instant::now();
-        let outcome = experiments::run(&cfg, experiment, &options, &trials, &bar);
+        let outcome = experiments::run(&cfg, &sim, experiment, &options, &trials, &bar);
         bar.0.finish_and_clear();
         let report = outcome.map_err(failure)?;
         let wall_s = started.elapsed().as_secs_f64();
@@ -260,6 +276,7 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
                     seed: options.seed,
                     trials: options.trials,
                     config: config.clone(),
+                    sim_config: sim_config.clone(),
                     motion: options.recording.clone(),
                     traces: options.traces.as_ref().map(|d| d.display().to_string()),
                 };
@@ -305,6 +322,7 @@ fn merge(args: &MergeArgs) -> Result<(), Failure> {
             )));
         }
         let cfg = FirmwareConfig::parse(&run.config.source, &run.config.text)?;
+        let sim = SimSettings::parse(&run.sim_config.source, &run.sim_config.text, &cfg)?;
         let options = Options {
             trials: run.trials,
             seed: run.seed,
@@ -315,7 +333,7 @@ fn merge(args: &MergeArgs) -> Result<(), Failure> {
         };
         let trials = Trials::Merged(slices.trials);
         let report =
-            experiments::run(&cfg, experiment, &options, &trials, &Quiet).map_err(failure)?;
+            experiments::run(&cfg, &sim, experiment, &options, &trials, &Quiet).map_err(failure)?;
         let Output::Rendered(rendered) = &report.output else {
             return Err(Failure::system(format!(
                 "sim merge {}: the merge rendered no output",

@@ -12,7 +12,18 @@ use serde::Deserialize;
 
 use crate::can::Backend;
 use crate::dvrk::DvrkConfig;
-use crate::sim::camera::CameraConfig;
+
+/// What stands at the other end of a UDP peer of the box (the camera's tracker, the dVRK's
+/// streamer): `vision.backend` and `dvrk.backend`, as `can.backend` says it for the drives.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PeerBackend {
+    /// The simulator stands in for the peer (its model: the `--sim-config` settings).
+    #[default]
+    Sim,
+    /// The real peer, over UDP.
+    Udp,
+}
 
 /// A part of the box that has a simulated stand-in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -31,8 +42,8 @@ impl Part {
     fn selector(self) -> &'static str {
         match self {
             Part::Can => "can.backend",
-            Part::Camera => "camera.simulated",
-            Part::Arm => "dvrk.sim.enabled",
+            Part::Camera => "vision.backend",
+            Part::Arm => "dvrk.backend",
         }
     }
 
@@ -62,9 +73,9 @@ pub struct PartStatus {
     pub detail: String,
 }
 
-/// The three parts as `can` (the config's backend or a `--can` override), the camera and the
-/// arm configs select them.
-pub fn parts(can: &Backend, camera: &CameraConfig, dvrk: &DvrkConfig) -> [PartStatus; 3] {
+/// The three parts as `can` (the config's backend or a `--can` override), `camera`
+/// (`vision.backend`) and the arm config select them.
+pub fn parts(can: &Backend, camera: PeerBackend, dvrk: &DvrkConfig) -> [PartStatus; 3] {
     let can_status = match can {
         Backend::Sim => PartStatus {
             part: Part::Can,
@@ -84,20 +95,18 @@ pub fn parts(can: &Backend, camera: &CameraConfig, dvrk: &DvrkConfig) -> [PartSt
     };
     let camera_status = PartStatus {
         part: Part::Camera,
-        real: !camera.simulated,
-        detail: if camera.simulated {
-            format!("simulated camera at {} fps", camera.fps)
-        } else {
-            "observation datagrams from a tracker".to_string()
+        real: camera == PeerBackend::Udp,
+        detail: match camera {
+            PeerBackend::Sim => "simulated camera".to_string(),
+            PeerBackend::Udp => "observation datagrams from a tracker".to_string(),
         },
     };
     let arm_status = PartStatus {
         part: Part::Arm,
-        real: !dvrk.sim.enabled,
-        detail: if dvrk.sim.enabled {
-            "simulated arm".to_string()
-        } else {
-            format!("{} through the streamer at {}", dvrk.arm, dvrk.streamer)
+        real: dvrk.backend == PeerBackend::Udp,
+        detail: match dvrk.backend {
+            PeerBackend::Sim => "simulated arm".to_string(),
+            PeerBackend::Udp => format!("{} through the streamer at {}", dvrk.arm, dvrk.streamer),
         },
     };
     [can_status, camera_status, arm_status]
@@ -166,25 +175,19 @@ mod tests {
     use std::path::PathBuf;
 
     fn all_simulated() -> [PartStatus; 3] {
-        parts(
-            &Backend::Sim,
-            &CameraConfig::default(),
-            &DvrkConfig::default(),
-        )
+        parts(&Backend::Sim, PeerBackend::Sim, &DvrkConfig::default())
     }
 
     fn all_real() -> [PartStatus; 3] {
-        let camera = CameraConfig {
-            simulated: false,
-            ..CameraConfig::default()
+        let dvrk = DvrkConfig {
+            backend: PeerBackend::Udp,
+            ..DvrkConfig::default()
         };
-        let mut dvrk = DvrkConfig::default();
-        dvrk.sim.enabled = false;
         parts(
             &Backend::Slcan {
                 path: PathBuf::from("/dev/ttyACM0"),
             },
-            &camera,
+            PeerBackend::Udp,
             &dvrk,
         )
     }
@@ -206,7 +209,7 @@ mod tests {
             &Backend::SocketCan {
                 iface: "can0".to_string(),
             },
-            &CameraConfig::default(),
+            PeerBackend::Sim,
             &DvrkConfig::default(),
         );
         assert!(socketcan[0].real && !socketcan[1].real && !socketcan[2].real);
@@ -248,13 +251,13 @@ mod tests {
         mixed[2] = all_simulated()[2].clone();
         let (_, reason) = requiring(&[Part::Arm]).check(&mixed).unwrap_err();
         assert!(
-            reason.contains("real `arm`") && reason.contains("dvrk.sim.enabled"),
+            reason.contains("real `arm`") && reason.contains("dvrk.backend"),
             "{reason}"
         );
         let (_, reason) = requiring(&[Part::Camera])
             .check(&all_simulated()[1..2])
             .unwrap_err();
-        assert!(reason.contains("camera.simulated"), "{reason}");
+        assert!(reason.contains("vision.backend"), "{reason}");
     }
 
     #[test]

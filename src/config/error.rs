@@ -22,14 +22,14 @@ pub enum ConfigError {
 }
 
 impl ConfigError {
-    pub(super) fn io(file: &str, e: &std::io::Error) -> ConfigError {
+    pub fn io(file: &str, e: &std::io::Error) -> ConfigError {
         ConfigError::Io {
             file: file.to_string(),
             reason: e.to_string(),
         }
     }
 
-    pub(super) fn invalid(file: &str, path: &str, reason: String) -> ConfigError {
+    pub fn invalid(file: &str, path: &str, reason: String) -> ConfigError {
         ConfigError::Invalid {
             file: file.to_string(),
             path: path.to_string(),
@@ -47,8 +47,8 @@ impl ConfigError {
 }
 
 /// Deserializes TOML, turning serde's errors into ones that name the key path (or, for
-/// syntax errors, the line).
-pub(super) fn deserialize<T: DeserializeOwned>(file: &str, text: &str) -> Result<T, ConfigError> {
+/// syntax errors, the line). Also the simulator's settings' loader.
+pub fn deserialize<T: DeserializeOwned>(file: &str, text: &str) -> Result<T, ConfigError> {
     let line_of = |span: Option<std::ops::Range<usize>>| {
         span.map_or(1, |s| {
             text[..s.start.min(text.len())].matches('\n').count() + 1

@@ -3,11 +3,19 @@
 //! Owns loading, validation with key paths, and the facts derived from a valid file. The
 //! rest of the crate only ever sees the validated [`FirmwareConfig`]; nothing starts with
 //! an invalid config.
+//!
+//! The file describes the box: which parts are real (`can.backend`, `vision.backend`,
+//! `dvrk.backend`) and how the real ones are reached. How the simulator's stand-ins behave
+//! (camera model, arm model, drives and their injected faults, grasp, experiments) is not
+//! here but in the simulator's settings (`crate::sim::settings`, `--sim-config`); a
+//! firmware file that still carries one of those sections is refused with its new home
+//! ([`moved`]). This module imports nothing of `crate::sim`.
 
 pub mod check;
 pub mod deployment;
 mod error;
 mod facts;
+mod moved;
 mod platform;
 mod registration;
 
@@ -15,8 +23,8 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-pub use deployment::DeploymentConfig;
-pub use error::ConfigError;
+pub use deployment::{DeploymentConfig, PeerBackend};
+pub use error::{ConfigError, deserialize};
 pub use facts::DerivedFacts;
 pub use platform::ActuatorLimits;
 
@@ -27,8 +35,6 @@ use crate::estimator::EstimatorConfig;
 use crate::kinematics::Platform;
 use crate::motion::MotionConfig;
 use crate::rt::config::RtConfig;
-use crate::sim::camera::CameraConfig;
-use crate::sim::experiments::ExperimentsConfig;
 use crate::sync::SyncConfig;
 use crate::tasks::TasksConfig;
 use crate::vision::config::VisionConfig;
@@ -53,11 +59,9 @@ pub struct FirmwareConfig {
     pub bus_load: BusLoad,
     pub vision: VisionConfig,
     pub estimator: EstimatorConfig,
-    pub camera: CameraConfig,
     pub dvrk: DvrkConfig,
     pub sync: SyncConfig,
     pub tasks: TasksConfig,
-    pub experiments: ExperimentsConfig,
     pub deployment: DeploymentConfig,
 }
 
@@ -78,15 +82,11 @@ struct RawFile {
     #[serde(default)]
     estimator: EstimatorConfig,
     #[serde(default)]
-    camera: CameraConfig,
-    #[serde(default)]
     dvrk: DvrkConfig,
     #[serde(default)]
     sync: SyncConfig,
     #[serde(default)]
     tasks: TasksConfig,
-    #[serde(default)]
-    experiments: ExperimentsConfig,
     #[serde(default)]
     deployment: DeploymentConfig,
     registration: Option<registration::RawRegistration>,
@@ -116,11 +116,16 @@ impl FirmwareConfig {
     /// The parts this config selects, real or simulated; `can` (a `--can` override) replaces
     /// `can.backend`.
     pub fn parts(&self, can: Option<&crate::can::Backend>) -> [deployment::PartStatus; 3] {
-        deployment::parts(can.unwrap_or(&self.can.backend), &self.camera, &self.dvrk)
+        deployment::parts(
+            can.unwrap_or(&self.can.backend),
+            self.vision.backend,
+            &self.dvrk,
+        )
     }
 
     /// Parses and validates TOML text; `source` names it in errors.
     pub fn parse(source: &str, text: &str) -> Result<FirmwareConfig, ConfigError> {
+        moved::refuse(source, &error::deserialize::<toml::Table>(source, text)?)?;
         let raw: RawFile = error::deserialize(source, text)?;
         let at = |path: &str, reason: String| ConfigError::invalid(source, path, reason);
         let platform = raw
@@ -159,15 +164,11 @@ impl FirmwareConfig {
                 .or(Some(vision.registration.marker_home_in_base()));
         }
         section("estimator", raw.estimator.validate())?;
-        section("camera", raw.camera.validate())?;
-        let mut camera = raw.camera;
-        camera.mount = vision.registration.perturbed(&camera.mount_error);
         section("dvrk", raw.dvrk.validate())?;
         section("sync", sync.validate())?;
         section("tasks", raw.tasks.validate())?;
-        section("experiments", raw.experiments.validate())?;
         section("deployment", raw.deployment.validate())?;
-        let parts = deployment::parts(&raw.can.backend, &camera, &raw.dvrk);
+        let parts = deployment::parts(&raw.can.backend, vision.backend, &raw.dvrk);
         section("deployment", raw.deployment.check(&parts))?;
         Ok(FirmwareConfig {
             source: source.to_string(),
@@ -184,11 +185,9 @@ impl FirmwareConfig {
             bus_load,
             vision,
             estimator: raw.estimator,
-            camera,
             dvrk: raw.dvrk,
             sync,
             tasks: raw.tasks,
-            experiments: raw.experiments,
             deployment: raw.deployment,
         })
     }

@@ -1,10 +1,12 @@
-//! The `[dvrk]` configuration section: where the streamer and the controller talk, the
-//! command and link timeouts, and the `[dvrk.sim]` simulated arm (on in the embedded default).
+//! The `[dvrk]` configuration section: whether the arm is simulated or real (`backend`),
+//! where the streamer and the controller talk, the command and link timeouts; and the
+//! simulated arm's model ([`SimArmConfig`], the simulator's `[arm]`, not a firmware key).
 //!
 //! Owns the keys, their defaults and their validation (key path relative to the section and
 //! the reason). Addresses are parsed here once so the shells can rely on them.
 
 use super::codec::{MAX_ARM_NAME, StateEncoding};
+use crate::config::PeerBackend;
 use crate::config::check::positive_up_to;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -13,6 +15,9 @@ use std::net::SocketAddr;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DvrkConfig {
+    /// `sim`: the simulated arm stands in for the dVRK (the embedded default; its model is
+    /// the simulator's `[arm]`); `udp`: the real arm through its streamer.
+    pub backend: PeerBackend,
     /// Arm name as the dVRK console knows it (the simulated arm reports it as `MovingFrame`).
     pub arm: String,
     /// UDP address the client binds, `host:port`: the streamer configuration's `ip`/`port`.
@@ -22,7 +27,7 @@ pub struct DvrkConfig {
     /// The streamer's address. Only datagrams from it are accepted and commands go only to
     /// it. Port 0 (the default): pin the port of the first well-formed datagram from this IP
     /// (the real streamer sends from an ephemeral port); anything from another port is then
-    /// counted and dropped. With `dvrk.sim.enabled` the port must be 0 (the simulated arm,
+    /// counted and dropped. With `backend = "sim"` the port must be 0 (the simulated arm,
     /// like the streamer, sends from an ephemeral port on this IP).
     pub streamer: String,
     /// A move completes only with the measured position this close to its goal, m.
@@ -45,12 +50,12 @@ pub struct DvrkConfig {
     pub poll_interval_ms: u64,
     /// Capacity of the SPSC ring of completions between the receive and release threads.
     pub completion_capacity: usize,
-    pub sim: SimArmConfig,
 }
 
 impl Default for DvrkConfig {
     fn default() -> Self {
         DvrkConfig {
+            backend: PeerBackend::Sim,
             arm: "PSM1".to_string(),
             listen: "127.0.0.1:48060".to_string(),
             streamer: "127.0.0.1:0".to_string(),
@@ -63,7 +68,6 @@ impl Default for DvrkConfig {
             link_timeout_s: 0.5,
             poll_interval_ms: 5,
             completion_capacity: 64,
-            sim: SimArmConfig::default(),
         }
     }
 }
@@ -84,7 +88,7 @@ pub enum SimFault {
     Silence,
 }
 
-/// `[dvrk.sim.servo_change]`: from `after_s` after the arm starts, `servo_cp` set-points
+/// `[arm.servo_change]`: from `after_s` after the arm starts, `servo_cp` set-points
 /// take effect after `latency` (unset: unchanged), and with `follows = false` the arm accepts
 /// them (a running trajectory still stops) but stays where it is.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -158,14 +162,12 @@ impl LatencyConfig {
     }
 }
 
-/// The simulated arm: a PSM (yaw, pitch, insertion about the remote centre of motion, a wrist
+/// The simulated arm (the simulator's `[arm]`): a PSM (yaw, pitch, insertion about the remote centre of motion, a wrist
 /// and a jaw) on joint-space trapezoidal trajectories, behind the streamer protocol. The motion
 /// limits default to the real PSM's trajectory limits (`mtsIntuitiveResearchKitPSM.cpp`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimArmConfig {
-    /// Start the simulated arm with the client (the embedded default: no dVRK attached).
-    pub enabled: bool,
     /// Seed of the latency draws.
     pub seed: u64,
     /// Periodic `measured_cp`, `operating_state`, `jaw/measured_js` rate (the streamer's
@@ -219,7 +221,6 @@ pub struct SimArmConfig {
 impl Default for SimArmConfig {
     fn default() -> Self {
         SimArmConfig {
-            enabled: true,
             seed: 1,
             rate_hz: 100.0,
             joint_max_velocity_rad_per_s: 90f64.to_radians(),
@@ -257,7 +258,7 @@ impl Default for SimArmConfig {
 }
 
 impl SimArmConfig {
-    /// Check every key; (key path relative to `sim`, reason).
+    /// Check every key; (key path relative to `[arm]`, reason).
     pub fn validate(&self) -> Result<(), (String, String)> {
         positive_up_to("rate_hz", self.rate_hz, 1000.0)?;
         positive_up_to(
@@ -396,11 +397,11 @@ impl DvrkConfig {
                 format!("`{}`: give the streamer host's IP address", self.streamer),
             ));
         }
-        if self.sim.enabled && self.streamer_addr()?.port() != 0 {
+        if self.backend == PeerBackend::Sim && self.streamer_addr()?.port() != 0 {
             return Err((
                 "streamer".into(),
                 format!(
-                    "`{}`: with sim.enabled the port must be 0 (the simulated arm sends from an ephemeral port, as the real streamer does)",
+                    "`{}`: with backend = \"sim\" the port must be 0 (the simulated arm sends from an ephemeral port, as the real streamer does)",
                     self.streamer
                 ),
             ));
@@ -433,9 +434,7 @@ impl DvrkConfig {
                 format!("{} is outside 2..=65536", self.completion_capacity),
             ));
         }
-        self.sim
-            .validate()
-            .map_err(|(k, r)| (format!("sim.{k}"), r))
+        Ok(())
     }
 
     /// The parsed client address.
@@ -466,24 +465,27 @@ mod tests {
     fn defaults_are_valid_and_simulated() {
         let c = DvrkConfig::default();
         assert_eq!(c.validate(), Ok(()));
-        assert!(c.sim.enabled);
+        assert_eq!(c.backend, PeerBackend::Sim);
         assert_eq!(c.listen_addr().unwrap().port(), 48060);
+        assert_eq!(SimArmConfig::default().validate(), Ok(()));
     }
 
     #[test]
     fn toml_section_with_unknown_keys_is_rejected() {
-        let c: DvrkConfig = toml::from_str(
-            "arm = \"PSM2\"\n[sim]\nseed = 7\n[sim.latency]\ndistribution = \"fixed\"\nlatency_s = 0.2\n",
-        )
-        .unwrap();
+        let c: DvrkConfig = toml::from_str("arm = \"PSM2\"\nbackend = \"udp\"\n").unwrap();
         assert_eq!(c.arm, "PSM2");
-        assert_eq!(c.sim.seed, 7);
-        assert_eq!(c.sim.latency, LatencyConfig::Fixed { latency_s: 0.2 });
+        assert_eq!(c.backend, PeerBackend::Udp);
         assert_eq!(c.command_timeout_s, 10.0);
         let e = toml::from_str::<DvrkConfig>("timeout = 1.0").unwrap_err();
         assert!(e.to_string().contains("timeout"), "{e}");
-        let e = toml::from_str::<DvrkConfig>(
-            "[sim.latency]\ndistribution = \"fixed\"\nlatency_s = 0.2\nmax_s = 1.0\n",
+        assert!(toml::from_str::<DvrkConfig>("backend = \"tcp\"").is_err());
+        let a: SimArmConfig =
+            toml::from_str("seed = 7\n[latency]\ndistribution = \"fixed\"\nlatency_s = 0.2\n")
+                .unwrap();
+        assert_eq!(a.seed, 7);
+        assert_eq!(a.latency, LatencyConfig::Fixed { latency_s: 0.2 });
+        let e = toml::from_str::<SimArmConfig>(
+            "[latency]\ndistribution = \"fixed\"\nlatency_s = 0.2\nmax_s = 1.0\n",
         )
         .unwrap_err();
         assert!(e.to_string().contains("max_s"), "{e}");
@@ -496,31 +498,42 @@ mod tests {
             ..DvrkConfig::default()
         };
         assert_eq!(c.validate().unwrap_err().0, "streamer");
-        c.streamer = "10.0.0.2:0".into();
-        c.sim.latency = LatencyConfig::Uniform {
-            min_s: 0.5,
-            max_s: 0.1,
-        };
-        assert_eq!(c.validate().unwrap_err().0, "sim.latency.max_s");
-        c.sim = SimArmConfig {
-            joint_max_velocity_rad_per_s: f64::NAN,
-            ..SimArmConfig::default()
-        };
+        c.streamer = "10.0.0.2:9000".into();
+        assert_eq!(c.validate().unwrap_err().0, "streamer");
+        c.backend = PeerBackend::Udp;
+        assert_eq!(c.validate(), Ok(()));
+        let arm = |a: SimArmConfig| a.validate().unwrap_err().0;
         assert_eq!(
-            c.validate().unwrap_err().0,
-            "sim.joint_max_velocity_rad_per_s"
+            arm(SimArmConfig {
+                latency: LatencyConfig::Uniform {
+                    min_s: 0.5,
+                    max_s: 0.1,
+                },
+                ..SimArmConfig::default()
+            }),
+            "latency.max_s"
         );
-        c.sim = SimArmConfig {
-            initial_translation_m: [0.0, 0.0, 0.1],
-            ..SimArmConfig::default()
-        };
-        assert_eq!(c.validate().unwrap_err().0, "sim.initial_translation_m");
-        c.sim = SimArmConfig {
-            insertion_limit_m: [0.1, 0.05],
-            ..SimArmConfig::default()
-        };
-        assert_eq!(c.validate().unwrap_err().0, "sim.insertion_limit_m");
-        c.sim = SimArmConfig::default();
+        assert_eq!(
+            arm(SimArmConfig {
+                joint_max_velocity_rad_per_s: f64::NAN,
+                ..SimArmConfig::default()
+            }),
+            "joint_max_velocity_rad_per_s"
+        );
+        assert_eq!(
+            arm(SimArmConfig {
+                initial_translation_m: [0.0, 0.0, 0.1],
+                ..SimArmConfig::default()
+            }),
+            "initial_translation_m"
+        );
+        assert_eq!(
+            arm(SimArmConfig {
+                insertion_limit_m: [0.1, 0.05],
+                ..SimArmConfig::default()
+            }),
+            "insertion_limit_m"
+        );
         c.arm = "PSM 1".into();
         assert_eq!(c.validate().unwrap_err().0, "arm");
         c.arm = "PSM1".into();

@@ -46,7 +46,7 @@
 //!
 //! # Use
 //!
-//! [`start`] binds the client and, when `dvrk.sim.enabled`, the simulated arm; the release
+//! [`start`] binds the client and, when `dvrk.backend = "sim"`, the simulated arm; the release
 //! thread then owns the [`ArmClient`]: [`ArmClient::move_cp`] (non-blocking, allocation-free)
 //! returns a command id, [`ArmClient::try_completion`] yields a [`Completion`] (`sent_ns`,
 //! `done_ns`) when the arm was busy after the command and went idle at its goal, or a
@@ -74,31 +74,25 @@ pub use message::{ArmMode, ArmPose, Command, CommandKind, OperatingState};
 pub use sim::{SimArmHandle, SimCounters};
 pub use sim_model::{JointLimits, SimArmModel, move_duration_s};
 
-/// A running link: the client and, with `dvrk.sim.enabled`, the simulated arm behind it.
+/// A running link: the client and, with `dvrk.backend = "sim"`, the simulated arm behind it.
 #[derive(Debug)]
 pub struct DvrkLink {
     pub client: ArmClient,
     pub sim: Option<SimArmHandle>,
 }
 
-/// Start the link for `cfg`: the client on `dvrk.listen` and, when `dvrk.sim.enabled`, the
-/// simulated arm on an ephemeral port of `dvrk.streamer`'s IP reporting to the client. `clock` returns
+/// Start the link for `cfg`: the client on `dvrk.listen` and, when `dvrk.backend = "sim"`,
+/// the simulated arm `arm` (the simulator's `[arm]`, read only then) on an ephemeral port of `dvrk.streamer`'s IP reporting to the client. `clock` returns
 /// CLOCK_MONOTONIC ns (e.g. `|| MonotonicClock.now_ns()`). Does not wait for the arm: see
 /// [`ArmClient::wait_ready`].
-pub fn start<C>(cfg: &DvrkConfig, clock: C) -> Result<DvrkLink, StartError>
+pub fn start<C>(cfg: &DvrkConfig, arm: &SimArmConfig, clock: C) -> Result<DvrkLink, StartError>
 where
     C: Fn() -> u64 + Send + Clone + 'static,
 {
     let client = ArmClient::start(cfg, clock.clone())?;
-    let sim = if cfg.sim.enabled {
+    let sim = if cfg.backend == crate::config::PeerBackend::Sim {
         let bind = cfg.streamer_addr().map_err(StartError::config)?;
-        Some(sim::spawn(
-            &cfg.sim,
-            &cfg.arm,
-            bind,
-            client.local_addr(),
-            clock,
-        )?)
+        Some(sim::spawn(arm, &cfg.arm, bind, client.local_addr(), clock)?)
     } else {
         None
     };

@@ -23,7 +23,7 @@ use ringbuf::traits::{Consumer, Split};
 use thiserror::Error;
 
 use crate::can::config::SimFault;
-use crate::config::FirmwareConfig;
+use crate::config::{FirmwareConfig, PeerBackend};
 use crate::dvrk::{self, CommandFailure};
 use crate::estimator::service::EstimatorService;
 use crate::estimator::{Estimate, LockState};
@@ -43,6 +43,7 @@ use crate::session::outcome::{DvrkSummary, RunSummary};
 use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Supervisor};
 use crate::session::task::{Contact, Stopped, Task};
 use crate::sim::camera;
+use crate::sim::settings::SimSettings;
 use crate::sync::thread::Inbox;
 use crate::sync::{ReleaseInputs, ReleaseLoop, Scheduler, SyncEvent};
 
@@ -85,7 +86,7 @@ pub struct TrialSpec {
     pub task: Task,
     /// Wall seconds after which an unfinished trial is stopped.
     pub time_limit_s: f64,
-    /// The CAN backend is the simulated bus (`[can.sim] inject` applies).
+    /// The CAN backend is the simulated bus (`[drives] inject` applies).
     pub simulated_bus: bool,
 }
 
@@ -98,7 +99,7 @@ pub struct Platform<'a> {
 
 /// The release thread's forecast inbox, counting its polls: the release loop takes from it
 /// at least once per `sync.poll_period_s`, so the count is the thread's progress for the
-/// supervisor. An injected `release-stall` (`[can.sim] inject`, sim backend) blocks the
+/// supervisor. An injected `release-stall` (`[drives] inject`, sim backend) blocks the
 /// thread here, from `at_s` after the profile's t = 0 for `for_s`, or until the trial stops.
 struct Polled<I> {
     inner: I,
@@ -122,7 +123,7 @@ impl<F, I: Inbox<F>> Inbox<F> for Polled<I> {
     }
 }
 
-/// An injected stall (`[can.sim] inject`, sim backend) of the std thread named `thread`:
+/// An injected stall (`[drives] inject`, sim backend) of the std thread named `thread`:
 /// from `from` until `until` (CLOCK_MONOTONIC ns).
 #[derive(Debug, Clone, Copy)]
 struct ThreadStall {
@@ -190,10 +191,12 @@ impl<F: Fn(u64) -> Pose> PlatformView for MeasuredView<'_, F> {
 
 /// One trial of `spec.task` on a running platform (RT settings `platform_rt`) whose
 /// profile's t = 0 is `start_ns`, stopping on `latch` (and raising it on a fault), recorded
-/// to `recorder` through `taps`.
+/// to `recorder` through `taps`; the simulated parts (`sim`) read their sections of the
+/// simulator's settings.
 #[allow(clippy::too_many_arguments)]
 pub fn trial(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     spec: &TrialSpec,
     truth: Platform<'_>,
     platform_rt: RtSettings,
@@ -218,8 +221,7 @@ pub fn trial(
     let simulated_bus = spec.simulated_bus;
     // From `at_s` after the profile's t = 0, for `for_s` or to the end.
     let stall_window = |fault| {
-        cfg.can
-            .sim
+        sim.drives
             .inject
             .iter()
             .find(|i| simulated_bus && i.fault == fault)
@@ -266,14 +268,12 @@ pub fn trial(
         .ok_or_else(|| TrialError::system("the ingest socket is not bound"))?;
     // The simulated camera sees the platform as the drives last reported it (the command
     // until they have), as the simulator's camera sees FK of the drives' positions.
-    let camera = cfg
-        .camera
-        .simulated
+    let camera = (cfg.vision.backend == PeerBackend::Sim)
         .then(|| {
             let commanded = Arc::clone(commanded);
             let seen = RefCell::new(measured_platform());
             camera::spawn(
-                &cfg.camera,
+                &sim.camera,
                 MonotonicClock,
                 start_ns,
                 ingest,
@@ -290,7 +290,7 @@ pub fn trial(
     let dvrk::DvrkLink {
         mut client,
         sim: sim_arm,
-    } = dvrk::start(&cfg.dvrk, pipeline_now).map_err(TrialError::system)?;
+    } = dvrk::start(&cfg.dvrk, &sim.arm, pipeline_now).map_err(TrialError::system)?;
     let ready = client
         .wait_ready(5_000_000_000, now)
         .map_err(TrialError::system)?;
@@ -302,7 +302,8 @@ pub fn trial(
         spec.task,
         cfg.sync.mode,
         &cfg.tasks,
-        cfg.tasks.debridement.grasp.seed,
+        &sim.grasp,
+        sim.grasp.seed,
         start_ns,
         (now(), spec.time_limit_s),
     );

@@ -9,7 +9,7 @@
 //! that pose and its observations reach an [`Estimator`] at their arrival time (capture +
 //! latency), which is updated at each arrival and, without data, every
 //! `missing_timeout_s / 4`, as the estimator service does. The arm is a [`SimArmModel`] whose
-//! reports (periodic at `dvrk.sim.rate_hz`, and at every transition, as the UDP shell sends
+//! reports (periodic at the simulator's `arm.rate_hz`, and at every transition, as the UDP shell sends
 //! them) are encoded and fed to the client's own receive core ([`LinkCore`]), which keeps the
 //! arm state and turns busy → idle transitions into completions. The [`ReleaseLoop`] runs on a
 //! [`SimClock`] with an in-process [`ArmPort`] that forwards each command to the model at the
@@ -64,6 +64,7 @@ use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Super
 use crate::session::task::{Stopped, Task};
 use crate::sim::camera::CameraModel;
 use crate::sim::platform::SimPlatform;
+use crate::sim::settings::SimSettings;
 use crate::sync::{
     ArmCommand, ArmPort, ArmSendError, Inbox, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
     Scheduler, SyncEvent,
@@ -393,14 +394,19 @@ impl Vision<'_> {
     }
 }
 
-/// Runs one trial of `cfg` on simulated time.
-pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, SimError> {
-    run_trial_recorded(cfg, spec, None, Channels::All).map(|(r, _)| r)
+/// Runs one trial of the box `cfg` on simulated time, its parts simulated by `sim`.
+pub fn run_trial(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    spec: &TrialSpec,
+) -> Result<TrialResult, SimError> {
+    run_trial_recorded(cfg, sim, spec, None, Channels::All).map(|(r, _)| r)
 }
 
 /// [`run_trial`], recorded to `record` (MCAP) when given, with `channels`.
 pub fn run_trial_recorded(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     spec: &TrialSpec,
     record: Option<&Path>,
     channels: Channels,
@@ -413,17 +419,18 @@ pub fn run_trial_recorded(
     } = *spec;
     // The platform: the commanded motion through the controller, CANopen master and drives.
     let platform = RefCell::new(
-        SimPlatform::new(cfg, START_NS).map_err(|e| SimError::Platform(e.to_string()))?,
+        SimPlatform::new(cfg, &sim.drives, START_NS)
+            .map_err(|e| SimError::Platform(e.to_string()))?,
     );
     let pose_at = |t_ns: u64| platform.borrow_mut().pose_at(t_ns);
     let clock = SimClock::starting_at(START_NS);
 
     // The arm and the client's receive core.
-    let mut arm_cfg = cfg.dvrk.sim.clone();
+    let mut arm_cfg = sim.arm.clone();
     arm_cfg.seed = mix(arm_cfg.seed, seed);
     arm_cfg
         .validate()
-        .map_err(|(k, r)| SimError::config(&format!("dvrk.sim.{k}"), r))?;
+        .map_err(|(k, r)| SimError::config(&format!("arm.{k}"), r))?;
     let src = cfg
         .dvrk
         .streamer_addr()
@@ -459,7 +466,7 @@ pub fn run_trial_recorded(
     };
 
     // The camera and the estimator.
-    let mut camera_cfg = cfg.camera.clone();
+    let mut camera_cfg = sim.camera.clone();
     camera_cfg.seed = mix(camera_cfg.seed, seed);
     camera_cfg
         .validate()
@@ -490,7 +497,8 @@ pub fn run_trial_recorded(
         spec.task,
         mode,
         &cfg.tasks,
-        mix(cfg.tasks.debridement.grasp.seed, seed),
+        &sim.grasp,
+        mix(sim.grasp.seed, seed),
         START_NS,
         (START_NS, time_limit_s),
     );

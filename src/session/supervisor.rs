@@ -25,6 +25,7 @@ use crate::session::measured::{PoseBasis, offset_m, position_m};
 use crate::session::outcome::Outcome;
 use crate::session::scoring::CutLine;
 use crate::session::task::{self, Contact, Stopped, Task, TaskDriver};
+use crate::sim::grasp::GraspConfig;
 use crate::sync::{LatenessSummary, Mode, ServoDelaySummary, Step, SyncCounters, SyncEvent};
 use crate::tasks::{TasksConfig, cut_count, cutting_steps};
 
@@ -96,17 +97,19 @@ pub struct Supervisor {
 
 impl Supervisor {
     /// The configured `task` in `mode`, its profile's t = 0 at `start_ns`, stopped
-    /// `time_limit_s` after `limit_from_ns`; `seed` is the debridement phantom's. Returns the
+    /// `time_limit_s` after `limit_from_ns`; `grasp` and `seed` are the debridement phantom's
+    /// (the simulator's `[grasp]`). Returns the
     /// consumer end of the step ring, for the release loop.
     pub fn new(
         task: Task,
         mode: Mode,
         cfg: &TasksConfig,
+        grasp: &GraspConfig,
         seed: u64,
         start_ns: u64,
         (limit_from_ns, time_limit_s): (u64, f64),
     ) -> (Supervisor, HeapCons<Step>) {
-        let driver = task::driver(task, cfg, seed, start_ns);
+        let driver = task::driver(task, cfg, grasp, seed, start_ns);
         let (steps, step_rx) = HeapRb::<Step>::new(driver.queue_capacity()).split();
         let planned = match task {
             Task::Cutting => cut_count(&cutting_steps(&cfg.cutting)),
@@ -344,6 +347,7 @@ mod tests {
             Task::Cutting,
             Mode::Intermittent,
             &cfg.tasks,
+            &GraspConfig::default(),
             0,
             START_NS,
             (START_NS, limit_s),

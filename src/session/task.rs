@@ -155,17 +155,18 @@ pub struct TaskOutcome {
     pub removed: usize,
 }
 
-/// The configured task `task` on a runtime whose profile's t = 0 is `start_ns`; `seed` is the
+/// The configured task `task` on a runtime whose profile's t = 0 is `start_ns`; `grasp` and `seed` are the
 /// debridement phantom's (registration errors, inclusion yaws).
 pub fn driver(
     task: Task,
     cfg: &tasks::TasksConfig,
+    grasp: &GraspConfig,
     seed: u64,
     start_ns: u64,
 ) -> Box<dyn TaskDriver> {
     match task {
         Task::Cutting => Box::new(Cutting::new(&cfg.cutting, start_ns)),
-        Task::Debridement => Box::new(Debridement::new(&cfg.debridement, seed, start_ns)),
+        Task::Debridement => Box::new(Debridement::new(&cfg.debridement, grasp, seed, start_ns)),
     }
 }
 
@@ -313,13 +314,18 @@ struct AttemptState {
 }
 
 impl Debridement {
-    pub fn new(cfg: &DebridementConfig, seed: u64, start_ns: u64) -> Debridement {
+    pub fn new(
+        cfg: &DebridementConfig,
+        grasp: &GraspConfig,
+        seed: u64,
+        start_ns: u64,
+    ) -> Debridement {
         Debridement {
             start_ns,
             task: tasks::Debridement::new(cfg.clone()),
             inclusions_m: cfg.inclusions_m.clone(),
-            grasp: cfg.grasp.clone(),
-            phantom: Phantom::new(&cfg.grasp, cfg.inclusions_m.len(), seed),
+            grasp: grasp.clone(),
+            phantom: Phantom::new(grasp, cfg.inclusions_m.len(), seed),
             centre: cfg.centre(),
             closed_rad: cfg.jaw_closed_rad,
             queued: 0,

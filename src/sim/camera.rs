@@ -20,12 +20,10 @@ use crate::vision::datagram::encode;
 use crate::vision::registration::Registration;
 use crate::vision::{ALL_AXES_VALID, Observation};
 
-/// The `[camera]` section.
+/// The simulated camera: the simulator's `[camera]` (it runs when `vision.backend = "sim"`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
-    /// Run the simulated camera (the embedded default); false on a box with a real tracker.
-    pub simulated: bool,
     pub fps: f64,
     /// Standard deviation of the position noise per axis.
     pub noise_m: f64,
@@ -42,7 +40,8 @@ pub struct CameraConfig {
     /// base frame: x, y, z m; roll, pitch, yaw rad; default zero): a registration error.
     pub mount_error: [f64; 6],
     /// Where the camera is mounted: the registration moved by `mount_error` (set from the
-    /// config's `[registration]`, not a `[camera]` key; identity without one).
+    /// firmware config's `[registration]` when the settings load, not a `[camera]` key;
+    /// identity without one).
     #[serde(skip)]
     pub mount: Registration,
 }
@@ -50,7 +49,6 @@ pub struct CameraConfig {
 impl Default for CameraConfig {
     fn default() -> Self {
         CameraConfig {
-            simulated: true,
             fps: 15.0,
             noise_m: 0.001,
             noise_rad: 0.005,

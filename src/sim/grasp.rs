@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::check::{positive_up_to, within};
 use crate::estimator::montecarlo::gaussian;
 
-/// The simulated grasp (`[tasks.debridement.grasp]`); lengths in m.
+/// The simulated grasp (the simulator's `[grasp]`); lengths in m.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GraspConfig {

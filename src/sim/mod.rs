@@ -10,3 +10,4 @@ pub mod closed_loop;
 pub mod experiments;
 pub mod grasp;
 pub mod platform;
+pub mod settings;

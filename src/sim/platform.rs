@@ -9,7 +9,7 @@
 //!   walk to Operation enabled. It is stepped every [`BOOT_STEP_NS`] (one received frame per
 //!   step, as the blocking `master::boot` shell reads them) and timed so that it ends one
 //!   loop period before the profile's t = 0, as the real loop starts one period after boot.
-//!   The drives power on at `[can.sim.drive] initial_position_counts`, the sim backend's
+//!   The drives power on at `[drives.actuator] initial_position_counts`, the sim backend's
 //!   key (unset: at the controller's home position, the platform parked there; the sim
 //!   backend powers them on at 0 counts instead).
 //! - **Start**: as on the real boot path, boot reads each drive's actual position and the
@@ -24,13 +24,13 @@
 //!   drains into the drives at the cycle's time (an RPDO only to the drive consuming its
 //!   COB-ID, which changes nothing but the cost); then the drives tick (heartbeats, actuator
 //!   motion). A drive latches its RPDO at the next SYNC (one cycle of latency) and follows
-//!   it with the `[can.sim.drive]` actuator: a first-order response (`time_constant_s`,
+//!   it with the `[drives.actuator]` actuator: a first-order response (`time_constant_s`,
 //!   3 ms by default) with a velocity limit and a following-error fault.
 //! - **Monitoring**: every frame the drives send after boot goes to the real [`Monitor`]
 //!   (heartbeats, EMCY, TPDO statuswords); its first fault raises the [`FaultFlag`], so
 //!   the encoder commands Quick stop and the controller ramps home, exactly as in the
 //!   threaded run, and [`PlatformReport::faults`] carries the monitor's line. Faults under
-//!   `[can.sim] inject` are injected at their `at_s` after the first SYNC, as the sim
+//!   `[drives] inject` are injected at their `at_s` after the first SYNC, as the sim
 //!   backend does (whatever `can.backend` says: this platform is always the simulated one).
 //! - **Truth**: the drives' actual positions (counts → actuator units through
 //!   `can.canopen_csp.counts_per_unit` and `offset_counts`) are kept for every cycle over
@@ -59,7 +59,7 @@ use thiserror::Error;
 use crate::can::bus::{BusEvent, CanTx, TxError};
 use crate::can::canopen::NmtState;
 use crate::can::cia402::State;
-use crate::can::config::{CspConfig, DriveLimits, ProfileKind, SimDriveConfig};
+use crate::can::config::{CspConfig, DriveLimits, ProfileKind, SimDriveConfig, SimDrivesConfig};
 use crate::can::cycle::{CycleEncoder, CycleFrames};
 use crate::can::frame::CanFrame;
 use crate::can::link::{LinkTap, tap_feedback};
@@ -115,7 +115,7 @@ pub enum PlatformSimError {
     },
     #[error("CANopen boot of the simulated drives neither finished nor failed in {0:.0} s")]
     BootStalled(f64),
-    #[error("platform start refused: {0} (can.sim.drive.initial_position_counts)")]
+    #[error("platform start refused: {0} (drives.actuator.initial_position_counts)")]
     Start(#[from] StartError),
 }
 
@@ -265,7 +265,7 @@ fn counts(value: f64, scale: f64, offset: i32) -> Option<i32> {
     (c.is_finite() && c >= f64::from(i32::MIN) && c <= f64::from(i32::MAX)).then_some(c as i32)
 }
 
-/// The six drives with the `[can.sim.drive]` actuator, powered on at `initial` counts.
+/// The six drives with the `[drives.actuator]` actuator, powered on at `initial` counts.
 fn network(csp: &CspConfig, drive: &SimDriveConfig, initial: [i32; 6]) -> SimNetwork {
     SimNetwork {
         drives: csp
@@ -343,14 +343,20 @@ impl SimPlatform {
     /// profile cannot be built, boot fails, the drives power on outside the actuator range,
     /// or boot needs more time than `start_ns` leaves (the error says how long boot takes: about 20 ms on the embedded
     /// default; [`PlatformReport::boot`] has its times).
-    pub fn new(cfg: &FirmwareConfig, start_ns: u64) -> Result<SimPlatform, PlatformSimError> {
+    /// `drives` are the simulator's `[drives]`: the drives' actuator and injected faults.
+    pub fn new(
+        cfg: &FirmwareConfig,
+        drives: &SimDrivesConfig,
+        start_ns: u64,
+    ) -> Result<SimPlatform, PlatformSimError> {
         let profile = cfg.motion.build(None, None)?;
-        SimPlatform::with_profile(cfg, profile, start_ns)
+        SimPlatform::with_profile(cfg, drives, profile, start_ns)
     }
 
     /// As [`SimPlatform::new`], following `profile` instead of the configured one.
     pub fn with_profile(
         cfg: &FirmwareConfig,
+        drives: &SimDrivesConfig,
         profile: Ramped,
         start_ns: u64,
     ) -> Result<SimPlatform, PlatformSimError> {
@@ -367,12 +373,15 @@ impl SimPlatform {
                 format!("{} Hz gives a zero loop period", cfg.rt.rate_hz),
             ));
         }
-        // The `[can]` rules a loaded config has passed (scales, injections naming drives).
+        // The rules loaded configs have passed (scales, injections naming drives).
         cfg.can
             .validate()
             .map_err(|(k, r)| config_error(&format!("can.{k}"), r))?;
         let csp = &cfg.can.canopen_csp;
-        let drive = &cfg.can.sim.drive;
+        drives
+            .validate(&csp.node_ids)
+            .map_err(|(k, r)| config_error(&format!("drives.{k}"), r))?;
+        let drive = &drives.actuator;
 
         let profile = Arc::new(profile);
         let duration_ns = profile.duration_s().map(s_to_ns);
@@ -459,7 +468,7 @@ impl SimPlatform {
             },
             frames: CycleFrames::default(),
             replies: Vec::with_capacity(64),
-            injections: Injections::new(&cfg.can.sim.inject),
+            injections: Injections::new(&drives.inject),
             running: true,
             ramp_requested: false,
             drive_fault_seen: false,
@@ -839,8 +848,9 @@ mod tests {
 
     #[test]
     fn routing_rpdos_to_their_drive_changes_nothing() {
-        let mut cfg = FirmwareConfig::embedded_default().unwrap();
-        cfg.can.sim.inject = vec![SimInjection {
+        let cfg = FirmwareConfig::embedded_default().unwrap();
+        let mut drives = SimDrivesConfig::default();
+        drives.inject = vec![SimInjection {
             node: Some(2),
             at_s: 3.0,
             fault: SimFault::Emcy,
@@ -848,8 +858,8 @@ mod tests {
             for_s: None,
         }];
         let start = 1_000_000_000;
-        let mut routed = SimPlatform::new(&cfg, start).unwrap();
-        let mut broadcast = SimPlatform::new(&cfg, start).unwrap();
+        let mut routed = SimPlatform::new(&cfg, &drives, start).unwrap();
+        let mut broadcast = SimPlatform::new(&cfg, &drives, start).unwrap();
         broadcast.broadcast_all = true;
         assert_eq!(
             routed.rpdo_routes,

@@ -7,8 +7,6 @@
 use crate::config::check::within;
 use serde::{Deserialize, Serialize};
 
-use crate::sim::grasp::GraspConfig;
-
 /// Most inclusions a debridement may list.
 pub const MAX_INCLUSIONS: usize = 256;
 
@@ -58,8 +56,6 @@ pub struct DebridementConfig {
     pub drop_m: [f64; 3],
     pub jaw_open_rad: f64,
     pub jaw_closed_rad: f64,
-    /// The simulated grasp: gripper, inclusion and registration error.
-    pub grasp: GraspConfig,
 }
 
 impl Default for DebridementConfig {
@@ -81,7 +77,6 @@ impl Default for DebridementConfig {
             drop_m: [0.04, 0.0, -0.08],
             jaw_open_rad: 0.6,
             jaw_closed_rad: 0.0,
-            grasp: GraspConfig::default(),
         }
     }
 }
@@ -179,10 +174,7 @@ impl DebridementConfig {
         }
         within("debridement.lift_m", self.lift_m, 0.0, 0.2)?;
         finite3("debridement.drop_m", &self.drop_m)?;
-        jaw("debridement", self.jaw_open_rad, self.jaw_closed_rad)?;
-        self.grasp
-            .validate()
-            .map_err(|(k, r)| (format!("debridement.grasp.{k}"), r))
+        jaw("debridement", self.jaw_open_rad, self.jaw_closed_rad)
     }
 }
 

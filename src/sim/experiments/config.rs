@@ -1,9 +1,10 @@
-//! The `[experiments]` config section: every setup number of the paper's experiments
+//! The simulator's `[experiments]` section: every setup number of the paper's experiments
 //! (amplitudes, frequencies, trial counts, latency spreads, the time limit), with the
 //! paper's values as defaults.
 //!
-//! The task itself (line, increments, inclusions, attempt budget) stays in `[tasks]` and the
-//! arm in `[dvrk.sim]`; this section only says what each experiment varies. Validation
+//! The task itself (line, increments, inclusions, attempt budget) stays in the firmware's
+//! `[tasks]` and the arm in the simulator's `[arm]`; this section only says what each
+//! experiment varies. Validation
 //! returns the key path relative to the section and the reason.
 
 use crate::config::check::{Issue, positive_up_to, within};
@@ -202,7 +203,7 @@ impl Default for PatientExperiment {
 /// Least time a trial on a recording starts before the recording's end, s.
 pub const MIN_RECORDING_TAIL_S: f64 = 60.0;
 
-/// The `[experiments]` section.
+/// The simulator's `[experiments]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperimentsConfig {

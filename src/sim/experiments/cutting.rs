@@ -14,26 +14,34 @@ use super::stats::round3;
 use super::summary::{Summary, reported_error};
 use crate::config::FirmwareConfig;
 use crate::sim::closed_loop::{Task, TrialResult};
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
 const MODES: [Mode; 3] = [Mode::None, Mode::Full, Mode::Intermittent];
 
 /// One condition per controller, all under the configured lateral motion.
-pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<()>> {
-    let e = &cfg.experiments.cutting;
+pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec<Condition<()>> {
+    let e = &sim.experiments.cutting;
     let moving = with_motion(cfg, lateral(e.amplitude_m, e.frequency_hz));
-    Condition::per_mode(&moving, &MODES, Task::Cutting, trials.unwrap_or(e.trials))
+    Condition::per_mode(
+        &moving,
+        sim,
+        &MODES,
+        Task::Cutting,
+        trials.unwrap_or(e.trials),
+    )
 }
 
 /// As [`plan`], the platform playing `recording` instead (`sim cutting --motion`).
 pub fn plan_on(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     trials: Option<u32>,
     recording: &Recording,
 ) -> Vec<Condition<()>> {
-    let trials = trials.unwrap_or(cfg.experiments.cutting.trials);
+    let trials = trials.unwrap_or(sim.experiments.cutting.trials);
     on_recording(
-        Condition::per_mode(cfg, &MODES, Task::Cutting, trials),
+        Condition::per_mode(cfg, sim, &MODES, Task::Cutting, trials),
         recording,
     )
 }
@@ -89,7 +97,7 @@ pub fn render(
     results: &[Vec<TrialResult>],
 ) -> Result<Rendered, RenderError> {
     let cfg = &conditions[0].cfg;
-    let e = &cfg.experiments.cutting;
+    let e = &conditions[0].sim.experiments.cutting;
     let most = results.iter().map(Vec::len).max().unwrap_or(0);
     let mut table = Table::new(trial_header("Controller", most));
     let mut trials = Vec::new();
@@ -167,7 +175,8 @@ mod tests {
     #[test]
     fn the_table_json_and_summary_have_the_papers_layout() {
         let cfg = FirmwareConfig::embedded_default().unwrap();
-        let conditions = plan(&cfg, Some(2));
+        let sim = SimSettings::embedded(&cfg).unwrap();
+        let conditions = plan(&cfg, &sim, Some(2));
         assert_eq!(conditions.len(), 3);
         assert!(conditions.iter().all(|c| c.trials == 2));
         let results: Vec<Vec<TrialResult>> = MODES

@@ -15,16 +15,18 @@ use super::setup::{lateral, with_motion};
 use super::stats::round3;
 use crate::config::FirmwareConfig;
 use crate::sim::closed_loop::{Task, TrialResult};
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
 const MODES: [Mode; 2] = [Mode::None, Mode::Intermittent];
 
 /// One condition per controller, under the configured motion.
-pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<()>> {
-    let e = &cfg.experiments.debridement;
+pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec<Condition<()>> {
+    let e = &sim.experiments.debridement;
     let moving = with_motion(cfg, lateral(e.amplitude_m, e.frequency_hz));
     Condition::per_mode(
         &moving,
+        sim,
         &MODES,
         Task::Debridement,
         trials.unwrap_or(e.trials),
@@ -34,12 +36,13 @@ pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<()>> {
 /// As [`plan`], the platform playing `recording` instead (`sim debridement --motion`).
 pub fn plan_on(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     trials: Option<u32>,
     recording: &Recording,
 ) -> Vec<Condition<()>> {
-    let trials = trials.unwrap_or(cfg.experiments.debridement.trials);
+    let trials = trials.unwrap_or(sim.experiments.debridement.trials);
     on_recording(
-        Condition::per_mode(cfg, &MODES, Task::Debridement, trials),
+        Condition::per_mode(cfg, sim, &MODES, Task::Debridement, trials),
         recording,
     )
 }
@@ -170,7 +173,7 @@ pub fn render(
         }
     }
     let cfg = &conditions[0].cfg;
-    let e = &cfg.experiments.debridement;
+    let e = &conditions[0].sim.experiments.debridement;
     let motion = match &conditions[0].recording {
         Some(r) => describe(r),
         None => format!(
@@ -252,7 +255,8 @@ mod tests {
     #[test]
     fn the_papers_columns_rate_and_pace() {
         let cfg = FirmwareConfig::embedded_default().unwrap();
-        let conditions = plan(&cfg, Some(2));
+        let sim = SimSettings::embedded(&cfg).unwrap();
+        let conditions = plan(&cfg, &sim, Some(2));
         assert_eq!(conditions.len(), 2);
         let results = vec![
             vec![

@@ -13,17 +13,19 @@ use super::stats::round3;
 use super::summary::{Summary, TrialOutcome, reported_error};
 use crate::config::FirmwareConfig;
 use crate::sim::closed_loop::{Task, TrialResult};
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
 /// One condition per configured frequency, intermittent mode.
-pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<f64>> {
-    let e = &cfg.experiments.frequency_sweep;
+pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec<Condition<f64>> {
+    let e = &sim.experiments.frequency_sweep;
     e.frequencies_hz
         .iter()
         .map(|&hz| Condition {
             key: format!("{hz}hz"),
             param: hz,
             cfg: with_motion(cfg, lateral(e.amplitude_m, hz)),
+            sim: sim.clone(),
             task: Task::Cutting,
             mode: Mode::Intermittent,
             trials: trials.unwrap_or(e.trials),
@@ -54,7 +56,7 @@ pub fn render(
     conditions: &[Condition<f64>],
     results: &[Vec<TrialResult>],
 ) -> Result<Rendered, RenderError> {
-    let e = &conditions[0].cfg.experiments.frequency_sweep;
+    let e = &conditions[0].sim.experiments.frequency_sweep;
     let most = results.iter().map(Vec::len).max().unwrap_or(0);
     let mut header = trial_header("Frequency (Hz)", most);
     header.extend(["Finished".to_string(), "Mean Err (mm)".to_string()]);
@@ -125,7 +127,8 @@ mod tests {
     #[test]
     fn one_row_per_frequency_one_point_per_finished_trial() {
         let cfg = FirmwareConfig::embedded_default().unwrap();
-        let conditions = plan(&cfg, Some(1));
+        let sim = SimSettings::embedded(&cfg).unwrap();
+        let conditions = plan(&cfg, &sim, Some(1));
         assert_eq!(conditions.len(), 8);
         assert_eq!(conditions[3].key, "0.15hz");
         assert_eq!(

@@ -20,22 +20,24 @@ use super::summary::{Summary, TrialOutcome};
 use super::{Experiment, mode_key};
 use crate::config::FirmwareConfig;
 use crate::sim::closed_loop::{Task, TrialResult};
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
 const MODES: [Mode; 2] = [Mode::Full, Mode::Intermittent];
 
 /// Per spread, one condition per controller.
-pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<f64>> {
-    let e = &cfg.experiments.latency;
+pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec<Condition<f64>> {
+    let e = &sim.experiments.latency;
     let moving = with_motion(cfg, lateral(e.amplitude_m, e.frequency_hz));
     e.spreads_s
         .iter()
         .flat_map(|&spread| {
-            let cfg = with_latency(&moving, e.mean_s, spread);
+            let arm = with_latency(sim, e.mean_s, spread);
             MODES.map(|mode| Condition {
                 key: format!("{}@{spread}s", mode_key(mode)),
                 param: spread,
-                cfg: cfg.clone(),
+                cfg: moving.clone(),
+                sim: arm.clone(),
                 task: Task::Cutting,
                 mode,
                 trials: trials.unwrap_or(e.trials),
@@ -96,7 +98,7 @@ pub fn render(
     conditions: &[Condition<f64>],
     results: &[Vec<TrialResult>],
 ) -> Result<Rendered, RenderError> {
-    let e = &conditions[0].cfg.experiments.latency;
+    let e = &conditions[0].sim.experiments.latency;
     let mut header = vec!["Spread (s)".to_string(), "Latency (s)".to_string()];
     for mode in MODES {
         let who = controller(mode);
@@ -213,10 +215,11 @@ mod tests {
     #[test]
     fn one_row_per_spread_two_controllers_each() {
         let cfg = FirmwareConfig::embedded_default().unwrap();
-        let conditions = plan(&cfg, Some(1));
+        let sim = SimSettings::embedded(&cfg).unwrap();
+        let conditions = plan(&cfg, &sim, Some(1));
         assert_eq!(conditions.len(), 16);
         assert_eq!(conditions[13].key, "intermittent@0.576s");
-        assert!(conditions.iter().all(|c| c.cfg.dvrk.sim.validate().is_ok()));
+        assert!(conditions.iter().all(|c| c.sim.arm.validate().is_ok()));
         let results: Vec<Vec<TrialResult>> = conditions
             .iter()
             .map(|c| {

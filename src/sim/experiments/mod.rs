@@ -3,7 +3,7 @@
 //! sweep the paper argues from but does not tabulate; cutting and debridement also on a
 //! recorded motion (`--motion`), and cutting over a directory of patient traces (`patient`).
 //!
-//! Owns: the `[experiments]` section ([`config`]), how a condition changes the config
+//! Owns: the simulator's `[experiments]` section ([`config`]), how a condition changes the config
 //! ([`setup`]), the per-trial seeds ([`seed`]) and offsets into a recording ([`recording`]),
 //! running trials on worker threads ([`runner`]), splitting a run into shards and merging
 //! them ([`shard`]), and each experiment's tables, JSON and figure (one file each). May not touch: the closed loop itself
@@ -42,6 +42,7 @@ use crate::config::FirmwareConfig;
 use crate::motion::PlaybackSpec;
 use crate::record::Channels;
 use crate::sim::closed_loop::TrialResult;
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 use report::RenderError;
 use runner::{Condition, TrialId};
@@ -181,10 +182,11 @@ pub enum ExperimentError {
     },
 }
 
-/// Plans `experiment` under `cfg`, runs the trials `trials` says (or takes them as given),
-/// and renders its outputs unless it ran a shard.
+/// Plans `experiment` for the box `cfg` simulated by `sim`, runs the trials `trials` says
+/// (or takes them as given), and renders its outputs unless it ran a shard.
 pub fn run(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     experiment: Experiment,
     options: &Options,
     trials: &Trials,
@@ -193,6 +195,7 @@ pub fn run(
     let run = Run {
         experiment,
         cfg,
+        sim,
         options,
         trials,
         progress,
@@ -216,7 +219,8 @@ pub fn run(
             .as_ref()
             .map(|spec| {
                 let trials = options.trials.unwrap_or(trials);
-                recording::Recording::load(cfg, spec, name, options.seed, trials).map_err(
+                let tail_s = sim.experiments.recording_tail_s;
+                recording::Recording::load(cfg, tail_s, spec, name, options.seed, trials).map_err(
                     |source| ExperimentError::Recording {
                         experiment: name,
                         source,
@@ -226,14 +230,17 @@ pub fn run(
             .transpose()
     };
     match experiment {
-        Experiment::Cutting => match recording(cfg.experiments.cutting.trials)? {
-            Some(r) => run.execute(|c, t| cutting::plan_on(c, t, &r), cutting::render),
+        Experiment::Cutting => match recording(sim.experiments.cutting.trials)? {
+            Some(r) => run.execute(|c, s, t| cutting::plan_on(c, s, t, &r), cutting::render),
             None => run.execute(cutting::plan, cutting::render),
         },
         Experiment::FrequencySweep => run.execute(frequency_sweep::plan, frequency_sweep::render),
         Experiment::MultiAxis => run.execute(multi_axis::plan, multi_axis::render),
-        Experiment::Debridement => match recording(cfg.experiments.debridement.trials)? {
-            Some(r) => run.execute(|c, t| debridement::plan_on(c, t, &r), debridement::render),
+        Experiment::Debridement => match recording(sim.experiments.debridement.trials)? {
+            Some(r) => run.execute(
+                |c, s, t| debridement::plan_on(c, s, t, &r),
+                debridement::render,
+            ),
             None => run.execute(debridement::plan, debridement::render),
         },
         Experiment::Latency => run.execute(latency::plan, latency::render),
@@ -243,10 +250,10 @@ pub fn run(
                     "needs --traces DIR, a directory of patient traces",
                 ));
             };
-            let trials = options.trials.unwrap_or(cfg.experiments.patient.trials);
-            let (recordings, skipped) = patient::load(cfg, dir, options.seed, trials)?;
+            let trials = options.trials.unwrap_or(sim.experiments.patient.trials);
+            let (recordings, skipped) = patient::load(cfg, sim, dir, options.seed, trials)?;
             run.execute(
-                |c, t| patient::plan(c, t, &recordings),
+                |c, s, t| patient::plan(c, s, t, &recordings),
                 |conditions, results| patient::render(conditions, results, &skipped),
             )
         }
@@ -257,6 +264,7 @@ pub fn run(
 struct Run<'a> {
     experiment: Experiment,
     cfg: &'a FirmwareConfig,
+    sim: &'a SimSettings,
     options: &'a Options,
     trials: &'a Trials,
     progress: &'a dyn Progress,
@@ -268,11 +276,11 @@ impl Run<'_> {
     /// condition (or returns a shard's).
     fn execute<P: Sync>(
         &self,
-        plan: impl FnOnce(&FirmwareConfig, Option<u32>) -> Vec<Condition<P>>,
+        plan: impl FnOnce(&FirmwareConfig, &SimSettings, Option<u32>) -> Vec<Condition<P>>,
         render: impl FnOnce(&[Condition<P>], &[Vec<TrialResult>]) -> Result<Rendered, RenderError>,
     ) -> Result<Report, ExperimentError> {
         let name = self.experiment.name();
-        let conditions = plan(self.cfg, self.options.trials);
+        let conditions = plan(self.cfg, self.sim, self.options.trials);
         let every = runner::every_trial(&conditions);
         let results = match self.trials {
             Trials::All => self.run_trials(&conditions, &every)?,
@@ -338,7 +346,7 @@ impl Run<'_> {
             conditions,
             work,
             self.options.seed,
-            self.cfg.experiments.time_limit_s,
+            self.sim.experiments.time_limit_s,
             self.options.jobs,
             self.progress,
             self.options.record.as_ref().map(|(d, c)| (d.as_path(), *c)),

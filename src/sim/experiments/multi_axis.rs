@@ -20,11 +20,16 @@ use super::summary::{Summary, reported_error};
 use crate::config::FirmwareConfig;
 use crate::motion::SineSpec;
 use crate::sim::closed_loop::{Task, TrialResult};
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
 /// One condition per configured motion, intermittent mode.
-pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<MultiAxisMotion>> {
-    let e = &cfg.experiments.multi_axis;
+pub fn plan(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    trials: Option<u32>,
+) -> Vec<Condition<MultiAxisMotion>> {
+    let e = &sim.experiments.multi_axis;
     e.motions
         .iter()
         .map(|&motion| {
@@ -38,6 +43,7 @@ pub fn plan(cfg: &FirmwareConfig, trials: Option<u32>) -> Vec<Condition<MultiAxi
                 key: motion.name().to_string(),
                 param: motion,
                 cfg: with_motion(cfg, spec),
+                sim: sim.clone(),
                 task: Task::Cutting,
                 mode: Mode::Intermittent,
                 trials: trials.unwrap_or(e.trials),
@@ -140,7 +146,7 @@ pub fn render(
             spread: s.error_std_mm,
         });
     }
-    let e = &conditions[0].cfg.experiments.multi_axis;
+    let e = &conditions[0].sim.experiments.multi_axis;
     let markdown = format!(
         "## {}: intermittent sync, {:.1} mm / {:.1}° amplitude norms at {} Hz\n\n{}\n\
          Error: the trials' max cut error, mean +/- std over the finished trials; cut error: \
@@ -174,7 +180,8 @@ mod tests {
     #[test]
     fn rows_are_the_papers_motion_modes_with_mean_and_std() {
         let cfg = FirmwareConfig::embedded_default().unwrap();
-        let conditions = plan(&cfg, Some(2));
+        let sim = SimSettings::embedded(&cfg).unwrap();
+        let conditions = plan(&cfg, &sim, Some(2));
         let keys: Vec<&str> = conditions.iter().map(|c| c.key.as_str()).collect();
         assert_eq!(keys, ["none", "x", "3d", "6d"]);
         let results: Vec<Vec<TrialResult>> = conditions

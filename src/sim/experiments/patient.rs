@@ -22,6 +22,7 @@ use super::summary::{Summary, TrialOutcome};
 use crate::config::FirmwareConfig;
 use crate::motion::{PlaybackFormat, PlaybackSpec};
 use crate::sim::closed_loop::{Stopped, Task, TrialResult};
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
 const MODES: [Mode; 3] = [Mode::None, Mode::Full, Mode::Intermittent];
@@ -49,6 +50,7 @@ pub struct Skipped {
 /// cannot, each in name order.
 pub fn load(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     dir: &Path,
     run_seed: u64,
     trials: u32,
@@ -75,7 +77,14 @@ pub fn load(
     let mut skipped = Vec::new();
     for path in files {
         let spec = PlaybackSpec::of(&path.display().to_string(), PlaybackFormat::Interact);
-        match Recording::load(cfg, &spec, "patient", run_seed, trials) {
+        match Recording::load(
+            cfg,
+            sim.experiments.recording_tail_s,
+            &spec,
+            "patient",
+            run_seed,
+            trials,
+        ) {
             Ok(r) => ran.push(r),
             Err(e) => skipped.push(Skipped {
                 trace: file_name(&path),
@@ -102,19 +111,21 @@ fn file_name(path: &Path) -> String {
 /// Per trace, one condition per controller, keyed `TRACE:MODE`; the parameter is the trace.
 pub fn plan(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     trials: Option<u32>,
     recordings: &[Recording],
 ) -> Vec<Condition<String>> {
-    let trials = trials.unwrap_or(cfg.experiments.patient.trials);
+    let trials = trials.unwrap_or(sim.experiments.patient.trials);
     recordings
         .iter()
         .flat_map(|r| {
-            let per_mode = Condition::per_mode(cfg, &MODES, Task::Cutting, trials)
+            let per_mode = Condition::per_mode(cfg, sim, &MODES, Task::Cutting, trials)
                 .into_iter()
                 .map(|c| Condition {
                     key: format!("{}:{}", r.name, c.key),
                     param: r.name.clone(),
                     cfg: c.cfg,
+                    sim: c.sim,
                     task: c.task,
                     mode: c.mode,
                     trials: c.trials,
@@ -169,7 +180,7 @@ pub struct PatientJson {
 /// Distinct reasons the unfinished trials of `cond` stopped, e.g. "the trace ended ×2".
 fn stop_reasons(cond: &Condition<String>, rs: &[TrialResult]) -> String {
     let mut reasons: Vec<(String, usize)> = Vec::new();
-    let limit = cond.cfg.experiments.time_limit_s;
+    let limit = cond.sim.experiments.time_limit_s;
     for (i, r) in rs.iter().enumerate().filter(|(_, r)| !r.finished) {
         let trace_ended = matches!(r.stopped, Some(Stopped::TimeLimit))
             && cond
@@ -350,8 +361,9 @@ mod tests {
     #[test]
     fn a_row_per_trace_and_controller_and_one_per_skipped_trace() {
         let cfg = FirmwareConfig::embedded_default().unwrap();
+        let sim = SimSettings::embedded(&cfg).unwrap();
         let recs = [recording("a.txt", 2), recording("c.txt", 2)];
-        let conditions = plan(&cfg, Some(2), &recs);
+        let conditions = plan(&cfg, &sim, Some(2), &recs);
         assert_eq!(conditions.len(), 6);
         assert_eq!(conditions[0].key, format!("a.txt:{}", mode_key(Mode::None)));
         assert_eq!(conditions[5].key, "c.txt:intermittent");

@@ -60,9 +60,11 @@ pub struct Recording {
 
 impl Recording {
     /// Loads `spec` (its `start_s` ignored), checks the whole of it, ramps included, against
-    /// `cfg`'s platform, and draws `trials` offsets for `experiment` under `run_seed`.
+    /// `cfg`'s platform, and draws `trials` offsets for `experiment` under `run_seed`, each
+    /// at least `tail_s` (the simulator's `experiments.recording_tail_s`) before its end.
     pub fn load(
         cfg: &FirmwareConfig,
+        tail_s: f64,
         spec: &PlaybackSpec,
         experiment: &str,
         run_seed: u64,
@@ -85,7 +87,6 @@ impl Recording {
         let profile = played.build(None, None).map_err(motion)?;
         let duration = profile.duration_s().unwrap_or(length_s);
         validate(&profile, &cfg.platform, &cfg.limits, duration, CHECK_STEP_S).map_err(motion)?;
-        let tail_s = cfg.experiments.recording_tail_s;
         if length_s < tail_s {
             return Err(RecordingError::TooShort {
                 file,
@@ -181,9 +182,12 @@ mod tests {
         "/tests/data/patient-motion/lark-mean-motion-2-111.txt"
     );
 
+    /// The embedded settings' tail.
+    const TAIL_S: f64 = 120.0;
+
     fn liver(cfg: &FirmwareConfig, seed: u64, trials: u32) -> Recording {
         let spec = PlaybackSpec::of(LIVER, PlaybackFormat::Interact);
-        Recording::load(cfg, &spec, "cutting", seed, trials).unwrap()
+        Recording::load(cfg, TAIL_S, &spec, "cutting", seed, trials).unwrap()
     }
 
     #[test]
@@ -192,7 +196,7 @@ mod tests {
         let r = liver(&cfg, 1, 20);
         assert_eq!(r.name, "lark-mean-motion-2-111.txt");
         assert!((r.length_s - 313.8).abs() < 1e-9, "{}", r.length_s);
-        let tail = cfg.experiments.recording_tail_s;
+        let tail = TAIL_S;
         assert!(
             r.offsets_s
                 .iter()
@@ -230,10 +234,9 @@ mod tests {
 
     #[test]
     fn a_short_recording_and_a_bad_one_are_named() {
-        let mut cfg = FirmwareConfig::embedded_default().unwrap();
-        cfg.experiments.recording_tail_s = 400.0;
+        let cfg = FirmwareConfig::embedded_default().unwrap();
         let spec = PlaybackSpec::of(LIVER, PlaybackFormat::Interact);
-        let err = Recording::load(&cfg, &spec, "cutting", 1, 1).unwrap_err();
+        let err = Recording::load(&cfg, 400.0, &spec, "cutting", 1, 1).unwrap_err();
         assert!(
             err.to_string().ends_with(
                 "lark-mean-motion-2-111.txt: 313.8 s long; trials need at least 400 s of it"
@@ -241,7 +244,7 @@ mod tests {
             "{err}"
         );
         let csv = PlaybackSpec::of(LIVER, PlaybackFormat::Csv);
-        let err = Recording::load(&cfg, &csv, "cutting", 1, 1).unwrap_err();
+        let err = Recording::load(&cfg, TAIL_S, &csv, "cutting", 1, 1).unwrap_err();
         assert!(matches!(err, RecordingError::Motion { .. }), "{err}");
         assert_eq!(
             err.to_string(),

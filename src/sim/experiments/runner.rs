@@ -18,6 +18,7 @@ use super::seed::trial_seed;
 use crate::config::FirmwareConfig;
 use crate::record::Channels;
 use crate::sim::closed_loop::{SimError, Task, TrialResult, TrialSpec, run_trial_recorded};
+use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
 /// One setting of an experiment, run `trials` times.
@@ -27,8 +28,10 @@ pub struct Condition<P> {
     pub key: String,
     /// What the experiment varies here (a frequency, a spread, a motion), for its report.
     pub param: P,
-    /// The config with this condition's motion and arm applied.
+    /// The config with this condition's motion applied.
     pub cfg: FirmwareConfig,
+    /// The simulator's settings with this condition's arm applied.
+    pub sim: SimSettings,
     pub task: Task,
     pub mode: Mode,
     pub trials: u32,
@@ -37,14 +40,22 @@ pub struct Condition<P> {
 }
 
 impl Condition<()> {
-    /// One condition per controller in `modes`, each keyed by its mode, all under `cfg`.
-    pub fn per_mode(cfg: &FirmwareConfig, modes: &[Mode], task: Task, trials: u32) -> Vec<Self> {
+    /// One condition per controller in `modes`, each keyed by its mode, all under `cfg` and
+    /// `sim`.
+    pub fn per_mode(
+        cfg: &FirmwareConfig,
+        sim: &SimSettings,
+        modes: &[Mode],
+        task: Task,
+        trials: u32,
+    ) -> Vec<Self> {
         modes
             .iter()
             .map(|&mode| Condition {
                 key: mode_key(mode).to_string(),
                 param: (),
                 cfg: cfg.clone(),
+                sim: sim.clone(),
                 task,
                 mode,
                 trials,
@@ -132,7 +143,8 @@ pub fn run_all<P: Sync>(
                 (dir.join(name), channels)
             });
             let (path, channels) = file.map_or((None, Channels::All), |(p, c)| (Some(p), c));
-            let result = run_trial_recorded(&cfg, &spec, path.as_deref(), channels).map(|(r, _)| r);
+            let result = run_trial_recorded(&cfg, &cond.sim, &spec, path.as_deref(), channels)
+                .map(|(r, _)| r);
             if result.is_err() {
                 failed.store(true, Ordering::Relaxed);
             }
@@ -192,6 +204,7 @@ mod tests {
         Condition {
             key: key.into(),
             param: (),
+            sim: SimSettings::embedded(&cfg).unwrap(),
             cfg,
             task: Task::Cutting,
             mode: Mode::Intermittent,

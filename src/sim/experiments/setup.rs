@@ -1,9 +1,11 @@
 //! How an experiment sets up a condition: a clone of the firmware config with the platform
-//! motion and the arm's command latency replaced. Nothing else about the physics changes.
+//! motion replaced, and of the simulator's settings with the arm's command latency replaced.
+//! Nothing else about the physics changes.
 
 use crate::config::FirmwareConfig;
 use crate::dvrk::LatencyConfig;
 use crate::motion::{AngularSine, LinearSine, ProfileSpec, SineSpec};
+use crate::sim::settings::SimSettings;
 
 /// The name the experiment's motion is registered under in `motion.profiles`.
 const PROFILE: &str = "sim-experiment";
@@ -54,13 +56,13 @@ pub fn all_axes(amplitude_m: f64, rotation_rad: f64, frequency_hz: f64) -> SineS
 /// The command latency uniform over `mean_s ± spread_s / 2` on both the move and the servo
 /// path. Full mode's servo delay keeps its configured prior: it is learned from the arm's
 /// measured pose, as on a real arm, not set to the condition's latency.
-pub fn with_latency(cfg: &FirmwareConfig, mean_s: f64, spread_s: f64) -> FirmwareConfig {
-    let mut cfg = cfg.clone();
+pub fn with_latency(sim: &SimSettings, mean_s: f64, spread_s: f64) -> SimSettings {
+    let mut sim = sim.clone();
     let (min_s, max_s) = latency_range(mean_s, spread_s);
     let latency = LatencyConfig::Uniform { min_s, max_s };
-    cfg.dvrk.sim.latency = latency;
-    cfg.dvrk.sim.servo_latency = latency;
-    cfg
+    sim.arm.latency = latency;
+    sim.arm.servo_latency = latency;
+    sim
 }
 
 /// The ends of `mean_s ± spread_s / 2`, s, the lower kept at 0 or above.
@@ -96,14 +98,21 @@ mod tests {
             cfg.motion.resolve(&cfg.motion.profile),
             Some(ProfileSpec::Sine(lateral(0.005, 0.3)))
         );
-        let cfg = with_latency(&base, 0.338, 0.576);
-        let LatencyConfig::Uniform { min_s, max_s } = cfg.dvrk.sim.servo_latency else {
-            panic!("{:?}", cfg.dvrk.sim.servo_latency)
+        let sim = SimSettings::embedded(&base).unwrap();
+        let arm = with_latency(&sim, 0.338, 0.576);
+        let LatencyConfig::Uniform { min_s, max_s } = arm.arm.servo_latency else {
+            panic!("{:?}", arm.arm.servo_latency)
         };
         assert!((min_s - 0.05).abs() < 1e-12 && (max_s - 0.626).abs() < 1e-12);
-        assert_eq!(cfg.dvrk.sim.latency, cfg.dvrk.sim.servo_latency);
-        // Only the arm changes: full mode learns its servo delay.
-        assert_eq!(cfg.sync, base.sync);
+        assert_eq!(arm.arm.latency, arm.arm.servo_latency);
+        // Only the arm changes.
+        assert_eq!(
+            SimSettings {
+                arm: sim.arm.clone(),
+                ..arm
+            },
+            sim
+        );
         let (min_s, max_s) = latency_range(0.2, 0.4);
         assert!((0.0..1e-12).contains(&min_s) && (max_s - 0.4).abs() < 1e-12);
     }

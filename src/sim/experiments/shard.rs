@@ -82,7 +82,8 @@ pub struct ShardTrial {
     pub result: TrialResult,
 }
 
-/// The firmware config a run used, as written, so that the merge plans the same trials.
+/// A config a run used (the firmware's or the simulator's settings), as written, so that the
+/// merge plans the same trials.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConfigText {
     /// Where it came from (a path, or the embedded default's name).
@@ -101,6 +102,8 @@ pub struct RunIdentity {
     /// `--trials`, if given.
     pub trials: Option<u32>,
     pub config: ConfigText,
+    /// The simulator's settings (`--sim-config`, or the embedded ones).
+    pub sim_config: ConfigText,
     /// `--motion` (cutting, debridement).
     pub motion: Option<PlaybackSpec>,
     /// `--traces` (patient).
@@ -245,6 +248,7 @@ fn differing_field(a: &RunIdentity, b: &RunIdentity) -> Option<&'static str> {
         ("seed", a.seed == b.seed),
         ("trials", a.trials == b.trials),
         ("config", a.config.text == b.config.text),
+        ("sim_config", a.sim_config.text == b.sim_config.text),
         ("motion", a.motion == b.motion),
         ("traces", a.traces == b.traces),
     ]
