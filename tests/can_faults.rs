@@ -1,5 +1,5 @@
 //! End-to-end CAN faults through the `intersync platform` binary on the sim backend: a
-//! fault injected into one simulated drive (`[can.sim] inject`) must stop the platform
+//! fault injected into one simulated drive (the simulator's `[drives] inject`) must stop the platform
 //! loop with a fault line naming the node, the code and its meaning, and every drive
 //! must get quick stop (read back from the candump log: the RPDO controlwords and the
 //! drives' TPDO statuswords). A stalled bus must show up as counted full TX queues.
@@ -21,7 +21,7 @@ struct FaultRun {
 }
 
 /// `intersync platform --profile x --duration 6` on the sim bus with `inject` (the TOML
-/// array under `[can.sim]`), logging to candump.
+/// array under the simulator's `[drives]`, `--sim-config`), logging to candump.
 fn platform_with(tag: &str, inject: &str, edit: impl FnOnce(&mut toml::Table)) -> FaultRun {
     let dir = TempDir::new(tag);
     let mut t = default_table();
@@ -31,13 +31,17 @@ fn platform_with(tag: &str, inject: &str, edit: impl FnOnce(&mut toml::Table)) -
     let log = dir.join("can.log");
     set(&mut t, "can.candump_log", log.display().to_string().into());
     let inject: toml::Table = format!("inject = {inject}").parse().unwrap();
-    set(&mut t, "can.sim.inject", inject["inject"].clone());
+    let mut sim = toml::Table::new();
+    set(&mut sim, "drives.inject", inject["inject"].clone());
     let cfg = write_config(&dir, "fw.toml", &t);
+    let sim = write_config(&dir, "sim.toml", &sim);
     let run = intersync(
         &[
             "platform",
             "--config",
             cfg.to_str().unwrap(),
+            "--sim-config",
+            sim.to_str().unwrap(),
             "--can",
             "sim",
             "--profile",

@@ -40,6 +40,7 @@ fn can_sink_write_on_the_sim_bus_does_not_allocate() {
     let recorder = recorder.spawn().unwrap();
     let (mut sink, link) = CanLink::start(
         &cfg,
+        &Default::default(),
         1_000_000,
         &limits,
         Default::default(),

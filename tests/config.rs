@@ -303,30 +303,86 @@ fn can_bus_load_over_80_percent_is_rejected_with_the_numbers() {
 }
 
 #[test]
-fn simulator_model_parameters() {
+fn the_simulators_sections_are_refused_with_their_new_home() {
+    for (section, path, home) in [
+        (
+            "[can.sim.drive]\ntime_constant_s = 0.01\n",
+            "can.sim",
+            "[drives]",
+        ),
+        ("[can.sim]\ninject = []\n", "can.sim", "[drives]"),
+        (
+            "[dvrk.sim.servo_latency]\ndistribution = \"fixed\"\nlatency_s = 0.1\n",
+            "dvrk.sim",
+            "[arm]",
+        ),
+        ("[dvrk.sim]\nenabled = false\n", "dvrk.sim", "[arm]"),
+        ("[camera]\nsimulated = false\n", "camera", "[camera]"),
+        (
+            "[tasks.debridement.grasp]\nregistration_error_m = 0.0\n",
+            "tasks.debridement.grasp",
+            "[grasp]",
+        ),
+        (
+            "[experiments]\ntime_limit_s = 60.0\n",
+            "experiments",
+            "[experiments]",
+        ),
+    ] {
+        assert_invalid(
+            &format!("{DEFAULT}\n{section}"),
+            path,
+            &format!("moved to the simulator settings: put it in a --sim-config file as {home}"),
+        );
+    }
+    // The box facts that replace the simulator's switches.
     assert_invalid(
-        &format!("{DEFAULT}\n[can.sim.drive]\ntime_constant_s = 0\n"),
-        "can.sim.drive.time_constant_s",
+        &format!("{DEFAULT}\n[camera]\nsimulated = false\n"),
+        "camera",
+        "`vision.backend = \"sim\" | \"udp\"`",
+    );
+    assert_invalid(
+        &format!("{DEFAULT}\n[dvrk.sim]\nenabled = false\n"),
+        "dvrk.sim",
+        "`dvrk.backend = \"sim\" | \"udp\"`",
+    );
+}
+
+#[test]
+fn simulator_model_parameters() {
+    use intersync::sim::settings::SimSettings;
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let invalid = |text: &str, path: &str, reason: &str| {
+        let err = SimSettings::parse("sim-x.toml", text, &cfg).unwrap_err();
+        assert_eq!(err.path(), Some(path), "{err}");
+        let msg = err.to_string();
+        assert!(msg.starts_with(&format!("sim-x.toml: {path}: ")), "{msg}");
+        assert!(msg.contains(reason), "{msg}");
+    };
+    invalid(
+        "[drives.actuator]\ntime_constant_s = 0\n",
+        "drives.actuator.time_constant_s",
         "outside (0, 10]",
     );
-    assert_invalid(
-        &format!(
-            "{DEFAULT}\n[dvrk.sim.servo_latency]\ndistribution = \"uniform\"\nmin_s = 0.5\nmax_s = 0.1\n"
-        ),
-        "dvrk.sim.servo_latency.max_s",
+    invalid(
+        "[arm.servo_latency]\ndistribution = \"uniform\"\nmin_s = 0.5\nmax_s = 0.1\n",
+        "arm.servo_latency.max_s",
         "below min_s",
     );
-    assert_invalid(
-        &format!(
-            "{DEFAULT}\n[tasks.debridement.grasp]\ninclusion_size_m = [0.005, 0.008, 0.002]\n"
-        ),
-        "tasks.debridement.grasp.inclusion_size_m[1]",
+    invalid(
+        "[grasp]\ninclusion_size_m = [0.005, 0.008, 0.002]\n",
+        "grasp.inclusion_size_m[1]",
         "does not fit the gripper's throw",
     );
-    assert_invalid(
-        &format!("{DEFAULT}\n[tasks.debridement.grasp]\nregistration_error_m = -0.001\n"),
-        "tasks.debridement.grasp.registration_error_m",
+    invalid(
+        "[grasp]\nregistration_error_m = -0.001\n",
+        "grasp.registration_error_m",
         "outside [0, 0.1]",
+    );
+    invalid(
+        "[drives]\ninject = [{ node = 7, at_s = 1, fault = \"emcy\" }]\n",
+        "drives.inject[0].node",
+        "is not one of can.canopen_csp.node_ids",
     );
     assert_invalid(
         &edit(DEFAULT, "estimator", "still", Some("{ span_s = 0.5 }")),
@@ -353,18 +409,18 @@ fn a_required_part_the_config_simulates_is_refused() {
         "requires a real `can`, but can.backend selects the six simulated CiA 402 drives",
     );
     assert_invalid(
-        &edit(BOX, "camera", "simulated", Some("true")),
+        &edit(BOX, "vision", "backend", Some("\"sim\"")),
         "deployment.require_real",
-        "requires a real `camera`, but camera.simulated selects",
+        "requires a real `camera`, but vision.backend selects the simulated camera",
     );
     assert_invalid(
-        &edit(BOX, "dvrk.sim", "enabled", Some("true")),
+        &edit(BOX, "dvrk", "backend", Some("\"sim\"")),
         "deployment.require_real",
-        "requires a real `arm`, but dvrk.sim.enabled selects the simulated arm",
+        "requires a real `arm`, but dvrk.backend selects the simulated arm",
     );
     // Opt-in: dropping a part from the list lets it be simulated.
     let arm_simulated = edit(
-        &edit(BOX, "dvrk.sim", "enabled", Some("true")),
+        &edit(BOX, "dvrk", "backend", Some("\"sim\"")),
         "deployment",
         "require_real",
         Some("[\"can\", \"camera\"]"),

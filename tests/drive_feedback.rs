@@ -68,6 +68,7 @@ fn the_sim_link_publishes_the_positions_the_drives_reach() {
     let limits = cfg.canopen_csp.drive_limits([-1.5, 1.5], 6.0);
     let (mut sink, link) = CanLink::start(
         &cfg,
+        &Default::default(),
         1_000_000,
         &limits,
         Default::default(),

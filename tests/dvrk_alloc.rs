@@ -15,13 +15,13 @@ fn the_send_path_does_not_allocate() {
     let cfg = DvrkConfig {
         listen: "127.0.0.1:0".into(),
         streamer: "127.0.0.1:0".into(),
-        sim: SimArmConfig {
-            latency: LatencyConfig::Fixed { latency_s: 0.0 },
-            ..SimArmConfig::default()
-        },
         ..DvrkConfig::default()
     };
-    let mut link = dvrk::start(&cfg, now).unwrap();
+    let arm = SimArmConfig {
+        latency: LatencyConfig::Fixed { latency_s: 0.0 },
+        ..SimArmConfig::default()
+    };
+    let mut link = dvrk::start(&cfg, &arm, now).unwrap();
     let start = link.client.wait_ready(2_000_000_000, now).unwrap();
     let mut goal = start.pose;
     let mut sent = 0;

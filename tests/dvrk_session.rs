@@ -17,24 +17,32 @@ fn now() -> u64 {
     MonotonicClock.now_ns()
 }
 
-fn config(latency_s: f64) -> DvrkConfig {
-    DvrkConfig {
-        listen: "127.0.0.1:0".into(),
-        streamer: "127.0.0.1:0".into(),
-        command_timeout_s: 5.0,
-        sim: SimArmConfig {
+/// The link on loopback, and the simulated arm behind it.
+struct Config {
+    dvrk: DvrkConfig,
+    arm: SimArmConfig,
+}
+
+fn config(latency_s: f64) -> Config {
+    Config {
+        dvrk: DvrkConfig {
+            listen: "127.0.0.1:0".into(),
+            streamer: "127.0.0.1:0".into(),
+            command_timeout_s: 5.0,
+            ..DvrkConfig::default()
+        },
+        arm: SimArmConfig {
             latency: LatencyConfig::Fixed { latency_s },
             jaw_latency: LatencyConfig::Fixed { latency_s },
             jaw_max_velocity_rad_per_s: 2.0,
             jaw_max_acceleration_rad_per_s2: 10.0,
             ..SimArmConfig::default()
         },
-        ..DvrkConfig::default()
     }
 }
 
-fn start(cfg: &DvrkConfig) -> DvrkLink {
-    let link = dvrk::start(cfg, now).expect("link starts");
+fn start(cfg: &Config) -> DvrkLink {
+    let link = dvrk::start(&cfg.dvrk, &cfg.arm, now).expect("link starts");
     link.client
         .wait_ready(2_000 * MS, now)
         .expect("simulated arm ready");
@@ -72,7 +80,7 @@ fn move_cp_completes_at_busy_to_idle_after_latency_and_profile() {
     let mut link = start(&cfg);
     let start_pose = link.client.state().pose;
     let goal = offset(&start_pose, 0.01);
-    let limits = intersync::dvrk::JointLimits::from_config(&cfg.sim);
+    let limits = intersync::dvrk::JointLimits::from_config(&cfg.arm);
     let duration_s = move_duration_s(&start_pose, &goal, &limits).expect("in reach");
     let expected_ns = 200 * MS + (duration_s * 1e9) as u64;
 
@@ -191,8 +199,8 @@ fn injected_faults_fail_the_move_and_refuse_the_next() {
 #[test]
 fn a_silent_arm_times_the_command_out_and_the_link_reports_it() {
     let mut cfg = config(0.3);
-    cfg.command_timeout_s = 0.5;
-    cfg.link_timeout_s = 0.2;
+    cfg.dvrk.command_timeout_s = 0.5;
+    cfg.dvrk.link_timeout_s = 0.2;
     let mut link = start(&cfg);
     let goal = offset(&link.client.state().pose, 0.05);
     let sent = now();

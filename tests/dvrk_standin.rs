@@ -1,4 +1,4 @@
-//! `intersync run` with `dvrk.sim.enabled = false` against an independent streamer stand-in
+//! `intersync run` with `dvrk.backend = "udp"` against an independent streamer stand-in
 //! (tools/hil/dvrk_streamer.py, written from the sawSocketStreamer / osaSocket / dVRK arm
 //! semantics): it sends from an ephemeral port and replies to the last sender, so the trial
 //! only completes if the client receives and sends on one socket. Then each arm-link hazard
@@ -53,7 +53,7 @@ fn config(dir: &Path, port: u16, cutting: &str) -> PathBuf {
     let text = run_common::short_trial("127.0.0.1:0", &format!("127.0.0.1:{port}"))
         .replace("[tasks.cutting]\n", &format!("[tasks.cutting]\n{cutting}"))
         .replace("[sync]\n", &format!("[sync]\n{sync}"))
-        + "\n[dvrk.sim]\nenabled = false\n";
+        .replace("[dvrk]\n", "[dvrk]\nbackend = \"udp\"\n");
     let path = dir.join("standin.toml");
     std::fs::write(&path, text).unwrap();
     path

@@ -88,23 +88,27 @@ fn platform_away_from_home(tag: &str, cfg_text: &str, initial: Option<[i32; 6]>)
     let mut t: toml::Table = cfg_text.parse().unwrap();
     let log = dir.join("can.log");
     set(&mut t, "can.candump_log", log.display().to_string().into());
+    let mut sim = toml::Table::new();
     if let Some(at) = initial {
         let v = toml::Value::Array(at.iter().map(|&c| i64::from(c).into()).collect());
-        set(&mut t, "can.sim.drive.initial_position_counts", v);
+        set(&mut sim, "drives.actuator.initial_position_counts", v);
         // servos that can follow what [limits] allows (6 rad/s at 1e6 counts/rad; the sim
         // drive's default is 2e6 counts/s): the ramp in may use it
         set(
-            &mut t,
-            "can.sim.drive.max_velocity_counts_per_s",
+            &mut sim,
+            "drives.actuator.max_velocity_counts_per_s",
             8.0e6.into(),
         );
     }
     let cfg = write_config(&dir, "fw.toml", &t);
+    let sim = write_config(&dir, "sim.toml", &sim);
     let r = intersync(
         &[
             "platform",
             "--config",
             cfg.to_str().unwrap(),
+            "--sim-config",
+            sim.to_str().unwrap(),
             "--can",
             "sim",
             "--duration",
@@ -260,13 +264,17 @@ fn a_panic_on_the_rt_thread_quick_stops_and_exits_4() {
     let inject: toml::Table = "inject = [{ at_s = 0.5, fault = \"rt-panic\" }]"
         .parse()
         .unwrap();
-    set(&mut t, "can.sim.inject", inject["inject"].clone());
+    let mut sim = toml::Table::new();
+    set(&mut sim, "drives.inject", inject["inject"].clone());
     let cfg = write_config(&dir, "fw.toml", &t);
+    let sim = write_config(&dir, "sim.toml", &sim);
     let r = intersync(
         &[
             "platform",
             "--config",
             cfg.to_str().unwrap(),
+            "--sim-config",
+            sim.to_str().unwrap(),
             "--duration",
             "5",
         ],

@@ -1,5 +1,5 @@
-//! The simulated platform of `sim` powers its drives on where `[can.sim.drive]
-//! initial_position_counts` says, as the sim bus does, and runs the real boot path's start
+//! The simulated platform of `sim` powers its drives on where `[drives.actuator]
+//! initial_position_counts` (the simulator's settings) says, as the sim bus does, and runs the real boot path's start
 //! ramp: on both shipped configs, drives powered on away from home are ramped in from where
 //! boot found them (every setpoint step within the velocity and acceleration limits, no EMCY
 //! or following error, the drives in Operation enabled), then the profile starts; a whole
@@ -14,10 +14,14 @@ use intersync::record::Recorder;
 use intersync::record::channels::{self, FeedbackMsg, SafetyMsg, SetpointMsg};
 use intersync::sim::closed_loop::{Stopped, Task, TrialSpec, run_trial};
 use intersync::sim::platform::SimPlatform;
+use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 use record_common::{Recorded, check_setpoints, messages, parse};
 
 const START_NS: u64 = 1_000_000_000;
+
+/// A box and its simulated parts.
+type Setup = (FirmwareConfig, SimSettings);
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("intersync-simstart-{}", std::process::id()));
@@ -27,32 +31,34 @@ fn temp(name: &str) -> PathBuf {
 
 /// The shipped linear-actuator config: its drives power on at 0 counts, fully retracted,
 /// 35 mm below home.
-fn linear() -> FirmwareConfig {
-    let mut cfg = FirmwareConfig::parse(
+fn linear() -> Setup {
+    let cfg = FirmwareConfig::parse(
         "linear_actuator.toml",
         include_str!("../firmware_cfg/linear_actuator.toml"),
     )
     .unwrap();
-    cfg.can.sim.drive.initial_position_counts = Some([0; 6]);
-    cfg
+    let mut sim = SimSettings::embedded(&cfg).unwrap();
+    sim.drives.actuator.initial_position_counts = Some([0; 6]);
+    (cfg, sim)
 }
 
 /// The embedded default with horns up to 1.2 rad from home (1e6 counts per rad), on servos
 /// that can follow what `[limits]` allows (6 rad/s).
-fn rotary() -> FirmwareConfig {
-    let mut cfg = FirmwareConfig::embedded_default().unwrap();
-    cfg.can.sim.drive.initial_position_counts =
+fn rotary() -> Setup {
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let mut sim = SimSettings::embedded(&cfg).unwrap();
+    sim.drives.actuator.initial_position_counts =
         Some([1_200_000, -800_000, 300_000, -1_200_000, 0, 600_000]);
-    cfg.can.sim.drive.max_velocity_counts_per_s = 8.0e6;
-    cfg
+    sim.drives.actuator.max_velocity_counts_per_s = 8.0e6;
+    (cfg, sim)
 }
 
 /// Runs `cfg`'s simulated platform for `run_s` recorded, and returns the recording's
 /// messages by topic, and the profile's start.
-fn recorded_start(cfg: &FirmwareConfig, name: &str, run_s: f64) -> (Recorded, u64) {
+fn recorded_start((cfg, sim): &Setup, name: &str, run_s: f64) -> (Recorded, u64) {
     let path = temp(name);
     let (mut recorder, mut taps) = Recorder::create(&path).unwrap();
-    let mut p = SimPlatform::new(cfg, START_NS).unwrap();
+    let mut p = SimPlatform::new(cfg, &sim.drives, START_NS).unwrap();
     p.record_into(&mut taps);
     assert_eq!(p.profile_start_ns(), None, "{name}: ramping in");
     let period = p.period_ns();
@@ -72,10 +78,11 @@ fn recorded_start(cfg: &FirmwareConfig, name: &str, run_s: f64) -> (Recorded, u6
     (messages(&path), profile_start)
 }
 
-fn ramps_in_then_runs_the_profile(cfg: &FirmwareConfig, name: &str) {
-    let (all, profile_start) = recorded_start(cfg, name, 3.0);
+fn ramps_in_then_runs_the_profile(setup: &Setup, name: &str) {
+    let (all, profile_start) = recorded_start(setup, name, 3.0);
+    let (cfg, sim) = setup;
     let setpoints: Vec<SetpointMsg> = parse(&all, channels::SETPOINT);
-    let initial = cfg.can.sim.drive.initial_position_counts.unwrap();
+    let initial = sim.drives.actuator.initial_position_counts.unwrap();
     let home = cfg
         .platform
         .inverse(&intersync::kinematics::Pose::ZERO)
@@ -148,14 +155,14 @@ fn rotary_drives_powered_on_away_from_home_are_ramped_in_then_run_the_profile() 
 
 #[test]
 fn a_sim_cutting_trial_with_drives_away_from_home_completes_on_both_configs() {
-    for (name, cfg) in [("linear", linear()), ("rotary", rotary())] {
+    for (name, (cfg, sim)) in [("linear", linear()), ("rotary", rotary())] {
         let spec = TrialSpec {
             task: Task::Cutting,
             mode: Mode::Intermittent,
             seed: 3,
             time_limit_s: 300.0,
         };
-        let r = run_trial(&cfg, &spec).unwrap();
+        let r = run_trial(&cfg, &sim, &spec).unwrap();
         assert!(
             !matches!(r.stopped, Some(Stopped::PlatformFault(_))),
             "{name}: {:?}",
@@ -168,17 +175,19 @@ fn a_sim_cutting_trial_with_drives_away_from_home_completes_on_both_configs() {
 
 #[test]
 fn drives_powered_on_outside_the_actuator_range_are_refused() {
-    let mut cfg = rotary();
+    let (cfg, mut sim) = rotary();
     // 2 rad: beyond the horns' ±π/2.
-    cfg.can.sim.drive.initial_position_counts = Some([2_000_000, 0, 0, 0, 0, 0]);
-    let e = SimPlatform::new(&cfg, START_NS).err().expect("refused");
+    sim.drives.actuator.initial_position_counts = Some([2_000_000, 0, 0, 0, 0, 0]);
+    let e = SimPlatform::new(&cfg, &sim.drives, START_NS)
+        .err()
+        .expect("refused");
     let text = e.to_string();
     assert!(
         text.starts_with("platform start refused: leg 0: actual position 2 is outside"),
         "{text}"
     );
     assert!(
-        text.ends_with("(can.sim.drive.initial_position_counts)"),
+        text.ends_with("(drives.actuator.initial_position_counts)"),
         "{text}"
     );
 }

@@ -10,7 +10,7 @@ mod record_common;
 use std::path::PathBuf;
 use std::process::Command;
 
-use intersync::can::config::{SimFault, SimInjection};
+use intersync::can::config::{SimDrivesConfig, SimFault, SimInjection};
 use intersync::can::master::FaultKind;
 use intersync::config::FirmwareConfig;
 use intersync::record::Recorder;
@@ -284,18 +284,21 @@ fn a_pipeline_only_sim_recording_leaves_the_platform_out_and_still_replays() {
 
 #[test]
 fn a_fault_of_the_simulated_platform_is_recorded_with_the_tripped_safety_state() {
-    let mut cfg = FirmwareConfig::embedded_default().unwrap();
-    cfg.can.sim.inject = vec![SimInjection {
-        node: Some(4),
-        at_s: 0.5,
-        fault: SimFault::Emcy,
-        code: Some(0x8611),
-        for_s: None,
-    }];
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let drives = SimDrivesConfig {
+        inject: vec![SimInjection {
+            node: Some(4),
+            at_s: 0.5,
+            fault: SimFault::Emcy,
+            code: Some(0x8611),
+            for_s: None,
+        }],
+        ..SimDrivesConfig::default()
+    };
     let path = temp("sim-fault.mcap");
     let (mut recorder, mut taps) = Recorder::create(&path).unwrap();
     let start = 1_000_000_000;
-    let mut p = SimPlatform::new(&cfg, start).unwrap();
+    let mut p = SimPlatform::new(&cfg, &drives, start).unwrap();
     p.record_into(&mut taps);
     for k in 1..=20 {
         p.advance(start + k * 100_000_000);

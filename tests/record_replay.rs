@@ -11,6 +11,7 @@ use std::process::Command;
 use intersync::config::FirmwareConfig;
 use intersync::record::{Channels, ReplayError, channels, replay};
 use intersync::sim::closed_loop::{Task, TrialSpec, run_trial, run_trial_recorded};
+use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 
 const KEPT: &str = "tests/data/recordings/cutting-intermittent-1.mcap";
@@ -108,6 +109,7 @@ fn the_kept_recording_replays_identically() {
 #[test]
 fn a_fresh_recording_replays_identically_and_leaves_the_trial_unchanged() {
     let cfg = FirmwareConfig::embedded_default().unwrap();
+    let sim = SimSettings::embedded(&cfg).unwrap();
     for mode in [Mode::None, Mode::Full] {
         let spec = TrialSpec {
             task: Task::Cutting,
@@ -117,8 +119,8 @@ fn a_fresh_recording_replays_identically_and_leaves_the_trial_unchanged() {
         };
         let path = temp(&format!("fresh-{mode:?}.mcap"));
         let (recorded, summary) =
-            run_trial_recorded(&cfg, &spec, Some(&path), Channels::All).unwrap();
-        assert_eq!(recorded, run_trial(&cfg, &spec).unwrap(), "{mode:?}");
+            run_trial_recorded(&cfg, &sim, &spec, Some(&path), Channels::All).unwrap();
+        assert_eq!(recorded, run_trial(&cfg, &sim, &spec).unwrap(), "{mode:?}");
         let summary = summary.unwrap();
         assert_eq!(
             summary.stats.dropped_estimator + summary.stats.dropped_release,

@@ -62,7 +62,7 @@ fn a_short_intermittent_trial_finishes_with_small_errors() {
     }
     // It said at start that every part is simulated.
     assert!(
-        stderr.starts_with("parts: CAN drives SIMULATED (six simulated CiA 402 drives), camera SIMULATED (simulated camera at "),
+        stderr.starts_with("parts: CAN drives SIMULATED (six simulated CiA 402 drives), camera SIMULATED (simulated camera), "),
         "{stderr}"
     );
     assert!(

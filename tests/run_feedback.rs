@@ -34,14 +34,15 @@ fn lagged_x(profile: &dyn Profile, times: &[f64]) -> Vec<f64> {
 fn with_slow_drives_cuts_are_scored_against_the_lagging_platform() {
     let dir = std::env::temp_dir().join(format!("intersync-run-feedback-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let cfg = run_common::short_config(
-        &dir,
-        "slow.toml",
-        "127.0.0.1:0",
-        &format!(
-            "\n[can.sim.drive]\ntime_constant_s = {TAU_S}\nfollowing_error_window_counts = 2000000.0\n"
+    let cfg = run_common::short_config(&dir, "slow.toml", "127.0.0.1:0", "");
+    let sim = dir.join("slow-drives.toml");
+    std::fs::write(
+        &sim,
+        format!(
+            "[drives.actuator]\ntime_constant_s = {TAU_S}\nfollowing_error_window_counts = 2000000.0\n"
         ),
-    );
+    )
+    .unwrap();
     // The drives' own following-error window (written at boot) must allow the lag, and an
     // unsynchronised cut may be far from the line without ending the trial.
     let text = std::fs::read_to_string(&cfg)
@@ -58,7 +59,12 @@ fn with_slow_drives_cuts_are_scored_against_the_lagging_platform() {
         stdout,
         stderr,
         summary: v,
-    } = run_common::run_trial(&cfg, &json, 60, &["--mode", "none"]);
+    } = run_common::run_trial(
+        &cfg,
+        &json,
+        60,
+        &["--mode", "none", "--sim-config", sim.to_str().unwrap()],
+    );
     assert!(status.success(), "{stdout}\n{stderr}");
     assert!(
         stdout.contains(

@@ -13,10 +13,14 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-/// `intersync run` on the short trial with `inject` under `[can.sim]`.
-fn run_config(dir: &TempDir, inject: &str) -> std::path::PathBuf {
-    let extra = format!("\n[can.sim]\ninject = [{inject}]\n");
-    run_common::short_config(&dir.0, "run.toml", "127.0.0.1:0", &extra)
+/// The short trial's config, and the simulator's settings with `inject` under `[drives]`.
+fn run_config(dir: &TempDir, inject: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let sim = dir.join("sim.toml");
+    std::fs::write(&sim, format!("[drives]\ninject = [{inject}]\n")).unwrap();
+    (
+        run_common::short_config(&dir.0, "run.toml", "127.0.0.1:0", ""),
+        sim,
+    )
 }
 
 /// `intersync run` with `fault` injected 1 s into the trial for 30 s: the stalled thread's
@@ -24,7 +28,7 @@ fn run_config(dir: &TempDir, inject: &str) -> std::path::PathBuf {
 /// trial does not go on.
 fn a_stalled_thread_ramps_the_platform_home(tag: &str, fault: &str, source: &str) {
     let dir = TempDir::new(tag);
-    let cfg = run_config(
+    let (cfg, sim) = run_config(
         &dir,
         &format!(r#"{{ at_s = 1.0, fault = "{fault}", for_s = 30.0 }}"#),
     );
@@ -33,6 +37,8 @@ fn a_stalled_thread_ramps_the_platform_home(tag: &str, fault: &str, source: &str
             "run",
             "--config",
             cfg.to_str().unwrap(),
+            "--sim-config",
+            sim.to_str().unwrap(),
             "--time-limit",
             "60",
         ],
@@ -101,18 +107,22 @@ fn a_stalled_dvrk_receiver_loses_its_heartbeat_and_the_platform_ramps_home() {
 #[test]
 fn a_stalled_rt_loop_ends_the_process_with_status_4() {
     let dir = TempDir::new("safety-rt-stall");
-    let mut t = default_table();
+    let t = default_table();
     let inject: toml::Table = "inject = [{ at_s = 0.5, fault = \"rt-stall\", for_s = 60.0 }]"
         .parse()
         .unwrap();
-    set(&mut t, "can.sim.inject", inject["inject"].clone());
+    let mut sim = toml::Table::new();
+    set(&mut sim, "drives.inject", inject["inject"].clone());
     let cfg = write_config(&dir, "fw.toml", &t);
+    let sim = write_config(&dir, "sim.toml", &sim);
     // the stall lasts 60 s: the process must end on its own well before
     let r = intersync(
         &[
             "platform",
             "--config",
             cfg.to_str().unwrap(),
+            "--sim-config",
+            sim.to_str().unwrap(),
             "--duration",
             "30",
         ],
@@ -137,18 +147,22 @@ fn a_stalled_rt_loop_ends_the_process_with_status_4() {
 #[test]
 fn a_drive_in_fault_at_boot_is_refused_unless_faults_may_be_cleared() {
     let dir = TempDir::new("safety-boot-fault");
-    let mut t = default_table();
+    let t = default_table();
+    let mut sim = toml::Table::new();
     set(
-        &mut t,
-        "can.sim.drive.power_on_fault_codes",
+        &mut sim,
+        "drives.actuator.power_on_fault_codes",
         toml::Value::Array([0, 0, 0, 0x2310, 0, 0].map(toml::Value::Integer).to_vec()),
     );
     let cfg = write_config(&dir, "fw.toml", &t);
+    let sim = write_config(&dir, "sim.toml", &sim);
     let args = |clear: bool| {
         let mut a = vec![
             "platform",
             "--config",
             cfg.to_str().unwrap(),
+            "--sim-config",
+            sim.to_str().unwrap(),
             "--duration",
             "1",
         ];

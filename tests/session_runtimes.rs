@@ -13,6 +13,7 @@ use intersync::config::FirmwareConfig;
 use intersync::record::Channels;
 use intersync::record::channels::{self, CommandMsg, DecisionMsg};
 use intersync::sim::closed_loop::{Task, TrialSpec, run_trial_recorded};
+use intersync::sim::settings::SimSettings;
 
 /// The task's decisions in a recording, in order: each command sent (its kind, with the
 /// step) and each step done. Deferrals, holds and completions depend on timing and are left
@@ -53,7 +54,9 @@ fn the_realtime_and_the_simulated_runtime_make_the_same_decisions() {
         seed: 0,
         time_limit_s: 60.0,
     };
-    let (sim, _) = run_trial_recorded(&cfg, &spec, Some(&sim_mcap), Channels::All).unwrap();
+    let settings = SimSettings::embedded(&cfg).unwrap();
+    let (sim, _) =
+        run_trial_recorded(&cfg, &settings, &spec, Some(&sim_mcap), Channels::All).unwrap();
 
     let run_mcap = dir.join("run.mcap");
     let json = dir.join("summary.json");

@@ -7,6 +7,7 @@ use intersync::config::FirmwareConfig;
 use intersync::dvrk::LatencyConfig;
 use intersync::motion::{PlaybackFormat, PlaybackSpec, ProfileSpec};
 use intersync::sim::closed_loop::{Stopped, Task, TrialResult, TrialSpec, run_trial};
+use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 
 fn trial(mode: Mode, seed: u64) -> TrialResult {
@@ -17,7 +18,7 @@ fn trial(mode: Mode, seed: u64) -> TrialResult {
         seed,
         time_limit_s: 300.0,
     };
-    run_trial(&cfg, &spec).unwrap()
+    run_trial(&cfg, &SimSettings::embedded(&cfg).unwrap(), &spec).unwrap()
 }
 
 #[test]
@@ -71,13 +72,23 @@ fn the_same_seed_gives_the_same_trial() {
 }
 
 fn run(cfg: &FirmwareConfig, task: Task, mode: Mode, seed: u64) -> TrialResult {
+    run_simulated(cfg, &SimSettings::embedded(cfg).unwrap(), task, mode, seed)
+}
+
+fn run_simulated(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    task: Task,
+    mode: Mode,
+    seed: u64,
+) -> TrialResult {
     let spec = TrialSpec {
         task,
         mode,
         seed,
         time_limit_s: 600.0,
     };
-    run_trial(cfg, &spec).unwrap()
+    run_trial(cfg, sim, &spec).unwrap()
 }
 
 fn debridement_config() -> FirmwareConfig {
@@ -90,6 +101,7 @@ fn debridement_config() -> FirmwareConfig {
 fn debridement_grasps_are_judged_by_the_gripper_geometry() {
     let cfg = debridement_config();
     let d = &cfg.tasks.debridement;
+    let grasp = SimSettings::embedded(&cfg).unwrap().grasp;
     let (mut attempts, mut held) = ([0usize; 2], [0usize; 2]);
     for seed in 0..4 {
         for (k, mode) in [Mode::None, Mode::Intermittent].into_iter().enumerate() {
@@ -107,7 +119,7 @@ fn debridement_grasps_are_judged_by_the_gripper_geometry() {
                     expected += 1;
                 }
                 // Nothing further than the throw and the jaw can ever hold.
-                if g.error_mm > 0.5 * (d.grasp.jaw_length_m.hypot(d.grasp.gripper_throw_m)) * 1e3 {
+                if g.error_mm > 0.5 * (grasp.jaw_length_m.hypot(grasp.gripper_throw_m)) * 1e3 {
                     assert!(!g.success, "{g:?}");
                 }
             }
@@ -140,8 +152,9 @@ fn a_debridement_trial_is_reproducible_and_the_seed_moves_the_phantom() {
 fn without_registration_error_or_motion_every_grasp_holds() {
     let mut cfg = debridement_config();
     cfg.motion.profile = "still".into();
-    cfg.tasks.debridement.grasp.registration_error_m = 0.0;
-    let r = run(&cfg, Task::Debridement, Mode::None, 1);
+    let mut sim = SimSettings::embedded(&cfg).unwrap();
+    sim.grasp.registration_error_m = 0.0;
+    let r = run_simulated(&cfg, &sim, Task::Debridement, Mode::None, 1);
     assert!(r.finished, "{r:?}");
     assert_eq!(r.grasps.len(), r.inclusions, "{r:?}");
     assert!(r.grasps.iter().all(|g| g.error_mm < 0.1), "{r:?}");
@@ -169,13 +182,14 @@ fn full_mode_learns_its_servo_delay_when_the_prior_is_far_off() {
     // stream), full mode finishes on the line; held at the prior, it cuts worse (it left the
     // gauze at the first cut, 17–19 mm, when this was written).
     let mut cfg = FirmwareConfig::embedded_default().unwrap();
-    cfg.dvrk.sim.servo_latency = LatencyConfig::Fixed { latency_s: 0.1 };
+    let mut sim = SimSettings::embedded(&cfg).unwrap();
+    sim.arm.servo_latency = LatencyConfig::Fixed { latency_s: 0.1 };
     cfg.sync.servo_lookahead_s = 0.9;
-    let truth_s = 0.1 + cfg.dvrk.sim.servo_time_constant_s;
+    let truth_s = 0.1 + sim.arm.servo_time_constant_s;
     let mut fixed = cfg.clone();
     fixed.sync.servo_delay.learn = false;
     for seed in 1..=2 {
-        let r = run(&cfg, Task::Cutting, Mode::Full, seed);
+        let r = run_simulated(&cfg, &sim, Task::Cutting, Mode::Full, seed);
         assert!(r.finished && r.stopped.is_none(), "seed {seed}: {r:?}");
         let d = r.servo_delay;
         assert!(
@@ -192,7 +206,7 @@ fn full_mode_learns_its_servo_delay_when_the_prior_is_far_off() {
             .fold(0.0, f64::max);
         assert!(later < 1.5, "seed {seed}: {r:?}");
         let max = r.max_error_mm.unwrap();
-        let prior = run(&fixed, Task::Cutting, Mode::Full, seed);
+        let prior = run_simulated(&fixed, &sim, Task::Cutting, Mode::Full, seed);
         assert!(!prior.servo_delay.learned, "{prior:?}");
         assert!(
             !prior.finished || prior.max_error_mm.unwrap() > max,
@@ -254,7 +268,7 @@ fn intermittent_makes_progress_on_a_lung_trace_with_large_rotations() {
         seed: 11,
         time_limit_s: 200.0,
     };
-    let r = run_trial(&cfg, &spec).unwrap();
+    let r = run_trial(&cfg, &SimSettings::embedded(&cfg).unwrap(), &spec).unwrap();
     assert!(r.finished, "{r:?}");
     assert_eq!(r.cuts.len(), 10, "{r:?}");
     assert!(r.time_s < 200.0, "{r:?}");

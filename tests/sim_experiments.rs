@@ -7,7 +7,7 @@ mod sim_common;
 
 use std::path::{Path, PathBuf};
 
-use sim_common::{config, sim, text};
+use sim_common::{sim, sim_config, text};
 
 /// Trials of at most 200 s (and short lists, [`sim_common::SHORT_LISTS`]).
 const SMALL: &str = "
@@ -33,11 +33,11 @@ fn scratch(name: &str) -> PathBuf {
 /// what was printed.
 fn run_small(dir: &Path, experiment: &str, extra_args: &[&str]) -> (PathBuf, String) {
     std::fs::create_dir_all(dir).unwrap();
-    let cfg = config(dir, &format!("{SMALL}{}", sim_common::SHORT_LISTS));
+    let cfg = sim_config(dir, &format!("{SMALL}{}", sim_common::SHORT_LISTS));
     let out = dir.join("out");
     let mut args = vec![
         experiment,
-        "--config",
+        "--sim-config",
         cfg.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
@@ -148,13 +148,13 @@ fn all_runs_every_experiment_with_its_documented_shape() {
 #[test]
 fn a_bad_experiments_value_names_the_key() {
     let dir = scratch("bad");
-    let cfg = config(&dir, "[experiments.latency]\nspreads_s = [0.1, 0.9]\n");
-    let o = sim(&["latency", "--config", cfg.to_str().unwrap()]);
+    let cfg = sim_config(&dir, "[experiments.latency]\nspreads_s = [0.1, 0.9]\n");
+    let o = sim(&["latency", "--sim-config", cfg.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     let err = text(&o.stderr);
     assert!(err.contains("experiments.latency.spreads_s[1]"), "{err}");
-    let cfg = config(&dir, "[experiments.cutting]\ntrails = 3\n");
-    let o = sim(&["cutting", "--config", cfg.to_str().unwrap()]);
+    let cfg = sim_config(&dir, "[experiments.cutting]\ntrails = 3\n");
+    let o = sim(&["cutting", "--sim-config", cfg.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("trails"), "{}", text(&o.stderr));
 }

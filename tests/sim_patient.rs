@@ -4,6 +4,7 @@
 use intersync::config::FirmwareConfig;
 use intersync::motion::{PlaybackFormat, PlaybackSpec, ProfileSpec};
 use intersync::sim::closed_loop::{Task, TrialSpec, run_trial};
+use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 
 #[test]
@@ -26,7 +27,7 @@ fn on_a_liver_trace_intermittent_finishes_with_less_error_than_full() {
             seed: 1,
             time_limit_s: 250.0,
         };
-        run_trial(&cfg, &spec).unwrap()
+        run_trial(&cfg, &SimSettings::embedded(&cfg).unwrap(), &spec).unwrap()
     };
     let intermittent = trial(Mode::Intermittent);
     let full = trial(Mode::Full);

@@ -8,7 +8,7 @@
 
 use intersync::can::canopen::NmtState;
 use intersync::can::cia402::State;
-use intersync::can::config::{ProfileKind, SimFault, SimInjection};
+use intersync::can::config::{ProfileKind, SimDrivesConfig, SimFault, SimInjection};
 use intersync::can::master::FaultKind;
 use intersync::can::sim_drive::InjectedFault;
 use intersync::config::FirmwareConfig;
@@ -49,9 +49,19 @@ struct Lag {
     v_peak_m_per_s: f64,
 }
 
-fn lag(cfg: &FirmwareConfig) -> (Lag, SimPlatform) {
+/// The simulator's drives: the embedded settings' (the defaults).
+fn drives() -> SimDrivesConfig {
+    SimDrivesConfig::default()
+}
+
+/// The drives with `inject`.
+fn injecting(inject: Vec<SimInjection>) -> SimDrivesConfig {
+    SimDrivesConfig { inject, ..drives() }
+}
+
+fn lag(cfg: &FirmwareConfig, drives: &SimDrivesConfig) -> (Lag, SimPlatform) {
     let profile = cfg.motion.build(None, None).unwrap();
-    let mut p = SimPlatform::new(cfg, START).unwrap();
+    let mut p = SimPlatform::new(cfg, drives, START).unwrap();
     let lags: Vec<f64> = (0..=80).map(|i| f64::from(i) * 0.25e-3).collect();
     let mut sq = vec![0.0; lags.len()];
     let (mut max_error, mut v_peak, mut n) = (0.0f64, 0.0f64, 0usize);
@@ -84,16 +94,16 @@ fn lag(cfg: &FirmwareConfig) -> (Lag, SimPlatform) {
 }
 
 /// One cycle of RPDO latency, half a cycle of zero-order hold, the drive's time constant.
-fn expected_lag_s(cfg: &FirmwareConfig) -> f64 {
-    1.5 * cfg.rt.period_ns() as f64 * 1e-9 + cfg.can.sim.drive.time_constant_s
+fn expected_lag_s(cfg: &FirmwareConfig, drives: &SimDrivesConfig) -> f64 {
+    1.5 * cfg.rt.period_ns() as f64 * 1e-9 + drives.actuator.time_constant_s
 }
 
 #[test]
 fn the_pose_follows_the_profile_with_the_drives_lag() {
     let cfg = cfg();
-    let expected = expected_lag_s(&cfg);
+    let expected = expected_lag_s(&cfg, &drives());
     assert!((expected - 4.5e-3).abs() < 1e-9, "1 kHz, 3 ms");
-    let (l, p) = lag(&cfg);
+    let (l, p) = lag(&cfg, &drives());
     let v = l.v_peak_m_per_s;
     assert!(v > 0.02, "the x profile moves: {v} m/s");
     // The error is the lag times the velocity: bounded by a 5 ms lag at peak velocity…
@@ -127,10 +137,11 @@ fn the_pose_follows_the_profile_with_the_drives_lag() {
 
 #[test]
 fn a_slower_drive_lags_by_its_time_constant() {
-    let mut cfg = cfg();
-    cfg.can.sim.drive.time_constant_s = 0.010;
-    let expected = expected_lag_s(&cfg);
-    let (l, p) = lag(&cfg);
+    let cfg = cfg();
+    let mut slow = drives();
+    slow.actuator.time_constant_s = 0.010;
+    let expected = expected_lag_s(&cfg, &slow);
+    let (l, p) = lag(&cfg, &slow);
     assert!(
         (l.best_s - expected).abs() <= 0.5e-3,
         "best lag {} s",
@@ -144,7 +155,7 @@ fn a_slower_drive_lags_by_its_time_constant() {
 fn the_drives_boot_through_the_real_sequence_before_the_start() {
     let cfg = cfg();
     let period = cfg.rt.period_ns();
-    let p = SimPlatform::new(&cfg, START).unwrap();
+    let p = SimPlatform::new(&cfg, &drives(), START).unwrap();
     let r = p.report();
     // Boot ends one loop period before the first cycle, as the real loop starts.
     assert_eq!(r.boot.end_ns, START - period);
@@ -166,7 +177,7 @@ fn the_drives_boot_through_the_real_sequence_before_the_start() {
     assert_eq!(r.last_cycle_ns, None);
     assert_eq!(r.frames_sent, 0);
     // Starting too early for boot is an error that says how long boot takes.
-    match SimPlatform::new(&cfg, 10 * MS) {
+    match SimPlatform::new(&cfg, &drives(), 10 * MS) {
         Err(e @ PlatformSimError::BootTooLong { .. }) => {
             assert!(e.to_string().contains("booting the simulated drives takes"));
         }
@@ -178,7 +189,7 @@ fn the_drives_boot_through_the_real_sequence_before_the_start() {
 #[test]
 fn cycles_send_sync_rpdos_and_heartbeats_and_the_drives_answer() {
     let cfg = cfg();
-    let mut p = SimPlatform::new(&cfg, START).unwrap();
+    let mut p = SimPlatform::new(&cfg, &drives(), START).unwrap();
     p.advance(START + 999 * MS);
     let r = p.report();
     assert_eq!(r.cycles, 1000);
@@ -204,8 +215,8 @@ fn cycles_send_sync_rpdos_and_heartbeats_and_the_drives_answer() {
 #[test]
 fn two_instances_give_identical_poses() {
     let cfg = cfg();
-    let mut a = SimPlatform::new(&cfg, START).unwrap();
-    let mut b = SimPlatform::new(&cfg, START).unwrap();
+    let mut a = SimPlatform::new(&cfg, &drives(), START).unwrap();
+    let mut b = SimPlatform::new(&cfg, &drives(), START).unwrap();
     // camera-like queries ahead, scoring-like queries a little in the past
     let times: Vec<u64> = (0..300u64)
         .flat_map(|k| {
@@ -225,7 +236,7 @@ fn two_instances_give_identical_poses() {
 #[test]
 fn queries_in_the_past_read_the_history() {
     let cfg = cfg();
-    let mut p = SimPlatform::new(&cfg, START).unwrap();
+    let mut p = SimPlatform::new(&cfg, &drives(), START).unwrap();
     // Before the motion starts the platform rests at home.
     let rest = p.pose_at(START - 500 * MS);
     assert!(position_error(&rest, &Pose::ZERO) < 1e-5, "{rest:?}");
@@ -271,9 +282,9 @@ fn first_fault_ms(p: &mut SimPlatform, until_ms: u64) -> Option<u64> {
 
 #[test]
 fn an_injected_emcy_is_reported_and_freezes_the_platform() {
-    let mut cfg = cfg();
-    cfg.can.sim.inject = vec![inject(Some(3), 2.0, SimFault::Emcy, Some(0x2310))];
-    let mut p = SimPlatform::new(&cfg, START).unwrap();
+    let cfg = cfg();
+    let drives = injecting(vec![inject(Some(3), 2.0, SimFault::Emcy, Some(0x2310))]);
+    let mut p = SimPlatform::new(&cfg, &drives, START).unwrap();
     assert_eq!(first_fault_ms(&mut p, 3000), Some(2000));
     let r = p.report();
     assert_eq!(r.fault, Some(FaultKind::Emcy));
@@ -302,14 +313,14 @@ fn an_injected_emcy_is_reported_and_freezes_the_platform() {
         r.drives
     );
     // An unfaulted run is where the profile puts it, not frozen.
-    let mut ok = SimPlatform::new(&self::cfg(), START).unwrap();
+    let mut ok = SimPlatform::new(&self::cfg(), &self::drives(), START).unwrap();
     assert!(position_error(&ok.pose_at(START + 5_900 * MS), &frozen) > 1e-3);
 }
 
 #[test]
 fn a_drive_faulted_through_the_test_hook_is_caught_by_its_statusword() {
     let cfg = cfg();
-    let mut p = SimPlatform::new(&cfg, START).unwrap();
+    let mut p = SimPlatform::new(&cfg, &drives(), START).unwrap();
     p.advance(START + 1_000 * MS);
     // The EMCY goes nowhere: the monitor must notice the Fault state in the next TPDO.
     let mut lost = Vec::new();
@@ -330,11 +341,11 @@ fn a_drive_faulted_through_the_test_hook_is_caught_by_its_statusword() {
 
 #[test]
 fn a_silent_drive_is_caught_by_the_heartbeat_consumer() {
-    let mut cfg = cfg();
-    cfg.can.sim.inject = vec![inject(Some(5), 1.0, SimFault::HeartbeatStop, None)];
+    let cfg = cfg();
+    let drives = injecting(vec![inject(Some(5), 1.0, SimFault::HeartbeatStop, None)]);
     let timeout_ms = u64::from(cfg.can.canopen_csp.consumer_heartbeat_ms);
     let producer_ms = u64::from(cfg.can.canopen_csp.producer_heartbeat_ms);
-    let mut p = SimPlatform::new(&cfg, START).unwrap();
+    let mut p = SimPlatform::new(&cfg, &drives, START).unwrap();
     let at = first_fault_ms(&mut p, 1_000 + timeout_ms + 100).unwrap();
     assert!(
         (1_000 + timeout_ms - producer_ms..=1_000 + timeout_ms + 1).contains(&at),
@@ -348,12 +359,12 @@ fn a_silent_drive_is_caught_by_the_heartbeat_consumer() {
 
 #[test]
 fn a_stalled_bus_fills_the_queue_and_faults_the_transmit_path() {
-    let mut cfg = cfg();
-    cfg.can.sim.inject = vec![SimInjection {
+    let cfg = cfg();
+    let drives = injecting(vec![SimInjection {
         for_s: Some(0.5),
         ..inject(None, 1.0, SimFault::BusStall, None)
-    }];
-    let mut p = SimPlatform::new(&cfg, START).unwrap();
+    }]);
+    let mut p = SimPlatform::new(&cfg, &drives, START).unwrap();
     let at = first_fault_ms(&mut p, 1_500).unwrap();
     // 1024 queued frames at 7 to 8 per cycle, then max_tx_fail_cycles refusals
     assert!((1_100..1_200).contains(&at), "{at}");
@@ -371,15 +382,14 @@ fn a_stalled_bus_fills_the_queue_and_faults_the_transmit_path() {
 fn configs_it_cannot_simulate_are_refused_with_their_key() {
     let mut raw = cfg();
     raw.can.profile = ProfileKind::Raw;
-    let e = SimPlatform::new(&raw, START).err().unwrap();
+    let e = SimPlatform::new(&raw, &drives(), START).err().unwrap();
     assert!(e.to_string().starts_with("can.profile:"), "{e}");
-    let mut bad = cfg();
-    bad.can.sim.inject = vec![inject(Some(9), 1.0, SimFault::Stall, None)];
-    let e = SimPlatform::new(&bad, START).err().unwrap();
-    assert!(e.to_string().starts_with("can.sim.inject[0].node:"), "{e}");
+    let bad = injecting(vec![inject(Some(9), 1.0, SimFault::Stall, None)]);
+    let e = SimPlatform::new(&cfg(), &bad, START).err().unwrap();
+    assert!(e.to_string().starts_with("drives.inject[0].node:"), "{e}");
     let mut huge = cfg();
     huge.can.canopen_csp.offset_counts = [i32::MIN; 6];
-    let e = SimPlatform::new(&huge, START).err().unwrap();
+    let e = SimPlatform::new(&huge, &drives(), START).err().unwrap();
     assert!(
         e.to_string()
             .starts_with("can.canopen_csp.offset_counts[0]:"),
@@ -387,7 +397,7 @@ fn configs_it_cannot_simulate_are_refused_with_their_key() {
     );
     huge.can.canopen_csp.offset_counts = [0; 6];
     huge.can.canopen_csp.counts_per_unit = [1e15; 6];
-    let e = SimPlatform::new(&huge, START).err().unwrap();
+    let e = SimPlatform::new(&huge, &drives(), START).err().unwrap();
     assert!(
         e.to_string()
             .starts_with("can.canopen_csp.counts_per_unit[0]:"),
@@ -400,7 +410,7 @@ fn configs_it_cannot_simulate_are_refused_with_their_key() {
 fn simulating_60_s_costs() {
     let cfg = cfg();
     let t0 = std::time::Instant::now();
-    let mut p = SimPlatform::new(&cfg, START).unwrap();
+    let mut p = SimPlatform::new(&cfg, &drives(), START).unwrap();
     let boot = t0.elapsed();
     let t1 = std::time::Instant::now();
     let mut sum = 0.0;

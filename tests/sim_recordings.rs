@@ -8,7 +8,7 @@ mod sim_common;
 
 use std::path::{Path, PathBuf};
 
-use sim_common::{config, sim, text};
+use sim_common::{sim, sim_config, text};
 const TRACES: &str = "tests/data/patient-motion";
 const LIVER: &str = "tests/data/patient-motion/lark-mean-motion-2-111.txt";
 /// The liver trace's length, s (its last row).
@@ -18,9 +18,9 @@ fn scratch(name: &str) -> PathBuf {
     sim_common::scratch("rec", name)
 }
 
-/// The default config with 60 s trials (the least tail a recording may have).
+/// The simulator's settings with 60 s trials (the least tail a recording may have).
 fn short(dir: &Path) -> PathBuf {
-    config(
+    sim_config(
         dir,
         "[experiments]\ntime_limit_s = 60.0\nrecording_tail_s = 60.0\n",
     )
@@ -49,7 +49,7 @@ fn cutting_on_liver(dir: &Path, out: &str, seed: &str, jobs: &str, trials: &str)
         seed,
         "--jobs",
         jobs,
-        "--config",
+        "--sim-config",
         s(&cfg),
         "--out",
         s(&out),
@@ -123,7 +123,7 @@ fn debridement_on_a_recording_keeps_its_modes() {
         "interact",
         "--trials",
         "1",
-        "--config",
+        "--sim-config",
         s(&cfg),
         "--out",
         s(&out),
@@ -148,7 +148,7 @@ fn patient_writes_a_row_per_trace_and_mode() {
         TRACES,
         "--trials",
         "1",
-        "--config",
+        "--sim-config",
         s(&cfg),
         "--out",
         s(&out),
@@ -209,7 +209,7 @@ fn a_trace_that_does_not_fit_is_a_skipped_row_and_exit_2_only_if_none_runs() {
         "patient",
         "--traces",
         s(&traces),
-        "--config",
+        "--sim-config",
         s(&cfg),
         "--out",
         s(&out),
@@ -225,7 +225,7 @@ fn a_trace_that_does_not_fit_is_a_skipped_row_and_exit_2_only_if_none_runs() {
         s(&traces),
         "--trials",
         "1",
-        "--config",
+        "--sim-config",
         s(&cfg),
         "--out",
         s(&out),

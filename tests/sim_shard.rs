@@ -9,7 +9,7 @@ mod sim_common;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use sim_common::{config, sim, text};
+use sim_common::{sim, sim_config, text};
 
 /// Trials of at most 40 s, the least tail a recording may have, and short lists
 /// ([`sim_common::SHORT_LISTS`]).
@@ -23,7 +23,7 @@ const LIVER: &str = "tests/data/patient-motion/lark-mean-motion-2-111.txt";
 
 const SHARDS: u32 = 3;
 
-/// The config text appended to the default.
+/// The simulator's settings of the runs.
 fn small() -> String {
     format!("{SMALL}{}", sim_common::SHORT_LISTS)
 }
@@ -32,10 +32,10 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// `intersync sim ARGS --config CFG --out DIR`; asserts success.
+/// `intersync sim ARGS --sim-config SIM --out DIR`; asserts success.
 fn sim_ok(args: &[&str], cfg: &Path, out: &Path) -> String {
     let mut all = args.to_vec();
-    all.extend(["--config", s(cfg), "--out", s(out)]);
+    all.extend(["--sim-config", s(cfg), "--out", s(out)]);
     let o = sim(&all);
     assert!(o.status.success(), "{args:?}: {}", text(&o.stderr));
     text(&o.stdout)
@@ -52,7 +52,7 @@ fn merge(dirs: &[&Path], out: &Path) -> Output {
 /// Runs `args` whole into `dir/single` and as three shards into `dir/shard-K`; returns the
 /// single run's directory and the shards'.
 fn single_and_shards(dir: &Path, args: &[&str]) -> (PathBuf, Vec<PathBuf>) {
-    let cfg = config(dir, &small());
+    let cfg = sim_config(dir, &small());
     let single = dir.join("single");
     sim_ok(args, &cfg, &single);
     let shards = (1..=SHARDS)
@@ -175,7 +175,7 @@ fn recordings_and_traces_merge_to_the_single_run() {
 
 /// Shards 1..=3 of `sim cutting --trials 1` into `dir/shard-K`, and the config.
 fn cutting_shards(dir: &Path) -> (PathBuf, Vec<PathBuf>) {
-    let cfg = config(dir, &small());
+    let cfg = sim_config(dir, &small());
     let shards = (1..=SHARDS)
         .map(|k| {
             let out = dir.join(format!("shard-{k}"));
@@ -240,7 +240,7 @@ fn a_merge_refuses_missing_repeated_and_foreign_slices() {
 
     let other_cfg = dir.join("other-config");
     std::fs::create_dir_all(&other_cfg).unwrap();
-    let changed = config(&other_cfg, &format!("{}\n# another run\n", small()));
+    let changed = sim_config(&other_cfg, &format!("{}\n# another run\n", small()));
     sim_ok(
         &["cutting", "--trials", "1", "--shard", "1/3"],
         &changed,
@@ -249,7 +249,7 @@ fn a_merge_refuses_missing_repeated_and_foreign_slices() {
     assert_refused(
         &[&other_cfg.join("out"), two, three],
         &out,
-        "its config differs",
+        "its sim_config differs",
     );
 
     // A slice whose trial was swapped for another's: the merge knows the plan.

@@ -1,5 +1,5 @@
 //! Full mode's tracking monitor through the closed loop (SAFETY.md, *Arm goals*): the
-//! simulated arm's `servo_cp` path changes mid-trial (`[dvrk.sim.servo_change]`), and a cut
+//! simulated arm's `servo_cp` path changes mid-trial (the simulator's `[arm.servo_change]`), and a cut
 //! must never then lead or trail the tissue unflagged. A delay that changes is caught by the
 //! tracking residual, the cut is held and the delay re-learned; an arm that stops following
 //! its set-points stops the task with the reason. Each is run with the monitor off too, to
@@ -8,27 +8,29 @@
 use intersync::config::FirmwareConfig;
 use intersync::dvrk::{LatencyConfig, ServoChange};
 use intersync::sim::closed_loop::{Stopped, Task, TrialResult, TrialSpec, run_trial};
+use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 
 /// When the arm's servo path changes, s after the start (the fourth or fifth cut).
 const CHANGE_S: f64 = 18.0;
 
-fn full(cfg: &FirmwareConfig, seed: u64) -> TrialResult {
+fn full((cfg, sim): &(FirmwareConfig, SimSettings), seed: u64) -> TrialResult {
     let spec = TrialSpec {
         task: Task::Cutting,
         mode: Mode::Full,
         seed,
         time_limit_s: 300.0,
     };
-    run_trial(cfg, &spec).unwrap()
+    run_trial(cfg, sim, &spec).unwrap()
 }
 
 /// The embedded default with a 0.1 s servo latency that becomes `changed` (or stops being
 /// followed) at [`CHANGE_S`]; `monitor` false turns the tracking monitor off.
-fn config(changed: Option<f64>, follows: bool, monitor: bool) -> FirmwareConfig {
+fn config(changed: Option<f64>, follows: bool, monitor: bool) -> (FirmwareConfig, SimSettings) {
     let mut cfg = FirmwareConfig::embedded_default().unwrap();
-    cfg.dvrk.sim.servo_latency = LatencyConfig::Fixed { latency_s: 0.1 };
-    cfg.dvrk.sim.servo_change = Some(ServoChange {
+    let mut sim = SimSettings::embedded(&cfg).unwrap();
+    sim.arm.servo_latency = LatencyConfig::Fixed { latency_s: 0.1 };
+    sim.arm.servo_change = Some(ServoChange {
         after_s: CHANGE_S,
         latency: changed.map(|latency_s| LatencyConfig::Fixed { latency_s }),
         follows,
@@ -36,7 +38,7 @@ fn config(changed: Option<f64>, follows: bool, monitor: bool) -> FirmwareConfig 
     if !monitor {
         cfg.sync.servo_delay.track_tolerance_m = 0.0;
     }
-    cfg
+    (cfg, sim)
 }
 
 fn worst_after(r: &TrialResult, t_s: f64) -> f64 {

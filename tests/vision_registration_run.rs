@@ -2,7 +2,7 @@
 //! `[registration]` with a non-identity `camera_from_base` (the simulated camera observes in
 //! its own frame, ingest maps every observation back into the arm's base frame). With the
 //! camera where the registration says, the trial finishes with the cuts on the line; with
-//! the camera turned 1 rad away from it (`camera.mount_error`, a wrong registration), the
+//! the camera turned 1 rad away from it (the simulator's `camera.mount_error`, a wrong registration), the
 //! error shows in the cuts: the registration is the design's one source of the frame, so a
 //! wrong one is not detected but measured (SAFETY.md, "Camera-to-arm registration").
 
@@ -11,29 +11,31 @@ mod run_common;
 use std::process::Command;
 
 /// The short trial of tests/run_common (20 mm along x at 0.25 Hz, two 5 mm cuts) seen by a
-/// camera above the platform looking down (x and y swapped, z flipped, 0.38 m away).
-fn config(dir: &std::path::Path, mount_error: &str) -> std::path::PathBuf {
-    let extra = format!(
-        r#"
-[camera]
-mount_error = {mount_error}
-
+/// camera above the platform looking down (x and y swapped, z flipped, 0.38 m away); the
+/// simulated camera `mount_error` away from there (the simulator's settings, the second path).
+fn config(dir: &std::path::Path, mount_error: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let sim = dir.join("camera.toml");
+    std::fs::write(&sim, format!("[camera]\nmount_error = {mount_error}\n")).unwrap();
+    let extra = r#"
 [registration]
 camera_from_base = [[0.0, -1.0, 0.0, 0.012], [-1.0, 0.0, 0.0, -0.004], [0.0, 0.0, -1.0, 0.38], [0.0, 0.0, 0.0, 1.0]]
 marker_home_in_camera = [0.01, -0.02, 0.35, 0.0, 0.0, 0.0]
-"#
-    );
-    run_common::short_config(dir, "registered.toml", "127.0.0.1:0", &extra)
+"#;
+    (
+        run_common::short_config(dir, "registered.toml", "127.0.0.1:0", extra),
+        sim,
+    )
 }
 
 /// Runs the trial; returns the JSON summary and the exit status.
 fn run(tag: &str, mount_error: &str) -> (serde_json::Value, std::process::Output) {
     let dir = std::env::temp_dir().join(format!("intersync-reg-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let cfg = config(&dir, mount_error);
+    let (cfg, sim) = config(&dir, mount_error);
     let json = dir.join("summary.json");
     let out = Command::new(env!("CARGO_BIN_EXE_intersync"))
         .args(["run", "--config", cfg.to_str().unwrap()])
+        .args(["--sim-config", sim.to_str().unwrap()])
         .args(["--json", json.to_str().unwrap(), "--time-limit", "60"])
         .output()
         .unwrap();

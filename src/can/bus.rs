@@ -281,7 +281,7 @@ mod tests {
             backend: "socketcan:can0".parse().unwrap(),
             ..Default::default()
         };
-        match open(&cfg, monotonic_clock()) {
+        match open(&cfg, &SimDrivesConfig::default(), monotonic_clock()) {
             Err(e @ OpenError::SocketCanUnavailable { .. }) => {
                 let m = e.to_string();
                 assert!(

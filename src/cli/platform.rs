@@ -284,8 +284,8 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     cfg.can.canopen_csp.clear_faults_at_boot |= args.clear_faults;
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     // The platform job uses only the CAN part.
-    announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let sim = args.sim.load(&cfg)?;
+    announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let settings = rt_settings(&cfg, args.require_rt);
     let (counters, latch) = (LoopCounters::default(), Arc::new(Latch::new()));
     let (outcome, recorded) = record_platform(args.record.as_deref(), &counters, &latch, |link| {

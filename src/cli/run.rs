@@ -117,8 +117,8 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         )));
     }
     let profile = checked_profile(&cfg, None, None)?;
-    announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
     let sim = args.sim.load(&cfg)?;
+    announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
     // The commanded motion, for scoring and for the simulated camera (the builds are
     // deterministic: the same profile the platform runs).
     let truth = Arc::new(cfg.motion.build(None, None).map_err(Failure::input)?);

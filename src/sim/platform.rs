@@ -849,14 +849,16 @@ mod tests {
     #[test]
     fn routing_rpdos_to_their_drive_changes_nothing() {
         let cfg = FirmwareConfig::embedded_default().unwrap();
-        let mut drives = SimDrivesConfig::default();
-        drives.inject = vec![SimInjection {
-            node: Some(2),
-            at_s: 3.0,
-            fault: SimFault::Emcy,
-            code: None,
-            for_s: None,
-        }];
+        let drives = SimDrivesConfig {
+            inject: vec![SimInjection {
+                node: Some(2),
+                at_s: 3.0,
+                fault: SimFault::Emcy,
+                code: None,
+                for_s: None,
+            }],
+            ..SimDrivesConfig::default()
+        };
         let start = 1_000_000_000;
         let mut routed = SimPlatform::new(&cfg, &drives, start).unwrap();
         let mut broadcast = SimPlatform::new(&cfg, &drives, start).unwrap();

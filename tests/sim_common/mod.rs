@@ -1,13 +1,11 @@
 //! Helpers shared by the `intersync sim` tests through the binary (tests/sim_experiments.rs,
-//! tests/sim_recordings.rs): a fresh directory per test, a config derived from the embedded
-//! default, and running `intersync sim`.
+//! tests/sim_recordings.rs, tests/sim_shard.rs): a fresh directory per test, the
+//! simulator's settings for a test (`--sim-config`), and running `intersync sim`.
 
 #![allow(dead_code)] // each test crate uses a different subset
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-
-const DEFAULT: &str = include_str!("../../firmware_cfg/default.toml");
 
 /// Two conditions for each experiment with a list of them, so that every experiment runs a
 /// handful of trials (the `[experiments]` table itself is the caller's).
@@ -31,10 +29,11 @@ pub fn scratch(prefix: &str, name: &str) -> PathBuf {
     dir
 }
 
-/// The default config with `extra` appended, written into `dir`.
-pub fn config(dir: &Path, extra: &str) -> PathBuf {
-    let path = dir.join("config.toml");
-    std::fs::write(&path, format!("{DEFAULT}\n{extra}")).unwrap();
+/// The simulator's settings `text` (the embedded ones for every key it leaves out), written
+/// into `dir`, for `--sim-config`.
+pub fn sim_config(dir: &Path, text: &str) -> PathBuf {
+    let path = dir.join("sim.toml");
+    std::fs::write(&path, text).unwrap();
     path
 }
 
