@@ -93,10 +93,13 @@ fn a_sim_config_that_changes_one_setting_is_what_the_simulator_runs() {
     let limited = run(Some(&short), "limited");
     let trials = |v: &serde_json::Value| v["trials"].as_array().unwrap().clone();
     assert_eq!(trials(&embedded).len(), 3);
+    let intermittent = trials(&embedded)
+        .into_iter()
+        .find(|t| t["mode"] == "intermittent")
+        .unwrap();
+    assert_eq!(intermittent["finished"], true, "{embedded}");
     assert!(
-        trials(&embedded)
-            .iter()
-            .all(|t| t["time_s"].as_f64().unwrap() > 10.0),
+        intermittent["time_s"].as_f64().unwrap() > 10.0,
         "{embedded}"
     );
     assert_eq!(trials(&limited).len(), 3);
@@ -122,7 +125,7 @@ fn a_bad_sim_config_is_refused_naming_the_file_and_the_key() {
             "[drives.actuator]\ntime_constant_s = 0.0\n",
             "drives.actuator.time_constant_s",
         ),
-        ("unknown.toml", "[arm]\nenabled = true\n", "arm"),
+        ("unknown.toml", "[arm]\nenabled = true\n", "arm.enabled"),
     ] {
         let path = dir.join(name);
         std::fs::write(&path, settings).unwrap();

@@ -172,8 +172,14 @@ mod tests {
             path("[experiments.cutting]\ntrials = 0\n").as_deref(),
             Some("experiments.cutting.trials")
         );
-        assert_eq!(path("[arm]\nenabled = true\n").as_deref(), Some("arm"));
-        assert_eq!(path("[platform]\nname = \"x\"\n").as_deref(), Some(""));
+        assert_eq!(
+            path("[arm]\nenabled = true\n").as_deref(),
+            Some("arm.enabled")
+        );
+        assert_eq!(
+            path("[platform]\nname = \"x\"\n").as_deref(),
+            Some("platform")
+        );
         let e = SimSettings::parse("s.toml", "[camera\n", &cfg).unwrap_err();
         assert!(matches!(e, ConfigError::Syntax { line: 1, .. }), "{e}");
     }
