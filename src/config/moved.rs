@@ -71,37 +71,8 @@ mod tests {
         })
     }
 
-    #[test]
-    fn each_moved_section_is_refused_with_its_new_home() {
-        for (text, path, home) in [
-            ("[camera]\nfps = 30.0\n", "camera", "as [camera]"),
-            ("[dvrk.sim]\nenabled = false\n", "dvrk.sim", "as [arm]"),
-            (
-                "[can.sim.drive]\ntime_constant_s = 0.1\n",
-                "can.sim",
-                "as [drives]",
-            ),
-            (
-                "[tasks.debridement.grasp]\nseed = 3\n",
-                "tasks.debridement.grasp",
-                "as [grasp]",
-            ),
-            (
-                "[experiments.cutting]\ntrials = 1\n",
-                "experiments",
-                "as [experiments]",
-            ),
-        ] {
-            let (key, reason) = refused(text).expect(text);
-            assert_eq!(key, path);
-            assert!(
-                reason
-                    .starts_with("moved to the simulator settings: put it in a --sim-config file ")
-                    && reason.contains(home),
-                "{reason}"
-            );
-        }
-    }
+    // Each moved section's refusal: tests/config.rs and, through the binary,
+    // tests/sim_settings.rs.
 
     #[test]
     fn the_box_keys_of_the_same_sections_pass() {
@@ -113,5 +84,8 @@ mod tests {
         );
         // `sim` as a value, not a table, is no moved section.
         assert_eq!(refused("[can]\nbackend = \"sim\"\n"), None);
+        let (path, reason) = refused("[tasks.debridement.grasp]\nseed = 1\n").unwrap();
+        assert_eq!(path, "tasks.debridement.grasp");
+        assert!(reason.ends_with("as [grasp]"), "{reason}");
     }
 }
