@@ -14,6 +14,7 @@ use intersync::config::FirmwareConfig;
 use intersync::record::Channels;
 use intersync::record::channels::{self, CommandMsg, DecisionMsg};
 use intersync::sim::closed_loop::{Stopped, Task, TrialSpec, run_trial, run_trial_recorded};
+use intersync::sim::settings::SimSettings;
 
 /// The task's decisions in a recording, in order: each command sent (its kind, with the
 /// step) and each step done. Deferrals, holds and completions depend on timing and are left
@@ -54,7 +55,9 @@ fn the_realtime_and_the_simulated_runtime_make_the_same_decisions() {
         seed: 0,
         time_limit_s: 60.0,
     };
-    let (sim, _) = run_trial_recorded(&cfg, &spec, Some(&sim_mcap), Channels::All).unwrap();
+    let settings = SimSettings::embedded(&cfg).unwrap();
+    let (sim, _) =
+        run_trial_recorded(&cfg, &settings, &spec, Some(&sim_mcap), Channels::All).unwrap();
 
     let run_mcap = dir.join("run.mcap");
     let json = dir.join("summary.json");
@@ -90,13 +93,17 @@ fn a_drive_fault_stops_the_trial_in_both_runtimes_and_quick_stops_the_platform()
     let dir = std::env::temp_dir().join(format!("intersync-runtimes-fault-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     // An EMCY from drive 3 four seconds in: before the estimator's 12 s window allows a cut.
-    let inject = "[[can.sim.inject]]\nnode = 3\nat_s = 4.0\nfault = \"emcy\"\ncode = 0x2310\n";
-    let cfg_path = run_common::short_config(&dir, "fault.toml", "127.0.0.1:0", inject);
+    let inject = "[[drives.inject]]\nnode = 3\nat_s = 4.0\nfault = \"emcy\"\ncode = 0x2310\n";
+    let sim_path = dir.join("fault-sim.toml");
+    std::fs::write(&sim_path, inject).unwrap();
+    let cfg_path = run_common::short_config(&dir, "fault.toml", "127.0.0.1:0", "");
     let text = std::fs::read_to_string(&cfg_path).unwrap();
     let cfg = FirmwareConfig::parse("fault.toml", &text).unwrap();
+    let settings = SimSettings::parse("fault-sim.toml", inject, &cfg).unwrap();
 
     let sim = run_trial(
         &cfg,
+        &settings,
         &TrialSpec {
             task: Task::Cutting,
             mode: cfg.sync.mode,
@@ -112,7 +119,12 @@ fn a_drive_fault_stops_the_trial_in_both_runtimes_and_quick_stops_the_platform()
     }
 
     let json = dir.join("fault.json");
-    let run = run_common::run_trial(&cfg_path, &json, 60, &["--can", "sim"]);
+    let run = run_common::run_trial(
+        &cfg_path,
+        &json,
+        60,
+        &["--can", "sim", "--sim-config", sim_path.to_str().unwrap()],
+    );
     let v = &run.summary;
     // SAFETY.md, "Supervisor": a drive-side fault quick-stops the drives, exit status 4.
     assert_eq!(run.status.code(), Some(4), "{}\n{}", run.stdout, run.stderr);

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use super::console::CONSOLE;
 use super::motion::MotionArgs;
-use super::{Failure, announce_parts, load_config};
+use super::{Failure, SimConfigArg, announce_parts, load_config};
 use crate::can::Backend;
 use crate::rt::setup::RtSettings;
 use crate::session::platform::{
@@ -42,6 +42,9 @@ pub struct PlatformArgs {
     /// setpoints, the drives' feedback, every CAN frame and each drive fault.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// The simulated drives (`[drives]`, with the sim backend).
+    #[command(flatten)]
+    sim: SimConfigArg,
 }
 
 #[derive(Debug, clap::Args)]
@@ -70,6 +73,9 @@ pub struct LatencyArgs {
     /// CAN backend: socketcan:IFACE, slcan:PATH or sim (default: can.backend).
     #[arg(long, value_name = "BACKEND")]
     can: Option<Backend>,
+    /// The simulated drives (`[drives]`, with the sim backend).
+    #[command(flatten)]
+    sim: SimConfigArg,
 }
 
 /// The platform's exit status and reason when its run must fail (SAFETY.md, "Supervisor").
@@ -86,12 +92,14 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     cfg.can.canopen_csp.clear_faults_at_boot |= args.clear_faults;
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     // The platform job uses only the CAN part.
+    let sim = args.sim.load(&cfg)?;
     announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let (outcome, recorded) = run_platform(
         &cfg,
         PlatformSpec {
             profile,
             can: args.can.as_ref(),
+            drives: &sim.drives,
             settings: rt_settings(&cfg, args.require_rt),
             period_ns: cfg.rt.period_ns(),
             max_latency_us: MAX_LATENCY_US,
@@ -185,11 +193,13 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         require_rt: cfg.rt.require_rt,
     };
     let profile = checked_profile(&cfg, args.profile.as_deref(), Some(args.duration))?;
+    let sim = args.sim.load(&cfg)?;
     let outcome = measure_latency(
         &cfg,
         PlatformSpec {
             profile,
             can: args.can.as_ref(),
+            drives: &sim.drives,
             settings,
             period_ns,
             max_latency_us: args.histogram.unwrap_or(MAX_LATENCY_US),

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use super::console::CONSOLE;
 use super::motion::MotionArgs;
 use super::platform::{can_text, platform_failure, summary_text};
-use super::{Failure, announce_parts, load_config};
+use super::{Failure, SimConfigArg, announce_parts, load_config};
 use crate::can::Backend;
 use crate::session::error::TrialError;
 use crate::session::outcome::{DvrkSummary, RunSummary};
@@ -61,6 +61,9 @@ pub struct RunArgs {
     /// Record the session as MCAP (see `intersync replay` and the README).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// The simulated parts (camera, arm, drives) and the debridement grasp model.
+    #[command(flatten)]
+    sim: SimConfigArg,
 }
 
 pub(super) fn parse_mode(s: &str) -> Result<Mode, String> {
@@ -86,6 +89,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         )));
     }
     let profile = checked_profile(&cfg, None, None)?;
+    let sim = args.sim.load(&cfg)?;
     announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
     let report = realtime::run(
         &cfg,
@@ -96,6 +100,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             can: args.can.as_ref(),
             require_rt: args.require_rt,
             record: args.record.as_deref(),
+            sim: &sim,
         },
         &*CONSOLE,
     )?;

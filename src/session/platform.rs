@@ -12,6 +12,7 @@ use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
 use crate::can::Backend;
+use crate::can::config::SimDrivesConfig;
 use crate::can::link::{CanLink, LinkReport, LinkTaps};
 use crate::config::FirmwareConfig;
 use crate::motion::{Profile, Ramped};
@@ -72,6 +73,9 @@ pub fn rt_settings(cfg: &FirmwareConfig, require_rt: bool) -> RtSettings {
 pub struct PlatformSpec<'a> {
     pub profile: Ramped,
     pub can: Option<&'a Backend>,
+    /// The simulated drives (`[drives]` of the simulator's settings), read with the sim
+    /// backend only.
+    pub drives: &'a SimDrivesConfig,
     pub settings: RtSettings,
     pub period_ns: u64,
     pub max_latency_us: usize,
@@ -150,6 +154,7 @@ pub fn run_loop(
     let PlatformSpec {
         profile,
         can,
+        drives,
         settings,
         period_ns,
         max_latency_us,
@@ -182,6 +187,7 @@ pub fn run_loop(
         .drive_limits(cfg.platform.actuator.range(), cfg.limits.max_velocity_per_s);
     let (sink, link) = CanLink::start(
         &can_cfg,
+        drives,
         period_ns,
         &drive_limits,
         latch.clone(),

@@ -22,8 +22,8 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use crate::can::Backend;
-use crate::can::config::{SimFault, SimInjection};
-use crate::config::FirmwareConfig;
+use crate::can::config::SimFault;
+use crate::config::{FirmwareConfig, PeerBackend};
 use crate::counters::Counter;
 use crate::dvrk::{self, CommandFailure};
 use crate::estimator::service::EstimatorService;
@@ -51,7 +51,8 @@ use crate::session::platform::{
 use crate::session::show::Show;
 use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Supervisor};
 use crate::session::task::{Contact, Stopped, Task};
-use crate::sim::camera::{self, CameraConfig};
+use crate::sim::camera;
+use crate::sim::settings::SimSettings;
 use crate::sync::thread::Inbox;
 use crate::sync::{ReleaseInputs, ReleaseLoop, Scheduler, SyncEvent};
 use ringbuf::HeapRb;
@@ -71,7 +72,7 @@ struct TrialSpec {
     task: Task,
     /// Wall seconds after which an unfinished trial is stopped.
     time_limit_s: f64,
-    /// The CAN backend is the simulated bus (`[can.sim] inject` applies).
+    /// The CAN backend is the simulated bus (`[drives] inject` applies).
     simulated_bus: bool,
 }
 
@@ -84,7 +85,7 @@ struct Platform<'a> {
 
 /// The release thread's forecast inbox, counting its polls: the release loop takes from it
 /// at least once per `sync.poll_period_s`, so the count is the thread's progress for the
-/// supervisor. An injected `release-stall` (`[can.sim] inject`, sim backend) blocks the
+/// supervisor. An injected `release-stall` (`[drives] inject`, sim backend) blocks the
 /// thread here, from `at_s` after the profile's t = 0 for `for_s`, or until the trial stops.
 struct Polled<I> {
     inner: I,
@@ -108,7 +109,7 @@ impl<F, I: Inbox<F>> Inbox<F> for Polled<I> {
     }
 }
 
-/// An injected stall (`[can.sim] inject`, sim backend) of the std thread named `thread`:
+/// An injected stall (`[drives] inject`, sim backend) of the std thread named `thread`:
 /// from `from` until `until` (CLOCK_MONOTONIC ns).
 #[derive(Debug, Clone, Copy)]
 struct ThreadStall {
@@ -152,29 +153,6 @@ enum Progress {
     Supervisor,
 }
 
-/// The simulator's settings this runtime uses, read in this one place ([`sim_settings`]):
-/// the simulated camera when it stands in for the real one, the injected stalls (the
-/// simulated bus only) and the grasp model's seed (debridement).
-struct SimSettings<'a> {
-    camera: Option<&'a CameraConfig>,
-    inject: &'a [SimInjection],
-    grasp_seed: u64,
-}
-
-/// The simulator's settings of `cfg` as this runtime uses them; `[can.sim] inject` applies
-/// on the simulated bus only.
-fn sim_settings(cfg: &FirmwareConfig, simulated_bus: bool) -> SimSettings<'_> {
-    SimSettings {
-        camera: cfg.camera.simulated.then_some(&cfg.camera),
-        inject: if simulated_bus {
-            &cfg.can.sim.inject
-        } else {
-            &[]
-        },
-        grasp_seed: cfg.tasks.debridement.grasp.seed,
-    }
-}
-
 /// The drives' feedback as the supervisor scores against it: FK of it around the instant
 /// once it is in, the commanded pose where it cannot be had.
 struct MeasuredView<'a, F: Fn(u64) -> Pose> {
@@ -209,6 +187,8 @@ pub struct RunSpec<'a> {
     /// Refuse to start without SCHED_FIFO and mlockall (or `rt.require_rt`).
     pub require_rt: bool,
     pub record: Option<&'a Path>,
+    /// The simulator's settings, read by the simulated parts (drives, camera, arm, grasp).
+    pub sim: &'a SimSettings,
 }
 
 /// What a run produced: how the platform ran, and the trial's summary (with what was
@@ -238,6 +218,7 @@ pub fn run(
         can,
         require_rt,
         record,
+        sim,
     } = spec;
     // The commanded motion, for scoring and for the simulated camera (the builds are
     // deterministic: the same profile the platform runs).
@@ -269,6 +250,7 @@ pub fn run(
                 PlatformSpec {
                     profile,
                     can,
+                    drives: &sim.drives,
                     settings,
                     period_ns: cfg.rt.period_ns(),
                     max_latency_us: MAX_LATENCY_US,
@@ -295,6 +277,7 @@ pub fn run(
         } else {
             trial(
                 cfg,
+                sim,
                 &trial_spec,
                 Platform {
                     commanded: &truth,
@@ -339,10 +322,12 @@ pub fn run(
 
 /// One trial of `spec.task` on a running platform (RT settings `platform_rt`) whose
 /// profile's t = 0 is `start_ns`, stopping on `latch` (and raising it on a fault), recorded
-/// to `recorder` through `taps`.
+/// to `recorder` through `taps`; the simulated parts (`sim`) read their sections of the
+/// simulator's settings.
 #[allow(clippy::too_many_arguments)]
 fn trial(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     spec: &TrialSpec,
     truth: Platform<'_>,
     platform_rt: RtSettings,
@@ -364,17 +349,20 @@ fn trial(
     };
     let mut measured = measured_platform();
     let stop = Arc::new(AtomicBool::new(false));
-    let sim = sim_settings(cfg, spec.simulated_bus);
     // From `at_s` after the profile's t = 0, for `for_s` or to the end.
     let stall_window = |fault| {
-        sim.inject.iter().find(|i| i.fault == fault).map(|i| {
-            let from = start_ns.saturating_add(s_to_ns(i.at_s));
-            (
-                from,
-                i.for_s
-                    .map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))),
-            )
-        })
+        sim.drives
+            .inject
+            .iter()
+            .find(|i| spec.simulated_bus && i.fault == fault)
+            .map(|i| {
+                let from = start_ns.saturating_add(s_to_ns(i.at_s));
+                (
+                    from,
+                    i.for_s
+                        .map_or(u64::MAX, |d| from.saturating_add(s_to_ns(d))),
+                )
+            })
     };
     // The threads' names, as their modules spawn them.
     let stalls: Vec<ThreadStall> = [
@@ -410,13 +398,12 @@ fn trial(
         .ok_or_else(|| TrialError::system("the ingest socket is not bound"))?;
     // The simulated camera sees the platform as the drives last reported it (the command
     // until they have), as the simulator's camera sees FK of the drives' positions.
-    let camera = sim
-        .camera
-        .map(|camera_cfg| {
+    let camera = (cfg.vision.backend == PeerBackend::Sim)
+        .then(|| {
             let commanded = Arc::clone(commanded);
             let seen = RefCell::new(measured_platform());
             camera::spawn(
-                camera_cfg,
+                &sim.camera,
                 MonotonicClock,
                 start_ns,
                 ingest,
@@ -433,7 +420,7 @@ fn trial(
     let dvrk::DvrkLink {
         mut client,
         sim: sim_arm,
-    } = dvrk::start(&cfg.dvrk, pipeline_now).map_err(TrialError::system)?;
+    } = dvrk::start(&cfg.dvrk, &sim.arm, pipeline_now).map_err(TrialError::system)?;
     let ready = client
         .wait_ready(5_000_000_000, now)
         .map_err(TrialError::system)?;
@@ -446,7 +433,8 @@ fn trial(
         spec.task,
         cfg.sync.mode,
         &cfg.tasks,
-        sim.grasp_seed,
+        &sim.grasp,
+        sim.grasp.seed,
         start_ns,
         (now(), spec.time_limit_s),
     );

@@ -9,7 +9,7 @@
 //! that pose and its observations reach an [`Estimator`] at their arrival time (capture +
 //! latency), which is updated at each arrival and, without data, every
 //! `missing_timeout_s / 4`, as the estimator service does. The arm is a [`SimArmModel`] whose
-//! reports (periodic at `dvrk.sim.rate_hz`, and at every transition, as the UDP shell sends
+//! reports (periodic at the simulator's `arm.rate_hz`, and at every transition, as the UDP shell sends
 //! them) are encoded and fed to the client's own receive core ([`LinkCore`]), which keeps the
 //! arm state and turns busy → idle transitions into completions. The [`ReleaseLoop`] runs on a
 //! [`SimClock`] with an in-process [`ArmPort`] that forwards each command to the model at the
@@ -64,6 +64,7 @@ use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Super
 use crate::session::task::{Stopped, Task};
 use crate::sim::camera::{CameraConfig, CameraModel};
 use crate::sim::platform::SimPlatform;
+use crate::sim::settings::SimSettings;
 use crate::sync::{
     ArmCommand, ArmPort, ArmSendError, Inbox, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
     Scheduler, SyncEvent,
@@ -119,30 +120,30 @@ fn mix(config_seed: u64, trial_seed: u64) -> u64 {
     config_seed ^ trial_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
-/// The simulator's settings of one trial, read in this one place ([`sim_settings`]): the
-/// simulated arm, the camera model and the grasp model's seed, each seed mixed with the
+/// The simulator's settings as one trial uses them, read in this one place ([`trial_sim`]):
+/// the simulated arm, the camera model and the grasp model's seed, each seed mixed with the
 /// trial's.
-struct SimSettings {
+struct TrialSim {
     arm: SimArmConfig,
     camera: CameraConfig,
     grasp_seed: u64,
 }
 
-/// The simulator's settings of `cfg` for the trial seed `seed`, checked.
-fn sim_settings(cfg: &FirmwareConfig, seed: u64) -> Result<SimSettings, SimError> {
-    let mut arm = cfg.dvrk.sim.clone();
+/// The simulator's settings `sim` for the trial seed `seed`, checked.
+fn trial_sim(sim: &SimSettings, seed: u64) -> Result<TrialSim, SimError> {
+    let mut arm = sim.arm.clone();
     arm.seed = mix(arm.seed, seed);
     arm.validate()
-        .map_err(|(k, r)| SimError::config(&format!("dvrk.sim.{k}"), r))?;
-    let mut camera = cfg.camera.clone();
+        .map_err(|(k, r)| SimError::config(&format!("arm.{k}"), r))?;
+    let mut camera = sim.camera.clone();
     camera.seed = mix(camera.seed, seed);
     camera
         .validate()
         .map_err(|(k, r)| SimError::config(&format!("camera.{k}"), r))?;
-    Ok(SimSettings {
+    Ok(TrialSim {
         arm,
         camera,
-        grasp_seed: mix(cfg.tasks.debridement.grasp.seed, seed),
+        grasp_seed: mix(sim.grasp.seed, seed),
     })
 }
 
@@ -420,14 +421,19 @@ impl Vision<'_> {
     }
 }
 
-/// Runs one trial of `cfg` on simulated time.
-pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, SimError> {
-    run_trial_recorded(cfg, spec, None, Channels::All).map(|(r, _)| r)
+/// Runs one trial of the box `cfg` on simulated time, its parts simulated by `sim`.
+pub fn run_trial(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    spec: &TrialSpec,
+) -> Result<TrialResult, SimError> {
+    run_trial_recorded(cfg, sim, spec, None, Channels::All).map(|(r, _)| r)
 }
 
 /// [`run_trial`], recorded to `record` (MCAP) when given, with `channels`.
 pub fn run_trial_recorded(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     spec: &TrialSpec,
     record: Option<&Path>,
     channels: Channels,
@@ -440,16 +446,17 @@ pub fn run_trial_recorded(
     } = *spec;
     // The platform: the commanded motion through the controller, CANopen master and drives.
     let platform = RefCell::new(
-        SimPlatform::new(cfg, START_NS).map_err(|e| SimError::Platform(e.to_string()))?,
+        SimPlatform::new(cfg, &sim.drives, START_NS)
+            .map_err(|e| SimError::Platform(e.to_string()))?,
     );
     let pose_at = |t_ns: u64| platform.borrow_mut().pose_at(t_ns);
     let clock = SimClock::starting_at(START_NS);
 
-    let SimSettings {
+    let TrialSim {
         arm: arm_cfg,
         camera: camera_cfg,
         grasp_seed,
-    } = sim_settings(cfg, seed)?;
+    } = trial_sim(sim, seed)?;
     // The arm and the client's receive core.
     let src = cfg
         .dvrk
@@ -512,6 +519,7 @@ pub fn run_trial_recorded(
         spec.task,
         mode,
         &cfg.tasks,
+        &sim.grasp,
         grasp_seed,
         START_NS,
         (START_NS, time_limit_s),
