@@ -10,6 +10,7 @@ pub mod config;
 pub mod counters;
 pub mod dvrk;
 pub mod estimator;
+pub mod experiments;
 pub mod kinematics;
 pub mod motion;
 pub mod record;

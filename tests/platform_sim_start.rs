@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use intersync::config::FirmwareConfig;
 use intersync::record::Recorder;
 use intersync::record::channels::{self, FeedbackMsg, SafetyMsg, SetpointMsg};
-use intersync::sim::closed_loop::{Stopped, Task, TrialSpec, run_trial};
+use intersync::session::{Stopped, Task, TrialSpec, run_trial};
 use intersync::sim::platform::SimPlatform;
 use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;

@@ -10,7 +10,7 @@ use std::process::Command;
 
 use intersync::config::FirmwareConfig;
 use intersync::record::{Channels, ReplayError, channels, replay};
-use intersync::sim::closed_loop::{Task, TrialSpec, run_trial, run_trial_recorded};
+use intersync::session::{Task, TrialSpec, run_trial, run_trial_recorded};
 use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 

@@ -1,6 +1,6 @@
 //! One assembly, two runtimes: the same short cutting trial run by `intersync run` (the
 //! real-time runtime: threads, CLOCK_MONOTONIC, the simulated CAN bus, camera datagrams and the
-//! simulated arm over loopback UDP) and by `sim::closed_loop::run_trial_recorded` (the
+//! simulated arm over loopback UDP) and by `session::run_trial_recorded` (the
 //! simulated runtime: one thread, simulated time) drives the task through the same decisions:
 //! the same commands sent step by step, the same steps done in the same order, the same cuts
 //! scored against the drives' FK, and the same outcome; and a fault of a simulated drive
@@ -13,7 +13,7 @@ use std::path::Path;
 use intersync::config::FirmwareConfig;
 use intersync::record::Channels;
 use intersync::record::channels::{self, CommandMsg, DecisionMsg};
-use intersync::sim::closed_loop::{Stopped, Task, TrialSpec, run_trial, run_trial_recorded};
+use intersync::session::{Stopped, Task, TrialSpec, run_trial, run_trial_recorded};
 use intersync::sim::settings::SimSettings;
 
 /// The task's decisions in a recording, in order: each command sent (its kind, with the

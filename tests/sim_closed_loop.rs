@@ -6,7 +6,7 @@
 use intersync::config::FirmwareConfig;
 use intersync::dvrk::LatencyConfig;
 use intersync::motion::{PlaybackFormat, PlaybackSpec, ProfileSpec};
-use intersync::sim::closed_loop::{Stopped, Task, TrialResult, TrialSpec, run_trial};
+use intersync::session::{Stopped, Task, TrialResult, TrialSpec, run_trial};
 use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 

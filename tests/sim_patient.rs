@@ -3,7 +3,7 @@
 
 use intersync::config::FirmwareConfig;
 use intersync::motion::{PlaybackFormat, PlaybackSpec, ProfileSpec};
-use intersync::sim::closed_loop::{Task, TrialSpec, run_trial};
+use intersync::session::{Task, TrialSpec, run_trial};
 use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 

@@ -7,7 +7,7 @@
 
 use intersync::config::FirmwareConfig;
 use intersync::dvrk::{LatencyConfig, ServoChange};
-use intersync::sim::closed_loop::{Stopped, Task, TrialResult, TrialSpec, run_trial};
+use intersync::session::{Stopped, Task, TrialResult, TrialSpec, run_trial};
 use intersync::sim::settings::SimSettings;
 use intersync::sync::Mode;
 

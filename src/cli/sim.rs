@@ -15,14 +15,14 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::motion::MotionArgs;
 use super::{Failure, SimConfigArg};
 use crate::config::{ConfigError, DEFAULT_NAME, DEFAULT_TOML, FirmwareConfig};
-use crate::record::Channels;
-use crate::sim::closed_loop::SimError;
-use crate::sim::experiments::config::MAX_TRIALS;
-use crate::sim::experiments::shard::{self, ConfigText, RunIdentity, Shard, ShardFile};
-use crate::sim::experiments::{
+use crate::experiments::shard::{self, ConfigText, RunIdentity, Shard, ShardFile};
+use crate::experiments::{
     self, Experiment, ExperimentError, Options, Output, Progress, TrialError, Trials, WriteError,
     prepare, write,
 };
+use crate::record::Channels;
+use crate::session::SimError;
+use crate::sim::experiments_config::MAX_TRIALS;
 use crate::sim::settings::{SIM_NAME, SIM_TOML, SimSettings};
 
 /// The name that runs every experiment in turn.

@@ -24,3 +24,7 @@ pub mod show;
 pub mod simulated;
 pub mod supervisor;
 pub mod task;
+
+pub use outcome::TrialResult;
+pub use simulated::{SimError, TrialSpec, run_trial, run_trial_recorded};
+pub use task::{Cut, Grasp, Stopped, Task};

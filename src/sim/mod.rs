@@ -6,8 +6,7 @@
 //! around it, speaking the same protocol as the real part.
 
 pub mod camera;
-pub mod closed_loop;
-pub mod experiments;
+pub mod experiments_config;
 pub mod grasp;
 pub mod platform;
 pub mod settings;

@@ -19,7 +19,7 @@ use crate::can::config::SimDrivesConfig;
 use crate::config::{ConfigError, FirmwareConfig, deserialize};
 use crate::dvrk::SimArmConfig;
 use crate::sim::camera::CameraConfig;
-use crate::sim::experiments::ExperimentsConfig;
+use crate::sim::experiments_config::ExperimentsConfig;
 use crate::sim::grasp::GraspConfig;
 
 /// The embedded default: today's simulator, written out.

@@ -5,7 +5,7 @@
 use serde::Serialize;
 
 use super::stats::{mean, round3, std_dev};
-use crate::sim::closed_loop::TrialResult;
+use crate::session::TrialResult;
 
 /// The max cut error a table reports for a trial: `None` unless it finished.
 pub fn reported_error(r: &TrialResult) -> Option<f64> {
@@ -78,7 +78,7 @@ impl Summary {
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
-    use crate::sim::closed_loop::{Cut, Task};
+    use crate::session::{Cut, Task};
     use crate::sync::Mode;
 
     /// A cutting trial result with the given outcome, for the report tests.

@@ -14,7 +14,7 @@ use super::runner::Condition;
 use super::setup::{lateral, with_motion};
 use super::stats::round3;
 use crate::config::FirmwareConfig;
-use crate::sim::closed_loop::{Task, TrialResult};
+use crate::session::{Task, TrialResult};
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -221,7 +221,7 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::closed_loop::Grasp;
+    use crate::session::Grasp;
 
     fn result(mode: Mode, outcomes: &[bool], time_s: f64) -> TrialResult {
         let grasps: Vec<Grasp> = outcomes

@@ -3,7 +3,7 @@
 //! Finish, Err and Time columns (which the frequency table shares).
 
 use super::summary::reported_error;
-use crate::sim::closed_loop::TrialResult;
+use crate::session::TrialResult;
 use crate::sync::Mode;
 
 /// A table: a header and rows of cells, printed with padded columns.

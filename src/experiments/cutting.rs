@@ -13,7 +13,7 @@ use super::setup::{lateral, with_motion};
 use super::stats::round3;
 use super::summary::{Summary, reported_error};
 use crate::config::FirmwareConfig;
-use crate::sim::closed_loop::{Task, TrialResult};
+use crate::session::{Task, TrialResult};
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -170,7 +170,7 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::cutting_result;
 
     #[test]
     fn the_table_json_and_summary_have_the_papers_layout() {

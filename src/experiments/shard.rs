@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::motion::PlaybackSpec;
-use crate::sim::closed_loop::TrialResult;
+use crate::session::TrialResult;
 
 /// What a partial result's `format` field says.
 const FORMAT: &str = "intersync-sim-shard/1";

@@ -3,13 +3,14 @@
 //! sweep the paper argues from but does not tabulate; cutting and debridement also on a
 //! recorded motion (`--motion`), and cutting over a directory of patient traces (`patient`).
 //!
-//! Owns: the simulator's `[experiments]` section ([`config`]), how a condition changes the config
+//! Owns: how a condition changes the config
 //! ([`setup`]), the per-trial seeds ([`seed`]) and offsets into a recording ([`recording`]),
 //! running trials on worker threads ([`runner`]), splitting a run into shards and merging
-//! them ([`shard`]), and each experiment's tables, JSON and figure (one file each). May not touch: the closed loop itself
-//! ([`crate::sim::closed_loop`]), which it only calls.
+//! them ([`shard`]), and each experiment's tables, JSON and figure (one file each). Their setups
+//! are the simulator's `[experiments]` settings ([`crate::sim::experiments_config`]). May not
+//! touch the closed loop itself (the simulated runtime, [`crate::session::simulated`]), which
+//! it only calls; nothing under `sim` or `session` imports this module.
 
-pub mod config;
 mod cutting;
 mod debridement;
 mod frequency_sweep;
@@ -32,7 +33,7 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
-pub use config::ExperimentsConfig;
+pub use crate::sim::experiments_config::ExperimentsConfig;
 pub use patient::TracesError;
 pub use recording::RecordingError;
 pub use report::{Rendered, WriteError, prepare, write};
@@ -41,7 +42,7 @@ pub use runner::{Progress, TrialError};
 use crate::config::FirmwareConfig;
 use crate::motion::PlaybackSpec;
 use crate::record::Channels;
-use crate::sim::closed_loop::TrialResult;
+use crate::session::TrialResult;
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 use report::RenderError;

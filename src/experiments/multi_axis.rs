@@ -9,7 +9,6 @@
 use serde::Serialize;
 
 use super::Experiment;
-use super::config::MultiAxisMotion;
 use super::markdown::{Table, mean_std};
 use super::plot::{self, Bar, Labels, mode_color};
 use super::report::{RenderError, Rendered, json};
@@ -19,7 +18,8 @@ use super::stats::{mean, round3, std_dev};
 use super::summary::{Summary, reported_error};
 use crate::config::FirmwareConfig;
 use crate::motion::SineSpec;
-use crate::sim::closed_loop::{Task, TrialResult};
+use crate::session::{Task, TrialResult};
+use crate::sim::experiments_config::MultiAxisMotion;
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -175,7 +175,7 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::cutting_result;
 
     #[test]
     fn rows_are_the_papers_motion_modes_with_mean_and_std() {

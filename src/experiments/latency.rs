@@ -19,7 +19,7 @@ use super::stats::round3;
 use super::summary::{Summary, TrialOutcome};
 use super::{Experiment, mode_key};
 use crate::config::FirmwareConfig;
-use crate::sim::closed_loop::{Task, TrialResult};
+use crate::session::{Task, TrialResult};
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -209,7 +209,7 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::cutting_result;
     use crate::sync::ServoDelaySummary;
 
     #[test]

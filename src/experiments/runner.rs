@@ -17,7 +17,7 @@ use super::recording::Recording;
 use super::seed::trial_seed;
 use crate::config::FirmwareConfig;
 use crate::record::Channels;
-use crate::sim::closed_loop::{SimError, Task, TrialResult, TrialSpec, run_trial_recorded};
+use crate::session::{SimError, Task, TrialResult, TrialSpec, run_trial_recorded};
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 

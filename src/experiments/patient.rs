@@ -21,7 +21,7 @@ use super::stats::round3;
 use super::summary::{Summary, TrialOutcome};
 use crate::config::FirmwareConfig;
 use crate::motion::{PlaybackFormat, PlaybackSpec};
-use crate::sim::closed_loop::{Stopped, Task, TrialResult};
+use crate::session::{Stopped, Task, TrialResult};
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -346,8 +346,8 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::experiments::mode_key;
-    use crate::sim::experiments::summary::tests::cutting_result;
+    use crate::experiments::mode_key;
+    use crate::experiments::summary::tests::cutting_result;
 
     fn recording(name: &str, trials: u32) -> Recording {
         Recording {

@@ -12,7 +12,7 @@ use super::setup::{lateral, with_motion};
 use super::stats::round3;
 use super::summary::{Summary, TrialOutcome, reported_error};
 use crate::config::FirmwareConfig;
-use crate::sim::closed_loop::{Task, TrialResult};
+use crate::session::{Task, TrialResult};
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -122,7 +122,7 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::cutting_result;
 
     #[test]
     fn one_row_per_frequency_one_point_per_finished_trial() {
