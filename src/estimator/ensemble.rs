@@ -251,7 +251,8 @@ impl Shape {
         TAU / self.phase.omega * 1e9
     }
 
-    fn channel(&self, win: &SampleWindow, i: usize) -> Option<(u64, f64)> {
+    /// Sample `i` of the window as (time, channel value), when it has the channel's axes.
+    pub(super) fn channel(&self, win: &SampleWindow, i: usize) -> Option<(u64, f64)> {
         let (t, y, valid) = win.get(i);
         (valid & self.mask == self.mask).then(|| (t, (0..6).map(|a| self.weights[a] * y[a]).sum()))
     }

@@ -24,6 +24,7 @@
 // written; iterator chains would hide them. `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+mod calibration;
 pub mod config;
 pub mod crb;
 mod ensemble;
@@ -113,6 +114,7 @@ pub struct Estimator {
     shape: Option<ensemble::Shape>,
     ensemble: Option<ensemble::Ensemble>,
     sums: ensemble::Sums,
+    calib: calibration::Calibration,
     batch_nis: f64,
     last_t_ns: Option<u64>,
     last_seen_ns: Option<u64>,
@@ -159,6 +161,7 @@ impl Estimator {
             use_tracker: false,
             shape: None,
             ensemble: None,
+            calib: calibration::Calibration::NEW,
             batch_nis: 1.0,
             last_t_ns: None,
             last_seen_ns: None,
@@ -536,6 +539,9 @@ impl Estimator {
 
     fn build(&mut self, now: u64) {
         self.refresh_ensemble(now);
+        if let Some(shape) = &self.shape {
+            self.calib.resolve(now, &self.window, shape);
+        }
         let e = &mut self.estimate;
         e.t_ns = now;
         e.samples = self.window.len();
@@ -677,6 +683,17 @@ impl Estimator {
         } else {
             LockState::Lost
         };
+        // The ensemble's σ, scaled by how its published predictions have fared (the
+        // history keeps the unscaled σ, so the scale never feeds on itself).
+        if ens.is_some() {
+            if e.state == LockState::Locked {
+                self.calib.record(now, &e.extrema[0], period);
+            }
+            let k = self.calib.scale();
+            for x in &mut e.extrema[..e.extrema_len] {
+                x.t_std_s *= k;
+            }
+        }
     }
 }
 
