@@ -22,19 +22,19 @@ const PENDING: usize = 32;
 const RECORD_EVERY_S: f64 = 0.25;
 /// A prediction is judged once the data runs this many periods past its time; the turning
 /// point is searched within as many periods either side of it.
-const SEARCH: f64 = 0.5;
+const SEARCH: f64 = 0.75;
 /// Running mean over 2·SMOOTH + 1 samples.
 const SMOOTH: usize = 2;
-/// The turning point's crossing level: this fraction of the way from its extreme to the
-/// opposite extreme within the search span.
-const LEVEL: f64 = 0.2;
+/// A turning point must be left by this fraction of the channel's peak-to-peak (the bench's
+/// truth uses the same, `traces::PROMINENCE`).
+const PROMINENCE: f64 = 0.3;
 /// Weight of the standardized errors: each new one multiplies the old ones by this.
 const FORGET: f64 = 0.97;
 /// The prior: this many standardized errors of 1.
 const PRIOR: f64 = 5.0;
 /// A standardized error counts at most this much (a missed turning point is one outlier,
 /// not a verdict on the σ).
-const Z_MAX: f64 = 5.0;
+const Z_MAX: f64 = 10.0;
 /// The scale stays within this range.
 const SCALE_RANGE: (f64, f64) = (0.5, 4.0);
 
@@ -98,16 +98,21 @@ impl Calibration {
             period_ns: period_s * 1e9,
         };
         // A free slot, else the oldest prediction gives way.
-        let slot = self.pending.iter().position(Option::is_none).unwrap_or_else(|| {
-            (0..PENDING)
-                .min_by_key(|&k| self.pending[k].map_or(0, |q| q.t_ns))
-                .unwrap_or(0)
-        });
+        let slot = self
+            .pending
+            .iter()
+            .position(Option::is_none)
+            .unwrap_or_else(|| {
+                (0..PENDING)
+                    .min_by_key(|&k| self.pending[k].map_or(0, |q| q.t_ns))
+                    .unwrap_or(0)
+            });
         self.pending[slot] = Some(p);
     }
 
     /// Judge every prediction whose turning point the window now shows.
-    pub(super) fn resolve(&mut self, now_ns: u64, win: &SampleWindow, shape: &Shape) {
+    /// `ptp`: the channel's peak-to-peak, in its units.
+    pub(super) fn resolve(&mut self, now_ns: u64, win: &SampleWindow, shape: &Shape, ptp: f64) {
         let oldest = win.oldest_t().unwrap_or(u64::MAX);
         for k in 0..PENDING {
             let Some(p) = self.pending[k] else {
@@ -121,8 +126,8 @@ impl Calibration {
             if p.t_ns.saturating_sub(reach) < oldest {
                 continue;
             }
-            let lo = p.t_ns - reach;
-            let Some(t) = turning_point(win, shape, p.kind, lo, p.t_ns + reach) else {
+            let span = [p.t_ns - reach, p.t_ns + reach];
+            let Some(t) = turning_point(win, shape, p.kind, span, p.t_ns, PROMINENCE * ptp) else {
                 continue;
             };
             let z = ((p.t_ns as f64 - t as f64) * 1e-9 / p.std_s).clamp(-Z_MAX, Z_MAX);
@@ -133,17 +138,19 @@ impl Calibration {
     }
 }
 
-/// The time of the `kind` turning point of the channel within `[lo, hi]`: the midpoint of
-/// the two times at which a running mean of the channel crosses the level `LEVEL` of the way
-/// from the extreme towards the opposite one, either side of the extreme (the flanks are
-/// steep where a breath's dwell is flat, so the noise moves these times least). `None` when
-/// the motion does not cross that level on both sides within the span (no turning point).
+/// The time of the `kind` turning point of the channel within `[lo, hi]` nearest `t_ns`.
+/// Turning points are those of a running mean of the channel that it leaves by more than
+/// `prominence` (zig-zag with hysteresis: wiggles and noise are not turning points); each is
+/// timed as the midpoint of the two crossings of the level half that far from it (the flanks
+/// are steep where a breath's dwell is flat, so noise moves these times least; the extreme's
+/// own sample when one side does not cross). `None` when the span shows none of that kind.
 fn turning_point(
     win: &SampleWindow,
     shape: &Shape,
     kind: ExtremumKind,
-    lo: u64,
-    hi: u64,
+    [lo, hi]: [u64; 2],
+    t_ns: u64,
+    prominence: f64,
 ) -> Option<u64> {
     let sign = match kind {
         ExtremumKind::Max => 1.0,
@@ -162,22 +169,11 @@ fn turning_point(
         }
         Some((t, sign * s / n))
     };
-    let (mut best, mut low) = (None::<(usize, f64)>, f64::INFINITY);
-    for i in i0..i1 {
-        if let Some((_, v)) = smooth(i) {
-            if best.is_none_or(|b| v > b.1) {
-                best = Some((i, v));
-            }
-            low = low.min(v);
-        }
-    }
-    let (ib, top) = best?;
-    let level = top - LEVEL * (top - low);
-    // The first sample below the level walking from the extreme by `step`, and the time
-    // the mean crossed it (linear between that sample and the previous one).
-    let crossing = |step: isize| {
-        let mut prev = smooth(ib)?;
-        let mut i = ib as isize + step;
+    // The time the signed mean first drops below `level` walking from `from` by `step`
+    // (linear between that sample and the previous one).
+    let crossing = |from: usize, level: f64, step: isize| {
+        let mut prev = smooth(from)?;
+        let mut i = from as isize + step;
         while i >= i0 as isize && i < i1 as isize {
             if let Some(cur) = smooth(i as usize) {
                 if cur.1 < level {
@@ -190,8 +186,43 @@ fn turning_point(
         }
         None
     };
-    let (a, b) = (crossing(-1)?, crossing(1)?);
-    Some((0.5 * (a + b)).round() as u64)
+    // Zig-zag on the signed mean: `top` the running extreme of our kind, `bottom` the other.
+    let (mut top, mut bottom) = (None::<(usize, f64)>, None::<(usize, f64)>);
+    let mut rising = None::<bool>;
+    let mut found = None::<u64>;
+    for i in i0..i1 {
+        let Some((_, v)) = smooth(i) else {
+            continue;
+        };
+        if top.is_none_or(|b| v > b.1) {
+            top = Some((i, v));
+        }
+        if bottom.is_none_or(|b| v < b.1) {
+            bottom = Some((i, v));
+        }
+        let (Some((it, vt)), Some((_, vb))) = (top, bottom) else {
+            continue;
+        };
+        if rising != Some(false) && vt - v > prominence {
+            // A turning point of our kind at `it`, unless it is where the span starts.
+            if it > i0 {
+                let level = vt - 0.5 * prominence;
+                let t = match (crossing(it, level, -1), crossing(it, level, 1)) {
+                    (Some(a), Some(b)) => (0.5 * (a + b)).round() as u64,
+                    _ => win.get(it).0,
+                };
+                if found.is_none_or(|f| t.abs_diff(t_ns) < f.abs_diff(t_ns)) {
+                    found = Some(t);
+                }
+            }
+            rising = Some(false);
+            bottom = Some((i, v));
+        } else if rising != Some(true) && v - vb > prominence {
+            rising = Some(true);
+            top = Some((i, v));
+        }
+    }
+    found
 }
 
 #[cfg(test)]
@@ -255,8 +286,12 @@ mod tests {
         assert_eq!(c.scale(), 1.0);
         for k in 2..12 {
             let t_max = 1.0 + 4.0 * k as f64;
-            c.record(((t_max - 1.0) * 1e9) as u64, &ex(t_max + 0.2, 0.05, ExtremumKind::Max), 4.0);
-            c.resolve(((t_max - 0.5) * 1e9) as u64, &win, &s);
+            c.record(
+                ((t_max - 1.0) * 1e9) as u64,
+                &ex(t_max + 0.2, 0.05, ExtremumKind::Max),
+                4.0,
+            );
+            c.resolve(((t_max - 0.5) * 1e9) as u64, &win, &s, 2.0);
         }
         assert_eq!(c.confirmed(), 9);
         let want = ((PRIOR + 16.0 * (0..9).map(|k| FORGET.powi(k)).sum::<f64>())
@@ -267,10 +302,14 @@ mod tests {
         // Exact predictions pull it back down.
         for k in 12..14 {
             let t_max = 1.0 + 4.0 * k as f64;
-            c.record(((t_max - 1.0) * 1e9) as u64, &ex(t_max, 0.05, ExtremumKind::Max), 4.0);
+            c.record(
+                ((t_max - 1.0) * 1e9) as u64,
+                &ex(t_max, 0.05, ExtremumKind::Max),
+                4.0,
+            );
         }
         let before = c.scale();
-        c.resolve(60e9 as u64, &win, &s);
+        c.resolve(60e9 as u64, &win, &s, 2.0);
         assert_eq!(c.confirmed(), 12);
         assert!(c.scale() < before, "{} vs {before}", c.scale());
     }
@@ -279,10 +318,49 @@ mod tests {
     fn a_turning_point_is_found_where_the_motion_turns_and_nowhere_else() {
         let win = sine_window(20.0);
         let s = z_shape();
+        let ns = |t: f64| (t * 1e9) as u64;
         // The minimum at 7 s, searched for within ±2 s of 7.3 s.
-        let t = turning_point(&win, &s, ExtremumKind::Min, 5.3e9 as u64, 9.3e9 as u64).unwrap();
-        assert!((t as f64 * 1e-9 - 7.0).abs() < 0.02, "{t}");
-        // Within 7.5–10 s the sine only rises: its maximum there is at the edge.
-        assert!(turning_point(&win, &s, ExtremumKind::Max, 7.5e9 as u64, 10e9 as u64).is_none());
+        let t = turning_point(
+            &win,
+            &s,
+            ExtremumKind::Min,
+            [ns(5.3), ns(9.3)],
+            ns(7.3),
+            0.6,
+        );
+        assert!((t.unwrap() as f64 * 1e-9 - 7.0).abs() < 0.02, "{t:?}");
+        // The nearest of two maxima (1 and 5 s) to 3.5 s.
+        let t = turning_point(
+            &win,
+            &s,
+            ExtremumKind::Max,
+            [ns(0.0), ns(7.0)],
+            ns(3.5),
+            0.6,
+        );
+        assert!((t.unwrap() as f64 * 1e-9 - 5.0).abs() < 0.02, "{t:?}");
+        // Within 7.5–8.8 s the sine only rises; a wiggle smaller than the prominence is none.
+        assert!(
+            turning_point(
+                &win,
+                &s,
+                ExtremumKind::Max,
+                [ns(7.5), ns(8.8)],
+                ns(8.0),
+                0.6
+            )
+            .is_none()
+        );
+        assert!(
+            turning_point(
+                &win,
+                &s,
+                ExtremumKind::Max,
+                [ns(0.0), ns(20.0)],
+                ns(9.0),
+                2.5
+            )
+            .is_none()
+        );
     }
 }

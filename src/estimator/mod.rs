@@ -539,8 +539,14 @@ impl Estimator {
 
     fn build(&mut self, now: u64) {
         self.refresh_ensemble(now);
-        if let Some(shape) = &self.shape {
-            self.calib.resolve(now, &self.window, shape);
+        if let (Some(shape), Some(batch)) = (&self.shape, &self.batch) {
+            let ex = &batch.extrema;
+            let v = &ex.value[..ex.n];
+            let ptp = v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                - v.iter().copied().fold(f64::INFINITY, f64::min);
+            if ptp > 0.0 {
+                self.calib.resolve(now, &self.window, shape, ptp);
+            }
         }
         let e = &mut self.estimate;
         e.t_ns = now;

@@ -36,6 +36,10 @@ pub const PROMINENCE: f64 = 0.3;
 /// Data before the first prediction, s; mean time between predictions, s.
 const WARMUP_S: f64 = 60.0;
 const PREDICT_EVERY_S: f64 = 1.0;
+/// Predictions stop this long before the last truth extremum: after it the zig-zag cannot
+/// confirm the trace's final turning points, and a prediction there would be judged against
+/// the extremum before them (seconds of error that no predictor could avoid).
+const TRUTH_MARGIN_S: f64 = 10.0;
 
 /// One recorded trace: times (s) and poses (m, rad).
 #[derive(Debug, Clone, PartialEq)]
@@ -224,10 +228,11 @@ pub fn run_trace(
     let (mut bt, mut bp, mut lt, mut lp) = (vec![], vec![], vec![], vec![]);
     let (mut predictions, mut locked) = (0u32, 0u32);
     let mut next = t0 + WARMUP_S;
+    let last_truth = truth.last().map_or(f64::NEG_INFINITY, |e| e.0);
     let mut recent = Vec::new();
     for (i, o) in obs.iter().enumerate() {
         let t = o.t_ns as f64 * 1e-9;
-        if t >= next {
+        if t >= next && next + TRUTH_MARGIN_S <= last_truth {
             let now = (next * 1e9) as u64;
             predictions += 1;
             let e = *est.update(now);
