@@ -367,15 +367,16 @@ mod tests {
 
     #[test]
     fn on_a_patient_trace_the_predictor_beats_the_baselines() {
-        // Measured (bench estimator --traces, seed 1): timing 0.382 s vs 0.570 fixed, 0.387
-        // local; position 1.94 mm vs 3.56 fixed, 2.05 local (0.95×); σ ratio 0.72.
+        // Measured (bench estimator --traces, seed 1): timing 0.213 s vs 0.503 fixed, 0.229
+        // local; position 1.87 mm vs 3.38 fixed, 1.90 local (0.98×); σ ratio 1.29 (the
+        // live-calibrated σ; 1.24 without the calibration).
         let r = replay("sabr-high-motion", 1);
         assert!(r.locked_fraction > 0.8, "{r:?}");
         assert!(r.timing_rmse_s < 0.8 * r.fixed_timing_rmse_s, "{r:?}");
         assert!(r.timing_rmse_s < 1.05 * r.local_timing_rmse_s, "{r:?}");
         assert!(r.position_rmse_m < 0.6 * r.fixed_position_rmse_m, "{r:?}");
         assert!(r.position_rmse_m < 1.0 * r.local_position_rmse_m, "{r:?}");
-        assert!(r.sigma_ratio > 0.6 && r.sigma_ratio < 1.4, "{r:?}");
+        assert!(r.sigma_ratio > 0.7 && r.sigma_ratio < 1.4, "{r:?}");
     }
 
     /// RMS over the reports of one field (each report's own RMS error).
