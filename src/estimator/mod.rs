@@ -4,7 +4,8 @@
 //! Owns: the sliding window ([`window`]), the cold-start periodogram ([`periodogram`]), the
 //! joint variable-projection fit with Huber IRLS ([`fit`]), the target point and its dominant
 //! direction in metres ([`target`]), the phase tracker ([`tracker`]), the ensemble predictor
-//! for quasi-periodic motion ([`ensemble`]), the motion model and extremum prediction
+//! for quasi-periodic motion ([`ensemble`]) and the live calibration of its σ on its own
+//! confirmed predictions ([`calibration`]), the motion model and extremum prediction
 //! ([`model`]), the output snapshot ([`estimate`]), the Cramér–Rao bounds ([`crb`]), the
 //! seeded Monte-Carlo benchmarks ([`montecarlo`]) and the replay of recorded traces
 //! ([`traces`]);
