@@ -7,8 +7,10 @@
 pub mod can;
 pub mod cli;
 pub mod config;
+pub mod counters;
 pub mod dvrk;
 pub mod estimator;
+pub mod experiments;
 pub mod kinematics;
 pub mod motion;
 pub mod record;

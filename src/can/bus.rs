@@ -5,11 +5,12 @@
 //! (`CanRx::recv`) belongs to the off-RT master / monitor thread. `open` builds a
 //! backend from the configuration; a [`SharedClock`] is the injected monotonic time source.
 
-use crate::can::config::{Backend, CanConfig};
+use crate::can::config::{Backend, CanConfig, SimDrivesConfig};
 use crate::can::frame::CanFrame;
+use crate::counters::Counter;
 use crate::rt::clock::{MonotonicClock, SharedClock};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 
@@ -88,21 +89,22 @@ pub enum RxError {
     },
 }
 
-/// Counters of everything sent, received and dropped; shared by both halves.
+/// Counters of everything sent, received and dropped, and the bus-off flag; shared by both
+/// halves (a [`crate::counters`] set by hand, for the flag its snapshot carries).
 #[derive(Debug, Default)]
 pub struct BusStats {
-    pub tx_frames: AtomicU64,
-    pub tx_queue_full: AtomicU64,
-    pub tx_bus_off: AtomicU64,
-    pub tx_errors: AtomicU64,
-    pub rx_frames: AtomicU64,
+    pub tx_frames: Counter,
+    pub tx_queue_full: Counter,
+    pub tx_bus_off: Counter,
+    pub tx_errors: Counter,
+    pub rx_frames: Counter,
     /// Lines/frames from the peer that could not be decoded.
-    pub rx_malformed: AtomicU64,
+    pub rx_malformed: Counter,
     /// Received frames dropped because the monitor did not keep up.
-    pub rx_dropped: AtomicU64,
-    pub bus_errors: AtomicU64,
+    pub rx_dropped: Counter,
+    pub bus_errors: Counter,
     /// slcan BEL (error) replies from the adapter.
-    pub adapter_nacks: AtomicU64,
+    pub adapter_nacks: Counter,
     /// Set while the controller is bus-off; `try_send` then refuses with `BusOff`.
     pub bus_off: AtomicBool,
 }
@@ -124,17 +126,16 @@ pub struct BusStatsSnapshot {
 
 impl BusStats {
     pub fn snapshot(&self) -> BusStatsSnapshot {
-        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
         BusStatsSnapshot {
-            tx_frames: l(&self.tx_frames),
-            tx_queue_full: l(&self.tx_queue_full),
-            tx_bus_off: l(&self.tx_bus_off),
-            tx_errors: l(&self.tx_errors),
-            rx_frames: l(&self.rx_frames),
-            rx_malformed: l(&self.rx_malformed),
-            rx_dropped: l(&self.rx_dropped),
-            bus_errors: l(&self.bus_errors),
-            adapter_nacks: l(&self.adapter_nacks),
+            tx_frames: self.tx_frames.get(),
+            tx_queue_full: self.tx_queue_full.get(),
+            tx_bus_off: self.tx_bus_off.get(),
+            tx_errors: self.tx_errors.get(),
+            rx_frames: self.rx_frames.get(),
+            rx_malformed: self.rx_malformed.get(),
+            rx_dropped: self.rx_dropped.get(),
+            bus_errors: self.bus_errors.get(),
+            adapter_nacks: self.adapter_nacks.get(),
             bus_off: self.bus_off.load(Ordering::Acquire),
         }
     }
@@ -147,13 +148,13 @@ impl BusStats {
             Err(TxError::BusOff) => &self.tx_bus_off,
             Err(TxError::Closed | TxError::Io(_)) => &self.tx_errors,
         };
-        c.fetch_add(1, Ordering::Relaxed);
+        c.incr();
         r
     }
 
     /// Records a controller condition (bus-off latches until `Restarted`).
     pub fn note_bus_error(&self, e: BusError) {
-        self.bus_errors.fetch_add(1, Ordering::Relaxed);
+        self.bus_errors.incr();
         match e {
             BusError::BusOff => self.bus_off.store(true, Ordering::Release),
             BusError::Restarted => self.bus_off.store(false, Ordering::Release),
@@ -212,10 +213,14 @@ pub enum OpenError {
 }
 
 /// Opens the configured backend (`sim` builds the six simulated drives from the
-/// canopen-csp node ids).
-pub fn open(cfg: &CanConfig, clock: SharedClock) -> Result<Bus, OpenError> {
+/// canopen-csp node ids and `drives`, the simulator's `[drives]`, read only then).
+pub fn open(
+    cfg: &CanConfig,
+    drives: &SimDrivesConfig,
+    clock: SharedClock,
+) -> Result<Bus, OpenError> {
     match &cfg.backend {
-        Backend::Sim => Ok(crate::can::sim::open(&cfg.canopen_csp, &cfg.sim, clock)),
+        Backend::Sim => Ok(crate::can::sim::open(&cfg.canopen_csp, drives, clock)),
         Backend::Slcan { path } => crate::can::slcan::open(path, cfg.bitrate_bps, clock),
         Backend::SocketCan { iface } => crate::can::socketcan::open(iface, clock),
     }
@@ -277,7 +282,7 @@ mod tests {
             backend: "socketcan:can0".parse().unwrap(),
             ..Default::default()
         };
-        match open(&cfg, monotonic_clock()) {
+        match open(&cfg, &SimDrivesConfig::default(), monotonic_clock()) {
             Err(e @ OpenError::SocketCanUnavailable { .. }) => {
                 let m = e.to_string();
                 assert!(

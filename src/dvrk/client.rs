@@ -6,7 +6,9 @@
 //! receive thread reads the socket, stamps each datagram with the injected clock, runs it
 //! through the core (source pinning, completion rule, pose checks, latched faults), publishes
 //! the latest [`ArmState`] through a lock-free cell and pushes each [`CompletionEvent`] into a
-//! fixed-capacity SPSC ring (full: counted, never waited on); it prints the arm's warnings.
+//! fixed-capacity SPSC ring (full: counted, never waited on), and each of the arm's warnings
+//! into another (full: dropped; `arm_warnings` counts them all) for the shell to print
+//! ([`ArmClient::take_warnings`]): the client prints nothing itself.
 //! [`ArmClient::send`] (called from the release thread) checks the arm state, encodes into a
 //! fixed buffer and sends once with `MSG_DONTWAIT` on the same socket, to the configured or
 //! pinned streamer address only: no allocation, no lock, no blocking. The command in flight
@@ -15,13 +17,13 @@
 
 use super::codec::{MAX_DATAGRAM, encode_command};
 use super::config::DvrkConfig;
-use super::error::{ArmError, StartError};
+use super::error::{ArmError, ArmText, StartError};
 use super::link::{
     ARM_STATE_WORDS, ArmState, CompletionEvent, Handled, LinkChecks, LinkCore, LinkCounters,
     SENT_WORDS, Sent, SentUpdate, SharedLinkCounters, health,
 };
 use super::message::{ArmPose, Command, CommandKind};
-use super::snapshot::shared_counters;
+use crate::counters::{Counter, counters};
 use crate::rt::clock::s_to_ns;
 use crate::seqlock::{SeqReader, SeqWriter, seqlock};
 use nix::sys::socket::{MsgFlags, SockaddrStorage, sendto};
@@ -31,9 +33,13 @@ use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
+
+/// How many of the arm's warnings wait for the shell; more are dropped (and counted in
+/// `arm_warnings` with the others).
+const WARNING_CAPACITY: usize = 16;
 
 /// A cloneable, lock-free view of the latest arm state (for monitor or task threads).
 #[derive(Debug, Clone)]
@@ -54,7 +60,7 @@ impl StateReader {
     }
 }
 
-shared_counters! {
+counters! {
     /// The send path's counters (owned by the release thread, published after each send).
     SendCounters, SharedSendCounters;
     /// Datagrams sent.
@@ -75,24 +81,24 @@ pub struct CounterReader {
     send: Arc<SharedSendCounters>,
     streamer: SocketAddr,
     learned_port: Arc<AtomicU32>,
-    polls: Arc<AtomicU64>,
+    polls: Arc<Counter>,
 }
 
 impl CounterReader {
     /// Iterations of the receive thread so far: its progress, for the supervisor's
     /// heartbeat (it iterates at least every `dvrk.poll_interval_ms`).
     pub fn polls(&self) -> u64 {
-        self.polls.load(Ordering::Relaxed)
+        self.polls.get()
     }
 
     /// The receive side's counters.
     pub fn link(&self) -> LinkCounters {
-        self.link.load()
+        self.link.snapshot()
     }
 
     /// The send side's counters.
     pub fn send(&self) -> SendCounters {
-        self.send.load()
+        self.send.snapshot()
     }
 
     /// Where commands go (see [`ArmClient::peer`]).
@@ -117,8 +123,9 @@ pub struct ArmClient {
     sent: SeqWriter<[u64; SENT_WORDS]>,
     state: StateReader,
     completions: HeapCons<CompletionEvent>,
+    warnings: HeapCons<ArmText>,
     counters: Arc<SharedLinkCounters>,
-    polls: Arc<AtomicU64>,
+    polls: Arc<Counter>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     local_addr: SocketAddr,
@@ -174,10 +181,11 @@ impl ArmClient {
         let (sent_w, sent_r) = seqlock([0u64; SENT_WORDS]);
         let (mut prod, completions) =
             HeapRb::<CompletionEvent>::new(cfg.completion_capacity).split();
+        let (mut warning_tx, warning_rx) = HeapRb::<ArmText>::new(WARNING_CAPACITY).split();
         let counters = Arc::new(SharedLinkCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
         let learned_port = Arc::new(AtomicU32::new(0));
-        let polls = Arc::new(AtomicU64::new(0));
+        let polls = Arc::new(Counter::new());
         let (stop_t, counters_t, port_t, polls_t) = (
             Arc::clone(&stop),
             Arc::clone(&counters),
@@ -217,7 +225,7 @@ impl ArmClient {
                                 if core.counters().arm_warnings != warnings
                                     && let Some(w) = core.last_warning()
                                 {
-                                    eprintln!("dVRK arm warning: {w}");
+                                    let _ = warning_tx.try_push(w);
                                 }
                                 state_w.write(core.state().to_words());
                                 if let Some(ev) = ev {
@@ -241,7 +249,7 @@ impl ArmClient {
                         deliver(&mut core, ev);
                     }
                     counters_t.publish(core.counters());
-                    polls_t.fetch_add(1, Ordering::Relaxed);
+                    polls_t.incr();
                 }
                 counters_t.publish(core.counters());
             })
@@ -256,6 +264,7 @@ impl ArmClient {
             sent: sent_w,
             state: StateReader { words: state_r },
             completions,
+            warnings: warning_rx,
             counters,
             polls,
             stop,
@@ -405,6 +414,12 @@ impl ArmClient {
         std::mem::replace(&mut self.completions, HeapRb::new(1).split().1)
     }
 
+    /// Hands the arm's warnings (each `warning` event's text, in order) to another owner:
+    /// the shell, which prints them on its console. Afterwards this client keeps none.
+    pub fn take_warnings(&mut self) -> HeapCons<ArmText> {
+        std::mem::replace(&mut self.warnings, HeapRb::new(1).split().1)
+    }
+
     /// The latest arm state (default, i.e. never received, if the read lost every race).
     pub fn state(&self) -> ArmState {
         self.state.read().unwrap_or_default()
@@ -441,7 +456,7 @@ impl ArmClient {
 
     /// The receive side's counters, lock-free.
     pub fn counters(&self) -> LinkCounters {
-        self.counters.load()
+        self.counters.snapshot()
     }
 
     /// The send side's counters.
@@ -457,7 +472,7 @@ impl ArmClient {
                 thread: "dvrk-client-rx",
             })?;
         }
-        Ok(self.counters.load())
+        Ok(self.counters.snapshot())
     }
 }
 

@@ -9,7 +9,7 @@
 //! that pose and its observations reach an [`Estimator`] at their arrival time (capture +
 //! latency), which is updated at each arrival and, without data, every
 //! `missing_timeout_s / 4`, as the estimator service does. The arm is a [`SimArmModel`] whose
-//! reports (periodic at `dvrk.sim.rate_hz`, and at every transition, as the UDP shell sends
+//! reports (periodic at the simulator's `arm.rate_hz`, and at every transition, as the UDP shell sends
 //! them) are encoded and fed to the client's own receive core ([`LinkCore`]), which keeps the
 //! arm state and turns busy → idle transitions into completions. The [`ReleaseLoop`] runs on a
 //! [`SimClock`] with an in-process [`ArmPort`] that forwards each command to the model at the
@@ -47,7 +47,7 @@ use crate::dvrk::link::{LinkCore, Sent, SentUpdate, health};
 use crate::dvrk::sim_model::Transition;
 use crate::dvrk::{
     ArmError, ArmPose, Command, CommandFailure, CommandKind, CompletionEvent, EncodeError,
-    MAX_DATAGRAM, SimArmModel,
+    MAX_DATAGRAM, SimArmConfig, SimArmModel,
 };
 use crate::estimator::{Estimate, Estimator, PushError};
 use crate::kinematics::Pose;
@@ -62,8 +62,9 @@ use crate::session::measured::PoseBasis;
 use crate::session::outcome::TrialResult;
 use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Supervisor};
 use crate::session::task::{Stopped, Task};
-use crate::sim::camera::CameraModel;
+use crate::sim::camera::{CameraConfig, CameraModel};
 use crate::sim::platform::SimPlatform;
+use crate::sim::settings::SimSettings;
 use crate::sync::{
     ArmCommand, ArmPort, ArmSendError, Inbox, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
     Scheduler, SyncEvent,
@@ -117,6 +118,33 @@ pub struct TrialSpec {
 /// Mixes the trial seed into a configured seed (trial seed 0 keeps the configured one).
 fn mix(config_seed: u64, trial_seed: u64) -> u64 {
     config_seed ^ trial_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// The simulator's settings as one trial uses them, read in this one place ([`trial_sim`]):
+/// the simulated arm, the camera model and the grasp model's seed, each seed mixed with the
+/// trial's.
+struct TrialSim {
+    arm: SimArmConfig,
+    camera: CameraConfig,
+    grasp_seed: u64,
+}
+
+/// The simulator's settings `sim` for the trial seed `seed`, checked.
+fn trial_sim(sim: &SimSettings, seed: u64) -> Result<TrialSim, SimError> {
+    let mut arm = sim.arm.clone();
+    arm.seed = mix(arm.seed, seed);
+    arm.validate()
+        .map_err(|(k, r)| SimError::config(&format!("arm.{k}"), r))?;
+    let mut camera = sim.camera.clone();
+    camera.seed = mix(camera.seed, seed);
+    camera
+        .validate()
+        .map_err(|(k, r)| SimError::config(&format!("camera.{k}"), r))?;
+    Ok(TrialSim {
+        arm,
+        camera,
+        grasp_seed: mix(sim.grasp.seed, seed),
+    })
 }
 
 /// The simulated arm with the client's receive core listening to it.
@@ -393,14 +421,19 @@ impl Vision<'_> {
     }
 }
 
-/// Runs one trial of `cfg` on simulated time.
-pub fn run_trial(cfg: &FirmwareConfig, spec: &TrialSpec) -> Result<TrialResult, SimError> {
-    run_trial_recorded(cfg, spec, None, Channels::All).map(|(r, _)| r)
+/// Runs one trial of the box `cfg` on simulated time, its parts simulated by `sim`.
+pub fn run_trial(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    spec: &TrialSpec,
+) -> Result<TrialResult, SimError> {
+    run_trial_recorded(cfg, sim, spec, None, Channels::All).map(|(r, _)| r)
 }
 
 /// [`run_trial`], recorded to `record` (MCAP) when given, with `channels`.
 pub fn run_trial_recorded(
     cfg: &FirmwareConfig,
+    sim: &SimSettings,
     spec: &TrialSpec,
     record: Option<&Path>,
     channels: Channels,
@@ -413,17 +446,18 @@ pub fn run_trial_recorded(
     } = *spec;
     // The platform: the commanded motion through the controller, CANopen master and drives.
     let platform = RefCell::new(
-        SimPlatform::new(cfg, START_NS).map_err(|e| SimError::Platform(e.to_string()))?,
+        SimPlatform::new(cfg, &sim.drives, START_NS)
+            .map_err(|e| SimError::Platform(e.to_string()))?,
     );
     let pose_at = |t_ns: u64| platform.borrow_mut().pose_at(t_ns);
     let clock = SimClock::starting_at(START_NS);
 
+    let TrialSim {
+        arm: arm_cfg,
+        camera: camera_cfg,
+        grasp_seed,
+    } = trial_sim(sim, seed)?;
     // The arm and the client's receive core.
-    let mut arm_cfg = cfg.dvrk.sim.clone();
-    arm_cfg.seed = mix(arm_cfg.seed, seed);
-    arm_cfg
-        .validate()
-        .map_err(|(k, r)| SimError::config(&format!("dvrk.sim.{k}"), r))?;
     let src = cfg
         .dvrk
         .streamer_addr()
@@ -459,11 +493,6 @@ pub fn run_trial_recorded(
     };
 
     // The camera and the estimator.
-    let mut camera_cfg = cfg.camera.clone();
-    camera_cfg.seed = mix(camera_cfg.seed, seed);
-    camera_cfg
-        .validate()
-        .map_err(|(k, r)| SimError::config(&format!("camera.{k}"), r))?;
     let latest = Cell::new(None);
     let mut camera = CameraModel::new(&camera_cfg);
     let latency_ns = camera.latency_ns();
@@ -490,7 +519,8 @@ pub fn run_trial_recorded(
         spec.task,
         mode,
         &cfg.tasks,
-        mix(cfg.tasks.debridement.grasp.seed, seed),
+        &sim.grasp,
+        grasp_seed,
         START_NS,
         (START_NS, time_limit_s),
     );

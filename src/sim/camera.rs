@@ -6,13 +6,14 @@
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 
+use crate::counters::Counter;
 use crate::estimator::montecarlo::gaussian;
 use crate::kinematics::Pose;
 use crate::rt::clock::{Clock, s_to_ns};
@@ -20,12 +21,10 @@ use crate::vision::datagram::encode;
 use crate::vision::registration::Registration;
 use crate::vision::{ALL_AXES_VALID, Observation};
 
-/// The `[camera]` section.
+/// The simulated camera: the simulator's `[camera]` (it runs when `vision.backend = "sim"`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
-    /// Run the simulated camera (the embedded default); false on a box with a real tracker.
-    pub simulated: bool,
     pub fps: f64,
     /// Standard deviation of the position noise per axis.
     pub noise_m: f64,
@@ -42,7 +41,8 @@ pub struct CameraConfig {
     /// base frame: x, y, z m; roll, pitch, yaw rad; default zero): a registration error.
     pub mount_error: [f64; 6],
     /// Where the camera is mounted: the registration moved by `mount_error` (set from the
-    /// config's `[registration]`, not a `[camera]` key; identity without one).
+    /// firmware config's `[registration]` when the settings load, not a `[camera]` key;
+    /// identity without one).
     #[serde(skip)]
     pub mount: Registration,
 }
@@ -50,7 +50,6 @@ pub struct CameraConfig {
 impl Default for CameraConfig {
     fn default() -> Self {
         CameraConfig {
-            simulated: true,
             fps: 15.0,
             noise_m: 0.001,
             noise_rad: 0.005,
@@ -185,7 +184,7 @@ impl CameraModel {
 /// The running camera thread.
 pub struct CameraThread {
     stop: Arc<AtomicBool>,
-    sent: Arc<AtomicU64>,
+    sent: Arc<Counter>,
     handle: JoinHandle<std::io::Result<()>>,
 }
 
@@ -201,7 +200,7 @@ impl CameraThread {
         self.handle
             .join()
             .map_err(|_| std::io::Error::other("camera thread panicked"))??;
-        Ok(self.sent.load(Ordering::Relaxed))
+        Ok(self.sent.get())
     }
 }
 
@@ -226,7 +225,7 @@ where
     socket.connect(dest)?;
     let mut model = CameraModel::new(cfg);
     let stop = Arc::new(AtomicBool::new(false));
-    let sent = Arc::new(AtomicU64::new(0));
+    let sent = Arc::new(Counter::new());
     let (stop_flag, sent_count) = (stop.clone(), sent.clone());
     let handle = std::thread::Builder::new()
         .name("sim-camera".into())
@@ -245,7 +244,7 @@ where
                 clock.sleep_until(frame.capture_ns + latency);
                 // Loopback UDP to a listening ingest: a refused send means it has stopped.
                 if socket.send(&encode(&obs)).is_ok() {
-                    sent_count.fetch_add(1, Ordering::Relaxed);
+                    sent_count.incr();
                 }
             }
             Ok(())
