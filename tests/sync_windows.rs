@@ -83,7 +83,8 @@ impl MotionForecast for Breath {
     }
 }
 
-/// The defaults (2 mm action tolerance), with a 0.2 s jaw and a 0.5 s move prior.
+/// The defaults (2 mm action tolerance, 3 mm window tolerance), with a 0.2 s jaw and a 0.5 s
+/// move prior.
 fn sched() -> Scheduler {
     let cfg = SyncConfig {
         mode: Mode::Intermittent,
@@ -143,9 +144,10 @@ fn uncertain(events: &[SyncEvent]) -> Vec<u64> {
 
 #[test]
 fn the_window_with_the_lower_expected_error_is_chosen() {
-    // A sine: the max at 5 s predicted with σ = 0.5 s (the point moves 2.9 mm from the
-    // extremum within 1σ), the min at 7 s with σ = 0.1 s (0.1 mm).
-    let vague_first = Breath::new(4 * S, false, &[(5.0, 0.5), (7.0, 0.1)]);
+    // A sine: the max at 5 s predicted with σ = 0.6 s (the point moves 4.1 mm from the
+    // extremum within 1σ, beyond the 3 mm window tolerance), the min at 7 s with σ = 0.1 s
+    // (0.1 mm).
+    let vague_first = Breath::new(4 * S, false, &[(5.0, 0.6), (7.0, 0.1)]);
     let (e, goal, events) = first_move(vague_first, 4 * S);
     assert_eq!(e, 7 * S, "{events:?}");
     assert_eq!(uncertain(&events), vec![5 * S]);

@@ -151,6 +151,10 @@ pub struct SyncConfig {
     /// within this of the goal at the moment the jaw has closed (the cut), wherever that
     /// falls in the estimator's window; a move may arrive as late as this allows. m.
     pub action_tolerance_m: f64,
+    /// Intermittent: a window is passed over (deferred as uncertain) while the tissue point's
+    /// predicted motion within one σ of its extremum's time exceeds this, until the step has
+    /// waited `observed_after_s`. m.
+    pub window_tolerance_m: f64,
     /// The arm's workspace box in its base frame, m: every goal sent (`move_cp`, `servo_cp`)
     /// must lie inside it, or the task stops before it is sent.
     pub workspace_min_m: [f64; 3],
@@ -192,6 +196,7 @@ impl Default for SyncConfig {
             slow_speed_m_per_s: 0.003,
             observed_tolerance_m: 0.0015,
             action_tolerance_m: 0.002,
+            window_tolerance_m: 0.003,
             workspace_min_m: [-0.1, -0.1, -0.22],
             workspace_max_m: [0.1, 0.1, -0.04],
             max_correction_m: 0.05,
@@ -384,6 +389,7 @@ impl SyncConfig {
             10.0,
         )?;
         within("action_tolerance_m", self.action_tolerance_m, 1e-5, 0.1)?;
+        within("window_tolerance_m", self.window_tolerance_m, 1e-5, 0.1)?;
         within("max_correction_m", self.max_correction_m, 0.0, 1.0)?;
         within("touchup_max_m", self.touchup_max_m, 0.0, 0.02)?;
         let corners = self.workspace_min_m.iter().zip(&self.workspace_max_m);
@@ -450,6 +456,11 @@ mod tests {
             ..SyncConfig::default()
         };
         assert_eq!(bad.validate().unwrap_err().0, "max_correction_m");
+        let bad = SyncConfig {
+            window_tolerance_m: 0.0,
+            ..SyncConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "window_tolerance_m");
     }
 
     #[test]

@@ -140,7 +140,7 @@ pub enum DeferReason {
     /// ended.
     GateHeld,
     /// The window's expected error (how far the predicted target moves from its extremum
-    /// position over the extremum time's uncertainty) exceeded `action_tolerance_m`.
+    /// position over the extremum time's uncertainty) exceeded `window_tolerance_m`.
     Uncertain,
 }
 
@@ -485,6 +485,7 @@ pub struct Scheduler {
     servo_speed: f64,
     servo_accel: f64,
     action_tolerance_m: f64,
+    window_tolerance_m: f64,
     workspace: [[f64; 3]; 2],
     max_correction_m: f64,
     touchup_max_m: f64,
@@ -690,6 +691,7 @@ impl Scheduler {
             servo_speed: cfg.servo_speed_m_per_s,
             servo_accel: cfg.servo_acceleration_m_per_s2,
             action_tolerance_m: cfg.action_tolerance_m,
+            window_tolerance_m: cfg.window_tolerance_m,
             workspace: [cfg.workspace_min_m, cfg.workspace_max_m],
             max_correction_m: cfg.max_correction_m,
             touchup_max_m: cfg.touchup_max_m,
@@ -1770,7 +1772,7 @@ impl Scheduler {
             // shape (a sharp peak, a vague forecast) is passed over for a later one, until
             // the step has waited `observed_after_s`.
             if now_ns.saturating_sub(a.loaded_ns) < self.observed_after_ns
-                && self.expected_error_m(f, &a.goal, &e) > self.action_tolerance_m
+                && self.expected_error_m(f, &a.goal, &e) > self.window_tolerance_m
             {
                 self.defer(DeferReason::Uncertain, Some(&e), now_ns, events);
                 continue;
