@@ -4,7 +4,8 @@
 //! Owns: the sliding window ([`window`]), the cold-start periodogram ([`periodogram`]), the
 //! joint variable-projection fit with Huber IRLS ([`fit`]), the target point and its dominant
 //! direction in metres ([`target`]), the phase tracker ([`tracker`]), the ensemble predictor
-//! for quasi-periodic motion ([`ensemble`]), the motion model and extremum prediction
+//! for quasi-periodic motion ([`ensemble`]) and the live calibration of its σ on its own
+//! confirmed predictions ([`calibration`]), the motion model and extremum prediction
 //! ([`model`]), the output snapshot ([`estimate`]), the Cramér–Rao bounds ([`crb`]), the
 //! seeded Monte-Carlo benchmarks ([`montecarlo`]) and the replay of recorded traces
 //! ([`traces`]);
@@ -24,6 +25,7 @@
 // written; iterator chains would hide them. `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+mod calibration;
 pub mod config;
 pub mod crb;
 mod ensemble;
@@ -113,6 +115,7 @@ pub struct Estimator {
     shape: Option<ensemble::Shape>,
     ensemble: Option<ensemble::Ensemble>,
     sums: ensemble::Sums,
+    calib: calibration::Calibration,
     batch_nis: f64,
     last_t_ns: Option<u64>,
     last_seen_ns: Option<u64>,
@@ -159,6 +162,7 @@ impl Estimator {
             use_tracker: false,
             shape: None,
             ensemble: None,
+            calib: calibration::Calibration::NEW,
             batch_nis: 1.0,
             last_t_ns: None,
             last_seen_ns: None,
@@ -536,6 +540,15 @@ impl Estimator {
 
     fn build(&mut self, now: u64) {
         self.refresh_ensemble(now);
+        if let (Some(shape), Some(batch)) = (&self.shape, &self.batch) {
+            let ex = &batch.extrema;
+            let v = &ex.value[..ex.n];
+            let ptp = v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                - v.iter().copied().fold(f64::INFINITY, f64::min);
+            if ptp > 0.0 {
+                self.calib.resolve(now, &self.window, shape, ptp);
+            }
+        }
         let e = &mut self.estimate;
         e.t_ns = now;
         e.samples = self.window.len();
@@ -677,6 +690,17 @@ impl Estimator {
         } else {
             LockState::Lost
         };
+        // The ensemble's σ, scaled by how its published predictions have fared (the
+        // history keeps the unscaled σ, so the scale never feeds on itself).
+        if ens.is_some() {
+            if e.state == LockState::Locked {
+                self.calib.record(now, &e.extrema[0], period);
+            }
+            let k = self.calib.scale();
+            for x in &mut e.extrema[..e.extrema_len] {
+                x.t_std_s *= k;
+            }
+        }
     }
 }
 
