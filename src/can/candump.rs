@@ -103,7 +103,7 @@ pub fn parse_line(line: &str, line_no: usize) -> Result<Entry, CandumpError> {
         };
         CanFrame::remote_frame(raw, ext, dlc)
     } else {
-        if data.len() % 2 != 0 || data.len() > 16 {
+        if !data.is_ascii() || data.len() % 2 != 0 || data.len() > 16 {
             return Err(bad("data must be 0..8 hex byte pairs"));
         }
         let mut d = [0u8; 8];
@@ -303,6 +303,9 @@ mod tests {
                 "id must have 3 (standard) or 8 (extended) hex digits",
             ),
             ("(1.0) can0 123#0", "data must be 0..8 hex byte pairs"),
+            // Even in bytes, but not pairs of characters: refused, not sliced mid-character.
+            ("(1.0) can0 123#0é0", "data must be 0..8 hex byte pairs"),
+            ("(1.0) can0 1é#00", "id is not hex"),
             ("(1.0) can0 123#ZZ", "data is not hex"),
             ("(1.0) can0 800#", "id or length out of range"),
             ("(x.0) can0 123#", "timestamp seconds are not a number"),

@@ -411,3 +411,115 @@ impl LinkTap for PlatformTap {
         });
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::mpsc;
+    use std::time::Duration;
+
+    /// How long a producer may take to put its items before the test calls it blocked (a
+    /// hang detector, not a speed bound: the puts take microseconds).
+    const BLOCKED: Duration = Duration::from_secs(60);
+
+    /// Runs `produce` on its own thread with nobody consuming, and fails if it does not
+    /// return: a full tap must drop, not wait for the recorder.
+    fn returns_without_a_consumer<R: Send + 'static>(
+        produce: impl FnOnce() -> R + Send + 'static,
+    ) -> R {
+        let (done, finished) = mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = done.send(produce());
+        });
+        finished
+            .recv_timeout(BLOCKED)
+            .expect("a full tap blocked its producer")
+    }
+
+    #[test]
+    fn a_full_tap_keeps_the_first_items_and_counts_the_rest_dropped() {
+        let (mut tap, mut out) = tap::<u32>(4);
+        let tap = returns_without_a_consumer(move || {
+            for i in 0..10 {
+                tap.put(i);
+            }
+            tap
+        });
+        assert_eq!(out.dropped(), 6);
+        let kept: Vec<u32> = std::iter::from_fn(|| out.pop()).collect();
+        assert_eq!(kept, [0, 1, 2, 3]);
+        // Room again: the next item is kept, and the count stays.
+        let mut tap = tap;
+        tap.put(10);
+        assert_eq!(out.pop(), Some(10));
+        assert_eq!(out.dropped(), 6);
+    }
+
+    #[test]
+    fn a_full_release_ring_drops_and_counts_the_latest_calls_in_order() {
+        let ring = ReleaseRing::new(3);
+        let tap = ReleaseTap::of(&ring);
+        returns_without_a_consumer(move || {
+            for t_ns in 0..5 {
+                tap.put(ReleaseCall::Sleep(t_ns));
+            }
+        });
+        assert_eq!(ring.dropped(), 2);
+        let kept: Vec<ReleaseCall> = std::iter::from_fn(|| ring.pop()).collect();
+        assert_eq!(
+            kept,
+            [0, 1, 2].map(ReleaseCall::Sleep),
+            "the calls kept are the first, in the order made"
+        );
+    }
+
+    #[test]
+    fn a_full_platform_tap_counts_each_dropped_item_on_its_own_channel() {
+        let drops = Arc::new(PlatformDrops::default());
+        let (mut tap, mut out) = platform_tap(2, &drops);
+        let setpoints = PlatformItem::Setpoints {
+            t_ns: 0,
+            position: [0.0; 6],
+            targets: None,
+        };
+        let feedback = PlatformItem::Feedback {
+            t_ns: 0,
+            drive: 1,
+            statusword: 0x0237,
+            position_counts: 0,
+        };
+        let fault = PlatformItem::Fault {
+            t_ns: 0,
+            kind: FaultKind::Emcy,
+            node: Some(1),
+            code: None,
+        };
+        let mut tap = returns_without_a_consumer(move || {
+            tap.put(setpoints); // kept
+            tap.put(setpoints); // kept: the ring is full from here
+            tap.put(setpoints);
+            tap.put(feedback);
+            tap.put(feedback);
+            tap.put(fault);
+            tap
+        });
+        let counts = drops.snapshot();
+        assert_eq!(
+            (
+                counts.setpoints,
+                counts.frames,
+                counts.feedback,
+                counts.faults
+            ),
+            (1, 0, 2, 1)
+        );
+        assert!(out.try_pop().is_some() && out.try_pop().is_some());
+        assert!(out.try_pop().is_none());
+        tap.put(fault);
+        assert!(
+            out.try_pop().is_some(),
+            "room again after the recorder read"
+        );
+        assert_eq!(drops.snapshot().faults, 1);
+    }
+}
