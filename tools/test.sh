@@ -6,7 +6,8 @@
 # and the dVRK streamer stand-in tests (tests/dvrk_standin.rs) run tools/hil/dvrk_streamer.py
 # (stdlib only), so this script first makes (once) a venv with the pinned packages at
 # target/hil-venv and passes its interpreter on as INTERSYNC_HIL_PYTHON. Arguments go to
-# `cargo test --all-targets`.
+# `cargo test --all-targets`; without arguments the seqlock's loom model test runs after
+# it, in its own cfg and target directory (target/loom).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -34,4 +35,8 @@ fi
 
 INTERSYNC_HIL_PYTHON="$(cd "$venv" && pwd)/bin/python"
 export INTERSYNC_HIL_PYTHON
-exec cargo test --all-targets "$@"
+cargo test --all-targets "$@"
+if [[ $# -eq 0 ]]; then
+  RUSTFLAGS="--cfg loom" CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}/loom" \
+    cargo test --lib seqlock::loom_model
+fi
