@@ -14,6 +14,8 @@
 //! `task` the tasks' steps and scores.
 
 pub mod adapters;
+pub mod assembly;
+pub mod component;
 pub mod error;
 pub mod measured;
 pub mod outcome;

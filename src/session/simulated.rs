@@ -18,12 +18,16 @@
 //! `intersync run`), the task's steps and the arm's measured pose as the receive core took it
 //! (full mode learns its servo delay from it).
 //!
-//! Time: the release loop owns the clock. Each [`ReleaseLoop::cycle`] either sends (no time
-//! passes) or sleeps to its next wake (a release or one poll period), exactly as the release
-//! thread's absolute-deadline sleep; the driver then replays everything that happened during
-//! the sleep, platform cycles, camera arrivals, estimator updates and arm transitions, each at
-//! its own time, before the next cycle reads its inputs. Nothing wakes the real release thread
-//! early either, so this is the threaded run's order of events without its scheduling noise.
+//! Time: the trial is the assembly's component list (`session::assembly`) on the one
+//! scheduler (`session::component::run`) with a [`SimClock`]. The release loop and the
+//! time limit set the pace: each release-loop process either sends (it runs again at once,
+//! no time passes) or asks for its next wake (a release or one poll period), exactly as the
+//! release thread's absolute-deadline sleep; the clock jumps there and every other part
+//! catches up to it in list order (camera arrivals, estimator updates, arm transitions,
+//! platform cycles, each at its own time) before the next cycle reads its inputs. Nothing
+//! wakes the real release thread early either, so this is the threaded run's order of events
+//! without its scheduling noise. A trial ends with its last step (where the release loop's
+//! last sleep ended); stopping holds the arm if a step is active.
 //!
 //! Decisions: the [`Supervisor`] hears each release-loop event and each completion the arm
 //! reported (with the tip reported with it), scored against the simulated drives' FK at its
@@ -34,11 +38,11 @@
 use std::cell::{Cell, RefCell};
 use std::net::SocketAddr;
 use std::path::Path;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 
 use ringbuf::traits::{Consumer, Producer, Split};
-use ringbuf::{HeapProd, HeapRb};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
 use thiserror::Error;
 
 use crate::config::FirmwareConfig;
@@ -50,14 +54,16 @@ use crate::dvrk::{
     MAX_DATAGRAM, SimArmConfig, SimArmModel,
 };
 use crate::estimator::{Estimate, Estimator, PushError};
-use crate::kinematics::Pose;
 use crate::motion::Profile;
 use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
+use crate::record::tap::Recorded;
 use crate::record::{
-    Channels, EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap,
+    Channels, EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap, Taps,
 };
 use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
 use crate::session::adapters::{CompletionInbox, newer_pose};
+use crate::session::assembly::{Deadline, Part, Parts, Release, StepClock, assemble};
+use crate::session::component::{self, Component, ComponentError, Failure, Next};
 use crate::session::measured::PoseBasis;
 use crate::session::outcome::TrialResult;
 use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Supervisor};
@@ -67,7 +73,7 @@ use crate::sim::platform::SimPlatform;
 use crate::sim::settings::SimSettings;
 use crate::sync::{
     ArmCommand, ArmPort, ArmSendError, Inbox, MeasuredPose, Mode, ReleaseInputs, ReleaseLoop,
-    Scheduler, SyncEvent,
+    ReleaseReport, Scheduler, Step, SyncConfig, SyncEvent,
 };
 use crate::vision::Observation;
 use crate::vision::registration::Registration;
@@ -75,22 +81,18 @@ use crate::vision::registration::Registration;
 /// Simulated time of the profile's t = 0 (not 0: a zero arrival time means "never" to the
 /// link).
 const START_NS: u64 = 1_000_000_000;
-/// Cycles in a row without simulated time passing before the trial counts as stalled.
-const MAX_CYCLES_WITHOUT_TIME: u32 = 10_000;
 
 /// Why a trial could not be run.
 #[derive(Debug, Error)]
 pub enum SimError {
     #[error("{key}: {reason}")]
     Config { key: String, reason: String },
-    #[error("the estimator refused a camera observation: {0}")]
-    Observation(#[from] PushError),
     #[error("an arm report could not be encoded: {0}")]
     Encode(#[from] EncodeError),
     #[error("the simulated platform: {0}")]
     Platform(String),
-    #[error("simulated time stopped advancing at {t_ns} ns")]
-    Stalled { t_ns: u64 },
+    #[error("{0}")]
+    Component(#[from] ComponentError),
     #[error("{0}")]
     Record(#[from] RecordError),
 }
@@ -350,8 +352,8 @@ struct Vision<'a> {
     start_ns: u64,
     latency_ns: u64,
     next_frame: u64,
-    /// The next observation to arrive (in the camera's frame), and when.
-    pending: (u64, Observation),
+    /// The next observation to arrive (in the camera's frame), and when (from the start on).
+    pending: Option<(u64, Observation)>,
     /// The ingest's camera-to-arm registration, applied on arrival as in `run`.
     registration: Registration,
     estimator: Estimator,
@@ -359,24 +361,21 @@ struct Vision<'a> {
     last_update_ns: u64,
     latest: &'a Cell<Option<Estimate>>,
     tap: Tap<EstimatorItem>,
+    /// What the camera sees: FK of the simulated drives.
+    platform: &'a RefCell<SimPlatform>,
 }
 
 impl Vision<'_> {
     /// The next detected frame's arrival time and observation (the camera thread's draws,
     /// in its order).
-    fn next_observation(
-        camera: &mut CameraModel,
-        start_ns: u64,
-        latency_ns: u64,
-        next_frame: &mut u64,
-        truth: &impl Fn(u64) -> Pose,
-    ) -> (u64, Observation) {
+    fn next_observation(&mut self) -> (u64, Observation) {
         loop {
-            let frame = camera.frame(start_ns, *next_frame);
-            *next_frame += 1;
+            let frame = self.camera.frame(self.start_ns, self.next_frame);
+            self.next_frame += 1;
             if frame.detected {
-                let obs = camera.observe(frame.capture_ns, &truth(frame.capture_ns));
-                return (frame.capture_ns + latency_ns, obs);
+                let truth = self.platform.borrow_mut().pose_at(frame.capture_ns);
+                let obs = self.camera.observe(frame.capture_ns, &truth);
+                return (frame.capture_ns + self.latency_ns, obs);
             }
         }
     }
@@ -389,17 +388,16 @@ impl Vision<'_> {
     }
 
     /// Arrivals and updates up to `t_ns`, in time order.
-    fn catch_up(&mut self, t_ns: u64, truth: &impl Fn(u64) -> Pose) -> Result<(), PushError> {
-        loop {
-            let arrival = self.pending.0;
+    fn catch_up(&mut self, t_ns: u64) -> Result<(), PushError> {
+        while let Some((arrival, observation)) = self.pending {
             let idle_at = self.last_update_ns.saturating_add(self.idle_ns);
             if arrival.min(idle_at) > t_ns {
-                return Ok(());
+                break;
             }
             if arrival <= idle_at {
                 // The ingest drops (and counts) what the registration cannot map; the
                 // simulated camera reports every axis, so this never drops here.
-                if let Ok(obs) = self.registration.apply(self.pending.1) {
+                if let Ok(obs) = self.registration.apply(observation) {
                     self.tap.put(EstimatorItem::Observation {
                         arrival_ns: arrival,
                         obs,
@@ -407,17 +405,398 @@ impl Vision<'_> {
                     self.estimator.push(&obs)?;
                 }
                 self.update(arrival);
-                self.pending = Self::next_observation(
-                    &mut self.camera,
-                    self.start_ns,
-                    self.latency_ns,
-                    &mut self.next_frame,
-                    truth,
-                );
+                self.pending = Some(self.next_observation());
             } else {
                 self.update(idle_at);
             }
         }
+        Ok(())
+    }
+}
+
+impl Component for Vision<'_> {
+    fn name(&self) -> &'static str {
+        Part::Vision.name()
+    }
+
+    fn start(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        self.pending = Some(self.next_observation());
+        Ok(Next::EachStep)
+    }
+
+    fn process(&mut self, now_ns: u64) -> Result<Next, ComponentError> {
+        self.catch_up(now_ns).map_err(|e| {
+            ComponentError::fault(
+                self.name(),
+                format!("the estimator refused a camera observation: {e}"),
+            )
+        })?;
+        Ok(Next::EachStep)
+    }
+
+    fn stop(&mut self, _now_ns: u64) -> Result<(), ComponentError> {
+        Ok(())
+    }
+}
+
+/// The simulated arm as the release loop sees it: caught up to each step, its state
+/// recorded and its health the release loop's ready flag.
+struct ArmPart<'a> {
+    arm: &'a RefCell<SimArm>,
+    session: &'a RefCell<Tap<SessionItem>>,
+    arm_ready: Arc<AtomicBool>,
+}
+
+impl Component for ArmPart<'_> {
+    fn name(&self) -> &'static str {
+        Part::Arm.name()
+    }
+
+    fn start(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        Ok(Next::EachStep)
+    }
+
+    fn process(&mut self, now_ns: u64) -> Result<Next, ComponentError> {
+        let mut a = self.arm.borrow_mut();
+        if let Some(e) = a.encode_error.take() {
+            return Err(ComponentError::fault(
+                self.name(),
+                format!("an arm report could not be encoded: {e}"),
+            ));
+        }
+        a.catch_up(now_ns);
+        self.session
+            .borrow_mut()
+            .put(SessionItem::Arm(*a.link.state()));
+        self.arm_ready.store(
+            health(a.link.state(), now_ns, a.link_timeout_ns).is_ok(),
+            Ordering::Release,
+        );
+        Ok(Next::EachStep)
+    }
+
+    fn stop(&mut self, _now_ns: u64) -> Result<(), ComponentError> {
+        Ok(())
+    }
+}
+
+/// Hands the commands the arm completed since the last look to the supervisor, which
+/// scores them against the simulated drives' FK.
+fn completions(
+    arm: &RefCell<SimArm>,
+    supervisor: &RefCell<Supervisor>,
+    now_ns: u64,
+    platform: &RefCell<SimPlatform>,
+) -> Next {
+    let mut supervisor = supervisor.borrow_mut();
+    for (id, tip, at_ns) in arm.borrow_mut().done.drain(..) {
+        supervisor.completed(id, tip, at_ns);
+    }
+    supervisor.settle(now_ns, &mut SimView(platform));
+    if supervisor.over() {
+        Next::Finished
+    } else {
+        Next::EachStep
+    }
+}
+
+/// The contacts the arm completed → the task, before the release loop decides (a contact may
+/// stop the trial).
+struct Scorer<'a> {
+    arm: &'a RefCell<SimArm>,
+    supervisor: &'a RefCell<Supervisor>,
+    platform: &'a RefCell<SimPlatform>,
+}
+
+impl Component for Scorer<'_> {
+    fn name(&self) -> &'static str {
+        Part::Scorer.name()
+    }
+
+    fn start(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        Ok(Next::EachStep)
+    }
+
+    fn process(&mut self, now_ns: u64) -> Result<Next, ComponentError> {
+        Ok(completions(
+            self.arm,
+            self.supervisor,
+            now_ns,
+            self.platform,
+        ))
+    }
+
+    fn stop(&mut self, _now_ns: u64) -> Result<(), ComponentError> {
+        Ok(())
+    }
+}
+
+/// The release loop's events and failed commands → the task; the arm's raised error stops it.
+struct SupervisorPart<'a> {
+    arm: &'a RefCell<SimArm>,
+    supervisor: &'a RefCell<Supervisor>,
+    platform: &'a RefCell<SimPlatform>,
+    events: HeapCons<SyncEvent>,
+    failures: HeapCons<CommandFailure>,
+    session: &'a RefCell<Tap<SessionItem>>,
+}
+
+impl Component for SupervisorPart<'_> {
+    fn name(&self) -> &'static str {
+        Part::Supervisor.name()
+    }
+
+    fn start(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        self.supervisor.borrow_mut().start();
+        Ok(Next::EachStep)
+    }
+
+    fn process(&mut self, now_ns: u64) -> Result<Next, ComponentError> {
+        while let Some(event) = self.events.try_pop() {
+            self.session.borrow_mut().put(SessionItem::Decision(event));
+            self.supervisor.borrow_mut().on_event(&event);
+        }
+        completions(self.arm, self.supervisor, now_ns, self.platform);
+        let mut supervisor = self.supervisor.borrow_mut();
+        if let Some(f) = self.failures.try_pop() {
+            supervisor.stop(Stopped::ArmFailure(f.cause.to_string()));
+        }
+        if let Some(why) = self.arm.borrow().arm_error {
+            supervisor.stop(Stopped::ArmFailure(format!(
+                "the arm raised an error: {why}"
+            )));
+        }
+        Ok(if supervisor.over() {
+            Next::Finished
+        } else {
+            Next::EachStep
+        })
+    }
+
+    fn stop(&mut self, _now_ns: u64) -> Result<(), ComponentError> {
+        Ok(())
+    }
+}
+
+/// The simulated platform's drive faults stop the trial (the platform itself is simulated on
+/// demand, up to the instant the camera or the scorer asks about).
+struct PlatformPart<'a> {
+    platform: &'a RefCell<SimPlatform>,
+    supervisor: &'a RefCell<Supervisor>,
+}
+
+impl Component for PlatformPart<'_> {
+    fn name(&self) -> &'static str {
+        Part::Platform.name()
+    }
+
+    fn start(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        Ok(Next::EachStep)
+    }
+
+    fn process(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        let Some(fault) = self.platform.borrow().first_fault().map(|f| f.line.clone()) else {
+            return Ok(Next::EachStep);
+        };
+        self.supervisor
+            .borrow_mut()
+            .stop(Stopped::PlatformFault(fault));
+        Ok(Next::Finished)
+    }
+
+    fn stop(&mut self, _now_ns: u64) -> Result<(), ComponentError> {
+        Ok(())
+    }
+}
+
+/// The recording: the session's header at the start, the taps drained at each step.
+struct RecorderPart<'a> {
+    recorder: &'a RefCell<Option<Recorder>>,
+    session: Option<SessionMsg>,
+}
+
+impl Component for RecorderPart<'_> {
+    fn name(&self) -> &'static str {
+        Part::Recorder.name()
+    }
+
+    fn start(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        if let (Some(r), Some(msg)) = (self.recorder.borrow_mut().as_mut(), self.session.take()) {
+            r.session(&msg)
+                .map_err(|e| ComponentError::fault(self.name(), e))?;
+        }
+        Ok(Next::EachStep)
+    }
+
+    fn process(&mut self, _now_ns: u64) -> Result<Next, ComponentError> {
+        if let Some(r) = self.recorder.borrow_mut().as_mut() {
+            r.drain()
+                .map_err(|e| ComponentError::fault(self.name(), e))?;
+        }
+        Ok(Next::EachStep)
+    }
+
+    fn stop(&mut self, _now_ns: u64) -> Result<(), ComponentError> {
+        Ok(())
+    }
+}
+
+/// The release loop of the simulated runtime.
+type SimRelease<'a> = Release<
+    Estimate,
+    Recorded<LatestEstimate<'a>>,
+    Recorded<CompletionInbox>,
+    Recorded<HeapCons<Step>>,
+    Recorded<LatestPose<'a>>,
+    Recorded<InProcessPort<'a>>,
+>;
+
+/// What one simulated trial's components share (each borrows what it reads or drives).
+struct SimTrial {
+    clock: SimClock,
+    platform: RefCell<SimPlatform>,
+    arm: RefCell<SimArm>,
+    supervisor: RefCell<Supervisor>,
+    latest: Cell<Option<Estimate>>,
+    arm_ready: Arc<AtomicBool>,
+    session: RefCell<Tap<SessionItem>>,
+    recorder: RefCell<Option<Recorder>>,
+    report: Arc<OnceLock<ReleaseReport>>,
+}
+
+/// What the simulated parts are made of, each taken by the one part that owns it.
+struct SimParts<'a> {
+    t: &'a SimTrial,
+    cfg: &'a FirmwareConfig,
+    spec: TrialSpec,
+    camera: Option<CameraConfig>,
+    estimator: Option<Estimator>,
+    scheduler: Option<Scheduler>,
+    sync: SyncConfig,
+    ready: ArmPose,
+    taps: Taps,
+    step_rx: Option<HeapCons<Step>>,
+    completion_rx: Option<HeapCons<CompletionEvent>>,
+    release_rings: Option<(HeapProd<SyncEvent>, HeapProd<CommandFailure>)>,
+    supervisor_rings: Option<(HeapCons<SyncEvent>, HeapCons<CommandFailure>)>,
+}
+
+/// A part asked for twice.
+fn made_twice(part: Part) -> ComponentError {
+    ComponentError::fault(part.name(), "asked for twice")
+}
+
+impl<'a> SimParts<'a> {
+    fn release(&mut self) -> Result<SimRelease<'a>, ComponentError> {
+        let t = self.t;
+        let twice = || made_twice(Part::Release);
+        let (event_tx, failure_tx) = self.release_rings.take().ok_or_else(twice)?;
+        let tap = &self.taps.release;
+        let inputs = ReleaseInputs {
+            forecasts: tap.around(LatestEstimate(&t.latest)),
+            completions: tap.around(CompletionInbox {
+                events: self.completion_rx.take().ok_or_else(twice)?,
+                failures: failure_tx,
+                failures_dropped: 0,
+            }),
+            steps: tap.around(self.step_rx.take().ok_or_else(twice)?),
+            measured: tap.around(LatestPose {
+                arm: &t.arm,
+                seen_ns: 0,
+            }),
+            arm_ready: Arc::clone(&t.arm_ready),
+            stop: Arc::new(AtomicBool::new(false)),
+        };
+        let port = tap.around(InProcessPort {
+            arm: &t.arm,
+            clock: &t.clock,
+        });
+        let step = Arc::new(StepClock::default());
+        let clock = tap.clock(Arc::clone(&step), Arc::clone(&t.arm_ready));
+        let lp = ReleaseLoop::new(
+            self.scheduler.take().ok_or_else(twice)?,
+            inputs,
+            port,
+            event_tx,
+            self.sync.poll_period_s,
+        );
+        Ok(Release::new(lp, step, clock, Arc::clone(&t.report)))
+    }
+}
+
+impl<'a> Parts<'a> for SimParts<'a> {
+    fn part(&mut self, part: Part) -> Result<Box<dyn Component + 'a>, ComponentError> {
+        let t = self.t;
+        Ok(match part {
+            Part::Deadline => Box::new(Deadline {
+                supervisor: &t.supervisor,
+            }),
+            Part::Vision => {
+                let twice = || made_twice(part);
+                let camera = CameraModel::new(&self.camera.take().ok_or_else(twice)?);
+                Box::new(Vision {
+                    latency_ns: camera.latency_ns(),
+                    camera,
+                    start_ns: START_NS,
+                    next_frame: 0,
+                    pending: None,
+                    registration: self.cfg.vision.registration,
+                    estimator: self.estimator.take().ok_or_else(twice)?,
+                    idle_ns: s_to_ns(self.cfg.estimator.missing_timeout_s / 4.0).max(1),
+                    last_update_ns: START_NS,
+                    latest: &t.latest,
+                    tap: std::mem::replace(&mut self.taps.estimator, Tap::off()),
+                    platform: &t.platform,
+                })
+            }
+            Part::Arm => Box::new(ArmPart {
+                arm: &t.arm,
+                session: &t.session,
+                arm_ready: Arc::clone(&t.arm_ready),
+            }),
+            Part::Scorer => Box::new(Scorer {
+                arm: &t.arm,
+                supervisor: &t.supervisor,
+                platform: &t.platform,
+            }),
+            Part::Release => Box::new(self.release()?),
+            Part::Supervisor => {
+                let (events, failures) = self
+                    .supervisor_rings
+                    .take()
+                    .ok_or_else(|| made_twice(part))?;
+                Box::new(SupervisorPart {
+                    arm: &t.arm,
+                    supervisor: &t.supervisor,
+                    platform: &t.platform,
+                    events,
+                    failures,
+                    session: &t.session,
+                })
+            }
+            Part::Platform => Box::new(PlatformPart {
+                platform: &t.platform,
+                supervisor: &t.supervisor,
+            }),
+            Part::Recorder => Box::new(RecorderPart {
+                recorder: &t.recorder,
+                session: Some(SessionMsg {
+                    command: format!(
+                        "sim {:?} {:?} seed {}",
+                        self.spec.task, self.spec.mode, self.spec.seed
+                    )
+                    .to_lowercase(),
+                    clock: ClockKind::Simulated,
+                    start_ns: START_NS,
+                    pipeline: Some(PipelineMsg {
+                        estimator: self.cfg.estimator.clone(),
+                        sync: self.sync.clone(),
+                        arm_start_m: self.ready.translation,
+                        centre_m: t.supervisor.borrow().centre(),
+                    }),
+                }),
+            }),
+        })
     }
 }
 
@@ -445,26 +824,21 @@ pub fn run_trial_recorded(
         ..
     } = *spec;
     // The platform: the commanded motion through the controller, CANopen master and drives.
-    let platform = RefCell::new(
-        SimPlatform::new(cfg, &sim.drives, START_NS)
-            .map_err(|e| SimError::Platform(e.to_string()))?,
-    );
-    let pose_at = |t_ns: u64| platform.borrow_mut().pose_at(t_ns);
-    let clock = SimClock::starting_at(START_NS);
-
+    let mut platform = SimPlatform::new(cfg, &sim.drives, START_NS)
+        .map_err(|e| SimError::Platform(e.to_string()))?;
     let TrialSim {
         arm: arm_cfg,
-        camera: camera_cfg,
+        camera,
         grasp_seed,
     } = trial_sim(sim, seed)?;
-    // The arm and the client's receive core.
+    // The arm and the client's receive core, the arm on and reporting from the start.
     let src = cfg
         .dvrk
         .streamer_addr()
         .map_err(|(k, r)| SimError::config(&format!("dvrk.{k}"), r))?;
     let (completion_tx, completion_rx) =
         HeapRb::<CompletionEvent>::new(cfg.dvrk.completion_capacity.max(16)).split();
-    let arm = RefCell::new(SimArm {
+    let mut arm = SimArm {
         model: SimArmModel::new(&arm_cfg, START_NS),
         link: LinkCore::new(src.ip(), s_to_ns(cfg.dvrk.command_timeout_s)),
         src,
@@ -480,42 +854,17 @@ pub fn run_trial_recorded(
         done: Vec::with_capacity(16),
         encode_error: None,
         arm_error: None,
-    });
-    let ready = {
-        let mut a = arm.borrow_mut();
-        a.catch_up(START_NS);
-        if let Some(e) = a.encode_error.take() {
-            return Err(e.into());
-        }
-        let pose = a.link.state().pose;
-        a.rotation = pose.rotation;
-        pose
     };
+    arm.catch_up(START_NS);
+    if let Some(e) = arm.encode_error.take() {
+        return Err(e.into());
+    }
+    let ready = arm.link.state().pose;
+    arm.rotation = ready.rotation;
 
-    // The camera and the estimator.
-    let latest = Cell::new(None);
-    let mut camera = CameraModel::new(&camera_cfg);
-    let latency_ns = camera.latency_ns();
-    let mut next_frame = 0;
-    let pending =
-        Vision::next_observation(&mut camera, START_NS, latency_ns, &mut next_frame, &pose_at);
-    let mut vision = Vision {
-        camera,
-        start_ns: START_NS,
-        latency_ns,
-        next_frame,
-        pending,
-        registration: cfg.vision.registration,
-        estimator: Estimator::new(cfg.estimator.clone())
-            .map_err(|e| SimError::config("estimator", e))?,
-        idle_ns: s_to_ns(cfg.estimator.missing_timeout_s / 4.0).max(1),
-        last_update_ns: START_NS,
-        latest: &latest,
-        tap: Tap::off(),
-    };
-
-    // The task and the release loop.
-    let (mut supervisor, step_rx) = Supervisor::new(
+    let estimator =
+        Estimator::new(cfg.estimator.clone()).map_err(|e| SimError::config("estimator", e))?;
+    let (supervisor, step_rx) = Supervisor::new(
         spec.task,
         mode,
         &cfg.tasks,
@@ -526,115 +875,70 @@ pub fn run_trial_recorded(
     );
     let mut sync = cfg.sync.clone();
     sync.mode = mode;
-    supervisor.start();
-    let (event_tx, mut events) = HeapRb::<SyncEvent>::new(sync.queue_capacity.max(4096)).split();
-    let (failure_tx, mut failures) = HeapRb::<CommandFailure>::new(16).split();
-    let arm_ready = Arc::new(AtomicBool::new(true));
+    let (event_tx, events) = HeapRb::<SyncEvent>::new(sync.queue_capacity.max(4096)).split();
+    let (failure_tx, failures) = HeapRb::<CommandFailure>::new(16).split();
     let scheduler = Scheduler::new(&sync, ready.translation, supervisor.centre())
         .map_err(|e| SimError::config(&format!("sync.{}", e.key), &e.reason))?;
-    let (mut recorder, mut taps) = Recorder::start(record)?;
+    let (recorder, mut taps) = Recorder::start(record)?;
     if channels == Channels::All {
-        platform.borrow_mut().record_into(&mut taps);
+        platform.record_into(&mut taps);
     }
-    if let Some(r) = recorder.as_mut() {
-        r.session(&SessionMsg {
-            command: format!("sim {:?} {:?} seed {}", spec.task, mode, seed).to_lowercase(),
-            clock: ClockKind::Simulated,
-            start_ns: START_NS,
-            pipeline: Some(PipelineMsg {
-                estimator: cfg.estimator.clone(),
-                sync: sync.clone(),
-                arm_start_m: ready.translation,
-                centre_m: supervisor.centre(),
-            }),
-        })?;
-    }
-    vision.tap = std::mem::replace(&mut taps.estimator, Tap::off());
-    let inputs = ReleaseInputs {
-        forecasts: taps.release.around(LatestEstimate(&latest)),
-        completions: taps.release.around(CompletionInbox {
-            events: completion_rx,
-            failures: failure_tx,
-            failures_dropped: 0,
-        }),
-        steps: taps.release.around(step_rx),
-        measured: taps.release.around(LatestPose {
-            arm: &arm,
-            seen_ns: 0,
-        }),
-        arm_ready: Arc::clone(&arm_ready),
-        stop: Arc::new(AtomicBool::new(false)),
+    let trial = SimTrial {
+        clock: SimClock::starting_at(START_NS),
+        platform: RefCell::new(platform),
+        arm: RefCell::new(arm),
+        supervisor: RefCell::new(supervisor),
+        latest: Cell::new(None),
+        arm_ready: Arc::new(AtomicBool::new(true)),
+        session: RefCell::new(std::mem::replace(&mut taps.session, Tap::off())),
+        recorder: RefCell::new(recorder),
+        report: Arc::new(OnceLock::new()),
     };
-    let port = taps.release.around(InProcessPort {
-        arm: &arm,
-        clock: &clock,
-    });
-    let release_clock = taps.release.clock(&clock, Arc::clone(&arm_ready));
-    let mut release = ReleaseLoop::<Estimate, _, _, _, _, _>::new(
-        scheduler,
-        inputs,
-        port,
-        event_tx,
-        sync.poll_period_s,
-    );
-
-    let mut still = 0u32;
-    while !supervisor.over() {
-        let t = clock.now_ns();
-        if supervisor.check_time(t) {
-            break;
+    let ended = assemble(&mut SimParts {
+        t: &trial,
+        cfg,
+        spec: *spec,
+        camera: Some(camera),
+        estimator: Some(estimator),
+        scheduler: Some(scheduler),
+        sync,
+        ready,
+        taps,
+        step_rx: Some(step_rx),
+        completion_rx: Some(completion_rx),
+        release_rings: Some((event_tx, failure_tx)),
+        supervisor_rings: Some((events, failures)),
+    })
+    .and_then(|mut list| component::run(&mut list, &trial.clock));
+    let end_ns = match ended {
+        Ok(ended) => ended.step_end_ns,
+        Err(ComponentError {
+            failure: Failure::Stop(why),
+            ..
+        }) => {
+            trial.supervisor.borrow_mut().stop(why);
+            trial.clock.now_ns()
         }
-        vision.catch_up(t, &pose_at)?;
-        {
-            let mut a = arm.borrow_mut();
-            a.catch_up(t);
-            taps.session.put(SessionItem::Arm(*a.link.state()));
-            arm_ready.store(
-                health(a.link.state(), t, a.link_timeout_ns).is_ok(),
-                Ordering::Release,
-            );
-        }
-        completions(&arm, &mut supervisor, t, &platform);
-        if supervisor.over() {
-            break;
-        }
-        release.cycle(&release_clock);
-        while let Some(event) = events.try_pop() {
-            taps.session.put(SessionItem::Decision(event));
-            supervisor.on_event(&event);
-        }
-        completions(&arm, &mut supervisor, clock.now_ns(), &platform);
-        if let Some(f) = failures.try_pop() {
-            supervisor.stop(Stopped::ArmFailure(f.cause.to_string()));
-        }
-        if let Some(why) = arm.borrow().arm_error {
-            supervisor.stop(Stopped::ArmFailure(format!(
-                "the arm raised an error: {why}"
-            )));
-        }
-        if let Some(fault) = platform.borrow().first_fault() {
-            supervisor.stop(Stopped::PlatformFault(fault.line.clone()));
-        }
-        if let Some(e) = arm.borrow_mut().encode_error.take() {
-            return Err(e.into());
-        }
-        if let Some(r) = recorder.as_mut() {
-            r.drain()?;
-        }
-        still = if clock.now_ns() == t { still + 1 } else { 0 };
-        if still > MAX_CYCLES_WITHOUT_TIME {
-            return Err(SimError::Stalled { t_ns: t });
-        }
-    }
-    let result = TrialResult::from(supervisor.finish(
-        clock.now_ns(),
+        Err(e) => return Err(e.into()),
+    };
+    let Some(release) = trial.report.get().copied() else {
+        return Err(
+            ComponentError::fault(Part::Release.name(), "stopped before it started").into(),
+        );
+    };
+    let result = TrialResult::from(trial.supervisor.into_inner().finish(
+        end_ns,
         ReleaseFigures {
-            counters: *release.scheduler().counters(),
-            lateness: release.lateness(),
-            servo_delay: release.scheduler().servo_delay().summary(),
+            counters: release.counters,
+            lateness: release.lateness,
+            servo_delay: release.servo_delay,
         },
     ));
-    let summary = recorder.map(Recorder::finish).transpose()?;
+    let summary = trial
+        .recorder
+        .into_inner()
+        .map(Recorder::finish)
+        .transpose()?;
     Ok((result, summary))
 }
 
@@ -652,17 +956,4 @@ impl PlatformView for SimView<'_> {
             commanded: platform.profile().pose_at(since_start),
         })
     }
-}
-
-/// Hands the commands completed since the last look to the supervisor, which scores them.
-fn completions(
-    arm: &RefCell<SimArm>,
-    supervisor: &mut Supervisor,
-    now_ns: u64,
-    platform: &RefCell<SimPlatform>,
-) {
-    for (id, tip, at_ns) in arm.borrow_mut().done.drain(..) {
-        supervisor.completed(id, tip, at_ns);
-    }
-    supervisor.settle(now_ns, &mut SimView(platform));
 }

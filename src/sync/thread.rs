@@ -202,10 +202,22 @@ where
         {
             self.cycle(clock);
         }
-        let stopped_mid_step = !self.scheduler.is_idle();
-        if stopped_mid_step && self.port.send(&ArmCommand::Hold).is_err() {
+        let stopped_mid_step = self.hold_if_active();
+        self.report(stopped_mid_step)
+    }
+
+    /// The loop's safe stop: sends `Hold` if a step is active; whether one was.
+    pub fn hold_if_active(&mut self) -> bool {
+        let active = !self.scheduler.is_idle();
+        if active && self.port.send(&ArmCommand::Hold).is_err() {
             self.scheduler.send_failed();
         }
+        active
+    }
+
+    /// What the loop did so far (`stopped_mid_step`: what [`ReleaseLoop::hold_if_active`]
+    /// said when it stopped).
+    pub fn report(&self, stopped_mid_step: bool) -> ReleaseReport {
         ReleaseReport {
             counters: *self.scheduler.counters(),
             lateness: self.lateness(),
