@@ -56,8 +56,12 @@ pub enum Failure {
     /// the release loop holds the arm, the platform ramps home, SAFETY.md "Supervisor").
     #[error("{0}")]
     Stop(Stopped),
-    /// The component could not run (bad input, a peer, the machine): the trial has no
-    /// outcome, only this error (after every component was stopped).
+    /// The component's input (the configuration) is wrong: the trial has no outcome, only
+    /// this error (after every component was stopped).
+    #[error("{0}")]
+    Input(String),
+    /// The component could not run (a peer, the machine): the trial has no outcome, only
+    /// this error (after every component was stopped).
     #[error("{0}")]
     Fault(String),
 }
@@ -76,6 +80,14 @@ impl ComponentError {
         ComponentError {
             component,
             failure: Failure::Stop(why),
+        }
+    }
+
+    /// `component`'s input is wrong, for `reason`.
+    pub fn input(component: &'static str, reason: impl std::fmt::Display) -> ComponentError {
+        ComponentError {
+            component,
+            failure: Failure::Input(reason.to_string()),
         }
     }
 
@@ -113,7 +125,8 @@ pub struct Ended {
 
 /// Runs `list` on `clock` until a component finishes (`Ok`) or fails (`Err`, after every
 /// started component was stopped), as the module documentation says. An error of a `stop` is
-/// returned when nothing failed before it.
+/// returned when nothing failed before it, or only a [`Failure::Stop`] did (a stop that
+/// failed means the trial has no outcome).
 pub fn run<K: Clock + ?Sized>(
     list: &mut [Box<dyn Component + '_>],
     clock: &K,
@@ -129,8 +142,21 @@ pub fn run<K: Clock + ?Sized>(
             stopped = r;
         }
     }
-    let ended = result?;
-    stopped.map(|()| ended)
+    match (result, stopped) {
+        // A stop that could not be done outranks an orderly stop of the trial.
+        (Err(e), Ok(()))
+        | (
+            Err(
+                e @ ComponentError {
+                    failure: Failure::Input(_) | Failure::Fault(_),
+                    ..
+                },
+            ),
+            Err(_),
+        ) => Err(e),
+        (Ok(_), Err(e)) | (Err(_), Err(e)) => Err(e),
+        (Ok(ended), Ok(())) => Ok(ended),
+    }
 }
 
 fn schedule<K: Clock + ?Sized>(
