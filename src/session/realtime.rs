@@ -1,18 +1,21 @@
 //! The real-time runtime: one trial of the assembly on threads and CLOCK_MONOTONIC. [`run`]
 //! starts the platform's RT loop (`session::platform`) and, once it runs, the trial beside
-//! it; then ramps the platform home. The trial spawns the estimator service, the simulated camera
-//! (when configured), the dVRK link and the release thread (SCHED_FIFO just below the platform
-//! loop, off its CPU), then supervises: every [`DRIVER_PERIOD`] it beats the pipeline threads'
-//! heartbeats ([`ProgressWatch`]), feeds the [`Supervisor`] the arm's health, failed
-//! commands, the release loop's events and each contact (scored against FK of the drives'
-//! feedback once it is in, [`MeasuredPlatform`]), and stops on what the supervisor decides or
-//! on what only this runtime has: a pipeline thread that ended, the safety latch, a stop
-//! signal. The same release loop, task and supervisor run on simulated time in
-//! `session::simulated`.
+//! it; then ramps the platform home. The trial is the assembly's component list
+//! (`session::assembly`) on the one scheduler (`session::component::run`) on this thread,
+//! every [`DRIVER_PERIOD`]: each part is a thin adapter over what talks to the real peer.
+//! Starting them spawns the estimator service, the simulated camera (when configured), the
+//! dVRK link and the release thread (the shared `Release` component through
+//! `spawn_component`, SCHED_FIFO just below the platform loop, off its CPU); processing them
+//! beats the pipeline threads' heartbeats ([`ProgressWatch`]), feeds the [`Supervisor`] the
+//! arm's health, failed commands, the release loop's events and each contact (scored against
+//! FK of the drives' feedback once it is in, [`MeasuredPlatform`]), and stops the trial on
+//! what the supervisor decides or on what only this runtime has: a pipeline thread that
+//! ended, the safety latch, a stop signal. The same release loop, task and supervisor run on
+//! simulated time in `session::simulated`.
 //!
-//! Real-time rules: the release thread runs `ReleaseLoop::spawn` with non-blocking inboxes
+//! Real-time rules: the release thread runs `Release::process` with non-blocking inboxes
 //! and port (`session::adapters`); nothing here runs on it or on the platform's RT thread.
-//! The supervisor loop is not real-time: it allocates, and shows its lines and the arm's
+//! The supervisor thread is not real-time: it allocates, and shows its lines and the arm's
 //! warnings through [`Show`] (the shell's console).
 
 use std::cell::{Cell, RefCell};
@@ -1200,6 +1203,40 @@ fn prepare<'a>(
         failures: Some(failures),
     };
     (trial, pieces)
+}
+
+/// The names of the components a real-time trial of `task` runs, in their order (what
+/// `run` assembles; the simulated runtime's are `session::simulated::component_names`).
+/// Nothing starts: no thread, socket or platform.
+pub fn component_names(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    task: Task,
+    show: &dyn Show,
+) -> Result<Vec<&'static str>, TrialError> {
+    let commanded = Arc::new(cfg.motion.build(None, None).map_err(TrialError::input)?);
+    let spec = TrialSpec {
+        task,
+        time_limit_s: 1.0,
+        simulated_bus: true,
+    };
+    let latch = Latch::new();
+    let (trial, pieces) = prepare(
+        cfg,
+        sim,
+        &spec,
+        Platform {
+            commanded: &commanded,
+            feedback: None,
+        },
+        rt_settings(cfg, false),
+        MonotonicClock.now_ns(),
+        &latch,
+        (None, Taps::off()),
+        show,
+    );
+    let list = rt_list(&trial, pieces).map_err(TrialError::system)?;
+    Ok(list.iter().map(|c| c.name()).collect())
 }
 
 /// The real-time runtime's component list, from the one assembly.

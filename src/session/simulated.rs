@@ -667,6 +667,11 @@ struct SimTrial {
 /// What the simulated parts are made of, each taken by the one part that owns it.
 struct SimParts<'a> {
     t: &'a SimTrial,
+    p: SimPieces<'a>,
+}
+
+/// The pieces of [`SimParts`] besides the shared state.
+struct SimPieces<'a> {
     cfg: &'a FirmwareConfig,
     spec: TrialSpec,
     camera: Option<CameraConfig>,
@@ -690,16 +695,16 @@ impl<'a> SimParts<'a> {
     fn release(&mut self) -> Result<SimRelease<'a>, ComponentError> {
         let t = self.t;
         let twice = || made_twice(Part::Release);
-        let (event_tx, failure_tx) = self.release_rings.take().ok_or_else(twice)?;
-        let tap = &self.taps.release;
+        let (event_tx, failure_tx) = self.p.release_rings.take().ok_or_else(twice)?;
+        let tap = &self.p.taps.release;
         let inputs = ReleaseInputs {
             forecasts: tap.around(LatestEstimate(&t.latest)),
             completions: tap.around(CompletionInbox {
-                events: self.completion_rx.take().ok_or_else(twice)?,
+                events: self.p.completion_rx.take().ok_or_else(twice)?,
                 failures: failure_tx,
                 failures_dropped: 0,
             }),
-            steps: tap.around(self.step_rx.take().ok_or_else(twice)?),
+            steps: tap.around(self.p.step_rx.take().ok_or_else(twice)?),
             measured: tap.around(LatestPose {
                 arm: &t.arm,
                 seen_ns: 0,
@@ -714,11 +719,11 @@ impl<'a> SimParts<'a> {
         let step = Arc::new(StepClock::default());
         let clock = tap.clock(Arc::clone(&step), Arc::clone(&t.arm_ready));
         let lp = ReleaseLoop::new(
-            self.scheduler.take().ok_or_else(twice)?,
+            self.p.scheduler.take().ok_or_else(twice)?,
             inputs,
             port,
             event_tx,
-            self.sync.poll_period_s,
+            self.p.sync.poll_period_s,
         );
         Ok(Release::new(lp, step, clock, Arc::clone(&t.report)))
     }
@@ -733,19 +738,19 @@ impl<'a> Parts<'a> for SimParts<'a> {
             }),
             Part::Vision => {
                 let twice = || made_twice(part);
-                let camera = CameraModel::new(&self.camera.take().ok_or_else(twice)?);
+                let camera = CameraModel::new(&self.p.camera.take().ok_or_else(twice)?);
                 Box::new(Vision {
                     latency_ns: camera.latency_ns(),
                     camera,
                     start_ns: START_NS,
                     next_frame: 0,
                     pending: None,
-                    registration: self.cfg.vision.registration,
-                    estimator: self.estimator.take().ok_or_else(twice)?,
-                    idle_ns: s_to_ns(self.cfg.estimator.missing_timeout_s / 4.0).max(1),
+                    registration: self.p.cfg.vision.registration,
+                    estimator: self.p.estimator.take().ok_or_else(twice)?,
+                    idle_ns: s_to_ns(self.p.cfg.estimator.missing_timeout_s / 4.0).max(1),
                     last_update_ns: START_NS,
                     latest: &t.latest,
-                    tap: std::mem::replace(&mut self.taps.estimator, Tap::off()),
+                    tap: std::mem::replace(&mut self.p.taps.estimator, Tap::off()),
                     platform: &t.platform,
                 })
             }
@@ -762,6 +767,7 @@ impl<'a> Parts<'a> for SimParts<'a> {
             Part::Release => Box::new(self.release()?),
             Part::Supervisor => {
                 let (events, failures) = self
+                    .p
                     .supervisor_rings
                     .take()
                     .ok_or_else(|| made_twice(part))?;
@@ -783,15 +789,15 @@ impl<'a> Parts<'a> for SimParts<'a> {
                 session: Some(SessionMsg {
                     command: format!(
                         "sim {:?} {:?} seed {}",
-                        self.spec.task, self.spec.mode, self.spec.seed
+                        self.p.spec.task, self.p.spec.mode, self.p.spec.seed
                     )
                     .to_lowercase(),
                     clock: ClockKind::Simulated,
                     start_ns: START_NS,
                     pipeline: Some(PipelineMsg {
-                        estimator: self.cfg.estimator.clone(),
-                        sync: self.sync.clone(),
-                        arm_start_m: self.ready.translation,
+                        estimator: self.p.cfg.estimator.clone(),
+                        sync: self.p.sync.clone(),
+                        arm_start_m: self.p.ready.translation,
                         centre_m: t.supervisor.borrow().centre(),
                     }),
                 }),
@@ -809,14 +815,15 @@ pub fn run_trial(
     run_trial_recorded(cfg, sim, spec, None, Channels::All).map(|(r, _)| r)
 }
 
-/// [`run_trial`], recorded to `record` (MCAP) when given, with `channels`.
-pub fn run_trial_recorded(
-    cfg: &FirmwareConfig,
+/// The shared state of a trial of `spec` and the pieces its parts are made of, the
+/// configuration checked.
+fn prepare<'a>(
+    cfg: &'a FirmwareConfig,
     sim: &SimSettings,
     spec: &TrialSpec,
     record: Option<&Path>,
     channels: Channels,
-) -> Result<(TrialResult, Option<RecordSummary>), SimError> {
+) -> Result<(SimTrial, SimPieces<'a>), SimError> {
     let TrialSpec {
         mode,
         seed,
@@ -894,8 +901,7 @@ pub fn run_trial_recorded(
         recorder: RefCell::new(recorder),
         report: Arc::new(OnceLock::new()),
     };
-    let ended = assemble(&mut SimParts {
-        t: &trial,
+    let pieces = SimPieces {
         cfg,
         spec: *spec,
         camera: Some(camera),
@@ -908,8 +914,44 @@ pub fn run_trial_recorded(
         completion_rx: Some(completion_rx),
         release_rings: Some((event_tx, failure_tx)),
         supervisor_rings: Some((events, failures)),
+    };
+    Ok((trial, pieces))
+}
+
+/// The simulated runtime's component list for a trial, from the one assembly.
+fn sim_list<'a>(
+    trial: &'a SimTrial,
+    pieces: SimPieces<'a>,
+) -> Result<Vec<Box<dyn Component + 'a>>, ComponentError> {
+    assemble(&mut SimParts {
+        t: trial,
+        p: pieces,
     })
-    .and_then(|mut list| component::run(&mut list, &trial.clock));
+}
+
+/// The names of the components a simulated trial of `spec` runs, in their order (what
+/// [`run_trial`] assembles; the real-time runtime's are `session::realtime::component_names`).
+pub fn component_names(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    spec: &TrialSpec,
+) -> Result<Vec<&'static str>, SimError> {
+    let (trial, pieces) = prepare(cfg, sim, spec, None, Channels::All)?;
+    let list = sim_list(&trial, pieces)?;
+    Ok(list.iter().map(|c| c.name()).collect())
+}
+
+/// [`run_trial`], recorded to `record` (MCAP) when given, with `channels`.
+pub fn run_trial_recorded(
+    cfg: &FirmwareConfig,
+    sim: &SimSettings,
+    spec: &TrialSpec,
+    record: Option<&Path>,
+    channels: Channels,
+) -> Result<(TrialResult, Option<RecordSummary>), SimError> {
+    let (trial, pieces) = prepare(cfg, sim, spec, record, channels)?;
+    let ended =
+        sim_list(&trial, pieces).and_then(|mut list| component::run(&mut list, &trial.clock));
     let end_ns = match ended {
         Ok(ended) => ended.step_end_ns,
         Err(ComponentError {
