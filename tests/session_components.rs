@@ -4,6 +4,8 @@
 //! the trial with the release loop holding the arm; and both runtimes' lists from the one
 //! assembly.
 
+mod alloc_counter;
+
 use std::cell::RefCell;
 use std::rc::Rc;
 use std::sync::atomic::AtomicBool;
@@ -119,14 +121,12 @@ fn the_simulated_schedule_steps_to_the_earliest_wake_in_list_order_and_repeats()
     };
     let (ended, log) = run();
     let log: Log = Rc::new(RefCell::new(log));
-    // Every step is the earliest wake asked for: the union of both pacers' times up to 20.
+    // Every step is the earliest wake asked for (the first at the start, where the follower
+    // runs): the union of both pacers' times up to 20; each pacer only at its own.
     let steps = calls(&log, "follower", "process");
     assert_eq!(steps, vec![0, 3, 5, 6, 9, 10, 12, 15, 18, 20]);
-    assert_eq!(
-        calls(&log, "three", "process"),
-        vec![0, 3, 6, 9, 12, 15, 18]
-    );
-    assert_eq!(calls(&log, "five", "process"), vec![0, 5, 10, 15, 20]);
+    assert_eq!(calls(&log, "three", "process"), vec![3, 6, 9, 12, 15, 18]);
+    assert_eq!(calls(&log, "five", "process"), vec![5, 10, 15, 20]);
     // The finisher runs at its own wake (20) and ends the trial within that step: the step's
     // end is the earliest next wake of the others (21, from "three" at 18).
     assert_eq!(ended.at_ns, 20);
@@ -212,19 +212,28 @@ fn a_list_without_a_pace_is_refused_instead_of_spinning() {
     assert_eq!(calls(&log, "follower", "stop"), vec![0]);
 }
 
-/// The arm's commands, shared with the test.
+/// The arm's last command, shared with the test (a mutex: sending allocates nothing).
 #[derive(Clone, Default)]
-struct SharedArm(Arc<Mutex<Vec<ArmCommand>>>);
+struct SharedArm(Arc<Mutex<Option<ArmCommand>>>);
 
 impl ArmPort for SharedArm {
     fn send(&mut self, cmd: &ArmCommand) -> Result<(), ArmSendError> {
-        self.0.lock().unwrap().push(*cmd);
+        *self.0.lock().unwrap() = Some(*cmd);
         Ok(())
     }
 }
 
-#[test]
-fn a_failure_mid_step_stops_the_release_loop_with_the_arm_held() {
+type TestRelease = Release<
+    SineForecast,
+    ringbuf::HeapCons<SineForecast>,
+    ringbuf::HeapCons<Completion>,
+    ringbuf::HeapCons<Step>,
+    ringbuf::HeapCons<MeasuredPose>,
+    SharedArm,
+>;
+
+/// The release loop as a component, a cutting task queued and a forecast in, on `arm`.
+fn release(arm: &SharedArm, report: &Arc<OnceLock<intersync::sync::ReleaseReport>>) -> TestRelease {
     let cfg = SyncConfig::default();
     let cut = CuttingConfig::default();
     let (mut s_tx, s_rx) = HeapRb::<Step>::new(64).split();
@@ -234,7 +243,7 @@ fn a_failure_mid_step_stops_the_release_loop_with_the_arm_held() {
     let (mut f_tx, f_rx) = HeapRb::<SineForecast>::new(4).split();
     f_tx.try_push(SineForecast::new(0, 0, 0.01, 0.25, 0.0, 0, 0.002, 8))
         .unwrap();
-    let (e_tx, _events) = HeapRb::<SyncEvent>::new(4096).split();
+    let (e_tx, _events) = HeapRb::<SyncEvent>::new(64).split();
     let ready = Arc::new(AtomicBool::new(true));
     let inputs = ReleaseInputs {
         forecasts: f_rx,
@@ -244,19 +253,22 @@ fn a_failure_mid_step_stops_the_release_loop_with_the_arm_held() {
         arm_ready: Arc::clone(&ready),
         stop: Arc::new(AtomicBool::new(false)),
     };
-    let arm = SharedArm::default();
     let scheduler = Scheduler::new(&cfg, cut.start_m, cut.centre()).unwrap();
     let lp = ReleaseLoop::new(scheduler, inputs, arm.clone(), e_tx, cfg.poll_period_s);
     let step = Arc::new(StepClock::default());
     let clock = ReleaseTap::off().clock(Arc::clone(&step), ready);
+    Release::new(lp, step, clock, Arc::clone(report))
+}
+
+#[test]
+fn a_failure_mid_step_stops_the_release_loop_with_the_arm_held() {
+    let arm = SharedArm::default();
     let report = Arc::new(OnceLock::new());
     let log: Log = Rc::default();
     let mut failing = Probe::new("camera", &log, Some(1_000_000));
-    failing.fail_at = Some(50_000_000);
-    let mut list: Vec<Box<dyn Component>> = vec![
-        Box::new(Release::new(lp, step, clock, Arc::clone(&report))),
-        Box::new(failing),
-    ];
+    failing.fail_at = Some(1_050_000_000);
+    let mut list: Vec<Box<dyn Component>> =
+        vec![Box::new(release(&arm, &report)), Box::new(failing)];
     let e = component::run(&mut list, &SimClock::starting_at(1_000_000_000)).unwrap_err();
     assert_eq!(e.component, "camera");
     // A step was active (the first move's): the release loop's stop held the arm.
@@ -264,7 +276,37 @@ fn a_failure_mid_step_stops_the_release_loop_with_the_arm_held() {
         .get()
         .expect("the release loop reports when it stops");
     assert!(report.stopped_mid_step, "{report:?}");
-    assert_eq!(arm.0.lock().unwrap().last(), Some(&ArmCommand::Hold));
+    assert_eq!(*arm.0.lock().unwrap(), Some(ArmCommand::Hold));
+}
+
+#[test]
+fn the_release_component_allocates_nothing_per_process() {
+    let arm = SharedArm::default();
+    let report = Arc::new(OnceLock::new());
+    let mut r = release(&arm, &report);
+    let clock = SimClock::starting_at(1_000_000_000);
+    let mut next = r.start(clock.now_ns()).unwrap();
+    let mut step = |next: Next| {
+        if let Next::At(t) = next {
+            clock.sleep_until(t);
+        }
+        r.process(clock.now_ns()).unwrap()
+    };
+    // Warm up (the first step is loaded), then count.
+    for _ in 0..10 {
+        next = step(next);
+    }
+    alloc_counter::watch();
+    for _ in 0..20_000 {
+        next = step(next);
+    }
+    alloc_counter::unwatch();
+    assert_eq!(alloc_counter::allocations(), 0);
+    assert!(matches!(next, Next::At(_)), "{next:?}");
+    assert!(
+        clock.now_ns() > 1_000_000_000 + 1_000_000_000,
+        "time went on"
+    );
 }
 
 struct Quiet;
