@@ -1,11 +1,11 @@
 //! The platform loop on the simulated clock: exact deadlines, overrun skipping and the
-//! catch-up after it, the ramp in from the drives' positions, the ramp home on a stop
+//! catch-up after it, a late wake-up serving the latest deadline passed, the ramp in from the drives' positions, the ramp home on a stop
 //! request (ending at home), quick stop on a second request or a drive-side trip of the
 //! safety latch, clamps and rate limits, and persistent IK faults.
 
 use intersync::config::FirmwareConfig;
 use intersync::kinematics::{Actuators, Pose};
-use intersync::rt::clock::SimClock;
+use intersync::rt::clock::{Clock, SimClock};
 use intersync::rt::controller::{ControllerTiming, LoopState, PlatformController, StopReason};
 use intersync::rt::periodic::{LoopCounters, LoopEnd, PeriodicLoop, StopSignal};
 use intersync::rt::sink::{SetpointSink, SinkError};
@@ -48,6 +48,14 @@ fn sine(t: f64) -> Pose {
     }
 }
 
+/// 1 cm of x at 0.5 Hz from rest: no clamp but where a deadline is skipped.
+fn swing(t: f64) -> Pose {
+    Pose {
+        x: 0.005 * (1.0 - (2.0 * std::f64::consts::PI * 0.5 * t).cos()),
+        ..Pose::ZERO
+    }
+}
+
 struct Run {
     end: LoopEnd,
     writes: Vec<(u64, Actuators)>,
@@ -59,24 +67,24 @@ struct Run {
     state: LoopState,
 }
 
-fn run_with(
+fn run_with<C: Clock>(
     motion: impl Fn(f64) -> Pose,
     duration_ns: Option<u64>,
     stop: &StopSignal,
-    clock: &SimClock,
+    clock: &C,
     hook: impl FnMut(usize),
 ) -> Run {
     run_from(None, motion, duration_ns, stop, &Latch::new(), clock, hook)
 }
 
 /// `run_with` from the drives' actual positions `start` (None: at home) and with `latch`.
-fn run_from(
+fn run_from<C: Clock>(
     start: Option<Actuators>,
     motion: impl Fn(f64) -> Pose,
     duration_ns: Option<u64>,
     stop: &StopSignal,
     latch: &Latch,
-    clock: &SimClock,
+    clock: &C,
     hook: impl FnMut(usize),
 ) -> Run {
     let cfg = FirmwareConfig::embedded_default().unwrap();
@@ -426,6 +434,94 @@ fn after_skipped_deadlines_the_legs_catch_up_within_the_limits() {
     let r = run_with(rise, Some(300 * PERIOD_NS), &stop, &clock, slow);
     assert_eq!(r.counters.missed_deadlines, 3);
     assert!(r.counters.clamps > 0, "the jump after the gap was limited");
+    assert_within_limits(&r.writes, r.home);
+}
+
+/// The simulated clock, but the sleep to deadline `late_at` wakes `by_ns` after it (the RT
+/// thread scheduled late, as on a loaded host).
+struct LateWake {
+    clock: SimClock,
+    late_at: u64,
+    by_ns: u64,
+}
+
+impl Clock for LateWake {
+    fn now_ns(&self) -> u64 {
+        self.clock.now_ns()
+    }
+
+    fn sleep_until(&self, deadline_ns: u64) {
+        let late = if deadline_ns == self.late_at {
+            self.by_ns
+        } else {
+            0
+        };
+        self.clock.sleep_until(deadline_ns + late);
+    }
+}
+
+#[test]
+fn a_late_wake_serves_the_latest_deadline_passed_and_the_legs_catch_up() {
+    const LATE: u64 = 500;
+    // Woken 1.5 periods after deadline 500, mid-swing: the cycle goes out after deadline
+    // 501, so it must carry deadline 501's set-point (the old loop sent deadline 500's, a
+    // period stale, then jumped two periods at once). The catch-up is the limiter's.
+    let clock = LateWake {
+        clock: SimClock::starting_at(0),
+        late_at: LATE * PERIOD_NS,
+        by_ns: PERIOD_NS + PERIOD_NS / 2,
+    };
+    let stop = StopSignal::default();
+    let sent_at = std::cell::RefCell::new(Vec::new());
+    let r = run_with(swing, Some(1_000 * PERIOD_NS), &stop, &clock, |_| {
+        sent_at.borrow_mut().push(clock.now_ns())
+    });
+    assert_eq!(r.end, LoopEnd::Completed);
+    let deadlines: Vec<u64> = r.writes.iter().map(|(t, _)| t / PERIOD_NS).collect();
+    let at = LATE as usize - 1;
+    assert_eq!(
+        &deadlines[at - 2..at + 3],
+        &[LATE - 2, LATE - 1, LATE + 1, LATE + 2, LATE + 3],
+        "deadline {LATE} skipped"
+    );
+    for (k, ((t, _), at)) in r.writes.iter().zip(sent_at.borrow().iter()).enumerate() {
+        assert!(
+            *at >= *t && at - t < PERIOD_NS,
+            "write {k} at {at} ns carries the set-point of deadline {t} ns: stale"
+        );
+    }
+    assert_eq!(r.counters.missed_deadlines, 1);
+    let late = &r.samples[at];
+    assert_eq!((late.latency_ns, late.missed), (clock.by_ns, 1));
+    // Each set-point is the IK at its deadline, but for the limiter's catch-up right after
+    // the gap: a lag no larger than the legs' travel over the skipped period, gone within a
+    // few cycles.
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let ik = |t_ns: u64| {
+        let t_s = (t_ns - PERIOD_NS - r.profile_start_ns.unwrap()) as f64 * 1e-9;
+        cfg.platform.inverse(&swing(t_s)).unwrap()
+    };
+    let skipped_travel = (0..6)
+        .map(|i| (ik((LATE + 1) * PERIOD_NS)[i] - ik(LATE * PERIOD_NS)[i]).abs())
+        .fold(0.0, f64::max);
+    let lag: Vec<f64> = r.writes[..990]
+        .iter()
+        .map(|(t, q)| (0..6).map(|i| (q[i] - ik(*t)[i]).abs()).fold(0.0, f64::max))
+        .collect();
+    let off: Vec<usize> = (0..lag.len()).filter(|&k| lag[k] > 1e-12).collect();
+    assert!(
+        r.counters.clamps > 0 && !off.is_empty(),
+        "a limited catch-up"
+    );
+    assert!(
+        off.iter().all(|k| (at..at + 5).contains(k)),
+        "off the IK only just after the gap: {off:?}"
+    );
+    assert!(
+        lag.iter().all(|&l| l <= skipped_travel),
+        "lag {:?} beyond the travel skipped, {skipped_travel}",
+        &lag[at..at + 5]
+    );
     assert_within_limits(&r.writes, r.home);
 }
 

@@ -3,7 +3,9 @@
 //!
 //! Critical path rules: no allocation, no locks, no printing, no blocking call but the
 //! deadline sleep and the sink's non-blocking write. Statistics leave through an SPSC ring
-//! and relaxed atomics; an overrun skips the deadlines already past, as cyclictest does.
+//! and relaxed atomics. Deadlines already past are skipped and counted, never run late: a
+//! cycle woken after its successor's deadline computes for the latest deadline passed, and
+//! an overrun skips the deadlines it ran into, as cyclictest does.
 
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 
@@ -111,6 +113,12 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
             if let Some(hb) = self.heartbeat {
                 hb.beat(woke);
             }
+            // A wake-up past the next deadline serves the latest deadline passed: the
+            // set-point goes out with this SYNC for the slot the drives are in, never for
+            // one already superseded (a period stale, then a double step to catch up).
+            let slept_to = deadline;
+            let woke_late;
+            (deadline, woke_late) = latest_deadline(slept_to, woke, self.period_ns);
             let t_ns = deadline - loop_start_ns;
             let t_s = super::clock::ns_to_s(t_ns);
             if let Some(p) = controller.profile_start_ns() {
@@ -151,7 +159,8 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
                 }
             }
             let done = self.clock.now_ns();
-            // Deadlines already past are skipped, never run as a burst of catch-up cycles.
+            // Deadlines already past are skipped, never run as a burst of catch-up cycles
+            // (a SYNC right after this one).
             let next = deadline + self.period_ns;
             let missed = if done > next {
                 (done - next) / self.period_ns + 1
@@ -161,10 +170,11 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
             self.publish(
                 controller,
                 CycleSample {
-                    // A clock that woke early (or stepped back) is no latency, never a panic.
-                    latency_ns: woke.saturating_sub(deadline),
+                    // Against the deadline slept to. A clock that woke early (or stepped
+                    // back) is no latency, never a panic.
+                    latency_ns: woke.saturating_sub(slept_to),
                     compute_ns: done.saturating_sub(woke),
-                    missed,
+                    missed: woke_late + missed,
                 },
             );
             deadline = next + missed * self.period_ns;
@@ -205,9 +215,25 @@ impl<C: Clock, S: SetpointSink> PeriodicLoop<'_, C, S> {
     }
 }
 
+/// The deadline a cycle woken at `woke` serves, and how many deadlines it skipped: the
+/// latest of `deadline`, `deadline + period`, ... not after `woke`.
+fn latest_deadline(deadline: u64, woke: u64, period_ns: u64) -> (u64, u64) {
+    let skipped = woke.saturating_sub(deadline) / period_ns.max(1);
+    (deadline + skipped * period_ns, skipped)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_late_wake_serves_the_latest_deadline_passed() {
+        assert_eq!(latest_deadline(10, 10, 5), (10, 0));
+        assert_eq!(latest_deadline(10, 14, 5), (10, 0));
+        assert_eq!(latest_deadline(10, 15, 5), (15, 1));
+        assert_eq!(latest_deadline(10, 31, 5), (30, 4));
+        assert_eq!(latest_deadline(10, 3, 5), (10, 0), "an early wake");
+    }
 
     #[test]
     fn requests_escalate_and_a_ramp_request_never_does() {
