@@ -2,9 +2,12 @@
 //! end of a pty, python-can's slcan bus with six canopen LocalNode drives
 //! (tools/hil/drive_emulator.py) on the other. Checks that the drives got our boot
 //! sequence (NMT, every SDO write) and answered it; that the RPDO targets they recorded
-//! over the 2 s run are the platform IK of the motion profile at each cycle's time
-//! within one count (cycles mapped by the candump log's SYNC timestamps, cross-checked
-//! against the loop's missed-deadline count); the SYNC period against jitter bounds;
+//! over the 2 s run are those of the loop's cycles, each the counts of the platform IK of
+//! the motion profile at its cycle's deadline (the loop's recording, `--record`, gives
+//! each cycle's deadline; after deadlines a loaded host made the loop skip, which it
+//! counts, the rate limiter's bounded catch-up: `record_common::check_setpoints`), and
+//! that no SYNC went out with the set-point of a deadline already superseded; the SYNC
+//! period against jitter bounds;
 //! and that python-can's `can.LogReader` reads our candump log with the same frames
 //! the drives received (tools/hil/check_candump.py).
 //!
@@ -12,6 +15,7 @@
 //! tools/test.sh sets up; without it this test fails (it is the interop proof).
 
 mod can_common;
+mod record_common;
 
 use can_common::*;
 use intersync::can::CanFrame;
@@ -19,7 +23,9 @@ use intersync::can::cia402::{cw, obj};
 use intersync::can::config::DRIVE_VELOCITY_MARGIN;
 use intersync::config::FirmwareConfig;
 use intersync::motion::Profile;
+use intersync::record::channels::{self, CanFrameMsg, PlatformDropsMsg, RtStatsMsg, SetpointMsg};
 use intersync::rt::clock::ns_to_s;
+use record_common::{check_setpoints, messages, parse, skipped_deadlines};
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -90,6 +96,7 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
     let py = hil_python();
     let dir = TempDir::new("interop");
     let (rec_path, log_path) = (dir.join("rec.json"), dir.join("can.log"));
+    let mcap_path = dir.join("platform.mcap");
 
     let mut emu = KillOnDrop(
         Command::new(&py)
@@ -133,6 +140,8 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
             PROFILE,
             "--duration",
             &DURATION_S.to_string(),
+            "--record",
+            mcap_path.to_str().unwrap(),
         ],
         Duration::from_secs(60),
     );
@@ -159,9 +168,12 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
         can_line.ends_with(" lines, 0 dropped"),
         "candump dropped lines: {can_line}"
     );
-    assert_eq!(counter(out, "clamps"), 0, "{out}");
     assert_eq!(counter(out, "IK faults"), 0, "{out}");
     let missed = counter(out, "missed deadlines");
+    // The limiter acts only on the catch-up after skipped deadlines (checked below).
+    if missed == 0 {
+        assert_eq!(counter(out, "clamps"), 0, "{out}");
+    }
 
     let mut emu_exited = false;
     for _ in 0..150 {
@@ -206,32 +218,70 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
             "cycle {j}: SYNC counter"
         );
     }
-    // cycle j ran at deadline k_j = j + the deadlines skipped before it. The loop counts
-    // the skips exactly (`missed deadlines`); they go to the SYNC intervals that stand out
-    // most (an interval spanning s skipped deadlines is ≈ (s + 1) periods long). With no
-    // skip, k_j = j. The IK check below then holds the mapping to one count per axis.
-    let t0 = cyc[0].t_ns;
-    let mut excess: Vec<f64> = cyc
-        .windows(2)
-        .map(|w| (w[1].t_ns - w[0].t_ns) as f64 / period_ns as f64 - 1.0)
-        .collect();
-    let mut skips = vec![0u64; n];
-    for _ in 0..missed {
-        let (at, _) = excess
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .expect("more than one cycle");
-        skips[at + 1] += 1;
-        excess[at] -= 1.0;
+    // Cycle j of the log is the loop's j-th cycle: its deadline and set-points are in the
+    // recording, and its RPDOs carry exactly the recorded targets.
+    let all = messages(&mcap_path);
+    let setpoints: Vec<SetpointMsg> = parse(&all, channels::SETPOINT);
+    let drops: Vec<PlatformDropsMsg> = parse(&all, channels::PLATFORM_RECORD_STATS);
+    assert_eq!(
+        drops,
+        vec![PlatformDropsMsg::default()],
+        "the recording kept every cycle"
+    );
+    let stats: Vec<RtStatsMsg> = parse(&all, channels::RT_STATS);
+    let stats = stats.last().expect("RT statistics");
+    assert_eq!(stats.missed_deadlines, missed);
+    assert_eq!(
+        setpoints.len(),
+        n,
+        "a recorded set-point per cycle in the log"
+    );
+    for (j, (c, s)) in cyc.iter().zip(&setpoints).enumerate() {
+        let wire: Vec<i32> = c.rpdo.iter().map(|r| r.unwrap().1).collect();
+        assert_eq!(
+            Some(&wire[..]),
+            s.target_counts.as_ref().map(|t| &t[..]),
+            "cycle {j}: the RPDO targets are the recorded cycle's"
+        );
     }
-    let k: Vec<u64> = (0..n as u64)
-        .scan(0, |acc, j| {
-            *acc += skips[j as usize];
-            Some(j + *acc)
-        })
+    let skipped = skipped_deadlines(&setpoints, period_ns);
+    assert!(
+        skipped <= missed,
+        "{skipped} deadlines missing between cycles, {missed} counted missed"
+    );
+    // k_j: cycle j's deadline in periods since the first.
+    let t0 = setpoints[0].t_ns;
+    let k: Vec<u64> = setpoints
+        .iter()
+        .map(|s| (s.t_ns - t0) / period_ns)
         .collect();
+    // Each SYNC went out after its cycle's deadline and before the next (the loop's clock,
+    // as the recording stamps the frames it queued): a SYNC sent later carries a superseded
+    // set-point. Only a cycle preempted between its wake-up and its send can do that, and
+    // the loop counts the deadlines it overran.
+    let syncs: Vec<u64> = parse::<CanFrameMsg>(&all, channels::CAN_FRAME)
+        .iter()
+        .filter(|f| f.direction == "tx" && f.id == 0x080)
+        .map(|f| f.t_ns)
+        .collect();
+    assert_eq!(syncs.len(), n, "a recorded SYNC per cycle");
+    let mut stale = 0u64;
+    for (j, (&at, s)) in syncs.iter().zip(&setpoints).enumerate() {
+        assert!(at >= s.t_ns, "cycle {j}: SYNC sent before its deadline");
+        if at - s.t_ns >= period_ns {
+            stale += 1;
+        }
+    }
+    assert!(
+        stale <= missed,
+        "{stale} SYNCs sent a period or more after their deadline, {missed} deadlines missed"
+    );
     let profile = cfg.motion.build(Some(PROFILE), Some(DURATION_S)).unwrap();
+    let checked = check_setpoints(&cfg, &profile, &setpoints, stats.profile_start_ns);
+    assert!(
+        checked as u64 + skipped >= (DURATION_S * RATE_HZ) as u64 - 2,
+        "{checked} set-points checked against the IK, {skipped} deadlines skipped"
+    );
     let counts_of = |t_s: f64| -> Vec<i64> {
         let q = cfg.platform.inverse(&profile.pose_at(t_s)).unwrap();
         q.iter()
@@ -243,8 +293,8 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
     };
     let sent = |c: &Cycle, i: usize| i64::from(c.rpdo[i].unwrap().1);
     // The drives power on at INITIAL_POSITION, away from home: the loop first ramps them
-    // home within the limits, then starts the profile (at rest at home). The profile's
-    // t = 0 is the first cycle at home or one of the next two, whichever matches the IK.
+    // home within the limits (one period's travel at most per cycle, skipped deadlines or
+    // not), then starts the profile (at rest at home).
     let home = counts_of(0.0);
     let at_home = cyc
         .iter()
@@ -268,39 +318,12 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
         at_home > 0,
         "the drives started at {INITIAL_POSITION} counts, home is {home:?}: no ramp-in"
     );
-    let worst_from = |j0: usize| -> i64 {
-        cyc[j0..]
-            .iter()
-            .zip(&k[j0..])
-            .flat_map(|(c, &kj)| {
-                let want = counts_of(ns_to_s((kj - k[j0]) * period_ns));
-                (0..6)
-                    .map(move |i| (sent(c, i) - want[i]).abs())
-                    .collect::<Vec<_>>()
-            })
-            .max()
-            .unwrap_or(0)
-    };
-    let j0 = (at_home..(at_home + 3).min(n))
-        .min_by_key(|&j| worst_from(j))
-        .unwrap();
-    let mut worst = 0i64;
-    for (c, &kj) in cyc[j0..].iter().zip(&k[j0..]) {
-        let t_s = ns_to_s((kj - k[j0]) * period_ns);
-        let want = counts_of(t_s);
-        for (i, &want_i) in want.iter().enumerate() {
-            let (word, got) = c.rpdo[i].unwrap();
+    for (j, c) in cyc.iter().enumerate() {
+        for (i, r) in c.rpdo.iter().enumerate() {
             assert_eq!(
-                word,
+                r.unwrap().0,
                 cw::ENABLE_OPERATION,
-                "cycle at {t_s} s, axis {i}: controlword"
-            );
-            let d = (i64::from(got) - want_i).abs();
-            worst = worst.max(d);
-            assert!(
-                d <= 1,
-                "cycle at {t_s} s, axis {i} (node {}): sent {got}, IK gives {want_i}",
-                csp.node_ids[i]
+                "cycle {j}, axis {i}: controlword"
             );
         }
     }
@@ -492,7 +515,7 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
         .zip(k.windows(2))
         .map(|(c, k)| (c[1].t_ns - c[0].t_ns) as f64 * 1e-9 / (k[1] - k[0]) as f64)
         .collect();
-    let mean = (cyc[n - 1].t_ns - t0) as f64 * 1e-9 / k[n - 1] as f64;
+    let mean = (cyc[n - 1].t_ns - cyc[0].t_ns) as f64 * 1e-9 / k[n - 1] as f64;
     d.sort_by(f64::total_cmp);
     let (p01, med, p99) = (quantile(&d, 0.01), quantile(&d, 0.5), quantile(&d, 0.99));
     eprintln!(
@@ -559,5 +582,8 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
         check_out.contains(&format!("({n} SYNC); RPDOs match for 6 node(s)")),
         "{check_out}"
     );
-    eprintln!("{check_out}worst IK difference {worst} count(s) over {n} cycles");
+    eprintln!(
+        "{check_out}{checked} of {n} cycles checked against the IK; {missed} deadlines missed, \
+         {stale} SYNCs a period or more late"
+    );
 }

@@ -1,5 +1,6 @@
 //! The platform channels of a recording: `platform --record` on the sim bus records each
-//! cycle's setpoints (the controller's IK of the profile, and the RPDO targets), every CAN
+//! cycle's setpoints (the controller's IK of the profile, but for the limiter's bounded
+//! catch-up after deadlines a loaded host made the loop skip, and the RPDO targets), every CAN
 //! frame (a SYNC, six RPDOs and the master heartbeat per cycle, the drives' TPDOs), the
 //! drives' feedback (following the setpoints, Operation enabled) and what the taps dropped;
 //! `sim cutting --record` records the platform and the safety channels too, and a fault of
@@ -19,7 +20,7 @@ use intersync::record::channels::{
     SetpointMsg,
 };
 use intersync::sim::platform::SimPlatform;
-use record_common::{check_setpoints, messages, parse};
+use record_common::{check_setpoints, messages, parse, skipped_deadlines};
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("intersync-recplat-{}", std::process::id()));
@@ -77,15 +78,29 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
         n == cycles || n + 1 == cycles,
         "{n} setpoints, {cycles} cycles"
     );
-    assert!(setpoints.len() > 2500, "{}", setpoints.len());
+    let stats: Vec<RtStatsMsg> = parse(&all, channels::RT_STATS);
+    let stats = stats.last().expect("RT statistics");
+    let missed = stats.missed_deadlines;
+    // Every deadline of the run was served or counted as skipped (a late wake-up or an
+    // overrun on a loaded host), and every gap in the setpoints' times is one of those
+    // (or a setpoint the tap dropped).
+    let cfg = FirmwareConfig::embedded_default().unwrap();
+    let period_ns = cfg.rt.period_ns();
+    let skipped = skipped_deadlines(&setpoints, period_ns);
+    assert!(
+        skipped <= missed + drops.dropped_setpoints,
+        "{skipped} deadlines missing between setpoints, {missed} counted missed"
+    );
+    assert!(
+        cycles + missed > 3000,
+        "{cycles} cycles and {missed} missed deadlines in {DURATION_S} s"
+    );
 
     // The setpoints are the controller's IK of the profile from its t = 0 (the sim bus's
     // drives power on at 0 counts, 14 mrad from home on the embedded default: the legs ramp
     // in first), and the RPDO targets their counts.
-    let cfg = FirmwareConfig::embedded_default().unwrap();
     let profile = cfg.motion.build(None, Some(DURATION_S)).unwrap();
-    let stats: Vec<RtStatsMsg> = parse(&all, channels::RT_STATS);
-    let t0 = stats.last().expect("RT statistics").profile_start_ns;
+    let t0 = stats.profile_start_ns;
     assert!(
         t0 > setpoints[0].t_ns,
         "the profile starts after the ramp in"
@@ -96,7 +111,10 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
         "from where the drives are"
     );
     let checked = check_setpoints(&cfg, &profile, &setpoints, t0);
-    assert!(checked > 2900, "{checked} setpoints checked");
+    assert!(
+        checked as u64 + missed > 2900,
+        "{checked} setpoints checked, {missed} deadlines missed"
+    );
     let moved = setpoints
         .iter()
         .map(|s| s.position[0])
@@ -107,7 +125,6 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
             .fold(f64::INFINITY, f64::min);
     assert!(moved > 0.01, "the profile moves leg 1: {moved} rad");
 
-    let period_ns = cfg.rt.period_ns();
     let csp = &cfg.can.canopen_csp;
     // The frames: per cycle a SYNC, six RPDOs and, every 100 ms, the master heartbeat.
     let sent = |id: u32| {
