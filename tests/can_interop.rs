@@ -546,8 +546,11 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
         .collect();
     // Every SYNC reached the drives, at the rate it was sent. The python timestamps come
     // after the pty, the relay and python-can's parsing on a shared host, so a starved peer
-    // receives a burst late: judge the rate by the median gap, and only print the largest.
+    // receives bursts late (the median gap then is a burst's, far below the period): judge
+    // the rate over the whole run, where only a late first or last SYNC shifts it, and only
+    // print the median and the largest gap.
     assert_eq!(at_drive.len(), n, "SYNCs at the drives");
+    let drive_mean = (at_drive[n - 1] - at_drive[0]) / k[n - 1] as f64;
     let mut gaps: Vec<f64> = at_drive
         .windows(2)
         .zip(k.windows(2))
@@ -557,13 +560,14 @@ fn six_canopen_drives_over_slcan_follow_the_platform_ik() {
     let drive_median = quantile(&gaps, 0.5);
     let drive_max = at_drive.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
     eprintln!(
-        "SYNC at the drives (python timestamps): median {:.4} ms, max gap {:.3} ms",
+        "SYNC at the drives (python timestamps): mean {:.4} ms, median {:.4} ms, max gap {:.3} ms",
+        drive_mean * 1e3,
         drive_median * 1e3,
         drive_max * 1e3
     );
     assert!(
-        (drive_median - period).abs() < 0.1 * period,
-        "drive-side median SYNC period {drive_median}"
+        (drive_mean - period).abs() < 0.1 * period,
+        "drive-side mean SYNC period {drive_mean} (median {drive_median}, max gap {drive_max})"
     );
 
     // --- python-can reads our candump log, and it matches what the drives received ---

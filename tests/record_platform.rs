@@ -105,10 +105,18 @@ fn platform_record_has_setpoints_frames_and_feedback_that_check_out() {
         t0 > setpoints[0].t_ns,
         "the profile starts after the ramp in"
     );
-    assert_eq!(
-        setpoints[0].target_counts,
-        Some([0; 6]),
-        "from where the drives are"
+    // From where the drives are: the first cycle's target, or (when the loop woke too late
+    // for its first deadline and served a later one) the limiter's first step from there,
+    // one period's travel at the velocity limit at most, far short of home.
+    let first_step = (cfg.limits.max_velocity_per_s
+        * period_ns as f64
+        * 1e-9
+        * cfg.can.canopen_csp.counts_per_unit[0])
+        .ceil() as i32;
+    let first = setpoints[0].target_counts.expect("RPDO targets");
+    assert!(
+        first.iter().all(|c| c.abs() <= first_step),
+        "from where the drives are (0 counts): {first:?}, {missed} deadlines missed"
     );
     let checked = check_setpoints(&cfg, &profile, &setpoints, t0);
     assert!(
