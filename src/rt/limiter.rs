@@ -51,9 +51,11 @@ impl RateLimiter {
     }
 
     /// The setpoint to send this cycle for the wanted `target`, `dt_s` after the last one
-    /// (longer than a period after skipped deadlines). A target within the limits passes
-    /// through untouched; otherwise the leg moves towards it as fast as the limits allow
-    /// while still being able to brake at the target, so it arrives without ringing.
+    /// (the controller passes the drives' interpolation period, also after skipped
+    /// deadlines: the drive moves to each target over one period). A target within the
+    /// limits passes through untouched; otherwise the leg moves towards it as fast as the
+    /// limits allow while still being able to brake at the target, so it arrives without
+    /// ringing.
     pub fn apply(&mut self, target: &Actuators, dt_s: f64) -> Actuators {
         let [lo, hi] = self.range;
         let (v_max, a_max, dt) = (
