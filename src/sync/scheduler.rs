@@ -38,7 +38,11 @@
 //! beyond it the jaw is not sent, the stream goes on, the delay is re-learned from fresh
 //! samples ([`SyncEvent::TrackingHeld`], once per hold; the jaw's lead is its own learned
 //! time plus the delay, so it follows), and the action goes once the
-//! residual is back inside (after a hold, only on a judged residual). A hold that lasts
+//! residual is back inside (after a hold, only on a judged residual). A stretch where the
+//! stream stood still is judged too ([`ServoDelay::still_residual_m`], when
+//! `servo_delay.min_motion_m` is within the tolerance: then no delay in the range can move
+//! the arm by more): there a delay error is harmless, and the arm standing on its still
+//! set-point is following. A hold that lasts
 //! `track_timeout_s` halts the scheduler ([`SyncEvent::TrackingLost`]): the arm does not
 //! follow its set-points, and a cut would lead or trail the tissue.
 //!
@@ -496,6 +500,8 @@ pub struct Scheduler {
     track_tolerance_m: f64,
     track_timeout_ns: u64,
     track_tripped: bool,
+    /// A still stream may be judged: `servo_delay.min_motion_m` ≤ the tolerance.
+    track_still: bool,
     /// A goal was refused, or the arm lost its tracking: nothing more is sent.
     halted: bool,
     /// The refusal still to be reported by the current poll.
@@ -699,6 +705,7 @@ impl Scheduler {
             track_tolerance_m: cfg.servo_delay.track_tolerance_m,
             track_timeout_ns: s_to_ns(cfg.servo_delay.track_timeout_s),
             track_tripped: false,
+            track_still: cfg.servo_delay.min_motion_m <= cfg.servo_delay.track_tolerance_m,
             halted: false,
             refusal: None,
             slack_cache: None,
@@ -1249,7 +1256,11 @@ impl Scheduler {
         if self.track_tolerance_m <= 0.0 {
             return false;
         }
-        let residual = self.servo_delay.tracking_residual_m(now_ns);
+        let residual = self.servo_delay.tracking_residual_m(now_ns).or_else(|| {
+            self.track_still
+                .then(|| self.servo_delay.still_residual_m(now_ns))
+                .flatten()
+        });
         let beyond = residual.map_or(self.track_tripped, |r| r > self.track_tolerance_m);
         let step = self.step_index;
         let Some(a) = self.active.as_mut() else {

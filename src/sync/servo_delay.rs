@@ -28,6 +28,13 @@
 //! its action while that is beyond `track_tolerance_m` and asks for a fresh fit
 //! ([`ServoDelay::relearn`]: the sums restart, the value in use is kept until the new fit
 //! takes over).
+//!
+//! A stream that stands still (its set-points over the delay range span less than
+//! `min_motion_m`) teaches nothing, but it also makes a delay error harmless: any delay in the
+//! range puts the arm within `min_motion_m` of the same place. Such a stretch is judged on
+//! its own ([`ServoDelay::still_residual_m`]): the measured pose against the still set-point
+//! and the offset last learned while the stream moved, so an arm that stands where its
+//! set-points say counts as following and one that does not (frozen elsewhere) does not.
 
 use super::config::{SERVO_SETPOINTS, ServoDelayConfig};
 use crate::rt::clock::{ns_to_s, s_to_ns};
@@ -105,6 +112,15 @@ pub struct ServoDelay {
     track_last_ns: u64,
     holds: u64,
     max_residual_m: f64,
+    /// The offset (m − c at the delay in use, its slow mean) at the last informative sample;
+    /// kept over a re-learn, the reference a still stream is judged against.
+    offset: [f64; 3],
+    /// The current stretch of samples taken while the stream stood still: its first and last
+    /// sample's time and the largest distance of the measured pose from the still set-point
+    /// plus `offset`.
+    still_since_ns: Option<u64>,
+    still_last_ns: u64,
+    still_max_m: f64,
 }
 
 impl ServoDelay {
@@ -142,6 +158,10 @@ impl ServoDelay {
             track_last_ns: 0,
             holds: 0,
             max_residual_m: 0.0,
+            offset: [0.0; 3],
+            still_since_ns: None,
+            still_last_ns: 0,
+            still_max_m: 0.0,
         }
     }
 
@@ -174,6 +194,18 @@ impl ServoDelay {
         let stale = now_ns.saturating_sub(self.track_last_ns) as f64 > 4.0 * self.track_window_ns;
         (self.fresh >= self.min_samples && !stale && self.track_weight > 0.0)
             .then(|| (self.track_sq / self.track_weight).sqrt())
+    }
+
+    /// The still stream's residual at `now_ns`, m: when the stream has stood still (see the
+    /// module documentation) for at least [`TRACK_WINDOW_S`] of samples up to one no older
+    /// than four such windows, the largest distance over that stretch of the measured pose
+    /// from the still set-point plus the offset last learned. `None` otherwise.
+    pub fn still_residual_m(&self, now_ns: u64) -> Option<f64> {
+        let since = self.still_since_ns?;
+        let long = (self.still_last_ns - since) as f64 >= self.track_window_ns;
+        let fresh =
+            (now_ns.saturating_sub(self.still_last_ns) as f64) <= 4.0 * self.track_window_ns;
+        (long && fresh).then_some(self.still_max_m)
     }
 
     /// An action was judged on `residual_m` (kept for the summary's largest).
@@ -220,6 +252,7 @@ impl ServoDelay {
     pub fn restart(&mut self) {
         self.len = 0;
         self.from_start = false;
+        self.still_since_ns = None;
     }
 
     /// The `k`-th kept set-point, oldest first.
@@ -278,9 +311,23 @@ impl ServoDelay {
             .iter()
             .map(|c| distance(c, &c0))
             .fold(0.0, f64::max);
+        let k = self.candidate_of(self.delay_ns());
         if motion < self.min_motion_m {
+            if m.t_ns > self.still_last_ns {
+                let expected = add(&self.commanded[k], &self.offset);
+                let r = distance(&m.position, &expected);
+                match self.still_since_ns {
+                    Some(_) => self.still_max_m = self.still_max_m.max(r),
+                    None => {
+                        self.still_since_ns = Some(m.t_ns);
+                        self.still_max_m = r;
+                    }
+                }
+                self.still_last_ns = m.t_ns;
+            }
             return;
         }
+        self.still_since_ns = None;
         let keep = if self.last_sample_ns == 0 {
             0.0
         } else {
@@ -303,9 +350,9 @@ impl ServoDelay {
         self.samples += 1;
         self.fresh += 1;
         // The monitor: the residual at the delay in use, its offset (the slow mean) removed.
-        let k = self.candidate_of(self.delay_ns());
+        self.offset = self.sum[k].map(|v| v / self.weight);
         let r2: f64 = (0..3)
-            .map(|i| (m.position[i] - self.commanded[k][i] - self.sum[k][i] / self.weight).powi(2))
+            .map(|i| (m.position[i] - self.commanded[k][i] - self.offset[i]).powi(2))
             .sum();
         let keep = if self.track_weight == 0.0 {
             0.0
@@ -355,6 +402,10 @@ impl ServoDelay {
         let d = (self.min_ns + best as u64 * self.step_ns) as f64 + offset * self.step_ns as f64;
         self.learned_ns = Some(d.max(self.min_ns as f64).round() as u64);
     }
+}
+
+fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|i| a[i] + b[i])
 }
 
 fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
