@@ -176,3 +176,93 @@ fn the_end_exhale_dwell_is_preferred_over_a_sharp_end_inhale_peak() {
     assert_eq!(e, 7 * S);
     assert!(uncertain(&events).is_empty(), "{events:?}");
 }
+
+/// Polls a step for `for_s` from `t0`, the forecast from `forecast(now)` at each poll, and
+/// returns every event and whether anything was sent.
+fn wait_for_a_window(
+    mut s: Scheduler,
+    t0: u64,
+    for_s: u64,
+    forecast: impl Fn(u64) -> Breath,
+) -> (Scheduler, Vec<SyncEvent>, bool) {
+    s.load(CUT, t0).unwrap();
+    let mut events = Vec::new();
+    let mut now = t0;
+    let mut sent = false;
+    while now < t0 + for_s * S {
+        let f = forecast(now);
+        match s.poll(now, Some(&f), true, &mut |e| events.push(e)) {
+            Decision::WaitUntil(t) => now = t.max(now + MS),
+            Decision::Send { .. } => {
+                sent = true;
+                break;
+            }
+            d => panic!("at {now}: {d:?}"),
+        }
+    }
+    (s, events, sent)
+}
+
+/// The sine's next `n` extrema after `now_ns` (at 1 s, 3 s, 5 s, …), each with time σ
+/// `std_s`.
+fn extrema_after(now_ns: u64, n: u64, std_s: f64) -> Vec<(f64, f64)> {
+    let first = now_ns.saturating_sub(S) / (2 * S) + 1;
+    (first..first + n)
+        .map(|k| (k as f64 * 2.0 + 1.0, std_s))
+        .collect()
+}
+
+fn no_window_events(events: &[SyncEvent]) -> Vec<(u64, u64, Option<DeferReason>)> {
+    events
+        .iter()
+        .filter_map(|e| match *e {
+            SyncEvent::NoWindow {
+                since_ns,
+                t_ns,
+                reason,
+                ..
+            } => Some((since_ns, t_ns, reason)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn a_step_with_no_qualifying_window_is_reported_once_with_its_reason() {
+    // Every extremum of a sine predicted with σ = 0.6 s (4.1 mm of expected error, over the
+    // 3 mm window tolerance): no window qualifies. Reported after 10 s, once, as Uncertain;
+    // the measured-target fallback is pushed past the test.
+    let cfg = SyncConfig {
+        mode: Mode::Intermittent,
+        no_window_report_s: 10.0,
+        observed_after_s: 600.0,
+        ..SyncConfig::default()
+    };
+    let vague = |now: u64| Breath::new(now, false, &extrema_after(now, 4, 0.6));
+    let t0 = 4 * S;
+    let s = Scheduler::new(&cfg, TARGET, TARGET).unwrap();
+    let (s, events, sent) = wait_for_a_window(s, t0, 40, vague);
+    assert!(!sent, "{events:?}");
+    let reported = no_window_events(&events);
+    assert_eq!(reported.len(), 1, "{reported:?}");
+    let (since_ns, t_ns, reason) = reported[0];
+    assert_eq!(since_ns, t0);
+    assert!(
+        (t0 + 10 * S..t0 + 11 * S).contains(&t_ns),
+        "reported at {t_ns} ns, 10 s after {t0}"
+    );
+    assert_eq!(reason, Some(DeferReason::Uncertain));
+    assert_eq!(s.counters().no_window, 1);
+    assert!(
+        uncertain(&events).len() >= 10,
+        "the windows were passed over as they came"
+    );
+
+    // A sharp forecast of the same sine: the step goes in its first window, nothing reported.
+    let sharp = |now: u64| Breath::new(now, false, &extrema_after(now, 4, 0.1));
+    let s = Scheduler::new(&cfg, TARGET, TARGET).unwrap();
+    let (s, events, sent) = wait_for_a_window(s, t0, 40, sharp);
+    assert!(sent, "{events:?}");
+    assert!(no_window_events(&events).is_empty(), "{events:?}");
+    assert_eq!(s.counters().no_window, 0);
+}
