@@ -1,5 +1,6 @@
 //! Estimator, ring and codec speed: full refit over a 900-sample window (warm, and cold with
-//! the periodogram), the per-observation path, one SPSC ring push + pop, datagram decode.
+//! the periodogram, whole and as the stages `update` spreads it over), the per-observation
+//! path, one SPSC ring push + pop, datagram decode.
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use intersync::estimator::montecarlo::Camera;
@@ -47,11 +48,24 @@ fn loaded(axes: u8) -> (Estimator, u64) {
     (e, now)
 }
 
+/// One `update` of a cold refit in progress, out of line so that callgrind can count the
+/// instructions of exactly the timed calls (`--toggle-collect='*cold_stage*'`).
+#[inline(never)]
+fn cold_stage(e: &mut Estimator, now: u64) -> f64 {
+    e.update(now).frequency_hz
+}
+
+/// A whole cold refit (`refit_now`), out of line for the same reason (`'*cold_whole*'`).
+#[inline(never)]
+fn cold_whole(e: &mut Estimator, now: u64) -> f64 {
+    e.refit_now(now).frequency_hz
+}
+
 fn refit(c: &mut Criterion) {
     for (name, axes) in [("6 axes", ALL_AXES_VALID), ("1 axis", 0b100)] {
         let (mut e, now) = loaded(axes);
         assert_eq!(e.estimate().samples, 0);
-        assert_eq!(e.update(now).state, LockState::Locked);
+        assert_eq!(e.refit_now(now).state, LockState::Locked);
         assert_eq!(e.estimate().samples, 900);
         c.bench_function(&format!("refit warm 900 samples {name}"), |b| {
             b.iter(|| black_box(e.refit_now(now).frequency_hz))
@@ -62,7 +76,7 @@ fn refit(c: &mut Criterion) {
             |b| {
                 b.iter_batched(
                     || fresh.clone(),
-                    |mut e| black_box(e.update(now).frequency_hz),
+                    |mut e| black_box(e.refit_now(now).frequency_hz),
                     BatchSize::LargeInput,
                 )
             },
@@ -74,17 +88,39 @@ fn refit(c: &mut Criterion) {
             |b| {
                 b.iter_batched_ref(
                     || fresh.clone(),
-                    |e| black_box(e.update(now).frequency_hz),
+                    |e| black_box(cold_whole(e, now)),
                     BatchSize::LargeInput,
                 )
             },
         );
+        // The cold refit as `update` runs it: one stage per call, each timed on its own (the
+        // estimator as the previous calls left it; the last stage installs the model).
+        let mut before = fresh.clone();
+        for stage in 1.. {
+            let mut after = before.clone();
+            let locked = after.update(now).state == LockState::Locked;
+            c.bench_function(
+                &format!("refit cold, update {stage} of the stages, 900 samples {name}"),
+                |b| {
+                    b.iter_batched_ref(
+                        || before.clone(),
+                        |e| black_box(cold_stage(e, now)),
+                        BatchSize::LargeInput,
+                    )
+                },
+            );
+            if locked {
+                break;
+            }
+            assert!(stage < 20, "the cold refit does not finish");
+            before = after;
+        }
     }
 }
 
 fn per_observation(c: &mut Criterion) {
     let (mut e, now) = loaded(ALL_AXES_VALID);
-    e.update(now);
+    e.refit_now(now);
     let w = TAU * 0.2;
     let mut t = now;
     let mut seq = 0u64;
@@ -105,7 +141,7 @@ fn per_observation(c: &mut Criterion) {
         })
     });
     let (mut e, now) = loaded(ALL_AXES_VALID);
-    e.update(now);
+    e.refit_now(now);
     c.bench_function("update without refit (outputs, 4 extrema)", |b| {
         b.iter(|| black_box(e.update(now + 1).extrema_len))
     });

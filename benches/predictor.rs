@@ -29,10 +29,18 @@ fn predictor(c: &mut Criterion) {
     let split = obs.partition_point(|o| o.t_ns < 80_000_000_000);
     let mut e = Estimator::new(EstimatorConfig::default()).unwrap();
     let mut at = None;
+    // Each due refit run whole (`refit_now`, as `update` did before it spread a cold refit
+    // over several calls), so the bench measures at the same moment as before.
+    let mut next_refit = 0;
     for (i, o) in obs.iter().enumerate() {
         e.push(o).unwrap();
         if i >= split && i % 15 == 0 {
-            let s = e.update(o.t_ns);
+            let s = if o.t_ns >= next_refit {
+                next_refit = o.t_ns + (e.config().refit_period_s * 1e9) as u64;
+                e.refit_now(o.t_ns)
+            } else {
+                e.update(o.t_ns)
+            };
             if s.state == LockState::Locked && s.source == ModelSource::Ensemble {
                 at = Some(i);
                 break;

@@ -182,7 +182,7 @@ fn intermittent_plans_on_a_real_estimate() {
         let t = t_ns as f64 * 1e-9;
         est.push(&noisy_marker(i, t_ns, truth(t))).unwrap();
     }
-    let e = *est.update(t_ns);
+    let e = *est.refit_now(t_ns);
     assert_eq!(e.state, LockState::Locked);
     assert_eq!(e.dominant_axis, 0);
     let d = e.displacement(t_ns + 300 * MS).unwrap();

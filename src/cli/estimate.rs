@@ -129,7 +129,7 @@ pub fn estimate(args: &EstimateArgs) -> Result<(), Failure> {
             rows[0].t_ns as f64 * 1e-9
         )));
     }
-    let report = est.update(at_ns).report();
+    let report = est.refit_now(at_ns).report();
     let text = serde_json::to_string(&report).map_err(Failure::system)?;
     println!("{text}");
     Ok(())

@@ -333,7 +333,7 @@ fn huber_weights(d: &mut FitData, a: usize, clip: f64) -> f64 {
     change
 }
 
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 struct AxisWork {
     chol: Cholesky,
     coef: Vector,
@@ -342,79 +342,125 @@ struct AxisWork {
     gr: f64,
 }
 
-/// Fit starting at `omega0` (rad/s). A `prior` fit (warm start) sets the Huber scale and the
-/// initial Huber weights from its residuals on the new window, so the IRLS starts converged;
-/// without it the scale comes from the residual MAD after the first solve.
+/// Fit starting at `omega0` (rad/s), run to the end: [`FitRun::start`], then
+/// [`FitRun::iterate`] until it converges, then [`FitRun::finish`].
 pub(super) fn fit(
     d: &mut FitData,
     omega0: f64,
     p: &FitParams,
     prior: Option<&BatchFit>,
 ) -> Result<BatchFit, FitFailure> {
-    let m = 1 + 2 * p.terms;
-    let n = d.n;
-    let span = d.span_s();
-    let active: [bool; 6] = std::array::from_fn(|a| d.valid_count[a] >= m + 3);
-    if span <= 0.0 || !active.contains(&true) {
-        return Err(FitFailure::TooFewSamples);
-    }
-    for a in 0..6 {
-        for i in 0..n {
-            d.w[a][i] = f64::from((d.mask[i] >> a) & 1);
+    let mut run = FitRun::start(d, omega0, p, prior)?;
+    while !run.iterate(d)? {}
+    run.finish(d)
+}
+
+/// A fit in progress: what one Gauss–Newton/IRLS iteration hands to the next, so that a
+/// caller can spread the iterations over several calls (each a bounded amount of work: one
+/// normal-equation pass and one residual pass per axis). Holds no reference to the
+/// [`FitData`]: the caller passes the same, unchanged data to every call.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct FitRun {
+    p: FitParams,
+    active: [bool; 6],
+    /// Huber scale per axis, once known (from the prior, or after the first solve).
+    sigma: Option<[f64; 6]>,
+    /// The frequency the basis holds, if any.
+    basis_at: Option<f64>,
+    max_step: f64,
+    /// |t| ≤ t_max in the window, so a clamped step turns no phasor by more than π/4.
+    t_max: f64,
+    omega: f64,
+    work: [Option<AxisWork>; 6],
+    iterations: usize,
+}
+
+impl FitRun {
+    /// Check the data and set the initial weights. A `prior` fit (warm start) sets the Huber
+    /// scale and the initial Huber weights from its residuals on the new window, so the IRLS
+    /// starts converged; without it the scale comes from the residual MAD after the first
+    /// solve.
+    pub(super) fn start(
+        d: &mut FitData,
+        omega0: f64,
+        p: &FitParams,
+        prior: Option<&BatchFit>,
+    ) -> Result<FitRun, FitFailure> {
+        let m = 1 + 2 * p.terms;
+        let n = d.n;
+        let span = d.span_s();
+        let active: [bool; 6] = std::array::from_fn(|a| d.valid_count[a] >= m + 3);
+        if span <= 0.0 || !active.contains(&true) {
+            return Err(FitFailure::TooFewSamples);
         }
+        for a in 0..6 {
+            for i in 0..n {
+                d.w[a][i] = f64::from((d.mask[i] >> a) & 1);
+            }
+        }
+        let sigma = prior.map(|f| f.axes.map(|a| a.sigma.max(SIGMA_FLOOR)));
+        let mut basis_at = None;
+        if let Some(f) = prior {
+            prior_weights(d, f, p.huber_k, &active);
+            basis_at = (f.terms >= p.terms).then_some(f.omega);
+        }
+        Ok(FitRun {
+            p: *p,
+            active,
+            sigma,
+            basis_at,
+            max_step: 0.25 * TAU / span,
+            t_max: d.t[0].abs().max(d.t[n - 1].abs()),
+            omega: omega0,
+            work: [None; 6],
+            iterations: 0,
+        })
     }
-    let mut sigma = prior.map(|f| f.axes.map(|a| a.sigma.max(SIGMA_FLOOR)));
-    // The frequency the basis holds, if any.
-    let mut basis_at = None;
-    if let Some(f) = prior {
-        prior_weights(d, f, p.huber_k, &active);
-        basis_at = (f.terms >= p.terms).then_some(f.omega);
-    }
-    let max_step = 0.25 * TAU / span;
-    // |t| ≤ t_max in the window, so a clamped step turns no phasor by more than π/4.
-    let t_max = d.t[0].abs().max(d.t[n - 1].abs());
-    let mut omega = omega0;
-    let mut work: [Option<AxisWork>; 6] = [None; 6];
-    let mut converged = false;
-    let mut iterations = 0usize;
-    while iterations < p.max_iterations {
-        iterations += 1;
-        match basis_at {
+
+    /// One iteration: every active axis solved at the current ω (and its Huber weights
+    /// updated), then the ω step. `Ok(true)` once converged (call [`FitRun::finish`]),
+    /// `Ok(false)` after a step; [`FitFailure::NotConverged`] after the last allowed one.
+    pub(super) fn iterate(&mut self, d: &mut FitData) -> Result<bool, FitFailure> {
+        let p = &self.p;
+        let m = 1 + 2 * p.terms;
+        self.iterations += 1;
+        let omega = self.omega;
+        match self.basis_at {
             Some(at) if at == omega => {}
-            Some(at) if (omega - at).abs() * t_max <= FRAC_PI_4 => {
+            Some(at) if (omega - at).abs() * self.t_max <= FRAC_PI_4 => {
                 d.rotate_basis(omega - at, p.terms);
             }
             _ => d.fill_basis(omega, p.terms),
         }
-        basis_at = Some(omega);
+        self.basis_at = Some(omega);
         // With a known noise scale each solve also updates its axis' Huber weights.
         let mut weight_change: f64 = 0.0;
-        for a in (0..6).filter(|&a| active[a]) {
-            let clip = sigma.map(|s| p.huber_k * s[a]);
+        for a in (0..6).filter(|&a| self.active[a]) {
+            let clip = self.sigma.map(|s| p.huber_k * s[a]);
             let (wk, change) = solve_axis(d, a, m, clip)?;
-            work[a] = Some(wk);
+            self.work[a] = Some(wk);
             weight_change = weight_change.max(change);
         }
-        let sig = match sigma {
+        let sig = match self.sigma {
             Some(s) => s,
             None => {
                 let s: [f64; 6] = std::array::from_fn(|a| {
-                    if active[a] {
+                    if self.active[a] {
                         robust_sigma(d, a)
                     } else {
                         SIGMA_FLOOR
                     }
                 });
-                for a in (0..6).filter(|&a| active[a]) {
+                for a in (0..6).filter(|&a| self.active[a]) {
                     weight_change = weight_change.max(huber_weights(d, a, p.huber_k * s[a]));
                 }
-                sigma = Some(s);
+                self.sigma = Some(s);
                 s
             }
         };
         let (mut info, mut num) = (0.0, 0.0);
         for a in 0..6 {
-            if let Some(wk) = &work[a] {
+            if let Some(wk) = &self.work[a] {
                 let s2 = sig[a] * sig[a];
                 info += wk.s_raw / s2;
                 num += wk.gr / s2;
@@ -428,68 +474,74 @@ pub(super) fn fit(
         // On the last iteration a step below a tenth of a standard error is accepted even if
         // the IRLS weights still move (they can cycle on strongly non-sinusoidal residuals).
         if z < STEP_TOLERANCE && weight_change < WEIGHT_TOLERANCE
-            || iterations == p.max_iterations && z < LAST_STEP_TOLERANCE
+            || self.iterations == p.max_iterations && z < LAST_STEP_TOLERANCE
         {
-            converged = true;
-            break;
+            return Ok(true);
         }
-        omega += step.clamp(-max_step, max_step);
-        if !(omega > 0.0) {
+        self.omega += step.clamp(-self.max_step, self.max_step);
+        if !(self.omega > 0.0) {
             return Err(FitFailure::OutOfBand);
         }
-    }
-    if !converged {
-        return Err(FitFailure::NotConverged);
-    }
-    if omega < p.omega_band.0 || omega > p.omega_band.1 {
-        return Err(FitFailure::OutOfBand);
-    }
-    // Final noise levels and covariance at the converged point (weights from the last solve).
-    let mut axes = [AxisFit::EMPTY; 6];
-    let mut info = 0.0;
-    for a in 0..6 {
-        let Some(wk) = &work[a] else { continue };
-        let (mut swr, mut sw) = (0.0, 0.0);
-        for i in 0..n {
-            let w = d.w[a][i];
-            swr += w * d.r[a][i] * d.r[a][i];
-            sw += w;
+        if self.iterations >= p.max_iterations {
+            return Err(FitFailure::NotConverged);
         }
-        let dof = (sw - m as f64).max(1.0);
-        let s = (swr / dof).sqrt().max(SIGMA_FLOOR);
-        let ax = &mut axes[a];
-        ax.observed = true;
-        ax.n = d.valid_count[a];
-        ax.coef = wk.coef;
-        ax.u = wk.u;
-        ax.sigma = s;
-        (ax.sigma_white, ax.von_neumann) = whiteness(d, a);
-        ax.omega_info = wk.s_raw / (s * s);
-        info += ax.omega_info;
+        Ok(false)
     }
-    if !(info > 0.0) {
-        return Err(FitFailure::Singular);
-    }
-    let omega_var = 1.0 / info;
-    for a in 0..6 {
-        let Some(wk) = &work[a] else { continue };
-        let ax = &mut axes[a];
-        let inv = wk.chol.inverse();
-        let s2 = ax.sigma * ax.sigma;
-        for i in 0..m {
-            for j in 0..m {
-                ax.cov[i][j] = s2 * inv[i][j] + ax.u[i] * ax.u[j] * omega_var;
+
+    /// The fit at the converged point: final noise levels and covariance (weights from the
+    /// last solve). Call only after [`FitRun::iterate`] returned `Ok(true)`.
+    pub(super) fn finish(&self, d: &mut FitData) -> Result<BatchFit, FitFailure> {
+        let (p, omega, n) = (&self.p, self.omega, d.n);
+        let m = 1 + 2 * p.terms;
+        if omega < p.omega_band.0 || omega > p.omega_band.1 {
+            return Err(FitFailure::OutOfBand);
+        }
+        let mut axes = [AxisFit::EMPTY; 6];
+        let mut info = 0.0;
+        for a in 0..6 {
+            let Some(wk) = &self.work[a] else { continue };
+            let (mut swr, mut sw) = (0.0, 0.0);
+            for i in 0..n {
+                let w = d.w[a][i];
+                swr += w * d.r[a][i] * d.r[a][i];
+                sw += w;
+            }
+            let dof = (sw - m as f64).max(1.0);
+            let s = (swr / dof).sqrt().max(SIGMA_FLOOR);
+            let ax = &mut axes[a];
+            ax.observed = true;
+            ax.n = d.valid_count[a];
+            ax.coef = wk.coef;
+            ax.u = wk.u;
+            ax.sigma = s;
+            (ax.sigma_white, ax.von_neumann) = whiteness(d, a);
+            ax.omega_info = wk.s_raw / (s * s);
+            info += ax.omega_info;
+        }
+        if !(info > 0.0) {
+            return Err(FitFailure::Singular);
+        }
+        let omega_var = 1.0 / info;
+        for a in 0..6 {
+            let Some(wk) = &self.work[a] else { continue };
+            let ax = &mut axes[a];
+            let inv = wk.chol.inverse();
+            let s2 = ax.sigma * ax.sigma;
+            for i in 0..m {
+                for j in 0..m {
+                    ax.cov[i][j] = s2 * inv[i][j] + ax.u[i] * ax.u[j] * omega_var;
+                }
             }
         }
+        Ok(BatchFit {
+            t_ref_ns: d.t_ref_ns,
+            omega,
+            omega_var,
+            terms: p.terms,
+            iterations: self.iterations,
+            axes,
+        })
     }
-    Ok(BatchFit {
-        t_ref_ns: d.t_ref_ns,
-        omega,
-        omega_var,
-        terms: p.terms,
-        iterations,
-        axes,
-    })
 }
 
 /// Linear solve of one axis at the current basis, then its residuals and its variable

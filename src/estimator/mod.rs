@@ -120,7 +120,20 @@ pub struct Estimator {
     last_t_ns: Option<u64>,
     last_seen_ns: Option<u64>,
     next_refit_ns: u64,
+    /// The cold refit in progress, advanced by one bounded stage per [`Estimator::update`].
+    cold: Option<ColdStage>,
     estimate: Estimate,
+}
+
+/// The next stage of a cold refit spread over several updates, on the samples `data` holds
+/// since the refit began (the window's later samples wait for the next refit).
+#[derive(Debug, Clone, Copy)]
+enum ColdStage {
+    /// The periodogram for the starting frequency, then the fit's start.
+    Periodogram,
+    /// One Gauss–Newton/IRLS iteration of the batch fit; the converged one also finishes the
+    /// fit and installs it.
+    Fit(fit::FitRun),
 }
 
 fn wrap_pi(x: f64) -> f64 {
@@ -167,6 +180,7 @@ impl Estimator {
             last_t_ns: None,
             last_seen_ns: None,
             next_refit_ns: 0,
+            cold: None,
             estimate: Estimate::EMPTY,
         })
     }
@@ -235,27 +249,56 @@ impl Estimator {
     }
 
     /// Bring the estimate up to `now_ns`: slide the window, refit when due, recompute the
-    /// outputs and the lock state.
+    /// outputs and the lock state. Bounded work per call, for the real-time loops that call
+    /// it every frame: a warm refit runs whole, a cold one (no locked model: acquisition, or
+    /// after the lock was lost) one stage per call (the periodogram, then one fit iteration
+    /// per call), and its model is published only when the fit has converged, a few updates
+    /// later.
     pub fn update(&mut self, now_ns: u64) -> &Estimate {
+        self.update_with(now_ns, false)
+    }
+
+    /// [`Estimator::update`] with a due or pending refit run to its end in this call: for
+    /// offline evaluation that asks for estimates at sparse instants (unbounded work).
+    pub fn update_whole(&mut self, now_ns: u64) -> &Estimate {
+        self.update_with(now_ns, true)
+    }
+
+    fn update_with(&mut self, now_ns: u64, whole: bool) -> &Estimate {
         self.window
             .evict_before(now_ns.saturating_sub(self.cfg.window_ns()));
-        if now_ns >= self.next_refit_ns {
-            return self.refit_now(now_ns);
+        if let Some(stage) = self.cold.take() {
+            self.advance_cold(stage);
+        } else if now_ns >= self.next_refit_ns {
+            self.schedule_refit(now_ns);
+            self.begin_refit();
+        }
+        while whole && let Some(stage) = self.cold.take() {
+            self.advance_cold(stage);
         }
         self.build(now_ns);
         self.mark_still();
         &self.estimate
     }
 
-    /// Refit now regardless of the refit period (warm when locked), then rebuild the outputs.
+    /// Refit now regardless of the refit period (warm when locked), a cold refit run to its
+    /// end in this call (one unbounded call: for offline use), then rebuild the outputs.
     pub fn refit_now(&mut self, now_ns: u64) -> &Estimate {
         self.window
             .evict_before(now_ns.saturating_sub(self.cfg.window_ns()));
-        self.refit();
-        self.next_refit_ns = now_ns.saturating_add((self.cfg.refit_period_s * 1e9) as u64);
+        self.schedule_refit(now_ns);
+        self.cold = None;
+        self.begin_refit();
+        while let Some(stage) = self.cold.take() {
+            self.advance_cold(stage);
+        }
         self.build(now_ns);
         self.mark_still();
         &self.estimate
+    }
+
+    fn schedule_refit(&mut self, now_ns: u64) {
+        self.next_refit_ns = now_ns.saturating_add((self.cfg.refit_period_s * 1e9) as u64);
     }
 
     /// A marker that has not moved overrides whatever the fit says.
@@ -280,43 +323,59 @@ impl Estimator {
         }
     }
 
-    fn refit(&mut self) {
+    /// Load the window and refit: warm when locked (one whole fit); otherwise, or when the
+    /// warm fit fails, a cold refit on the same samples starts (see [`ColdStage`]): its
+    /// periodogram runs in this call unless a warm fit already did.
+    fn begin_refit(&mut self) {
         self.estimate.refits += 1;
         self.data.load(&self.window);
         let p = self.params();
-        let warm = match (&self.fit, self.estimate.state) {
-            (Some(f), LockState::Locked) => fit::fit(&mut self.data, f.omega, &p, Some(f)).ok(),
-            _ => None,
-        };
-        let result = match warm {
-            Some(f) => Ok(f),
-            None => {
+        match (&self.fit, self.estimate.state) {
+            (Some(f), LockState::Locked) => match fit::fit(&mut self.data, f.omega, &p, Some(f)) {
+                Ok(f) => self.install(f),
+                Err(_) => self.cold = Some(ColdStage::Periodogram),
+            },
+            _ => self.advance_cold(ColdStage::Periodogram),
+        }
+    }
+
+    /// Run one stage of the cold refit; leaves the next one in `self.cold`, or installs the
+    /// converged fit, or records the failure.
+    fn advance_cold(&mut self, stage: ColdStage) {
+        let p = self.params();
+        let result = match stage {
+            ColdStage::Periodogram => {
                 self.estimate.cold_refits += 1;
                 let m = 1 + 2 * p.terms;
                 let axes: [bool; 6] = std::array::from_fn(|a| self.data.valid_count[a] >= m + 3);
-                match periodogram::peak(
+                periodogram::peak(
                     &self.data,
                     &mut self.pgram,
                     axes,
                     self.cfg.band_hz,
                     self.cfg.periodogram_oversampling,
-                ) {
-                    Some((w0, _)) => fit::fit(&mut self.data, w0, &p, None),
-                    None => Err(FitFailure::NoPeak),
+                )
+                .ok_or(FitFailure::NoPeak)
+                .and_then(|(w0, _)| fit::FitRun::start(&mut self.data, w0, &p, None))
+                .map(|run| self.cold = Some(ColdStage::Fit(run)))
+            }
+            ColdStage::Fit(mut run) => match run.iterate(&mut self.data) {
+                Ok(true) => run.finish(&mut self.data).map(|f| self.install(f)),
+                Ok(false) => {
+                    self.cold = Some(ColdStage::Fit(run));
+                    Ok(())
                 }
-            }
+                Err(e) => Err(e),
+            },
         };
-        match result {
-            Ok(f) => self.install(f),
-            Err(e) => {
-                self.estimate.fit_failures += 1;
-                self.estimate.last_fit_failure = Some(e);
-                self.fit = None;
-                self.batch = None;
-                self.tracker = None;
-                self.shape = None;
-                self.ensemble = None;
-            }
+        if let Err(e) = result {
+            self.estimate.fit_failures += 1;
+            self.estimate.last_fit_failure = Some(e);
+            self.fit = None;
+            self.batch = None;
+            self.tracker = None;
+            self.shape = None;
+            self.ensemble = None;
         }
     }
 
@@ -746,7 +805,7 @@ mod tests {
             e.push(o).unwrap();
         }
         let now = obs.last().unwrap().t_ns;
-        let est = *e.update(now);
+        let est = *e.refit_now(now);
         (e, est)
     }
 
@@ -777,7 +836,7 @@ mod tests {
         for o in &obs {
             est.push(o).unwrap();
         }
-        let e = *est.update(obs.last().unwrap().t_ns);
+        let e = *est.refit_now(obs.last().unwrap().t_ns);
         assert_ne!(e.state, LockState::Still);
     }
 
@@ -969,18 +1028,76 @@ mod tests {
             est.update(t);
         }
         assert_eq!(est.estimate().state, LockState::Lost);
-        // The marker comes back.
+        // The marker comes back; an update per frame, as the estimator thread does: the
+        // cold refit spreads over a few of them, after at most one refit period.
         let back = observe(camera(0.001, Z_ONLY), 10, 5.0, &|t| truth(t + 42.0));
-        let mut last = 0;
+        let mut locked_after = None;
         for o in back {
             let o = Observation {
                 t_ns: o.t_ns + ns(42.0),
                 ..o
             };
             est.push(&o).unwrap();
-            last = o.t_ns;
+            if est.update(o.t_ns).state == LockState::Locked && locked_after.is_none() {
+                locked_after = Some((o.t_ns - t_end) as f64 * 1e-9 - 2.0);
+            }
         }
-        assert_eq!(est.update(last).state, LockState::Locked);
+        let wait = locked_after.expect("locks again");
+        let frames = 1.0 + est.config().max_iterations as f64;
+        assert!(
+            wait < 1.0 + frames / 15.0,
+            "{wait} s after the marker's return"
+        );
+        assert_eq!(est.estimate().state, LockState::Locked);
+    }
+
+    /// A cold refit spread over updates: one stage per call (the periodogram, then one fit
+    /// iteration each), nothing published before the fit has converged, and then exactly the
+    /// estimate of the same refit run whole.
+    #[test]
+    fn a_cold_refit_over_several_updates_publishes_the_whole_refit_once_converged() {
+        let w = TAU * 0.27;
+        let truth = |t: f64| {
+            let s = (w * t).sin();
+            [0.004 * s, 0.002 * s, 0.02 * s, 0.01 * s, 0.0, 0.003 * s]
+        };
+        let mut obs = observe(
+            camera(0.001, crate::vision::ALL_AXES_VALID),
+            21,
+            60.0,
+            &truth,
+        );
+        // Outliers, so that the IRLS has weights to move.
+        for o in obs.iter_mut().step_by(37) {
+            o.pose[2] += 0.015;
+        }
+        let mut whole = Estimator::new(EstimatorConfig::default()).unwrap();
+        for o in &obs {
+            whole.push(o).unwrap();
+        }
+        let mut steps = whole.clone();
+        let now = obs.last().unwrap().t_ns;
+        let want = *whole.refit_now(now);
+        assert_eq!(want.state, LockState::Locked);
+        assert!(
+            want.last_fit_iterations >= 3,
+            "{}",
+            want.last_fit_iterations
+        );
+        let mut calls = 0;
+        while steps.estimate().state != LockState::Locked && calls < 100 {
+            let e = steps.update(now);
+            calls += 1;
+            if e.state != LockState::Locked {
+                assert_eq!(e.model, None, "published before converging, call {calls}");
+                assert_eq!(e.state, LockState::Acquiring);
+            }
+        }
+        // The periodogram's call, then one call per iteration (the last also installs).
+        assert_eq!(calls, 1 + want.last_fit_iterations);
+        assert_eq!(*steps.estimate(), want);
+        assert_eq!(want.refits, 1);
+        assert_eq!(want.cold_refits, 1);
     }
 
     #[test]

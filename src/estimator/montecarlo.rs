@@ -182,7 +182,7 @@ pub fn run_stationary(
             // Synthetic stamps are increasing and finite by construction.
             let _ = est.push(o);
         }
-        let e = *est.update(last);
+        let e = *est.refit_now(last);
         let Some(x) = e.extrema().first() else {
             continue;
         };
@@ -434,8 +434,8 @@ pub fn run_breathing(
             if t >= next_pred {
                 let now = (next_pred * 1e9) as u64;
                 predictions += 1;
-                let e = *est.update(now);
-                let b = *base.update(now);
+                let e = *est.update_whole(now);
+                let b = *base.update_whole(now);
                 if let (LockState::Locked, Some(x)) = (e.state, e.extrema().first()) {
                     let tp = x.t_ns as f64 * 1e-9;
                     let err = tp - motion.nearest(x.kind, tp);
@@ -565,8 +565,8 @@ mod tests {
                     est.push(o).unwrap();
                     base.push(o).unwrap();
                 }
-                let e = *est.update(now_ns);
-                let b = *base.update(now_ns);
+                let e = *est.update_whole(now_ns);
+                let b = *base.update_whole(now_ns);
                 if let (LockState::Locked, Some(x), Some(y)) =
                     (e.state, e.extrema().first(), b.extrema().first())
                 {

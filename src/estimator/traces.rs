@@ -235,8 +235,8 @@ pub fn run_trace(
         if t >= next && next + TRUTH_MARGIN_S <= last_truth {
             let now = (next * 1e9) as u64;
             predictions += 1;
-            let e = *est.update(now);
-            let b = *base.update(now);
+            let e = *est.update_whole(now);
+            let b = *base.update_whole(now);
             if let (LockState::Locked, Some(x)) = (e.state, e.extrema().first()) {
                 locked += 1;
                 let tp = x.t_ns as f64 * 1e-9;
@@ -337,7 +337,7 @@ mod tests {
         for o in &obs {
             est.push(o).unwrap();
         }
-        let e = *est.update(obs.last().unwrap().t_ns);
+        let e = *est.refit_now(obs.last().unwrap().t_ns);
         assert!(e.dominant_axis < 3, "{}", e.dominant_axis);
         let rows: Vec<[f64; 3]> = (0..tr.t.len())
             .filter(|&i| tr.t[i] <= 60.0)
