@@ -76,7 +76,7 @@ fn snapshots(span_s: u64) -> Vec<Estimate> {
         est.push(&noisy_marker(i, t_ns, 0.01 * (w * t).sin()))
             .unwrap();
         if t_ns >= 40 * S && i.is_multiple_of(2) {
-            out.push(*est.update(t_ns));
+            out.push(*est.update_whole(t_ns));
         }
         if t_ns > (40 + span_s) * S {
             return out;

@@ -19,7 +19,9 @@
 //! Life of an estimator: [`Estimator::push`] every observation (cheap: window + tracker
 //! update), [`Estimator::update`] whenever a fresh snapshot is wanted (refits every
 //! `refit_period_s`; a refit warm-starts from the previous frequency and only runs the
-//! periodogram when there is no locked model).
+//! periodogram when there is no locked model; that cold refit is spread over the following
+//! updates, one bounded stage each, and published once converged, while
+//! [`Estimator::update_whole`] and [`Estimator::refit_now`] run it whole for offline use).
 
 // The numeric kernels index several parallel arrays with one counter, as the formulas are
 // written; iterator chains would hide them. `!(x > 0.0)` is deliberate: it also rejects NaN.
@@ -127,6 +129,9 @@ pub struct Estimator {
 
 /// The next stage of a cold refit spread over several updates, on the samples `data` holds
 /// since the refit began (the window's later samples wait for the next refit).
+// Boxing the fit's state would allocate on the update path; it lives inline in the
+// estimator, allocated once.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 enum ColdStage {
     /// The periodogram for the starting frequency, then the fit's start.
