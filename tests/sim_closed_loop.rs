@@ -237,16 +237,17 @@ fn on_a_still_platform_intermittent_cuts_without_waiting_for_extrema() {
 }
 
 #[test]
-fn the_6d_correction_cuts_within_2_5_mm_under_translation_and_rotation() {
-    // 25 mm and 15° amplitude norms at 0.2 Hz on every axis (the multi-axis 6-D case): the
-    // translation-only correction made this 5.30 ± 0.41 mm (`intersync sim multi-axis`).
+fn the_6d_correction_cuts_within_2_mm_under_translation_and_rotation() {
+    // 25 mm and 15° amplitude norms at 0.2 Hz on every axis (the multi-axis 6-D case), held
+    // to issue 11's goal (≤ 2.0 mm): `intersync sim multi-axis` gives 0.94–1.35 mm over its
+    // five trials (session 9); the translation-only correction made this 5.30 ± 0.41 mm.
     let mut cfg = FirmwareConfig::embedded_default().unwrap();
     cfg.motion.profile = "6d".into();
     for seed in [0, 1] {
         let r = run(&cfg, Task::Cutting, Mode::Intermittent, seed);
         assert!(r.finished, "seed {seed}: {r:?}");
         let max = r.max_error_mm.unwrap();
-        assert!(max < 2.5, "seed {seed}: max error {max} mm");
+        assert!(max <= 2.0, "seed {seed}: max error {max} mm");
     }
 }
 

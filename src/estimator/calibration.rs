@@ -13,6 +13,9 @@
 
 use super::ensemble::Shape;
 use super::model::{Extremum, ExtremumKind};
+// A turning point must be left by this fraction of the channel's peak-to-peak: the bench's
+// truth's rule, so the live calibration confirms what the bench would.
+use super::traces::PROMINENCE;
 use super::window::SampleWindow;
 
 /// Predictions waiting for their turning point.
@@ -25,9 +28,6 @@ const RECORD_EVERY_S: f64 = 0.25;
 const SEARCH: f64 = 0.75;
 /// Running mean over 2·SMOOTH + 1 samples.
 const SMOOTH: usize = 2;
-/// A turning point must be left by this fraction of the channel's peak-to-peak (the bench's
-/// truth uses the same, `traces::PROMINENCE`).
-const PROMINENCE: f64 = 0.3;
 /// Weight of the standardized errors: each new one multiplies the old ones by this.
 const FORGET: f64 = 0.97;
 /// The prior: this many standardized errors of 1.

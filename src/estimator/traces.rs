@@ -390,14 +390,15 @@ mod tests {
         // lark-mean-motion-2-111: ~25 mm SI, irregular depth and sharp end-inhale peaks.
         // One camera draw decides a few percent either way on this 314 s trace, so the
         // comparison is over seeds 1–8 (RMS over seeds, measured): timing 0.98× local,
-        // 0.85× fixed; position 0.90× local, 0.62× fixed; σ ratio 0.49–0.56 (under-reported:
-        // the goal 0.7–1.4 is not met on this trace).
+        // 0.85× fixed; position 0.90× local, 0.62× fixed. σ ratio 0.74–0.90 per seed with the
+        // live calibration (`bench estimator --traces tests/data/patient-motion --seed S`,
+        // session 9; 0.49–0.56 before it): the goal's 0.7–1.4 band is asserted per seed.
         let reports: Vec<TraceReport> = (1..=8)
             .map(|seed| replay("lark-mean-motion-2-111", seed))
             .collect();
         for r in &reports {
             assert!(r.locked_fraction > 0.7, "{r:?}");
-            assert!(r.sigma_ratio > 0.45 && r.sigma_ratio < 1.4, "{r:?}");
+            assert!(r.sigma_ratio > 0.7 && r.sigma_ratio < 1.4, "{r:?}");
         }
         let t = rms_over(&reports, |r| r.timing_rmse_s);
         let (tf, tl) = (
