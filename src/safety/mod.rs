@@ -215,7 +215,9 @@ impl Latch {
     }
 
     /// Raises the latch for the first heartbeat older than its timeout at `now_ns`;
-    /// returns its source.
+    /// returns its source. A stale heartbeat of the source the latch already holds is not
+    /// raised again (it is the trip itself, not a later fault: recounting it would inflate
+    /// `later_raises` and mask a later slot, e.g. the RT loop's, behind it).
     pub fn check_heartbeats(&self, now_ns: u64) -> Option<Source> {
         for i in 0..HEARTBEATS {
             let code = self.hb_source[i].load(Ordering::Acquire);
@@ -226,6 +228,9 @@ impl Latch {
             let timeout = self.hb_timeout_ns[i].load(Ordering::Relaxed);
             if now_ns.saturating_sub(last) > timeout {
                 let source = Source::from_u8(code)?;
+                if self.source() == Some(source) {
+                    continue;
+                }
                 self.raise(source, "heartbeat lost (thread dead or stalled)");
                 return Some(source);
             }
@@ -388,6 +393,27 @@ mod tests {
         let w = ProgressWatch::new(&l, Source::Dvrk, 10, 0).unwrap();
         w.retire();
         assert_eq!(l.check_heartbeats(1_000), None);
+    }
+
+    #[test]
+    fn the_stale_heartbeat_that_tripped_is_not_recounted_nor_masks_a_later_one() {
+        let l = Latch::new();
+        let estimator = l.heartbeat(Source::Estimator, 100, 0).unwrap();
+        let rt = l.heartbeat(Source::RtLoop, 100, 0).unwrap();
+        estimator.beat(0);
+        rt.beat(150);
+        assert_eq!(l.check_heartbeats(101), Some(Source::Estimator));
+        // The estimator stays stale while the session shuts down: not a later fault.
+        assert_eq!(l.check_heartbeats(200), None);
+        assert_eq!(l.later_raises(), 0);
+        // The RT loop stalls too: found behind the estimator's slot, and counted.
+        assert_eq!(l.check_heartbeats(251), Some(Source::RtLoop));
+        assert_eq!(l.later_raises(), 1);
+        assert_eq!(
+            l.state().unwrap().source,
+            Source::Estimator,
+            "the first trip stays"
+        );
     }
 
     #[test]
