@@ -16,6 +16,13 @@ use std::f64::consts::TAU;
 /// Adjacent shape extrema closer than this fraction of the peak-to-peak are a wiggle, not a
 /// turning point of the motion, and are removed in pairs.
 const PROMINENCE: f64 = 0.02;
+/// A turning point is timed at the centre of its dwell: the midpoint of the shape's crossings
+/// of the level this fraction of its smaller swing away from it. On a flat dwell (the
+/// end-exhale plateau of cos⁴ breathing) the stationary point itself is ill-conditioned, a
+/// small error in the fitted harmonics moving it far along the plateau, while the flanks are
+/// steep; on a symmetric extremum the two agree. Measured (`bench estimator`, seed 1, Lujan
+/// 5 %): 0.172 s next-extremum RMSE at the stationary point, 0.134 s at 0.1, 0.133 s at 0.25.
+const DWELL_LEVEL: f64 = 0.1;
 /// Samples per harmonic term when scanning the shape derivative for sign changes.
 const SCAN_PER_TERM: usize = 48;
 /// Fraction of a scan step by which the scan grid is shifted from θ = 0.
@@ -234,14 +241,62 @@ impl ShapeExtrema {
             nc -= 1;
         }
         let n = nc.min(MAX_SHAPE_EXTREMA);
-        for (i, e) in cand[..n].iter().enumerate() {
-            out.psi[i] = e.0 + phi_c;
-            out.kind[i] = e.1;
-            out.value[i] = e.2;
+        for i in 0..n {
+            let th = if nc >= 2 {
+                dwell_centre(c, terms, &cand[..nc], i, h, steps)
+            } else {
+                cand[i].0
+            };
+            out.psi[i] = th + phi_c;
+            out.kind[i] = cand[i].1;
+            out.value[i] = shape(c, terms, th);
         }
         out.n = n;
         out
     }
+}
+
+/// The time of turning point `i` of `cand` (θ, kind, value; cyclic, alternating): the midpoint
+/// of the shape's crossings, on either side of it, of the level [`DWELL_LEVEL`] of its smaller
+/// swing to a neighbour away from its value, each crossing the nearest one (scanned outwards in
+/// steps of `h`, at most `steps` of them, then bisected).
+fn dwell_centre(
+    c: &Coefs,
+    terms: usize,
+    cand: &[(f64, ExtremumKind, f64)],
+    i: usize,
+    h: f64,
+    steps: usize,
+) -> f64 {
+    let nc = cand.len();
+    let (th, kind, v) = cand[i];
+    let swing = (v - cand[(i + nc - 1) % nc].2)
+        .abs()
+        .min((v - cand[(i + 1) % nc].2).abs());
+    let sign = if kind == ExtremumKind::Max { 1.0 } else { -1.0 };
+    let level = v - sign * DWELL_LEVEL * swing;
+    // Positive on the extremum's side of the level.
+    let above = |x: f64| sign * (shape(c, terms, x) - level) > 0.0;
+    let cross = |dir: f64| {
+        let (mut a, mut b) = (th, th);
+        for _ in 0..steps {
+            b = a + dir * h;
+            if !above(b) {
+                break;
+            }
+            a = b;
+        }
+        for _ in 0..BISECTIONS {
+            let mid = 0.5 * (a + b);
+            if above(mid) {
+                a = mid;
+            } else {
+                b = mid;
+            }
+        }
+        0.5 * (a + b)
+    };
+    0.5 * (cross(-1.0) + cross(1.0))
 }
 
 /// A predicted extremum of the dominant channel.
@@ -450,6 +505,7 @@ impl MotionModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     fn sine_model(omega: f64, amplitude: f64) -> MotionModel {
         let mut coef = [[0.0; MAX_M]; 6];
@@ -546,6 +602,42 @@ mod tests {
         assert_eq!(m.extrema.n, 2);
         let kinds: Vec<_> = m.extrema.kind[..2].to_vec();
         assert!(kinds.contains(&ExtremumKind::Max) && kinds.contains(&ExtremumKind::Min));
+    }
+
+    #[test]
+    fn a_flat_dwell_is_timed_at_its_centre_despite_a_small_shape_error() {
+        // cos⁴ breathing with a 1 % error in one second-harmonic coefficient: the plateau's
+        // stationary point moves (8·0.01)^⅓ ≈ 0.43 rad from θ = π (the slope there is
+        // −ε³/4 + 0.02), the plateau's flanks hardly move.
+        let mut coef = [[0.0; MAX_M]; 6];
+        coef[2][1] = -0.5;
+        coef[2][3] = -0.125;
+        coef[2][4] = 0.01;
+        let m = MotionModel::new(
+            2,
+            coef,
+            0.0,
+            [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+            sine_model(1.0, 0.0).phase,
+        );
+        let ex = &m.extrema;
+        let max = (0..ex.n)
+            .find(|&i| ex.kind[i] == ExtremumKind::Max)
+            .unwrap();
+        let off = (ex.psi[max] - PI).rem_euclid(TAU);
+        let off = off.min(TAU - off);
+        assert!(off < 0.05, "maximum at {} rad, {off} from π", ex.psi[max]);
+        // The sharp end-inhale minimum stays where the shape turns.
+        let min = (0..ex.n)
+            .find(|&i| ex.kind[i] == ExtremumKind::Min)
+            .unwrap();
+        let off = ex.psi[min].rem_euclid(TAU);
+        assert!(off.min(TAU - off) < 0.05, "minimum at {}", ex.psi[min]);
+        // The reported value is the shape's there.
+        assert!(
+            (ex.value[max] - shape(&channel_coefs(&m.coef, &m.channel), 2, ex.psi[max])).abs()
+                < 1e-12
+        );
     }
 
     #[test]

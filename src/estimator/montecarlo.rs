@@ -582,15 +582,33 @@ mod tests {
     #[test]
     fn offline_estimates_on_lujan_beat_the_fixed_fit() {
         // Pooled over 16 trials: one trial's 30 instants see one draw of the motion, and its
-        // ratio swings with the draw (0.29–0.95 over seeds 1–10); pooled over 16 trials it
-        // stays at 0.50–0.64 (5 %) and 0.43–0.54 (10 %) over seeds 1–10.
+        // ratio swings with the draw; pooled over 16 trials it is issue 11's ≤ 0.5×.
         for (v, seed) in [(0.05, 1u64), (0.10, 2)] {
             let (locked, instants, r, rb) = offline_errors(v, seed, 16);
             assert!(
                 locked * 6 >= instants * 5,
                 "{v}: {locked}/{instants} locked"
             );
-            assert!(r < 0.7 * rb, "{v}: {r} vs fixed {rb}");
+            assert!(r < 0.5 * rb, "{v}: {r} vs fixed {rb}");
+        }
+    }
+
+    #[test]
+    fn online_estimates_on_lujan_beat_the_fixed_and_the_one_period_fit() {
+        // `bench estimator --trials 400` (8 trials of part (b)), seed 1, measured: 5 %
+        // 0.129 s against 0.277 s fixed (0.47×) and 0.126 s one-period local fit; 10 %
+        // 0.244 / 0.582 / 0.259 s (0.42×). With the turning points at the shape's stationary
+        // points (before the dwell centre): 0.167 s at 5 % (0.60×, 1.32× local).
+        let cfg = EstimatorConfig::default();
+        for v in [0.05, 0.10] {
+            let s = BreathingScenario {
+                variability: v,
+                ..BreathingScenario::REFERENCE
+            };
+            let r = run_breathing(&s, &cfg, 8, 1).unwrap();
+            assert!(r.locked_fraction > 0.95, "{r:?}");
+            assert!(r.tracker_rmse_s < 0.5 * r.baseline_rmse_s, "{r:?}");
+            assert!(r.tracker_rmse_s < 1.05 * r.local_rmse_s, "{r:?}");
         }
     }
 }
