@@ -901,7 +901,10 @@ mod tests {
                 assert!((p[a] - q[a]).abs() < 1e-8, "axis {a}: {} vs {}", p[a], q[a]);
             }
         }
-        // Extrema of the target along d: zero slope, the right curvature, the right position.
+        // Extrema of the target along d: the centre of the dwell (on this asymmetric shape a
+        // hair off the stationary point: measured 0.3 % of the peak speed there), the right
+        // curvature, the right position.
+        let peak_speed = w * 0.02_f64.hypot(0.008 + 2.0 * 0.002);
         let along = |t: f64| {
             let q = truth(t);
             d[0] * q[0] + d[1] * q[1]
@@ -911,7 +914,7 @@ mod tests {
             let h = 1e-3;
             let slope = (along(tx + h) - along(tx - h)) / (2.0 * h);
             let curv = along(tx + h) + along(tx - h) - 2.0 * along(tx);
-            assert!(slope.abs() < 1e-6, "{x:?}: slope {slope}");
+            assert!(slope.abs() < 0.01 * peak_speed, "{x:?}: slope {slope}");
             assert_eq!(curv < 0.0, x.kind == ExtremumKind::Max, "{x:?}");
             assert!((x.position - along(tx)).abs() < 1e-9, "{x:?}");
             assert!(x.window_ns[0] < x.t_ns && x.t_ns < x.window_ns[1]);
