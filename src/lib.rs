@@ -4,6 +4,7 @@
 //! The library is a functional core (kinematics, config) wrapped by a thin shell (the CLI);
 //! see ARCHITECTURE in the README for the module map.
 
+pub mod bench;
 pub mod can;
 pub mod cli;
 pub mod config;

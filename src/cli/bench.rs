@@ -1,9 +1,9 @@
-//! `intersync bench sync`: the release thread's timing alone (see [`crate::sync::bench`]).
+//! `intersync bench sync`: the release thread's timing alone (see [`crate::bench::lateness`]).
 
 use super::Failure;
 use super::run::parse_mode;
+use crate::bench::lateness::{BenchError, LatenessBench, run_lateness_bench};
 use crate::rt::setup::RtSettings;
-use crate::sync::bench::{BenchError, LatenessBench, run_lateness_bench};
 use crate::sync::config::Mode;
 
 #[derive(Debug, clap::Args)]

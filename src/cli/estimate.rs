@@ -4,34 +4,17 @@
 //! and published snapshot).
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use super::{Failure, load_config};
+use crate::bench::loopback::{self, run_loopback};
+use crate::bench::traces::{TraceDirError, read_trace_dir, run_traces};
 use crate::estimator::montecarlo::{BenchReport, Camera, run_reference};
-use crate::estimator::service::{EstimatorService, LatencyQuantiles, ServiceSummary};
-use crate::estimator::traces::{Trace, TraceReport, read_interact, run_trace};
-use crate::estimator::{Estimator, EstimatorConfig, LockState};
-use crate::rt::clock::monotonic_ns;
+use crate::estimator::offline::{OfflineError, estimate_at};
+use crate::estimator::service::{LatencyQuantiles, ServiceSummary};
+use crate::estimator::traces::TraceReport;
+use crate::estimator::{Estimator, LockState};
 use crate::vision::csv::{CsvError, read_csv_file};
-use crate::vision::sender::{SineStream, send_sine};
-
-/// Loopback stream of the latency bench: 200 datagrams/s of a 1 Hz, 25 mm sine on z with
-/// 1 mm noise on every axis (the estimator locks after two cycles).
-const E2E_STREAM: SineStream = SineStream {
-    rate_hz: 200.0,
-    duration_s: 0.0,
-    frequency_hz: 1.0,
-    amplitude: 0.025,
-    noise: 0.001,
-    axis: 2,
-    seed: 1,
-};
-/// The latency target at p99, ns.
-const E2E_TARGET_P99_NS: u64 = 1_000_000;
-/// Longest accepted `--e2e-seconds`.
-const E2E_MAX_S: f64 = 600.0;
-/// Time left after the last datagram for the estimator thread to publish it.
-const E2E_DRAIN: Duration = Duration::from_millis(50);
+use crate::vision::sender::SineStream;
 
 #[derive(Debug, clap::Args)]
 pub struct EstimateArgs {
@@ -90,46 +73,18 @@ pub fn estimate(args: &EstimateArgs) -> Result<(), Failure> {
         CsvError::Io { .. } => Failure::system(&e),
         _ => Failure::input(format!("{}: {e}", args.input.display())),
     })?;
-    let Some(last) = rows.last() else {
-        return Err(Failure::input(format!(
-            "{}: no observations after the header",
-            args.input.display()
-        )));
-    };
-    let at_ns = match args.at {
-        Some(t) => (t * 1e9).round() as u64,
-        None => last.t_ns,
-    };
-    let mut used = 0usize;
-    for raw in rows.iter().take_while(|o| o.t_ns <= at_ns) {
-        // Camera-frame observations into the arm frame, as the ingest does
-        // (`[registration]`; unchanged without one).
-        let obs = &cfg.vision.registration.apply(*raw).map_err(|e| {
-            Failure::input(format!(
-                "{}: row {}: the registration cannot map it: {e:?}",
-                args.input.display(),
-                raw.seq + 1
-            ))
-        })?;
-        // The CSV reader already guarantees increasing stamps and finite values.
-        est.push(obs).map_err(|e| {
-            Failure::input(format!(
-                "{}: row {}: {e}",
-                args.input.display(),
-                obs.seq + 1
-            ))
-        })?;
-        used += 1;
-    }
-    if used == 0 {
-        return Err(Failure::input(format!(
-            "{}: no observation at or before --at {} s (the first is at {} s)",
-            args.input.display(),
-            at_ns as f64 * 1e-9,
-            rows[0].t_ns as f64 * 1e-9
-        )));
-    }
-    let report = est.refit_now(at_ns).report();
+    let at_ns = args.at.map(|t| (t * 1e9).round() as u64);
+    let report = estimate_at(&mut est, &cfg.vision.registration, &rows, at_ns).map_err(|e| {
+        let input = args.input.display();
+        match e {
+            OfflineError::NoneBefore { at_ns, first_ns } => Failure::input(format!(
+                "{input}: no observation at or before --at {} s (the first is at {} s)",
+                at_ns as f64 * 1e-9,
+                first_ns as f64 * 1e-9
+            )),
+            _ => Failure::input(format!("{input}: {e}")),
+        }
+    })?;
     let text = serde_json::to_string(&report).map_err(Failure::system)?;
     println!("{text}");
     Ok(())
@@ -139,67 +94,38 @@ pub fn bench(args: &EstimatorBenchArgs) -> Result<(), Failure> {
     if args.trials == 0 {
         return Err(Failure::input("--trials must be at least 1"));
     }
-    if !(args.e2e_seconds.is_finite() && (0.0..=E2E_MAX_S).contains(&args.e2e_seconds)) {
+    if !(args.e2e_seconds.is_finite() && (0.0..=loopback::MAX_S).contains(&args.e2e_seconds)) {
         return Err(Failure::input(format!(
-            "--e2e-seconds must be within [0, {E2E_MAX_S}], got {}",
+            "--e2e-seconds must be within [0, {}], got {}",
+            loopback::MAX_S,
             args.e2e_seconds
         )));
     }
     let traces = match &args.traces {
-        Some(dir) => read_traces(dir)?,
+        Some(dir) => read_trace_dir(dir).map_err(|e| match e {
+            TraceDirError::Read { .. } => Failure::system(e),
+            TraceDirError::Dir { .. } => Failure::input(format!("--traces {e}")),
+            TraceDirError::Parse(_) => Failure::input(e),
+        })?,
         None => vec![],
     };
     let report = run_reference(args.trials, args.seed).map_err(Failure::input)?;
     print!("{}", accuracy_text(&report));
     if args.traces.is_some() {
-        let cfg = EstimatorConfig::default();
-        let rows = traces
-            .iter()
-            .map(|(name, tr)| run_trace(name, tr, &cfg, &Camera::REFERENCE, args.seed))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(Failure::input)?;
+        let rows = run_traces(&traces, args.seed).map_err(Failure::input)?;
         print!("{}", traces_text(&rows, args.seed));
     }
     if args.e2e_seconds > 0.0 {
         let cfg = load_config(None)?;
         let stream = SineStream {
             duration_s: args.e2e_seconds,
-            ..E2E_STREAM
+            ..loopback::STREAM
         };
-        let summary = loopback(&cfg.vision, &cfg.estimator, &stream)?;
+        let summary =
+            run_loopback(&cfg.vision, &cfg.estimator, &stream).map_err(Failure::system)?;
         print!("{}", latency_text(&stream, &summary));
     }
     Ok(())
-}
-
-/// Every `*.txt` file of `dir`, by name, parsed.
-fn read_traces(dir: &std::path::Path) -> Result<Vec<(String, Trace)>, Failure> {
-    let entries = std::fs::read_dir(dir)
-        .map_err(|e| Failure::input(format!("--traces {}: {e}", dir.display())))?;
-    let mut paths: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "txt"))
-        .collect();
-    paths.sort();
-    if paths.is_empty() {
-        return Err(Failure::input(format!(
-            "--traces {}: no *.txt trace in it",
-            dir.display()
-        )));
-    }
-    paths
-        .iter()
-        .map(|p| {
-            let text = std::fs::read_to_string(p)
-                .map_err(|e| Failure::system(format!("{}: cannot read: {e}", p.display())))?;
-            let tr = read_interact(&p.display().to_string(), text.as_bytes())
-                .map_err(|e| Failure::input(e.to_string()))?;
-            let name = p
-                .file_stem()
-                .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-            Ok((name, tr))
-        })
-        .collect()
 }
 
 fn traces_text(rows: &[TraceReport], seed: u64) -> String {
@@ -360,34 +286,6 @@ fn accuracy_text(r: &BenchReport) -> String {
     out
 }
 
-/// Run the service on an ephemeral loopback port and send `stream` to it from this thread.
-fn loopback(
-    vision: &crate::vision::config::VisionConfig,
-    estimator: &EstimatorConfig,
-    stream: &SineStream,
-) -> Result<ServiceSummary, Failure> {
-    let vision = crate::vision::config::VisionConfig {
-        listen: "127.0.0.1:0".into(),
-        allow_sources: vec!["127.0.0.1".into()],
-        ..vision.clone()
-    };
-    let estimator = EstimatorConfig {
-        max_rate_hz: estimator.max_rate_hz.max(stream.rate_hz * 1.25),
-        ..estimator.clone()
-    };
-    let log = (stream.rate_hz * stream.duration_s).ceil() as usize + 16;
-    let svc = EstimatorService::spawn(&vision, &estimator, monotonic_ns, log)
-        .map_err(|e| Failure::system(format!("estimator service: {e}")))?;
-    let addr = svc
-        .local_addr()
-        .ok_or_else(|| Failure::system("estimator service: no ingest socket"))?;
-    send_sine(stream, addr, monotonic_ns)
-        .map_err(|e| Failure::system(format!("loopback sender: {e}")))?;
-    std::thread::sleep(E2E_DRAIN);
-    svc.stop()
-        .map_err(|e| Failure::system(format!("estimator service: {e}")))
-}
-
 fn latency_text(stream: &SineStream, s: &ServiceSummary) -> String {
     let us = |ns: u64| ns as f64 * 1e-3;
     let state = match s.last.estimate.state {
@@ -421,8 +319,8 @@ fn latency_text(stream: &SineStream, s: &ServiceSummary) -> String {
                 us(q.p99_ns),
                 us(q.max_ns),
                 q.count,
-                us(E2E_TARGET_P99_NS),
-                if q.p99_ns <= E2E_TARGET_P99_NS {
+                us(loopback::TARGET_P99_NS),
+                if q.p99_ns <= loopback::TARGET_P99_NS {
                     "met"
                 } else {
                     "NOT met"

@@ -4,7 +4,7 @@ use std::io::{BufRead, BufWriter, Write};
 use std::path::PathBuf;
 
 use super::{Failure, load_config};
-use crate::kinematics::{AXIS_NAMES, FkParams, LEGS, Pose};
+use crate::kinematics::{AXIS_NAMES, FkParams, FkTrack, LEGS, Pose};
 use crate::table::{TimeOrder, read_rows};
 
 #[derive(Debug, clap::Args)]
@@ -71,16 +71,13 @@ pub fn fk(args: &KinematicsArgs) -> Result<(), Failure> {
             .join(",")
     )
     .map_err(Failure::system)?;
-    // Each row starts Newton from the previous solution: trajectories are continuous.
-    let mut guess = Pose::ZERO;
+    let mut track = FkTrack::new(FkParams::default());
     for row in rows {
         let [t, q @ ..] = row.complete(&ACTUATOR_HEADER).map_err(Failure::input)?;
-        let pose = cfg
-            .platform
-            .forward(&q, &guess, FkParams::default())
+        let pose = track
+            .next(&cfg.platform, &q)
             .map_err(|e| Failure::input(format!("line {}: {e}", row.line)))?;
         write_row(&mut out, t, &pose.to_array())?;
-        guess = pose;
     }
     out.flush().map_err(Failure::system)
 }

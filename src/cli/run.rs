@@ -13,10 +13,9 @@ use super::platform::{can_text, platform_failure, summary_text};
 use super::{Failure, SimConfigArg, announce_parts, load_config};
 use crate::can::Backend;
 use crate::session::error::TrialError;
-use crate::session::outcome::{DvrkSummary, RunSummary};
+use crate::session::outcome::{DvrkSummary, RunSummary, ScoringBasis};
 use crate::session::platform::checked_profile;
 use crate::session::realtime::{self, RunSpec};
-use crate::session::supervisor::ScoredAt;
 use crate::session::task::Task;
 use crate::sync::Mode;
 use crate::vision::validate::DropCounters;
@@ -150,14 +149,9 @@ fn summary_lines(s: &RunSummary) -> String {
     if let Some(why) = &s.stopped {
         out.push_str(&format!("run: stopped: {why}\n"));
     }
-    let scored: Vec<ScoredAt> = s
-        .cuts
-        .iter()
-        .map(|c| c.at)
-        .chain(s.grasps.iter().map(|g| g.at))
-        .collect();
-    let commanded: Vec<f64> = s.cuts.iter().map(|c| c.commanded_error_mm).collect();
-    out.push_str(&basis_line(&scored, &commanded));
+    if let Some(basis) = s.scoring_basis() {
+        out.push_str(&basis_line(&basis));
+    }
     let l = s.release_lateness_ms;
     out.push_str(&format!(
         "run: {} releases, {} deferred, {} held at the gate; release lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms\n",
@@ -182,41 +176,24 @@ fn summary_lines(s: &RunSummary) -> String {
 }
 
 /// What the errors are against: how many contacts against FK of the drives' feedback, why
-/// the others were not; the cuts' errors against the commanded pose (`commanded`), and how
-/// far the platform was from its command.
-fn basis_line(scored: &[ScoredAt], commanded: &[f64]) -> String {
-    if scored.is_empty() {
-        return String::new();
-    }
-    let measured = scored.iter().filter(|c| c.pose.is_measured()).count();
+/// the others were not; the cuts' errors against the commanded pose, and how far the platform
+/// was from its command.
+fn basis_line(b: &ScoringBasis) -> String {
     let mut out = format!(
-        "run: errors against the platform's measured pose (FK of drive feedback) for {measured}/{} {}",
-        scored.len(),
-        if commanded.is_empty() {
-            "grasps"
-        } else {
-            "cuts"
-        }
+        "run: errors against the platform's measured pose (FK of drive feedback) for {}/{} {}",
+        b.measured,
+        b.contacts,
+        if b.cuts { "cuts" } else { "grasps" }
     );
-    if let Some(other) = scored.iter().find(|c| !c.pose.is_measured()) {
+    if let Some(other) = &b.other {
+        out.push_str(&format!("; {} against {other}", b.contacts - b.measured));
+    }
+    if let Some((max, mean)) = b.commanded_mm {
         out.push_str(&format!(
-            "; {} against {}",
-            scored.len() - measured,
-            other.pose.line()
+            "; against the commanded pose: max {max:.2} mm, mean {mean:.2} mm"
         ));
     }
-    if !commanded.is_empty() {
-        out.push_str(&format!(
-            "; against the commanded pose: max {:.2} mm, mean {:.2} mm",
-            commanded.iter().copied().fold(0.0, f64::max),
-            commanded.iter().sum::<f64>() / commanded.len() as f64
-        ));
-    }
-    if let Some(off) = scored
-        .iter()
-        .filter_map(|c| c.platform_offset_mm)
-        .reduce(f64::max)
-    {
+    if let Some(off) = b.platform_offset_mm {
         out.push_str(&format!("; platform off its command by up to {off:.2} mm"));
     }
     out.push('\n');

@@ -6,7 +6,7 @@
 //! `NAME.shard-K-of-N.json` instead; `intersync sim merge` renders the slices' outputs.
 
 use std::num::NonZero;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::builder::PossibleValuesParser;
@@ -14,16 +14,15 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::motion::MotionArgs;
 use super::{Failure, SimConfigArg};
-use crate::config::{ConfigError, DEFAULT_NAME, DEFAULT_TOML, FirmwareConfig};
-use crate::experiments::shard::{self, ConfigText, RunIdentity, Shard, ShardFile};
+use crate::experiments::shard::{
+    self, MergeRunError, RunConfigs, RunIdentity, Shard, ShardFile, gather,
+};
 use crate::experiments::{
-    self, Experiment, ExperimentError, Options, Output, Progress, TrialError, Trials, WriteError,
-    prepare, write,
+    self, Experiment, ExperimentError, Options, Output, Progress, Trials, WriteError, prepare,
+    write,
 };
 use crate::record::Channels;
-use crate::session::SimError;
 use crate::sim::experiments_config::MAX_TRIALS;
-use crate::sim::settings::{SIM_NAME, SIM_TOML, SimSettings};
 
 /// The name that runs every experiment in turn.
 const ALL: &str = "all";
@@ -130,28 +129,13 @@ impl Progress for TrialBar {
     }
 }
 
-/// Told nothing (a merge runs no trial).
-struct Quiet;
-
-impl Progress for Quiet {
-    fn planned(&self, _: usize) {}
-
-    fn trial_done(&self) {}
-}
-
 /// A bad config, recording, traces directory, option or slice is the user's input; anything
 /// else is the simulator's.
 fn failure(e: ExperimentError) -> Failure {
-    match &e {
-        ExperimentError::Trial(TrialError::Sim {
-            source: SimError::Config { .. },
-            ..
-        })
-        | ExperimentError::Recording { .. }
-        | ExperimentError::Traces(_)
-        | ExperimentError::Options { .. }
-        | ExperimentError::Slices { .. } => Failure::input(e),
-        _ => Failure::system(e),
+    if e.is_input() {
+        Failure::input(e)
+    } else {
+        Failure::system(e)
     }
 }
 
@@ -160,43 +144,13 @@ fn out_failure(e: WriteError) -> Failure {
     Failure::system(format!("--out {e}"))
 }
 
-/// The file at `path` as written, or the embedded `(name, text)`.
-fn read_text(path: Option<&Path>, (name, text): (&str, &str)) -> Result<ConfigText, Failure> {
-    Ok(match path {
-        Some(p) => ConfigText {
-            source: p.display().to_string(),
-            text: std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
-                file: p.display().to_string(),
-                reason: e.to_string(),
-            })?,
-        },
-        None => ConfigText {
-            source: name.to_string(),
-            text: text.to_string(),
-        },
-    })
-}
-
-/// The firmware config at `path` (or the embedded default) and the simulator's settings at
-/// `sim_path` (or the embedded ones), as written and validated.
-fn config_texts(
-    path: Option<&Path>,
-    sim_path: Option<&Path>,
-) -> Result<(ConfigText, FirmwareConfig, ConfigText, SimSettings), Failure> {
-    let text = read_text(path, (DEFAULT_NAME, DEFAULT_TOML))?;
-    let cfg = FirmwareConfig::parse(&text.source, &text.text)?;
-    let sim_text = read_text(sim_path, (SIM_NAME, SIM_TOML))?;
-    let sim = SimSettings::parse(&sim_text.source, &sim_text.text, &cfg)?;
-    Ok((text, cfg, sim_text, sim))
-}
-
 pub fn sim(args: &SimArgs) -> Result<(), Failure> {
     if let Some(SimCommand::Merge(merge_args)) = &args.command {
         return merge(merge_args);
     }
     let name = args.experiment.as_deref().unwrap_or(ALL);
-    let (config, cfg, sim_config, sim) =
-        config_texts(args.config.as_deref(), args.sim.sim_config.as_deref())?;
+    let configs = RunConfigs::load(args.config.as_deref(), args.sim.sim_config.as_deref())?;
+    let (cfg, sim) = (&configs.cfg, &configs.sim);
     let chosen: Vec<Experiment> = match Experiment::from_name(name) {
         Some(e) => vec![e],
         None => Experiment::ALL.to_vec(),
@@ -241,7 +195,7 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
     for experiment in chosen {
         let bar = TrialBar::new(experiment);
         let started = Instant::now();
-        let outcome = experiments::run(&cfg, &sim, experiment, &options, &trials, &bar);
+        let outcome = experiments::run(cfg, sim, experiment, &options, &trials, &bar);
         bar.0.finish_and_clear();
         let report = outcome.map_err(failure)?;
         let wall_s = started.elapsed().as_secs_f64();
@@ -270,16 +224,7 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
                     experiment.name(),
                     report.trials
                 );
-                let run = RunIdentity {
-                    experiment: experiment.name().to_string(),
-                    version: env!("CARGO_PKG_VERSION").to_string(),
-                    seed: options.seed,
-                    trials: options.trials,
-                    config: config.clone(),
-                    sim_config: sim_config.clone(),
-                    motion: options.recording.clone(),
-                    traces: options.traces.as_ref().map(|d| d.display().to_string()),
-                };
+                let run = RunIdentity::new(experiment, &options, &configs);
                 let file = ShardFile::new(run, shard, planned, trials);
                 vec![shard::write(&args.out, &file).map_err(out_failure)?]
             }
@@ -296,56 +241,22 @@ pub fn sim(args: &SimArgs) -> Result<(), Failure> {
 /// `intersync sim merge DIR... --out DIR`: per experiment found, its slices checked to be
 /// one whole run, then rendered as that run renders them.
 fn merge(args: &MergeArgs) -> Result<(), Failure> {
-    let files = shard::read(&args.dirs).map_err(Failure::input)?;
-    let mut runs = shard::assemble(files).map_err(Failure::input)?;
-    let order = |name: &str| {
-        Experiment::ALL
-            .iter()
-            .chain(&[Experiment::Patient])
-            .position(|e| e.name() == name)
-    };
-    runs.sort_by_key(|r| order(&r.run.experiment));
+    let runs = gather(&args.dirs).map_err(Failure::input)?;
     prepare(&args.out).map_err(out_failure)?;
     for slices in runs {
-        let run = &slices.run;
-        let Some(experiment) = Experiment::from_name(&run.experiment) else {
-            return Err(Failure::input(format!(
-                "sim merge: unknown experiment `{}` in the slices",
-                run.experiment
-            )));
-        };
-        let version = env!("CARGO_PKG_VERSION");
-        if run.version != version {
-            return Err(Failure::input(format!(
-                "sim merge {}: the slices were made by intersync {}, this is {version}",
-                run.experiment, run.version
-            )));
-        }
-        let cfg = FirmwareConfig::parse(&run.config.source, &run.config.text)?;
-        let sim = SimSettings::parse(&run.sim_config.source, &run.sim_config.text, &cfg)?;
-        let options = Options {
-            trials: run.trials,
-            seed: run.seed,
-            jobs: 1,
-            recording: run.motion.clone(),
-            traces: run.traces.as_ref().map(PathBuf::from),
-            record: None,
-        };
-        let trials = Trials::Merged(slices.trials);
-        let report =
-            experiments::run(&cfg, &sim, experiment, &options, &trials, &Quiet).map_err(failure)?;
-        let Output::Rendered(rendered) = &report.output else {
-            return Err(Failure::system(format!(
-                "sim merge {}: the merge rendered no output",
-                run.experiment
-            )));
-        };
-        println!("{}", rendered.markdown);
+        let merged = shard::merge(slices).map_err(|e| match e {
+            MergeRunError::Slices(e) => Failure::input(e),
+            MergeRunError::Config(e) => Failure::from(e),
+            MergeRunError::Experiment(e) => failure(e),
+            MergeRunError::NotRendered(_) => Failure::system(e),
+        })?;
+        let name = merged.experiment.name();
+        println!("{}", merged.rendered.markdown);
         println!(
-            "sim merge {}: {} trials from {} shards, {:.0} simulated s",
-            run.experiment, report.trials, slices.count, report.simulated_s
+            "sim merge {name}: {} trials from {} shards, {:.0} simulated s",
+            merged.trials, merged.shards, merged.simulated_s
         );
-        let written = write(&args.out, experiment.name(), rendered).map_err(out_failure)?;
+        let written = write(&args.out, name, &merged.rendered).map_err(out_failure)?;
         let paths: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
         eprintln!("intersync sim merge: wrote {}", paths.join(", "));
     }

@@ -36,6 +36,7 @@ mod fit;
 mod linalg;
 mod model;
 pub mod montecarlo;
+pub mod offline;
 mod periodogram;
 pub mod service;
 pub mod still;

@@ -183,6 +183,23 @@ pub enum ExperimentError {
     },
 }
 
+impl ExperimentError {
+    /// Whether the user's input is at fault: a bad config, recording, traces directory, option
+    /// or slice; anything else is the simulator's.
+    pub fn is_input(&self) -> bool {
+        matches!(
+            self,
+            ExperimentError::Trial(TrialError::Sim {
+                source: crate::session::SimError::Config { .. },
+                ..
+            }) | ExperimentError::Recording { .. }
+                | ExperimentError::Traces(_)
+                | ExperimentError::Options { .. }
+                | ExperimentError::Slices { .. }
+        )
+    }
+}
+
 /// Plans `experiment` for the box `cfg` simulated by `sim`, runs the trials `trials` says
 /// (or takes them as given), and renders its outputs unless it ran a shard.
 pub fn run(

@@ -73,6 +73,13 @@ pub trait Progress: Sync {
     fn trial_done(&self);
 }
 
+/// Told nothing (a merge runs no trial).
+impl Progress for () {
+    fn planned(&self, _: usize) {}
+
+    fn trial_done(&self) {}
+}
+
 /// A trial that could not be run.
 #[derive(Debug, Error)]
 pub enum TrialError {

@@ -7,6 +7,10 @@
 //! the K-th, so each shard gets a share of every condition. A trial's seed comes from its
 //! identity (run seed, experiment, condition, trial; see [`super::seed`]), never from its
 //! shard, so a merged run is the single run, trial for trial.
+//!
+//! Also what a sharded run is made of on either side: the configs as written
+//! ([`RunConfigs`]), the identity a slice carries ([`RunIdentity::new`]), and the merge that
+//! renders the slices as the single run renders its trials ([`gather`], [`merge`]).
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -16,8 +20,11 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use super::{Experiment, ExperimentError, Options, Output, Rendered, Trials};
+use crate::config::{ConfigError, DEFAULT_NAME, DEFAULT_TOML, FirmwareConfig};
 use crate::motion::PlaybackSpec;
 use crate::session::TrialResult;
+use crate::sim::settings::{SIM_NAME, SIM_TOML, SimSettings};
 
 /// What a partial result's `format` field says.
 const FORMAT: &str = "intersync-sim-shard/1";
@@ -91,6 +98,60 @@ pub struct ConfigText {
     pub text: String,
 }
 
+impl ConfigText {
+    /// The file at `path` as written, or the embedded `(name, text)`.
+    pub fn read(
+        path: Option<&Path>,
+        (name, text): (&str, &str),
+    ) -> Result<ConfigText, ConfigError> {
+        Ok(match path {
+            Some(p) => ConfigText {
+                source: p.display().to_string(),
+                text: std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
+                    file: p.display().to_string(),
+                    reason: e.to_string(),
+                })?,
+            },
+            None => ConfigText {
+                source: name.to_string(),
+                text: text.to_string(),
+            },
+        })
+    }
+}
+
+/// The firmware config and the simulator's settings of a run, as written (what a slice
+/// carries) and validated (what the trials run on).
+#[derive(Debug, Clone)]
+pub struct RunConfigs {
+    pub config: ConfigText,
+    pub cfg: FirmwareConfig,
+    pub sim_config: ConfigText,
+    pub sim: SimSettings,
+}
+
+impl RunConfigs {
+    /// The firmware config at `path` (or the embedded default) and the simulator's settings
+    /// at `sim_path` (or the embedded ones).
+    pub fn load(path: Option<&Path>, sim_path: Option<&Path>) -> Result<RunConfigs, ConfigError> {
+        let config = ConfigText::read(path, (DEFAULT_NAME, DEFAULT_TOML))?;
+        let sim_config = ConfigText::read(sim_path, (SIM_NAME, SIM_TOML))?;
+        RunConfigs::parse(config, sim_config)
+    }
+
+    /// `config` and `sim_config` validated.
+    fn parse(config: ConfigText, sim_config: ConfigText) -> Result<RunConfigs, ConfigError> {
+        let cfg = FirmwareConfig::parse(&config.source, &config.text)?;
+        let sim = SimSettings::parse(&sim_config.source, &sim_config.text, &cfg)?;
+        Ok(RunConfigs {
+            config,
+            cfg,
+            sim_config,
+            sim,
+        })
+    }
+}
+
 /// Everything that decides an experiment's trials: slices fit together only if these are
 /// equal.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -108,6 +169,22 @@ pub struct RunIdentity {
     pub motion: Option<PlaybackSpec>,
     /// `--traces` (patient).
     pub traces: Option<String>,
+}
+
+impl RunIdentity {
+    /// `experiment` run by this `intersync` with `options` on `configs`.
+    pub fn new(experiment: Experiment, options: &Options, configs: &RunConfigs) -> RunIdentity {
+        RunIdentity {
+            experiment: experiment.name().to_string(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            seed: options.seed,
+            trials: options.trials,
+            config: configs.config.clone(),
+            sim_config: configs.sim_config.clone(),
+            motion: options.recording.clone(),
+            traces: options.traces.as_ref().map(|d| d.display().to_string()),
+        }
+    }
 }
 
 /// `EXPERIMENT.shard-K-of-N.json`: shard K's trials of a run.
@@ -161,6 +238,99 @@ pub enum MergeError {
         first: String,
         field: &'static str,
     },
+    #[error("sim merge: unknown experiment `{0}` in the slices")]
+    Unknown(String),
+    #[error("sim merge {experiment}: the slices were made by intersync {made}, this is {this}")]
+    Version {
+        experiment: String,
+        made: String,
+        this: &'static str,
+    },
+}
+
+/// Why a run's slices could not be rendered.
+#[derive(Debug, Error)]
+pub enum MergeRunError {
+    /// The slices do not make a run this program can merge.
+    #[error(transparent)]
+    Slices(#[from] MergeError),
+    /// The configs the slices carry.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Experiment(#[from] ExperimentError),
+    #[error("sim merge {0}: the merge rendered no output")]
+    NotRendered(String),
+}
+
+/// One experiment's run merged from its slices.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Merged {
+    pub experiment: Experiment,
+    pub rendered: Rendered,
+    /// Trials merged, and the shards they came from.
+    pub trials: usize,
+    pub shards: u32,
+    /// The trials' simulated time together, s.
+    pub simulated_s: f64,
+}
+
+/// The slices in `dirs`, per experiment, checked to fit together, in the order `sim all`
+/// runs the experiments (patient last).
+pub fn gather(dirs: &[PathBuf]) -> Result<Vec<Slices>, MergeError> {
+    let mut runs = assemble(read(dirs)?)?;
+    let order = |name: &str| {
+        Experiment::ALL
+            .iter()
+            .chain(&[Experiment::Patient])
+            .position(|e| e.name() == name)
+    };
+    runs.sort_by_key(|r| order(&r.run.experiment));
+    Ok(runs)
+}
+
+/// Renders `slices` as the single run renders its trials, on the configs they carry, after
+/// checking they are of an experiment this version knows and made by it.
+pub fn merge(slices: Slices) -> Result<Merged, MergeRunError> {
+    let run = &slices.run;
+    let experiment = Experiment::from_name(&run.experiment)
+        .ok_or_else(|| MergeError::Unknown(run.experiment.clone()))?;
+    let this = env!("CARGO_PKG_VERSION");
+    if run.version != this {
+        return Err(MergeError::Version {
+            experiment: run.experiment.clone(),
+            made: run.version.clone(),
+            this,
+        }
+        .into());
+    }
+    let configs = RunConfigs::parse(run.config.clone(), run.sim_config.clone())?;
+    let options = Options {
+        trials: run.trials,
+        seed: run.seed,
+        jobs: 1,
+        recording: run.motion.clone(),
+        traces: run.traces.as_ref().map(PathBuf::from),
+        record: None,
+    };
+    let report = super::run(
+        &configs.cfg,
+        &configs.sim,
+        experiment,
+        &options,
+        &Trials::Merged(slices.trials),
+        &(),
+    )?;
+    let Output::Rendered(rendered) = report.output else {
+        return Err(MergeRunError::NotRendered(run.experiment.clone()));
+    };
+    Ok(Merged {
+        experiment,
+        rendered,
+        trials: report.trials,
+        shards: slices.count,
+        simulated_s: report.simulated_s,
+    })
 }
 
 /// The slices of one experiment's run, checked to fit together.

@@ -1,7 +1,7 @@
 //! Stewart-platform kinematics: pure functions over a validated [`Platform`].
 //!
 //! Owns the pose convention, inverse kinematics for prismatic and rotary legs, forward
-//! kinematics by Newton–Raphson, velocity IK and the workspace. Nothing here allocates,
+//! kinematics by Newton–Raphson (also along a trajectory, [`FkTrack`]), velocity IK and the workspace. Nothing here allocates,
 //! reads a clock or does I/O, so the RT thread can call it every cycle.
 
 mod fastmath;
@@ -10,12 +10,14 @@ pub(crate) mod geometry;
 mod ik;
 mod jacobian;
 mod pose;
+mod track;
 mod workspace;
 
 pub use fk::{FkError, FkParams};
 pub use geometry::{Actuator, Horns, Platform};
 pub use ik::IkError;
 pub use pose::{AXIS_NAMES, Pose, Twist};
+pub use track::FkTrack;
 pub use workspace::{AxisRange, Workspace};
 
 /// One value per leg: metres for prismatic legs, radians for rotary horns.

@@ -261,3 +261,164 @@ impl RunSummary {
         }
     }
 }
+
+/// What a run's errors are against, for its summary: how many contacts were scored against
+/// FK of the drives' feedback, the first that was not (and why), the cuts against the
+/// commanded pose, and how far the platform was from its command.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoringBasis {
+    /// Contacts scored (cuts, then grasps), and those against the measured pose.
+    pub contacts: usize,
+    pub measured: usize,
+    /// Whether the contacts are cuts (otherwise grasps).
+    pub cuts: bool,
+    /// The first contact not against the measured pose: what it was against, in words.
+    pub other: Option<String>,
+    /// The cuts against the commanded pose: max and mean, mm (`None` without cuts).
+    pub commanded_mm: Option<(f64, f64)>,
+    /// The platform's largest distance from its command at a contact, mm (`None`: never
+    /// measured).
+    pub platform_offset_mm: Option<f64>,
+}
+
+impl RunSummary {
+    /// What the errors are against (`None` without contacts).
+    pub fn scoring_basis(&self) -> Option<ScoringBasis> {
+        let scored: Vec<ScoredAt> = self
+            .cuts
+            .iter()
+            .map(|c| c.at)
+            .chain(self.grasps.iter().map(|g| g.at))
+            .collect();
+        if scored.is_empty() {
+            return None;
+        }
+        let commanded: Vec<f64> = self.cuts.iter().map(|c| c.commanded_error_mm).collect();
+        Some(ScoringBasis {
+            contacts: scored.len(),
+            measured: scored.iter().filter(|c| c.pose.is_measured()).count(),
+            cuts: !commanded.is_empty(),
+            other: scored
+                .iter()
+                .find(|c| !c.pose.is_measured())
+                .map(|c| c.pose.line()),
+            commanded_mm: (!commanded.is_empty()).then(|| {
+                (
+                    commanded.iter().copied().fold(0.0, f64::max),
+                    commanded.iter().sum::<f64>() / commanded.len() as f64,
+                )
+            }),
+            platform_offset_mm: scored
+                .iter()
+                .filter_map(|c| c.platform_offset_mm)
+                .reduce(f64::max),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::session::measured::{Fallback, PoseBasis};
+
+    fn at(pose: PoseBasis, offset: Option<f64>) -> ScoredAt {
+        ScoredAt {
+            pose,
+            platform_offset_mm: offset,
+            platform_m: [0.0; 3],
+        }
+    }
+
+    fn summary(cuts: Vec<ScoredCut>, grasps: Vec<GraspScore>) -> RunSummary {
+        RunSummary {
+            task: Task::Cutting,
+            mode: Mode::Intermittent,
+            finished: true,
+            stopped: None,
+            increments: None,
+            planned_increments: None,
+            cuts,
+            grasps,
+            grasp_attempts: None,
+            grasp_successes: None,
+            inclusions: None,
+            removed: None,
+            errors_against: "mixed",
+            max_error_mm: None,
+            mean_error_mm: None,
+            duration_s: 1.0,
+            releases: 0,
+            deferred: 0,
+            holds: 0,
+            goals_refused: 0,
+            release_lateness_ms: LatenessMs {
+                p50: 0.0,
+                p99: 0.0,
+                max: 0.0,
+            },
+            servo_delay: ServoDelaySummary::default(),
+            vision: DropCounters::default(),
+            dvrk: DvrkSummary {
+                streamer: None,
+                link: Default::default(),
+                send: Default::default(),
+            },
+            recorded: None,
+        }
+    }
+
+    #[test]
+    fn the_basis_counts_measured_cuts_and_takes_the_commanded_max_and_mean() {
+        let measured = PoseBasis::DriveFeedback { age_ms: 1.0 };
+        let commanded = PoseBasis::Commanded {
+            why: Fallback::FkFailed,
+        };
+        let cut = |commanded_error_mm, at| ScoredCut {
+            increment: 1,
+            t_s: 0.0,
+            error_mm: 0.5,
+            commanded_error_mm,
+            at,
+        };
+        let s = summary(
+            vec![
+                cut(1.0, at(measured, Some(0.3))),
+                cut(3.0, at(commanded, None)),
+                cut(2.0, at(measured, Some(0.7))),
+            ],
+            vec![],
+        );
+        let b = s.scoring_basis().unwrap();
+        assert_eq!(
+            b,
+            ScoringBasis {
+                contacts: 3,
+                measured: 2,
+                cuts: true,
+                other: Some(commanded.line()),
+                commanded_mm: Some((3.0, 2.0)),
+                platform_offset_mm: Some(0.7),
+            }
+        );
+        assert_eq!(summary(vec![], vec![]).scoring_basis(), None);
+    }
+
+    #[test]
+    fn grasps_have_no_commanded_figures() {
+        let grasp = GraspScore {
+            grasp: Grasp {
+                inclusion: 0,
+                t_s: 1.0,
+                error_mm: 0.4,
+                success: true,
+            },
+            at: at(PoseBasis::DriveFeedback { age_ms: 2.0 }, None),
+        };
+        let b = summary(vec![], vec![grasp]).scoring_basis().unwrap();
+        assert_eq!((b.contacts, b.measured, b.cuts), (1, 1, false));
+        assert_eq!(
+            (b.other, b.commanded_mm, b.platform_offset_mm),
+            (None, None, None)
+        );
+    }
+}

@@ -5,12 +5,11 @@
 //! Owns: the `[sync]` configuration ([`config`]), the arm command port the scheduler drives
 //! ([`arm`]), what it reads from an estimate ([`forecast`]), the execution-time model `L̂`
 //! ([`latency`]), full mode's servo delay learned from the measured pose ([`servo_delay`]),
-//! the pure decision core ([`scheduler`]), the thread shell ([`thread`]) and the lateness
-//! bench ([`bench`]). May not touch: the CRTK link itself (it sits behind
+//! the pure decision core ([`scheduler`]) and the thread shell ([`thread`]) (its lateness
+//! bench is [`crate::bench::lateness`]). May not touch: the CRTK link itself (it sits behind
 //! [`ArmPort`]), the estimator's internals (it reads `Estimate` snapshots), the platform loop.
 
 pub mod arm;
-pub mod bench;
 pub mod config;
 pub mod forecast;
 pub mod latency;

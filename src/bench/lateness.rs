@@ -6,15 +6,15 @@
 //! Helper threads stand in for the estimator (a fresh forecast every 100 ms), the task
 //! driver (the cutting steps, repeated) and the arm; they run at normal priority.
 
-use super::arm::{ArmCommand, ArmPort, ArmSendError, Completion};
-use super::config::{Mode, SyncConfig};
-use super::forecast::SineForecast;
-use super::scheduler::{Scheduler, SyncConfigError};
-use super::servo_delay::MeasuredPose;
-use super::step::Step;
-use super::thread::{ReleaseInputs, ReleaseLoop, ReleaseReport};
 use crate::rt::clock::{Clock, MonotonicClock, s_to_ns};
 use crate::rt::setup::{RtReport, RtSettings, RtSetupError};
+use crate::sync::arm::{ArmCommand, ArmPort, ArmSendError, Completion};
+use crate::sync::config::{Mode, SyncConfig};
+use crate::sync::forecast::SineForecast;
+use crate::sync::scheduler::{Scheduler, SyncConfigError};
+use crate::sync::servo_delay::MeasuredPose;
+use crate::sync::step::Step;
+use crate::sync::thread::{ReleaseInputs, ReleaseLoop, ReleaseReport};
 use crate::tasks::{CuttingConfig, cutting_steps};
 use ringbuf::HeapRb;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
