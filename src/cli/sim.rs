@@ -247,7 +247,7 @@ fn merge(args: &MergeArgs) -> Result<(), Failure> {
         let merged = shard::merge(slices).map_err(|e| match e {
             MergeRunError::Slices(e) => Failure::input(e),
             MergeRunError::Config(e) => Failure::from(e),
-            MergeRunError::Experiment(e) => failure(e),
+            MergeRunError::Experiment(e) => failure(*e),
             MergeRunError::NotRendered(_) => Failure::system(e),
         })?;
         let name = merged.experiment.name();

@@ -6,10 +6,9 @@ use serde::Serialize;
 use super::Experiment;
 use super::markdown::{Table, controller, trial_cells, trial_header};
 use super::plot::{self, Labels, Series, mode_color};
-use super::recording::{Recording, describe, on_recording};
-use super::report::{RenderError, Rendered, json};
-use super::runner::Condition;
-use super::setup::{lateral, with_motion};
+use super::recording::Recording;
+use super::report::{RenderError, Rendered};
+use super::runner::{Condition, Moving};
 use super::stats::round3;
 use super::summary::{Summary, reported_error};
 use crate::config::FirmwareConfig;
@@ -22,14 +21,9 @@ const MODES: [Mode; 3] = [Mode::None, Mode::Full, Mode::Intermittent];
 /// One condition per controller, all under the configured lateral motion.
 pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec<Condition<()>> {
     let e = &sim.experiments.cutting;
-    let moving = with_motion(cfg, lateral(e.amplitude_m, e.frequency_hz));
-    Condition::per_mode(
-        &moving,
-        sim,
-        &MODES,
-        Task::Cutting,
-        trials.unwrap_or(e.trials),
-    )
+    let trials = trials.unwrap_or(e.trials);
+    let motion = Moving::Lateral(e.amplitude_m, e.frequency_hz);
+    Condition::per_mode_moving(cfg, sim, &MODES, Task::Cutting, trials, motion)
 }
 
 /// As [`plan`], the platform playing `recording` instead (`sim cutting --motion`).
@@ -40,10 +34,8 @@ pub fn plan_on(
     recording: &Recording,
 ) -> Vec<Condition<()>> {
     let trials = trials.unwrap_or(sim.experiments.cutting.trials);
-    on_recording(
-        Condition::per_mode(cfg, sim, &MODES, Task::Cutting, trials),
-        recording,
-    )
+    let motion = Moving::Recording(recording);
+    Condition::per_mode_moving(cfg, sim, &MODES, Task::Cutting, trials, motion)
 }
 
 /// One trial of `cutting.json`.
@@ -115,10 +107,7 @@ pub fn render(
                 finished: r.finished,
                 max_error_mm: reported_error(r).map(round3),
                 time_s: round3(r.time_s),
-                offset_s: cond
-                    .recording
-                    .as_ref()
-                    .map(|rec| round3(rec.offset_s(i as u32 + 1))),
+                offset_s: cond.offset_s(i),
             });
             series.push(Series {
                 legend: (i == 0).then(|| controller(cond.mode).to_string()),
@@ -129,14 +118,13 @@ pub fn render(
         }
         summaries.push((cond.mode, Summary::of(rs)));
     }
-    let motion = match &conditions[0].recording {
-        Some(r) => describe(r),
-        None => format!(
+    let motion = conditions[0].motion_text(|| {
+        format!(
             "{:.1} mm lateral motion at {} Hz (Table I)",
             e.amplitude_m * 1e3,
             e.frequency_hz
-        ),
-    };
+        )
+    });
     let mut markdown = format!(
         "## {}: {:.0} mm line, {motion}\n\n{}\n",
         Experiment::Cutting.name(),
@@ -160,22 +148,17 @@ pub fn render(
         },
         &series,
     )?;
-    Ok(Rendered {
-        markdown,
-        json: json(&CuttingJson { trials })?,
-        svg,
-    })
+    Rendered::new(markdown, &CuttingJson { trials }, svg)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::{cutting_result, embedded};
 
     #[test]
     fn the_table_json_and_summary_have_the_papers_layout() {
-        let cfg = FirmwareConfig::embedded_default().unwrap();
-        let sim = SimSettings::embedded(&cfg).unwrap();
+        let (cfg, sim) = embedded();
         let conditions = plan(&cfg, &sim, Some(2));
         assert_eq!(conditions.len(), 3);
         assert!(conditions.iter().all(|c| c.trials == 2));

@@ -8,10 +8,9 @@ use serde::Serialize;
 use super::Experiment;
 use super::markdown::{Table, controller, finish};
 use super::plot::{self, Bar, Labels, mode_color};
-use super::recording::{Recording, describe, on_recording};
-use super::report::{RenderError, Rendered, json};
-use super::runner::Condition;
-use super::setup::{lateral, with_motion};
+use super::recording::Recording;
+use super::report::{RenderError, Rendered};
+use super::runner::{Condition, Moving};
 use super::stats::round3;
 use crate::config::FirmwareConfig;
 use crate::session::{Task, TrialResult};
@@ -23,14 +22,9 @@ const MODES: [Mode; 2] = [Mode::None, Mode::Intermittent];
 /// One condition per controller, under the configured motion.
 pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec<Condition<()>> {
     let e = &sim.experiments.debridement;
-    let moving = with_motion(cfg, lateral(e.amplitude_m, e.frequency_hz));
-    Condition::per_mode(
-        &moving,
-        sim,
-        &MODES,
-        Task::Debridement,
-        trials.unwrap_or(e.trials),
-    )
+    let trials = trials.unwrap_or(e.trials);
+    let motion = Moving::Lateral(e.amplitude_m, e.frequency_hz);
+    Condition::per_mode_moving(cfg, sim, &MODES, Task::Debridement, trials, motion)
 }
 
 /// As [`plan`], the platform playing `recording` instead (`sim debridement --motion`).
@@ -41,10 +35,8 @@ pub fn plan_on(
     recording: &Recording,
 ) -> Vec<Condition<()>> {
     let trials = trials.unwrap_or(sim.experiments.debridement.trials);
-    on_recording(
-        Condition::per_mode(cfg, sim, &MODES, Task::Debridement, trials),
-        recording,
-    )
+    let motion = Moving::Recording(recording);
+    Condition::per_mode_moving(cfg, sim, &MODES, Task::Debridement, trials, motion)
 }
 
 /// One trial of `debridement.json`.
@@ -165,23 +157,19 @@ pub fn render(
                 inclusions: r.inclusions,
                 time_s: round3(r.time_s),
                 stopped: r.stopped.as_ref().map(ToString::to_string),
-                offset_s: cond
-                    .recording
-                    .as_ref()
-                    .map(|rec| round3(rec.offset_s(i as u32 + 1))),
+                offset_s: cond.offset_s(i),
             });
         }
     }
     let cfg = &conditions[0].cfg;
     let e = &conditions[0].sim.experiments.debridement;
-    let motion = match &conditions[0].recording {
-        Some(r) => describe(r),
-        None => format!(
+    let motion = conditions[0].motion_text(|| {
+        format!(
             "{:.1} mm motion at {} Hz",
             e.amplitude_m * 1e3,
             e.frequency_hz
-        ),
-    };
+        )
+    });
     let mut markdown = format!(
         "## {}: {} inclusions, at most {} grasps, {motion}\n\n{}\n",
         Experiment::Debridement.name(),
@@ -211,16 +199,13 @@ pub fn render(
         },
         &bars,
     )?;
-    Ok(Rendered {
-        markdown,
-        json: json(&DebridementJson { modes, trials })?,
-        svg,
-    })
+    Rendered::new(markdown, &DebridementJson { modes, trials }, svg)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::experiments::summary::tests::embedded;
     use crate::session::Grasp;
 
     fn result(mode: Mode, outcomes: &[bool], time_s: f64) -> TrialResult {
@@ -254,8 +239,7 @@ mod tests {
 
     #[test]
     fn the_papers_columns_rate_and_pace() {
-        let cfg = FirmwareConfig::embedded_default().unwrap();
-        let sim = SimSettings::embedded(&cfg).unwrap();
+        let (cfg, sim) = embedded();
         let conditions = plan(&cfg, &sim, Some(2));
         assert_eq!(conditions.len(), 2);
         let results = vec![

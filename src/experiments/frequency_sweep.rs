@@ -6,13 +6,13 @@ use serde::Serialize;
 use super::Experiment;
 use super::markdown::{Table, number, trial_cells, trial_header};
 use super::plot::{self, Labels, Series, mode_color};
-use super::report::{RenderError, Rendered, json};
+use super::report::{RenderError, Rendered};
 use super::runner::Condition;
 use super::setup::{lateral, with_motion};
 use super::stats::round3;
 use super::summary::{Summary, TrialOutcome, reported_error};
 use crate::config::FirmwareConfig;
-use crate::session::{Task, TrialResult};
+use crate::session::TrialResult;
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -21,15 +21,15 @@ pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec
     let e = &sim.experiments.frequency_sweep;
     e.frequencies_hz
         .iter()
-        .map(|&hz| Condition {
-            key: format!("{hz}hz"),
-            param: hz,
-            cfg: with_motion(cfg, lateral(e.amplitude_m, hz)),
-            sim: sim.clone(),
-            task: Task::Cutting,
-            mode: Mode::Intermittent,
-            trials: trials.unwrap_or(e.trials),
-            recording: None,
+        .map(|&hz| {
+            Condition::cutting(
+                format!("{hz}hz"),
+                hz,
+                with_motion(cfg, lateral(e.amplitude_m, hz)),
+                sim.clone(),
+                Mode::Intermittent,
+                trials.unwrap_or(e.trials),
+            )
         })
         .collect()
 }
@@ -108,26 +108,22 @@ pub fn render(
             joined: false,
         }],
     )?;
-    Ok(Rendered {
-        markdown,
-        json: json(&SweepJson {
-            amplitude_mm: round3(e.amplitude_m * 1e3),
-            mode: Mode::Intermittent,
-            trials,
-        })?,
-        svg,
-    })
+    let json = SweepJson {
+        amplitude_mm: round3(e.amplitude_m * 1e3),
+        mode: Mode::Intermittent,
+        trials,
+    };
+    Rendered::new(markdown, &json, svg)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::{cutting_result, embedded};
 
     #[test]
     fn one_row_per_frequency_one_point_per_finished_trial() {
-        let cfg = FirmwareConfig::embedded_default().unwrap();
-        let sim = SimSettings::embedded(&cfg).unwrap();
+        let (cfg, sim) = embedded();
         let conditions = plan(&cfg, &sim, Some(1));
         assert_eq!(conditions.len(), 8);
         assert_eq!(conditions[3].key, "0.15hz");

@@ -12,14 +12,14 @@ use serde::Serialize;
 
 use super::markdown::{Table, controller, number};
 use super::plot::{self, Labels, Series, mode_color};
-use super::report::{RenderError, Rendered, json};
+use super::report::{RenderError, Rendered};
 use super::runner::Condition;
 use super::setup::{latency_range, lateral, with_latency, with_motion};
 use super::stats::round3;
 use super::summary::{Summary, TrialOutcome};
 use super::{Experiment, mode_key};
 use crate::config::FirmwareConfig;
-use crate::session::{Task, TrialResult};
+use crate::session::TrialResult;
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
 
@@ -33,15 +33,15 @@ pub fn plan(cfg: &FirmwareConfig, sim: &SimSettings, trials: Option<u32>) -> Vec
         .iter()
         .flat_map(|&spread| {
             let arm = with_latency(sim, e.mean_s, spread);
-            MODES.map(|mode| Condition {
-                key: format!("{}@{spread}s", mode_key(mode)),
-                param: spread,
-                cfg: moving.clone(),
-                sim: arm.clone(),
-                task: Task::Cutting,
-                mode,
-                trials: trials.unwrap_or(e.trials),
-                recording: None,
+            MODES.map(|mode| {
+                Condition::cutting(
+                    format!("{}@{spread}s", mode_key(mode)),
+                    spread,
+                    moving.clone(),
+                    arm.clone(),
+                    mode,
+                    trials.unwrap_or(e.trials),
+                )
             })
         })
         .collect()
@@ -195,27 +195,23 @@ pub fn render(
         },
         &series,
     )?;
-    Ok(Rendered {
-        markdown,
-        json: json(&LatencyJson {
-            mean_s: e.mean_s,
-            points,
-            trials,
-        })?,
-        svg,
-    })
+    let json = LatencyJson {
+        mean_s: e.mean_s,
+        points,
+        trials,
+    };
+    Rendered::new(markdown, &json, svg)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::{cutting_result, embedded};
     use crate::sync::ServoDelaySummary;
 
     #[test]
     fn one_row_per_spread_two_controllers_each() {
-        let cfg = FirmwareConfig::embedded_default().unwrap();
-        let sim = SimSettings::embedded(&cfg).unwrap();
+        let (cfg, sim) = embedded();
         let conditions = plan(&cfg, &sim, Some(1));
         assert_eq!(conditions.len(), 16);
         assert_eq!(conditions[13].key, "intermittent@0.576s");

@@ -437,4 +437,23 @@ mod tests {
             );
         }
     }
+
+    #[test]
+    fn options_and_slices_are_the_users_input_a_panicked_worker_is_not() {
+        let options = ExperimentError::Options {
+            experiment: "cutting",
+            reason: "--motion applies to cutting and debridement only",
+        };
+        let slices = ExperimentError::Slices {
+            experiment: "cutting",
+            condition: "full".into(),
+            trial: 1,
+            problem: "is missing",
+        };
+        let panicked = ExperimentError::Trial(TrialError::Panicked {
+            experiment: "cutting".into(),
+        });
+        assert!(options.is_input() && slices.is_input());
+        assert!(!panicked.is_input());
+    }
 }

@@ -11,14 +11,14 @@ use serde::Serialize;
 use super::Experiment;
 use super::markdown::{Table, mean_std};
 use super::plot::{self, Bar, Labels, mode_color};
-use super::report::{RenderError, Rendered, json};
+use super::report::{RenderError, Rendered};
 use super::runner::Condition;
 use super::setup::{all_axes, lateral, with_motion};
 use super::stats::{mean, round3, std_dev};
 use super::summary::{Summary, reported_error};
 use crate::config::FirmwareConfig;
 use crate::motion::SineSpec;
-use crate::session::{Task, TrialResult};
+use crate::session::TrialResult;
 use crate::sim::experiments_config::MultiAxisMotion;
 use crate::sim::settings::SimSettings;
 use crate::sync::Mode;
@@ -39,16 +39,14 @@ pub fn plan(
                 MultiAxisMotion::ThreeD => all_axes(e.amplitude_m, 0.0, e.frequency_hz),
                 MultiAxisMotion::SixD => all_axes(e.amplitude_m, e.rotation_rad, e.frequency_hz),
             };
-            Condition {
-                key: motion.name().to_string(),
-                param: motion,
-                cfg: with_motion(cfg, spec),
-                sim: sim.clone(),
-                task: Task::Cutting,
-                mode: Mode::Intermittent,
-                trials: trials.unwrap_or(e.trials),
-                recording: None,
-            }
+            Condition::cutting(
+                motion.name().to_string(),
+                motion,
+                with_motion(cfg, spec),
+                sim.clone(),
+                Mode::Intermittent,
+                trials.unwrap_or(e.trials),
+            )
         })
         .collect()
 }
@@ -165,22 +163,17 @@ pub fn render(
         },
         &bars,
     )?;
-    Ok(Rendered {
-        markdown,
-        json: json(&MultiAxisJson { motions, trials })?,
-        svg,
-    })
+    Rendered::new(markdown, &MultiAxisJson { motions, trials }, svg)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::{cutting_result, embedded};
 
     #[test]
     fn rows_are_the_papers_motion_modes_with_mean_and_std() {
-        let cfg = FirmwareConfig::embedded_default().unwrap();
-        let sim = SimSettings::embedded(&cfg).unwrap();
+        let (cfg, sim) = embedded();
         let conditions = plan(&cfg, &sim, Some(2));
         let keys: Vec<&str> = conditions.iter().map(|c| c.key.as_str()).collect();
         assert_eq!(keys, ["none", "x", "3d", "6d"]);

@@ -15,7 +15,7 @@ use thiserror::Error;
 use super::markdown::{Table, controller, number};
 use super::plot::{self, Bar, Labels, mode_color};
 use super::recording::{Recording, on_recording};
-use super::report::{RenderError, Rendered, json};
+use super::report::{RenderError, Rendered};
 use super::runner::Condition;
 use super::stats::round3;
 use super::summary::{Summary, TrialOutcome};
@@ -121,15 +121,9 @@ pub fn plan(
         .flat_map(|r| {
             let per_mode = Condition::per_mode(cfg, sim, &MODES, Task::Cutting, trials)
                 .into_iter()
-                .map(|c| Condition {
-                    key: format!("{}:{}", r.name, c.key),
-                    param: r.name.clone(),
-                    cfg: c.cfg,
-                    sim: c.sim,
-                    task: c.task,
-                    mode: c.mode,
-                    trials: c.trials,
-                    recording: None,
+                .map(|c| {
+                    let key = format!("{}:{}", r.name, c.key);
+                    Condition::cutting(key, r.name.clone(), c.cfg, c.sim, c.mode, c.trials)
                 })
                 .collect();
             on_recording(per_mode, r)
@@ -270,10 +264,7 @@ pub fn render(
         for (i, r) in rs.iter().enumerate() {
             trace.trials.push(PatientTrial {
                 mode: cond.mode,
-                offset_s: cond
-                    .recording
-                    .as_ref()
-                    .map_or(0.0, |rec| round3(rec.offset_s(i as u32 + 1))),
+                offset_s: cond.offset_s(i).unwrap_or(0.0),
                 outcome: TrialOutcome::of(i, r),
             });
         }
@@ -336,18 +327,14 @@ pub fn render(
         },
         &bars,
     )?;
-    Ok(Rendered {
-        markdown,
-        json: json(&PatientJson { traces })?,
-        svg,
-    })
+    Rendered::new(markdown, &PatientJson { traces }, svg)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::experiments::mode_key;
-    use crate::experiments::summary::tests::cutting_result;
+    use crate::experiments::summary::tests::{cutting_result, embedded};
 
     fn recording(name: &str, trials: u32) -> Recording {
         Recording {
@@ -360,8 +347,7 @@ mod tests {
 
     #[test]
     fn a_row_per_trace_and_controller_and_one_per_skipped_trace() {
-        let cfg = FirmwareConfig::embedded_default().unwrap();
-        let sim = SimSettings::embedded(&cfg).unwrap();
+        let (cfg, sim) = embedded();
         let recs = [recording("a.txt", 2), recording("c.txt", 2)];
         let conditions = plan(&cfg, &sim, Some(2), &recs);
         assert_eq!(conditions.len(), 6);

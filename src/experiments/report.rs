@@ -25,6 +25,21 @@ pub enum RenderError {
     Json(#[from] serde_json::Error),
 }
 
+impl Rendered {
+    /// `markdown` and `svg` with `value` as the JSON (pretty, with a final newline).
+    pub fn new(
+        markdown: String,
+        value: &impl Serialize,
+        svg: String,
+    ) -> Result<Rendered, RenderError> {
+        Ok(Rendered {
+            markdown,
+            json: json(value)?,
+            svg,
+        })
+    }
+}
+
 /// Pretty JSON with a final newline.
 pub fn json(value: &impl Serialize) -> Result<String, RenderError> {
     let mut text = serde_json::to_string_pretty(value)?;

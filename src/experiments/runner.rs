@@ -13,8 +13,10 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use thiserror::Error;
 
 use super::mode_key;
-use super::recording::Recording;
+use super::recording::{Recording, describe, on_recording};
 use super::seed::trial_seed;
+use super::setup::{lateral, with_motion};
+use super::stats::round3;
 use crate::config::FirmwareConfig;
 use crate::record::Channels;
 use crate::session::{SimError, Task, TrialResult, TrialSpec, run_trial_recorded};
@@ -39,7 +41,75 @@ pub struct Condition<P> {
     pub recording: Option<Recording>,
 }
 
+impl<P> Condition<P> {
+    /// A cutting condition of `mode` on `cfg` and `sim` as given (not on a recording).
+    pub fn cutting(
+        key: String,
+        param: P,
+        cfg: FirmwareConfig,
+        sim: SimSettings,
+        mode: Mode,
+        trials: u32,
+    ) -> Self {
+        Condition {
+            key,
+            param,
+            cfg,
+            sim,
+            task: Task::Cutting,
+            mode,
+            trials,
+            recording: None,
+        }
+    }
+
+    /// On a recording: seconds into it trial `index` (0-based) starts at, rounded for the
+    /// reports.
+    pub fn offset_s(&self, index: usize) -> Option<f64> {
+        self.recording
+            .as_ref()
+            .map(|rec| round3(rec.offset_s(index as u32 + 1)))
+    }
+
+    /// How a table names the motion: the recording, or `sine` (the experiment's own).
+    pub fn motion_text(&self, sine: impl FnOnce() -> String) -> String {
+        self.recording.as_ref().map_or_else(sine, describe)
+    }
+}
+
+/// The motion a per-controller experiment (cutting, debridement) runs under.
+#[derive(Debug, Clone, Copy)]
+pub enum Moving<'a> {
+    /// Its sine along x: amplitude, m, and frequency, Hz.
+    Lateral(f64, f64),
+    /// A recording (`--motion`).
+    Recording(&'a Recording),
+}
+
 impl Condition<()> {
+    /// One condition per controller in `modes`, as [`Condition::per_mode`], under `motion`.
+    pub fn per_mode_moving(
+        cfg: &FirmwareConfig,
+        sim: &SimSettings,
+        modes: &[Mode],
+        task: Task,
+        trials: u32,
+        motion: Moving,
+    ) -> Vec<Self> {
+        match motion {
+            Moving::Lateral(amplitude_m, frequency_hz) => Condition::per_mode(
+                &with_motion(cfg, lateral(amplitude_m, frequency_hz)),
+                sim,
+                modes,
+                task,
+                trials,
+            ),
+            Moving::Recording(r) => {
+                on_recording(Condition::per_mode(cfg, sim, modes, task, trials), r)
+            }
+        }
+    }
+
     /// One condition per controller in `modes`, each keyed by its mode, all under `cfg` and
     /// `sim`.
     pub fn per_mode(

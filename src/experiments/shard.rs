@@ -257,10 +257,17 @@ pub enum MergeRunError {
     /// The configs the slices carry.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// Boxed: an experiment's error is large beside the others.
     #[error(transparent)]
-    Experiment(#[from] ExperimentError),
+    Experiment(Box<ExperimentError>),
     #[error("sim merge {0}: the merge rendered no output")]
     NotRendered(String),
+}
+
+impl From<ExperimentError> for MergeRunError {
+    fn from(e: ExperimentError) -> MergeRunError {
+        MergeRunError::Experiment(Box::new(e))
+    }
 }
 
 /// One experiment's run merged from its slices.

@@ -81,6 +81,16 @@ pub(super) mod tests {
     use crate::session::{Cut, Task};
     use crate::sync::Mode;
 
+    /// The embedded firmware config and the simulator's settings for it.
+    pub fn embedded() -> (
+        crate::config::FirmwareConfig,
+        crate::sim::settings::SimSettings,
+    ) {
+        let cfg = crate::config::FirmwareConfig::embedded_default().unwrap();
+        let sim = crate::sim::settings::SimSettings::embedded(&cfg).unwrap();
+        (cfg, sim)
+    }
+
     /// A cutting trial result with the given outcome, for the report tests.
     pub fn cutting_result(
         mode: Mode,

@@ -33,12 +33,26 @@ impl FkTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::FirmwareConfig;
+    use crate::kinematics::Actuator;
+    use crate::kinematics::geometry::paired_layout;
+
+    /// A prismatic hexapod in the paired layout (as `[platform.anchors]` builds it), legs
+    /// about 0.16 m long at home.
+    fn hexapod() -> Platform {
+        let (base_anchors_m, platform_anchors_m) = paired_layout(0.1, 0.35, 0.07, 0.35);
+        Platform {
+            base_anchors_m,
+            platform_anchors_m,
+            home_height_m: 0.15,
+            actuator: Actuator::Prismatic {
+                stroke_m: [0.05, 0.3],
+            },
+        }
+    }
 
     #[test]
     fn it_follows_a_trajectory_and_each_step_starts_from_the_last_pose() {
-        let cfg = FirmwareConfig::embedded_default().unwrap();
-        let platform = &cfg.platform;
+        let platform = &hexapod();
         let mut track = FkTrack::new(FkParams::default());
         for i in 0..20 {
             let s = i as f64 / 20.0;
