@@ -183,6 +183,23 @@ pub enum ExperimentError {
     },
 }
 
+impl ExperimentError {
+    /// Whether the user's input is at fault: a bad config, recording, traces directory, option
+    /// or slice; anything else is the simulator's.
+    pub fn is_input(&self) -> bool {
+        matches!(
+            self,
+            ExperimentError::Trial(TrialError::Sim {
+                source: crate::session::SimError::Config { .. },
+                ..
+            }) | ExperimentError::Recording { .. }
+                | ExperimentError::Traces(_)
+                | ExperimentError::Options { .. }
+                | ExperimentError::Slices { .. }
+        )
+    }
+}
+
 /// Plans `experiment` for the box `cfg` simulated by `sim`, runs the trials `trials` says
 /// (or takes them as given), and renders its outputs unless it ran a shard.
 pub fn run(
@@ -419,5 +436,24 @@ mod tests {
                 serde_json::Value::from(mode_key(m))
             );
         }
+    }
+
+    #[test]
+    fn options_and_slices_are_the_users_input_a_panicked_worker_is_not() {
+        let options = ExperimentError::Options {
+            experiment: "cutting",
+            reason: "--motion applies to cutting and debridement only",
+        };
+        let slices = ExperimentError::Slices {
+            experiment: "cutting",
+            condition: "full".into(),
+            trial: 1,
+            problem: "is missing",
+        };
+        let panicked = ExperimentError::Trial(TrialError::Panicked {
+            experiment: "cutting".into(),
+        });
+        assert!(options.is_input() && slices.is_input());
+        assert!(!panicked.is_input());
     }
 }
