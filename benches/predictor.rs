@@ -23,6 +23,56 @@ fn observations() -> Vec<Observation> {
     v
 }
 
+/// A warm refit with the ensemble recomputed in the same call (`refit_now` on a locked
+/// estimator: what `update` does when a refit is due), out of line so that callgrind counts
+/// exactly the timed calls (`--toggle-collect='*warm_with_ensemble*'`).
+#[inline(never)]
+fn warm_with_ensemble(e: &mut Estimator, now: u64) -> usize {
+    e.refit_now(now).extrema_len
+}
+
+/// One `update` between refits, out of line for the same reason (`'*between_refits*'`).
+#[inline(never)]
+fn between_refits(e: &mut Estimator, now: u64) -> usize {
+    e.update(now).extrema_len
+}
+
+/// One `update` of a refit in progress (`'*refit_stage*'`).
+#[inline(never)]
+fn refit_stage(e: &mut Estimator, now: u64) -> usize {
+    e.update(now).extrema_len
+}
+
+/// Bench each `update` of a refit spread over calls, on the estimator as the previous calls
+/// left it, the first at `now`, the next 0.1 s apart (the ensemble recomputed in every call:
+/// the worst case), until `done` holds after a call.
+fn stages(
+    c: &mut Criterion,
+    name: &str,
+    start: &Estimator,
+    now: u64,
+    done: &dyn Fn(&Estimator) -> bool,
+) {
+    let mut before = start.clone();
+    for stage in 1.. {
+        let t = now + (stage as u64 - 1) * 100_000_000;
+        let mut after = before.clone();
+        after.update(t);
+        c.bench_function(&format!("{name}, update {stage} of the stages"), |b| {
+            b.iter_batched_ref(
+                || before.clone(),
+                |e| black_box(refit_stage(e, t)),
+                BatchSize::LargeInput,
+            )
+        });
+        if done(&after) {
+            break;
+        }
+        assert!(stage < 20, "{name}: the refit does not finish");
+        before = after;
+    }
+}
+
 fn predictor(c: &mut Criterion) {
     let obs = observations();
     // 80 s of data, then a moment at which the ensemble drives a locked estimate.
@@ -50,7 +100,7 @@ fn predictor(c: &mut Criterion) {
     let at = at.expect("the ensemble locks on the lung trace");
     let now = obs[at].t_ns;
     c.bench_function("ensemble: warm refit + ensemble (60 s, 6 axes)", |b| {
-        b.iter(|| black_box(e.refit_now(now).extrema_len))
+        b.iter(|| black_box(warm_with_ensemble(&mut e, now)))
     });
     e.refit_now(now);
     let later = now + 500_000_000;
@@ -67,10 +117,34 @@ fn predictor(c: &mut Criterion) {
         |b| {
             b.iter_batched_ref(
                 || e.clone(),
-                |est| black_box(est.update(later).extrema_len),
+                |est| black_box(between_refits(est, later)),
                 BatchSize::LargeInput,
             )
         },
+    );
+    // A warm refit as `update` runs it: due 1 s after the last (its start), its iterations,
+    // its finish (which installs the new fit and recomputes the ensemble on it).
+    let refits = e.estimate().refits;
+    let frequency = e.estimate().frequency_hz;
+    stages(
+        c,
+        "ensemble: warm refit (60 s, 6 axes)",
+        &e,
+        now + 1_000_000_000,
+        &|x| x.estimate().refits > refits && x.estimate().frequency_hz != frequency,
+    );
+    // A cold refit on the same window (as after a loss of lock): the periodogram, the
+    // iterations, the finish with the first ensemble.
+    let mut fresh = Estimator::new(EstimatorConfig::default()).unwrap();
+    for o in &obs[..=at] {
+        fresh.push(o).unwrap();
+    }
+    stages(
+        c,
+        "ensemble: cold refit (60 s, 6 axes)",
+        &fresh,
+        now,
+        &|x| x.estimate().frequency_hz > 0.0,
     );
     let next = obs[at + 1..at + 16].to_vec();
     c.bench_function("ensemble: push one observation (locked)", |b| {

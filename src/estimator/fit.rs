@@ -342,22 +342,11 @@ struct AxisWork {
     gr: f64,
 }
 
-/// Fit starting at `omega0` (rad/s), run to the end: [`FitRun::start`], then
-/// [`FitRun::iterate`] until it converges, then [`FitRun::finish`].
-pub(super) fn fit(
-    d: &mut FitData,
-    omega0: f64,
-    p: &FitParams,
-    prior: Option<&BatchFit>,
-) -> Result<BatchFit, FitFailure> {
-    let mut run = FitRun::start(d, omega0, p, prior)?;
-    while !run.iterate(d)? {}
-    run.finish(d)
-}
-
-/// A fit in progress: what one Gauss–Newton/IRLS iteration hands to the next, so that a
-/// caller can spread the iterations over several calls (each a bounded amount of work: one
-/// normal-equation pass and one residual pass per axis). Holds no reference to the
+/// A fit in progress, starting at `omega0` (rad/s): [`FitRun::start`], then
+/// [`FitRun::iterate`] until it converges, then [`FitRun::finish`]. It holds what one
+/// Gauss–Newton/IRLS iteration hands to the next, so that a caller can spread the stages over
+/// several calls (each a bounded amount of work: an iteration is one normal-equation pass and
+/// one residual pass per axis). Holds no reference to the
 /// [`FitData`]: the caller passes the same, unchanged data to every call.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct FitRun {

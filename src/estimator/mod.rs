@@ -19,8 +19,8 @@
 //! Life of an estimator: [`Estimator::push`] every observation (cheap: window + tracker
 //! update), [`Estimator::update`] whenever a fresh snapshot is wanted (refits every
 //! `refit_period_s`; a refit warm-starts from the previous frequency and only runs the
-//! periodogram when there is no locked model; that cold refit is spread over the following
-//! updates, one bounded stage each, and published once converged, while
+//! periodogram when there is no locked model; either refit is spread over the following
+//! updates, one bounded stage each, and published once converged and finished, while
 //! [`Estimator::update_whole`] and [`Estimator::refit_now`] run it whole for offline use).
 
 // The numeric kernels index several parallel arrays with one counter, as the formulas are
@@ -122,23 +122,27 @@ pub struct Estimator {
     last_t_ns: Option<u64>,
     last_seen_ns: Option<u64>,
     next_refit_ns: u64,
-    /// The cold refit in progress, advanced by one bounded stage per [`Estimator::update`].
-    cold: Option<ColdStage>,
+    /// The refit in progress, advanced by one bounded stage per [`Estimator::update`].
+    refit: Option<RefitStage>,
     estimate: Estimate,
 }
 
-/// The next stage of a cold refit spread over several updates, on the samples `data` holds
-/// since the refit began (the window's later samples wait for the next refit).
+/// The next stage of a refit spread over several updates, on the samples `data` holds since
+/// the refit began (the window's later samples wait for the next refit). A warm refit starts
+/// at `Fit` (its start runs in the call where it is due); a cold one at `Periodogram`. Until
+/// `Finish` installs the new fit, the estimate is the previous one.
 // Boxing the fit's state would allocate on the update path; it lives inline in the
 // estimator, allocated once.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
-enum ColdStage {
+enum RefitStage {
     /// The periodogram for the starting frequency, then the fit's start.
     Periodogram,
-    /// One Gauss–Newton/IRLS iteration of the batch fit; the converged one also finishes the
-    /// fit and installs it.
-    Fit(fit::FitRun),
+    /// One Gauss–Newton/IRLS iteration of the batch fit.
+    Fit { run: fit::FitRun, warm: bool },
+    /// The converged fit finished (noise levels, covariance) and installed; the outputs of
+    /// the same call are the new model's (with the ensemble recomputed on it).
+    Finish { run: fit::FitRun, warm: bool },
 }
 
 fn wrap_pi(x: f64) -> f64 {
@@ -185,7 +189,7 @@ impl Estimator {
             last_t_ns: None,
             last_seen_ns: None,
             next_refit_ns: 0,
-            cold: None,
+            refit: None,
             estimate: Estimate::EMPTY,
         })
     }
@@ -255,9 +259,10 @@ impl Estimator {
 
     /// Bring the estimate up to `now_ns`: slide the window, refit when due, recompute the
     /// outputs and the lock state. Bounded work per call, for the real-time loops that call
-    /// it every frame: a warm refit runs whole, a cold one (no locked model: acquisition, or
-    /// after the lock was lost) one stage per call (the periodogram, then one fit iteration
-    /// per call), and its model is published only when the fit has converged, a few updates
+    /// it every frame: a refit runs one stage per call (see [`RefitStage`]: a warm one its
+    /// start, then one fit iteration per call, then its finish; a cold one, with no locked
+    /// model — acquisition, or after the lock was lost — the periodogram first), and its
+    /// model is published only when the fit has converged and been finished, a few updates
     /// later.
     pub fn update(&mut self, now_ns: u64) -> &Estimate {
         self.update_with(now_ns, false)
@@ -272,30 +277,30 @@ impl Estimator {
     fn update_with(&mut self, now_ns: u64, whole: bool) -> &Estimate {
         self.window
             .evict_before(now_ns.saturating_sub(self.cfg.window_ns()));
-        if let Some(stage) = self.cold.take() {
-            self.advance_cold(stage);
+        if let Some(stage) = self.refit.take() {
+            self.advance_refit(stage);
         } else if now_ns >= self.next_refit_ns {
             self.schedule_refit(now_ns);
             self.begin_refit();
         }
-        while whole && let Some(stage) = self.cold.take() {
-            self.advance_cold(stage);
+        while whole && let Some(stage) = self.refit.take() {
+            self.advance_refit(stage);
         }
         self.build(now_ns);
         self.mark_still();
         &self.estimate
     }
 
-    /// Refit now regardless of the refit period (warm when locked), a cold refit run to its
-    /// end in this call (one unbounded call: for offline use), then rebuild the outputs.
+    /// Refit now regardless of the refit period (warm when locked), run to its end in this
+    /// call (one unbounded call: for offline use), then rebuild the outputs.
     pub fn refit_now(&mut self, now_ns: u64) -> &Estimate {
         self.window
             .evict_before(now_ns.saturating_sub(self.cfg.window_ns()));
         self.schedule_refit(now_ns);
-        self.cold = None;
+        self.refit = None;
         self.begin_refit();
-        while let Some(stage) = self.cold.take() {
-            self.advance_cold(stage);
+        while let Some(stage) = self.refit.take() {
+            self.advance_refit(stage);
         }
         self.build(now_ns);
         self.mark_still();
@@ -328,32 +333,38 @@ impl Estimator {
         }
     }
 
-    /// Load the window and refit: warm when locked (one whole fit); otherwise, or when the
-    /// warm fit fails, a cold refit on the same samples starts (see [`ColdStage`]): its
-    /// periodogram runs in this call unless a warm fit already did.
+    /// Load the window and begin a refit (see [`RefitStage`]): warm when locked, its start
+    /// in this call; otherwise, or when the warm start fails, a cold refit on the same
+    /// samples, its periodogram in this call unless the warm start ran in it.
     fn begin_refit(&mut self) {
         self.estimate.refits += 1;
         self.data.load(&self.window);
         let p = self.params();
         match (&self.fit, self.estimate.state) {
-            (Some(f), LockState::Locked) => match fit::fit(&mut self.data, f.omega, &p, Some(f)) {
-                Ok(f) => self.install(f),
-                Err(_) => self.cold = Some(ColdStage::Periodogram),
-            },
-            _ => self.advance_cold(ColdStage::Periodogram),
+            (Some(f), LockState::Locked) => {
+                self.refit = Some(
+                    match fit::FitRun::start(&mut self.data, f.omega, &p, Some(f)) {
+                        Ok(run) => RefitStage::Fit { run, warm: true },
+                        Err(_) => RefitStage::Periodogram,
+                    },
+                );
+            }
+            _ => self.advance_refit(RefitStage::Periodogram),
         }
     }
 
-    /// Run one stage of the cold refit; leaves the next one in `self.cold`, or installs the
-    /// converged fit, or records the failure.
-    fn advance_cold(&mut self, stage: ColdStage) {
+    /// Run one stage of the refit; leaves the next one in `self.refit`, or installs the
+    /// finished fit, or handles the failure: a failed warm refit leaves a cold one on the same
+    /// samples to the next stage (the previous model stays published), a failed cold one
+    /// drops the model and records the failure.
+    fn advance_refit(&mut self, stage: RefitStage) {
         let p = self.params();
-        let result = match stage {
-            ColdStage::Periodogram => {
+        let (result, warm) = match stage {
+            RefitStage::Periodogram => {
                 self.estimate.cold_refits += 1;
                 let m = 1 + 2 * p.terms;
                 let axes: [bool; 6] = std::array::from_fn(|a| self.data.valid_count[a] >= m + 3);
-                periodogram::peak(
+                let started = periodogram::peak(
                     &self.data,
                     &mut self.pgram,
                     axes,
@@ -362,18 +373,26 @@ impl Estimator {
                 )
                 .ok_or(FitFailure::NoPeak)
                 .and_then(|(w0, _)| fit::FitRun::start(&mut self.data, w0, &p, None))
-                .map(|run| self.cold = Some(ColdStage::Fit(run)))
+                .map(|run| self.refit = Some(RefitStage::Fit { run, warm: false }));
+                (started, false)
             }
-            ColdStage::Fit(mut run) => match run.iterate(&mut self.data) {
-                Ok(true) => run.finish(&mut self.data).map(|f| self.install(f)),
-                Ok(false) => {
-                    self.cold = Some(ColdStage::Fit(run));
-                    Ok(())
-                }
-                Err(e) => Err(e),
-            },
+            RefitStage::Fit { mut run, warm } => (
+                run.iterate(&mut self.data).map(|converged| {
+                    self.refit = Some(if converged {
+                        RefitStage::Finish { run, warm }
+                    } else {
+                        RefitStage::Fit { run, warm }
+                    });
+                }),
+                warm,
+            ),
+            RefitStage::Finish { run, warm } => {
+                (run.finish(&mut self.data).map(|f| self.install(f)), warm)
+            }
         };
-        if let Err(e) = result {
+        if result.is_err() && warm {
+            self.refit = Some(RefitStage::Periodogram);
+        } else if let Err(e) = result {
             self.estimate.fit_failures += 1;
             self.estimate.last_fit_failure = Some(e);
             self.fit = None;
@@ -1048,7 +1067,8 @@ mod tests {
             }
         }
         let wait = locked_after.expect("locks again");
-        let frames = 1.0 + est.config().max_iterations as f64;
+        // The periodogram's frame, one per iteration, the finish's.
+        let frames = 2.0 + est.config().max_iterations as f64;
         assert!(
             wait < 1.0 + frames / 15.0,
             "{wait} s after the marker's return"
@@ -1056,9 +1076,9 @@ mod tests {
         assert_eq!(est.estimate().state, LockState::Locked);
     }
 
-    /// A cold refit spread over updates: one stage per call (the periodogram, then one fit
-    /// iteration each), nothing published before the fit has converged, and then exactly the
-    /// estimate of the same refit run whole.
+    /// A cold refit spread over updates: one stage per call (the periodogram, one fit
+    /// iteration each, the finish), nothing published before the fit has finished, and then
+    /// exactly the estimate of the same refit run whole.
     #[test]
     fn a_cold_refit_over_several_updates_publishes_the_whole_refit_once_converged() {
         let w = TAU * 0.27;
@@ -1098,11 +1118,60 @@ mod tests {
                 assert_eq!(e.state, LockState::Acquiring);
             }
         }
-        // The periodogram's call, then one call per iteration (the last also installs).
-        assert_eq!(calls, 1 + want.last_fit_iterations);
+        // The periodogram's call, one call per iteration, the finish's (which installs).
+        assert_eq!(calls, 2 + want.last_fit_iterations);
         assert_eq!(*steps.estimate(), want);
         assert_eq!(want.refits, 1);
         assert_eq!(want.cold_refits, 1);
+    }
+
+    /// A warm refit spread over updates: the previous model stays published while it runs
+    /// (its start in the call where it is due, one iteration per call, the finish), and then
+    /// the estimate is exactly that of the same refit run whole.
+    #[test]
+    fn a_warm_refit_over_several_updates_publishes_the_whole_refit_once_finished() {
+        let w = TAU * 0.27;
+        let truth = |t: f64| {
+            let s = (w * t).sin();
+            [0.004 * s, 0.002 * s, 0.02 * s, 0.01 * s, 0.0, 0.003 * s]
+        };
+        let all = crate::vision::ALL_AXES_VALID;
+        let mut obs = observe(camera(0.001, all), 22, 60.0, &truth);
+        for o in obs.iter_mut().step_by(37) {
+            o.pose[2] += 0.015;
+        }
+        let (mut est, first) = run(EstimatorConfig::default(), &obs);
+        assert_eq!(first.state, LockState::Locked);
+        // 3 s more, at 0.3 % faster: the warm refit has something to move.
+        let later = observe(camera(0.001, all), 23, 3.0, &|t| truth(1.003 * (t + 60.0)));
+        for o in &later {
+            est.push(&Observation {
+                t_ns: o.t_ns + ns(60.0),
+                ..*o
+            })
+            .unwrap();
+        }
+        let now = later.last().unwrap().t_ns + ns(60.0);
+        let mut whole = est.clone();
+        let want = *whole.refit_now(now);
+        assert_eq!(
+            (want.state, want.refits, want.cold_refits),
+            (LockState::Locked, 2, 1)
+        );
+        let mut calls = 0;
+        while (est.estimate().refits < 2 || est.estimate().model != want.model) && calls < 100 {
+            let e = est.update(now);
+            calls += 1;
+            if e.model != want.model {
+                // Still the first refit's model, rebuilt at `now`.
+                assert_eq!(e.frequency_hz, first.frequency_hz, "call {calls}");
+                assert_eq!(e.state, LockState::Locked);
+            }
+        }
+        // The start's call, one call per iteration, the finish's (which installs).
+        assert_eq!(calls, 2 + want.last_fit_iterations);
+        assert_ne!(want.frequency_hz, first.frequency_hz);
+        assert_eq!(*est.estimate(), want);
     }
 
     #[test]
