@@ -1,7 +1,7 @@
-//! The ensemble predictor's speed on quasi-periodic (patient) motion: the per-observation
-//! path of a locked estimator whose outputs come from the ensemble, and a warm refit with the
-//! ensemble recomputed (backtests included), the ensemble alone between refits, on 60 s of the
-//! vendored lung trace.
+//! The estimator's speed on quasi-periodic (patient) motion, on 60 s of the vendored lung
+//! trace with the ensemble driving a locked estimate: a warm refit with the ensemble run whole,
+//! every `update` call of a warm and of a cold refit spread over calls (the worst calls of the
+//! update path), the ensemble alone between refits, the per-observation path.
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use intersync::estimator::montecarlo::Camera;
@@ -31,13 +31,8 @@ fn warm_with_ensemble(e: &mut Estimator, now: u64) -> usize {
     e.refit_now(now).extrema_len
 }
 
-/// One `update` between refits, out of line for the same reason (`'*between_refits*'`).
-#[inline(never)]
-fn between_refits(e: &mut Estimator, now: u64) -> usize {
-    e.update(now).extrema_len
-}
-
-/// One `update` of a refit in progress (`'*refit_stage*'`).
+/// One `update`: a stage of a refit in progress, or one between refits, out of line for the
+/// same reason (`'*refit_stage*'`).
 #[inline(never)]
 fn refit_stage(e: &mut Estimator, now: u64) -> usize {
     e.update(now).extrema_len
@@ -117,7 +112,7 @@ fn predictor(c: &mut Criterion) {
         |b| {
             b.iter_batched_ref(
                 || e.clone(),
-                |est| black_box(between_refits(est, later)),
+                |est| black_box(refit_stage(est, later)),
                 BatchSize::LargeInput,
             )
         },
