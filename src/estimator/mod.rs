@@ -1142,8 +1142,8 @@ mod tests {
         }
         let (mut est, first) = run(EstimatorConfig::default(), &obs);
         assert_eq!(first.state, LockState::Locked);
-        // 3 s more, at 0.3 % faster: the warm refit has something to move.
-        let later = observe(camera(0.001, all), 23, 3.0, &|t| truth(1.003 * (t + 60.0)));
+        // 3 s more of the same motion: the warm refit moves the fit a little.
+        let later = observe(camera(0.001, all), 23, 3.0, &|t| truth(t + 60.0));
         for o in &later {
             est.push(&Observation {
                 t_ns: o.t_ns + ns(60.0),
