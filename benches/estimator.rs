@@ -149,14 +149,16 @@ fn per_observation(c: &mut Criterion) {
 
 fn ring(c: &mut Criterion) {
     let (mut prod, mut cons) = HeapRb::<Received>::new(1024).split();
+    let obs = Observation {
+        seq: 1,
+        t_ns: 2,
+        pose: [0.1; 6],
+        valid: ALL_AXES_VALID,
+        quality: 1.0,
+    };
     let r = Received {
-        obs: Observation {
-            seq: 1,
-            t_ns: 2,
-            pose: [0.1; 6],
-            valid: ALL_AXES_VALID,
-            quality: 1.0,
-        },
+        obs,
+        raw: obs,
         arrival_ns: 3,
     };
     c.bench_function("ring push + pop (Received)", |b| {

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use intersync::config::FirmwareConfig;
+use intersync::config::{DEFAULT_TOML, FirmwareConfig};
 use intersync::record::{Channels, ReplayError, channels, replay};
 use intersync::session::{Task, TrialSpec, run_trial, run_trial_recorded};
 use intersync::sim::settings::SimSettings;
@@ -130,6 +130,62 @@ fn a_fresh_recording_replays_identically_and_leaves_the_trial_unchanged() {
         assert_eq!(r.divergence, None, "{mode:?}: {r:?}");
         assert!(r.decisions > 0 && r.releases > 0, "{mode:?}: {r:?}");
     }
+}
+
+/// A camera looking down at the marker from 0.38 m, turned 90° about its axis.
+const REGISTRATION: &str = "[registration]
+camera_from_base = [[0.0, -1.0, 0.0, 0.012], [-1.0, 0.0, 0.0, -0.004], [0.0, 0.0, -1.0, 0.38], [0.0, 0.0, 0.0, 1.0]]
+marker_home_in_camera = [0.01, -0.02, 0.35, 0.0, 0.0, 0.0]
+";
+
+#[test]
+fn observations_are_recorded_as_the_camera_sent_them_and_replay_registers_them() {
+    let cfg =
+        FirmwareConfig::parse("box.toml", &format!("{DEFAULT_TOML}\n{REGISTRATION}")).unwrap();
+    let registration = cfg.vision.registration;
+    assert!(!registration.is_identity());
+    let sim = SimSettings::embedded(&cfg).unwrap();
+    let spec = TrialSpec {
+        task: Task::Cutting,
+        mode: Mode::Intermittent,
+        seed: 3,
+        time_limit_s: 300.0,
+    };
+    let path = temp("registered.mcap");
+    run_trial_recorded(&cfg, &sim, &spec, Some(&path), Channels::Pipeline).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let mut n = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic != channels::OBSERVATION {
+            continue;
+        }
+        n += 1;
+        let o: channels::ObservationMsg = serde_json::from_slice(&m.data).unwrap();
+        // In the camera's frame: the marker about 0.35 m in front of the camera, where the
+        // simulated camera (mounted as registered) sees it ...
+        let raw = o.observation();
+        let off_home = ((raw.pose[0] - 0.01).powi(2)
+            + (raw.pose[1] + 0.02).powi(2)
+            + (raw.pose[2] - 0.35).powi(2))
+        .sqrt();
+        assert!(off_home < 0.03, "observation {n}: {:?}", raw.pose);
+        // ... and, registered, a displacement of a few mm in the base frame.
+        let registered = registration.apply(raw).unwrap();
+        let moved = registered.pose[..3]
+            .iter()
+            .map(|v| v * v)
+            .sum::<f64>()
+            .sqrt();
+        assert!(moved < 0.03, "observation {n}: {:?}", registered.pose);
+        assert!(raw.pose != registered.pose);
+    }
+    assert!(n > 500, "{n} observations");
+    // The estimates come out bit for bit only if replay registers them as the ingest did.
+    let r = replay(&path).unwrap();
+    assert_eq!(r.divergence, None, "{r:?}");
+    assert_eq!(r.observations, n);
+    assert!(r.releases > 0, "{r:?}");
 }
 
 #[test]

@@ -7,7 +7,7 @@
 use crate::can::bus::{CanTx, TxError};
 use crate::can::frame::CanFrame;
 use crate::counters::Counter;
-use crate::rt::clock::SharedClock;
+use crate::rt::clock::{NS_PER_S, SharedClock};
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::fmt::Write as _;
@@ -21,7 +21,7 @@ use thiserror::Error;
 
 /// Appends one candump line (with `\n`) for `frame` at `epoch_ns` to `out`.
 pub fn format_line(out: &mut String, epoch_ns: u64, iface: &str, f: &CanFrame) {
-    let (s, us) = (epoch_ns / 1_000_000_000, (epoch_ns % 1_000_000_000) / 1000);
+    let (s, us) = (epoch_ns / NS_PER_S, (epoch_ns % NS_PER_S) / 1000);
     let _ = if f.extended() {
         write!(out, "({s}.{us:06}) {iface} {:08X}#", f.raw_id())
     } else {
@@ -115,7 +115,7 @@ pub fn parse_line(line: &str, line_no: usize) -> Result<Entry, CandumpError> {
     }
     .map_err(|_| bad("id or length out of range"))?;
     let epoch_ns = sec
-        .checked_mul(1_000_000_000)
+        .checked_mul(NS_PER_S)
         .and_then(|s| s.checked_add(frac_ns))
         .ok_or_else(|| bad("timestamp out of range"))?;
     Ok(Entry {
@@ -321,7 +321,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("intersync-candump-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("t.log");
-        let (w, mut taps) = CandumpWriter::spawn(&path, "can0", 2, 4, 1_000_000_000).unwrap();
+        let (w, mut taps) = CandumpWriter::spawn(&path, "can0", 2, 4, NS_PER_S).unwrap();
         let mut b = taps.pop().unwrap();
         let mut a = taps.pop().unwrap();
         a.record(2_000, &CanFrame::data_frame(0x2, false, &[2]).unwrap());

@@ -24,7 +24,7 @@ use super::master::{self, BootError, CspCycle, FaultFlag, FaultReport, Monitor};
 use super::raw::RawEncoder;
 use crate::counters::Counter;
 use crate::kinematics::Actuators;
-use crate::rt::clock::{SharedClock, epoch_offset_ns};
+use crate::rt::clock::{NS_PER_S, SharedClock, epoch_offset_ns};
 use crate::rt::sink::{
     DriveFeedback, FeedbackReader, FeedbackWriter, SetpointSink, SinkError, drive_feedback,
 };
@@ -32,7 +32,7 @@ use crate::safety::{Latch, Source};
 
 /// How long the monitor thread may go without a heartbeat before the supervisor raises
 /// the latch (it wakes every [`MONITOR_POLL`]).
-const MONITOR_HEARTBEAT_TIMEOUT_NS: u64 = 1_000_000_000;
+const MONITOR_HEARTBEAT_TIMEOUT_NS: u64 = NS_PER_S;
 
 /// Entries each candump tap can hold before it drops (about 2 s of 1 kHz traffic).
 const CANDUMP_TAP_CAPACITY: usize = 16_384;

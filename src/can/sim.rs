@@ -11,7 +11,7 @@ use crate::can::canopen::cob;
 use crate::can::config::{CspConfig, SimDrivesConfig, SimFault, SimInjection};
 use crate::can::frame::CanFrame;
 use crate::can::sim_drive::{DriveParams, InjectedFault, SimDrive, SimNetwork};
-use crate::rt::clock::{SharedClock, s_to_ns};
+use crate::rt::clock::{SharedClock, s_to_duration, s_to_ns};
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use std::collections::VecDeque;
@@ -58,7 +58,7 @@ impl SimTx {
             let fault = *fault;
             self.rt_fault = None;
             if fault == SimFault::RtStall {
-                std::thread::sleep(Duration::from_secs_f64(self.stall_s));
+                std::thread::sleep(s_to_duration(self.stall_s));
             } else {
                 panic!("injected rt-panic ([drives] inject)");
             }

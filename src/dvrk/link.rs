@@ -725,6 +725,7 @@ mod tests {
         MAX_DATAGRAM, ReportKey, encode_jaw_measured_js, encode_measured_cp, encode_message_event,
         encode_operating_state,
     };
+    use crate::rt::clock::NS_PER_S;
     use std::net::Ipv4Addr;
 
     const SRC: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), 40000);
@@ -775,7 +776,7 @@ mod tests {
 
     #[test]
     fn a_move_completes_at_busy_to_idle_not_at_the_idle_reports_before_it() {
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         accepted(core.on_datagram(&pose_datagram(HOME), SRC, 50));
         core.on_sent(sent(1, CommandKind::MoveCp, 100));
         assert_eq!(feed(&mut core, false, 200), None, "idle during latency");
@@ -789,7 +790,7 @@ mod tests {
 
     #[test]
     fn hold_completes_at_the_first_idle_report_and_servo_is_untracked() {
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         core.on_sent(sent(1, CommandKind::MoveCp, 100));
         core.on_sent(sent(2, CommandKind::Hold, 150));
         assert_eq!(core.counters().superseded, 1);
@@ -879,7 +880,7 @@ mod tests {
 
     #[test]
     fn a_busy_flap_away_from_the_goal_completes_nothing() {
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         let goal = [0.02, 0.0, -0.12];
         let cmd = Command::MoveCp(ArmPose::from_translation(goal));
         accepted(core.on_datagram(&pose_datagram(HOME), SRC, 50_000_000));
@@ -920,7 +921,7 @@ mod tests {
 
     #[test]
     fn the_first_port_is_pinned_and_others_never_move_it() {
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         assert_eq!(core.peer(), None);
         assert_eq!(core.on_datagram(b"{", SRC, 1), Handled::Dropped);
         assert_eq!(core.peer(), None, "a malformed datagram pins nothing");
@@ -940,7 +941,7 @@ mod tests {
 
     #[test]
     fn impossible_poses_and_arm_errors_latch_and_fail_the_command() {
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         accepted(core.on_datagram(&pose_datagram(HOME), SRC, 1_000_000));
         // 0.3, -0.4, 0.5 m: 707 mm from the base, beyond the 500 mm bound.
         core.on_sent(sent(1, CommandKind::MoveCp, 2_000_000));
@@ -958,7 +959,7 @@ mod tests {
         assert!(health(core.state(), 3_000_000, u64::MAX).is_err());
 
         // 50 mm in 10 ms is 5 m/s: a jump.
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         accepted(core.on_datagram(&pose_datagram(HOME), SRC, 10_000_000));
         let jumped = [0.05, 0.0, -0.12];
         assert_eq!(
@@ -971,7 +972,7 @@ mod tests {
         ));
         assert_eq!(core.counters().implausible_pose, 1);
         // 5 mm in 10 ms is within the slack: taken.
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         accepted(core.on_datagram(&pose_datagram(HOME), SRC, 10_000_000));
         accepted(core.on_datagram(&pose_datagram([0.005, 0.0, -0.12]), SRC, 20_000_000));
         assert_eq!(core.state().fault, None);
@@ -993,7 +994,7 @@ mod tests {
         );
         assert_eq!(health(&state, 40_000_000, u64::MAX), Err(f.cause));
         // Warnings are counted, not latched.
-        let mut core = LinkCore::new(SRC.ip(), 1_000_000_000);
+        let mut core = LinkCore::new(SRC.ip(), NS_PER_S);
         let n = encode_message_event(ReportKey::Warning, "joint limit", 1, 2.0, &mut buf).unwrap();
         accepted(core.on_datagram(&buf[..n], SRC, 1));
         assert_eq!(core.counters().arm_warnings, 1);

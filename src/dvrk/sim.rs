@@ -24,7 +24,7 @@ use super::config::{SimArmConfig, SimFault};
 use super::error::StartError;
 use super::sim_model::{SimArmModel, Transition};
 use crate::counters::counters;
-use crate::rt::clock::ns_to_s;
+use crate::rt::clock::{hz_to_period_ns, ns_to_s};
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
@@ -249,7 +249,7 @@ where
         Arc::clone(&inject),
         Arc::clone(&counters),
     );
-    let period_ns = (1e9 / cfg.rate_hz).round() as u64;
+    let period_ns = hz_to_period_ns(cfg.rate_hz);
     let cfg = cfg.clone();
     let arm = arm.to_string();
     let thread = std::thread::Builder::new()

@@ -876,7 +876,7 @@ mod tests {
         // Triangular at 2×360°/s²: 2·sqrt(0.6 / 4π) = 0.437 s.
         let expected = 2.0 * (0.6 / (4.0 * std::f64::consts::PI)).sqrt();
         assert!(
-            (tr[0].at_ns as f64 * 1e-9 - expected).abs() < 1e-6,
+            (ns_to_s(tr[0].at_ns) - expected).abs() < 1e-6,
             "{:?}",
             tr[0]
         );
@@ -1013,7 +1013,7 @@ mod tests {
     #[test]
     fn default_latency_spreads_over_the_papers_0_576_s() {
         let mut s = LatencySampler::new(SimArmConfig::default().latency, 1);
-        let draws: Vec<f64> = (0..20_000).map(|_| s.sample_ns() as f64 / 1e9).collect();
+        let draws: Vec<f64> = (0..20_000).map(|_| ns_to_s(s.sample_ns())).collect();
         let lo = draws.iter().cloned().fold(f64::INFINITY, f64::min);
         let hi = draws.iter().cloned().fold(0.0, f64::max);
         assert!((hi - lo - 0.576).abs() < 0.002, "spread {}", hi - lo);
@@ -1029,7 +1029,7 @@ mod tests {
         );
         let mut v: Vec<u64> = (0..10_001).map(|_| ln.sample_ns()).collect();
         v.sort_unstable();
-        assert!((v[5_000] as f64 / 1e9 - 0.3).abs() < 0.02, "median");
+        assert!((ns_to_s(v[5_000]) - 0.3).abs() < 0.02, "median");
         assert!(*v.last().unwrap() <= 1_000 * MS);
     }
 }

@@ -7,6 +7,7 @@
 //! `platform`, the simulated clock in `sim`), and each message's log time is the time it
 //! describes.
 
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use schemars::{JsonSchema, schema_for};
 use serde::{Deserialize, Serialize};
 
@@ -19,10 +20,12 @@ use crate::sync::{
     ArmCommand, ArmSendError, Completion, MeasuredPose, Step, SyncConfig, SyncEvent,
 };
 use crate::vision::Observation;
+use crate::vision::registration::Registration;
 
 /// What was recorded and how to replay it (first message, log time = the session's start).
 pub const SESSION: &str = "/session";
-/// Each observation as the estimator received it (after registration), at its arrival.
+/// Each observation as received: the datagram's pose in the camera's frame, before the
+/// registration ([`PipelineMsg::registration`]) maps it into the arm's base frame.
 pub const OBSERVATION: &str = "/vision/observation";
 /// Each estimate the estimator published, with its predicted extrema and windows.
 pub const ESTIMATE: &str = "/estimator/estimate";
@@ -112,6 +115,84 @@ pub struct PipelineMsg {
     pub arm_start_m: [f64; 3],
     /// The task's centre of rotation, m.
     pub centre_m: [f64; 3],
+    /// The camera-to-arm registration the ingest applied to each observation (identity when
+    /// absent: recordings made before observations were kept as received).
+    #[serde(default)]
+    pub registration: RegistrationMsg,
+}
+
+/// A rigid transform: a translation and a unit quaternion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct IsometryMsg {
+    pub translation_m: [f64; 3],
+    /// x, y, z, w.
+    pub rotation_xyzw: [f64; 4],
+}
+
+impl IsometryMsg {
+    fn of(t: &Isometry3<f64>) -> IsometryMsg {
+        let v = t.translation.vector;
+        let q = t.rotation.coords;
+        IsometryMsg {
+            translation_m: [v.x, v.y, v.z],
+            rotation_xyzw: [q.x, q.y, q.z, q.w],
+        }
+    }
+
+    /// (reason) when the rotation is not a unit quaternion of finite values.
+    fn isometry(&self) -> Result<Isometry3<f64>, String> {
+        let [x, y, z, w] = self.rotation_xyzw;
+        let q = Quaternion::new(w, x, y, z);
+        let finite = self.rotation_xyzw.iter().chain(&self.translation_m);
+        if !finite.into_iter().all(|v| v.is_finite()) || (q.norm() - 1.0).abs() > 1e-9 {
+            return Err(format!(
+                "rotation {:?} is not a unit quaternion",
+                self.rotation_xyzw
+            ));
+        }
+        let [tx, ty, tz] = self.translation_m;
+        Ok(Isometry3::from_parts(
+            Translation3::new(tx, ty, tz),
+            UnitQuaternion::new_unchecked(q),
+        ))
+    }
+}
+
+/// A [`Registration`], transform by transform.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RegistrationMsg {
+    /// ᵇT_c: the camera frame in the arm's base frame.
+    pub base_from_camera: IsometryMsg,
+    /// ᶜT_m0: the marker's pose at the platform's home, in the camera frame.
+    pub marker_home_in_camera: IsometryMsg,
+}
+
+impl Default for RegistrationMsg {
+    fn default() -> Self {
+        RegistrationMsg::of(&Registration::default())
+    }
+}
+
+impl RegistrationMsg {
+    pub fn of(r: &Registration) -> RegistrationMsg {
+        let (base_from_camera, marker_home_in_camera) = r.parts();
+        RegistrationMsg {
+            base_from_camera: IsometryMsg::of(&base_from_camera),
+            marker_home_in_camera: IsometryMsg::of(&marker_home_in_camera),
+        }
+    }
+
+    /// (reason) when a transform is not rigid.
+    pub fn registration(&self) -> Result<Registration, String> {
+        Ok(Registration::from_parts(
+            self.base_from_camera
+                .isometry()
+                .map_err(|r| format!("base_from_camera: {r}"))?,
+            self.marker_home_in_camera
+                .isometry()
+                .map_err(|r| format!("marker_home_in_camera: {r}"))?,
+        ))
+    }
 }
 
 /// An observation at its arrival.

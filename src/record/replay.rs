@@ -277,7 +277,12 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
     let since = |t_ns: u64| ns_to_s(t_ns.saturating_sub(start_ns));
     let json = |data: &[u8]| String::from_utf8_lossy(data).into_owned();
 
-    // The estimator, on the recorded arrivals and update times.
+    // The estimator, on the recorded arrivals and update times, each observation (recorded
+    // as received) registered as the ingest did.
+    let registration = pipeline
+        .registration
+        .registration()
+        .map_err(|r| bad_session(format!("registration.{r}")))?;
     let mut estimator =
         Estimator::new(pipeline.estimator.clone()).map_err(|e| bad_session(e.to_string()))?;
     let mut estimates: Vec<Estimate> = Vec::new();
@@ -287,10 +292,20 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
     for record in &rec.estimator {
         match record {
             EstimatorRecord::Observation(o) => {
+                // Only what the registration mapped was delivered, and so recorded.
+                let obs =
+                    registration
+                        .apply(o.observation())
+                        .map_err(|e| ReplayError::BadMessage {
+                            path: path.to_path_buf(),
+                            topic: channels::OBSERVATION,
+                            index: observations,
+                            reason: format!("the registration cannot map it ({e:?})"),
+                        })?;
                 observations += 1;
                 // A refused observation was refused when recorded too (the tap is before
                 // the push); the estimates that follow tell.
-                let _ = estimator.push(&o.observation());
+                let _ = estimator.push(&obs);
             }
             EstimatorRecord::Estimate { t_ns, data } => {
                 let e = *estimator.update(*t_ns);

@@ -91,7 +91,11 @@ impl<T> TapOut<T> {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 pub enum EstimatorItem {
-    Observation { arrival_ns: u64, obs: Observation },
+    /// As the camera sent it (before registration).
+    Observation {
+        arrival_ns: u64,
+        raw: Observation,
+    },
     Estimate(Estimate),
 }
 
@@ -99,7 +103,7 @@ impl crate::estimator::service::ServiceTap for Tap<EstimatorItem> {
     fn received(&mut self, r: &crate::vision::Received) {
         self.put(EstimatorItem::Observation {
             arrival_ns: r.arrival_ns,
-            obs: r.obs,
+            raw: r.raw,
         });
     }
 

@@ -271,10 +271,10 @@ impl Recorder {
     pub fn drain(&mut self) -> Result<(), RecordError> {
         while let Some(item) = self.estimator.pop() {
             match item {
-                EstimatorItem::Observation { arrival_ns, obs } => self.write(
+                EstimatorItem::Observation { arrival_ns, raw } => self.write(
                     channels::OBSERVATION,
                     arrival_ns,
-                    &ObservationMsg::of(arrival_ns, &obs),
+                    &ObservationMsg::of(arrival_ns, &raw),
                 )?,
                 EstimatorItem::Estimate(e) => {
                     self.write(channels::ESTIMATE, e.t_ns, &EstimateMsg::of(&e))?

@@ -9,6 +9,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
 use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
@@ -25,6 +26,37 @@ pub fn ns_to_s(ns: u64) -> f64 {
 /// a bad value from wrapping).
 pub fn s_to_ns(s: f64) -> u64 {
     (s * 1e9).round().clamp(0.0, u64::MAX as f64) as u64
+}
+
+/// Seconds to nanoseconds for input that must be rejected rather than clamped (a file's
+/// time stamps): `None` if `s` is negative, NaN, or rounds beyond u64.
+pub fn checked_s_to_ns(s: f64) -> Option<u64> {
+    let ns = (s * 1e9).round();
+    (s >= 0.0 && ns < u64::MAX as f64).then_some(ns as u64)
+}
+
+/// Signed seconds to signed nanoseconds (offsets, jitter), rounded to the nearest ns and
+/// saturating at i64's range; NaN → 0.
+pub fn s_to_signed_ns(s: f64) -> i64 {
+    // `as` saturates and maps NaN to 0.
+    (s * 1e9).round() as i64
+}
+
+/// The period of a rate, in ns, rounded to the nearest ns and saturating like [`s_to_ns`]
+/// (a rate ≤ 0 or NaN gives u64::MAX or 0; rates are validated before they get here).
+pub fn hz_to_period_ns(rate_hz: f64) -> u64 {
+    (1e9 / rate_hz).round().clamp(0.0, u64::MAX as f64) as u64
+}
+
+/// Seconds to a [`Duration`] (for `std` sleeps and timeouts), rounded and saturating like
+/// [`s_to_ns`]; unlike `Duration::from_secs_f64` it cannot panic on a negative or NaN value.
+pub fn s_to_duration(s: f64) -> Duration {
+    Duration::from_nanos(s_to_ns(s))
+}
+
+/// A [`Duration`] in ns, saturating at u64::MAX (584 years).
+pub fn duration_to_ns(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
 /// CLOCK_MONOTONIC in ns. It cannot fail on Linux; a 0 here would show as a huge latency.
@@ -139,5 +171,44 @@ mod tests {
         assert_eq!(s_to_ns(1e30), u64::MAX);
         assert_eq!(s_to_ns(0.1 + 0.2), 300_000_000);
         assert!((ns_to_s(2_500_000) - 0.0025).abs() < 1e-15);
+    }
+
+    #[test]
+    fn checked_conversion_rejects_what_cannot_be_a_time() {
+        assert_eq!(checked_s_to_ns(0.0), Some(0));
+        assert_eq!(checked_s_to_ns(2.000_000_000_4), Some(2_000_000_000));
+        assert_eq!(checked_s_to_ns(2.000_000_000_6), Some(2_000_000_001));
+        assert_eq!(checked_s_to_ns(-1e-12), None);
+        assert_eq!(checked_s_to_ns(f64::NAN), None);
+        assert_eq!(checked_s_to_ns(1.9e10), None);
+        assert_eq!(checked_s_to_ns(1.8e10), Some(18_000_000_000_000_000_000));
+    }
+
+    #[test]
+    fn signed_conversion_rounds_both_ways_and_saturates() {
+        assert_eq!(s_to_signed_ns(-0.0015), -1_500_000);
+        assert_eq!(s_to_signed_ns(1.2e-9), 1);
+        assert_eq!(s_to_signed_ns(-1.6e-9), -2);
+        assert_eq!(s_to_signed_ns(-1e30), i64::MIN);
+        assert_eq!(s_to_signed_ns(1e30), i64::MAX);
+        assert_eq!(s_to_signed_ns(f64::NAN), 0);
+    }
+
+    #[test]
+    fn periods_of_rates() {
+        assert_eq!(hz_to_period_ns(1000.0), 1_000_000);
+        assert_eq!(hz_to_period_ns(15.0), 66_666_667);
+        assert_eq!(hz_to_period_ns(30.0), 33_333_333);
+        assert_eq!(hz_to_period_ns(0.0), u64::MAX);
+        assert_eq!(hz_to_period_ns(-5.0), 0);
+    }
+
+    #[test]
+    fn durations() {
+        assert_eq!(s_to_duration(0.25), Duration::from_millis(250));
+        assert_eq!(s_to_duration(-3.0), Duration::ZERO);
+        assert_eq!(s_to_duration(f64::NAN), Duration::ZERO);
+        assert_eq!(duration_to_ns(Duration::from_micros(1_500)), 1_500_000);
+        assert_eq!(duration_to_ns(Duration::MAX), u64::MAX);
     }
 }

@@ -2,6 +2,8 @@
 
 use serde::Deserialize;
 
+use super::clock::hz_to_period_ns;
+
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RtConfig {
@@ -34,7 +36,7 @@ impl Default for RtConfig {
 
 impl RtConfig {
     pub fn period_ns(&self) -> u64 {
-        (1e9 / self.rate_hz).round() as u64
+        hz_to_period_ns(self.rate_hz)
     }
 
     pub fn validate(&self) -> Result<(), (String, String)> {

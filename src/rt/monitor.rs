@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use ringbuf::HeapCons;
 use ringbuf::traits::Consumer;
 
+use super::clock::{duration_to_ns, ns_to_s};
 use super::periodic::LoopCounters;
 use super::stats::{CycleSample, LatencyStats};
 use crate::safety::{ExitStatus, Latch, Source};
@@ -61,7 +62,7 @@ pub fn monitor(
             let c = counters.snapshot();
             log(&format!(
                 "platform: {:.0} s, {} cycles, {} missed, {} clamps, {} IK faults, {} TX queue full; latency last second avg {:.1} µs max {:.1} µs",
-                started.elapsed().as_secs_f64(),
+                ns_to_s(duration_to_ns(started.elapsed())),
                 c.cycles,
                 c.missed_deadlines,
                 c.clamps,

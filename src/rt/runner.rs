@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use ringbuf::HeapRb;
 use ringbuf::traits::Split;
 
-use super::clock::Clock;
+use super::clock::{Clock, NS_PER_S};
 use super::controller::PlatformController;
 use super::controller::StopReason;
 use super::monitor::monitor;
@@ -21,7 +21,7 @@ use crate::safety::{self, Latch, Source};
 const SAMPLE_RING: usize = 5_000;
 /// The RT loop's heartbeat timeout: far above any scheduling hiccup of a shared machine,
 /// below the drives' master-heartbeat timeouts on the box.
-const RT_HEARTBEAT_TIMEOUT_NS: u64 = 1_000_000_000;
+const RT_HEARTBEAT_TIMEOUT_NS: u64 = NS_PER_S;
 
 pub struct RunSummary {
     pub end: LoopEnd,

@@ -226,7 +226,7 @@ pub fn run_loop(
         stop,
         counters,
         latch: &latch,
-        quick_stop_cycles: (cfg.rt.stop_ramp_s * 1e9 / period_ns as f64).ceil() as u64,
+        quick_stop_cycles: s_to_ns(cfg.rt.stop_ramp_s).div_ceil(period_ns),
         max_latency_us,
     };
     let result = run.run(controller, sink, |line| show.message(line));

@@ -37,13 +37,13 @@ use crate::estimator::service::EstimatorService;
 use crate::estimator::{Estimate, LockState};
 use crate::kinematics::Pose;
 use crate::motion::{Profile, Ramped};
-use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
+use crate::record::channels::{ClockKind, PipelineMsg, RegistrationMsg, SessionMsg};
 use crate::record::tap::Recorded;
 use crate::record::{
     EstimatorItem, RecordSummary, Recorder, RecorderThread, ReleaseTap, SessionItem, Tap, Taps,
     sample_platform,
 };
-use crate::rt::clock::{Clock, MonotonicClock, NS_PER_S, ns_to_s, s_to_ns};
+use crate::rt::clock::{Clock, MonotonicClock, NS_PER_S, duration_to_ns, ns_to_s, s_to_ns};
 use crate::rt::controller::StopLevel;
 use crate::rt::periodic::LoopCounters;
 use crate::rt::setup::{RtReport, RtSettings};
@@ -410,7 +410,7 @@ fn stall_timeout(period_s: f64) -> u64 {
 
 /// The supervisor thread's next look.
 fn next_look(now_ns: u64) -> Next {
-    Next::At(now_ns.saturating_add(DRIVER_PERIOD.as_nanos() as u64))
+    Next::At(now_ns.saturating_add(duration_to_ns(DRIVER_PERIOD)))
 }
 
 /// A pipeline thread that ended early (a panic: none ends on its own) trips the latch and
@@ -975,6 +975,7 @@ impl Component for RtRecorder<'_> {
                 sync: t.cfg.sync.clone(),
                 arm_start_m: ready,
                 centre_m: t.supervisor.borrow().centre(),
+                registration: RegistrationMsg::of(&t.cfg.vision.registration),
             }),
         })
         .map_err(|e| ComponentError::fault(self.name(), e))?;

@@ -55,12 +55,12 @@ use crate::dvrk::{
 };
 use crate::estimator::{Estimate, Estimator, PushError};
 use crate::motion::Profile;
-use crate::record::channels::{ClockKind, PipelineMsg, SessionMsg};
+use crate::record::channels::{ClockKind, PipelineMsg, RegistrationMsg, SessionMsg};
 use crate::record::tap::Recorded;
 use crate::record::{
     Channels, EstimatorItem, RecordError, RecordSummary, Recorder, SessionItem, Tap, Taps,
 };
-use crate::rt::clock::{Clock, SimClock, ns_to_s, s_to_ns};
+use crate::rt::clock::{Clock, NS_PER_S, SimClock, ns_to_s, s_to_ns};
 use crate::session::adapters::{CompletionInbox, newer_pose};
 use crate::session::assembly::{Deadline, Part, Parts, Release, StepClock, assemble};
 use crate::session::component::{self, Component, ComponentError, Failure, Next};
@@ -80,7 +80,7 @@ use crate::vision::registration::Registration;
 
 /// Simulated time of the profile's t = 0 (not 0: a zero arrival time means "never" to the
 /// link).
-const START_NS: u64 = 1_000_000_000;
+const START_NS: u64 = NS_PER_S;
 
 /// Why a trial could not be run.
 #[derive(Debug, Error)]
@@ -400,7 +400,7 @@ impl Vision<'_> {
                 if let Ok(obs) = self.registration.apply(observation) {
                     self.tap.put(EstimatorItem::Observation {
                         arrival_ns: arrival,
-                        obs,
+                        raw: observation,
                     });
                     self.estimator.push(&obs)?;
                 }
@@ -799,6 +799,7 @@ impl<'a> Parts<'a> for SimParts<'a> {
                         sync: self.p.sync.clone(),
                         arm_start_m: self.p.ready.translation,
                         centre_m: t.supervisor.borrow().centre(),
+                        registration: RegistrationMsg::of(&self.p.cfg.vision.registration),
                     }),
                 }),
             }),

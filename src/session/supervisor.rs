@@ -21,6 +21,7 @@ use serde::Serialize;
 
 use crate::dvrk::ArmError;
 use crate::kinematics::Pose;
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use crate::session::measured::{PoseBasis, offset_m, position_m};
 use crate::session::outcome::Outcome;
 use crate::session::scoring::CutLine;
@@ -123,7 +124,7 @@ impl Supervisor {
             planned,
             line: CutLine::of(&cfg.cutting),
             from_ns: limit_from_ns,
-            limit_ns: limit_from_ns.saturating_add(crate::rt::clock::s_to_ns(time_limit_s)),
+            limit_ns: limit_from_ns.saturating_add(s_to_ns(time_limit_s)),
             time_limit_s,
             pending: VecDeque::with_capacity(64),
             contacts: Vec::with_capacity(planned),
@@ -151,7 +152,7 @@ impl Supervisor {
 
     /// Seconds from the time limit's start to `now_ns`.
     pub fn elapsed_s(&self, now_ns: u64) -> f64 {
-        crate::rt::clock::ns_to_s(now_ns.saturating_sub(self.from_ns))
+        ns_to_s(now_ns.saturating_sub(self.from_ns))
     }
 
     /// Queue the task's first steps.
@@ -294,9 +295,7 @@ impl Supervisor {
             planned: self.planned,
             contacts: std::mem::take(&mut self.contacts),
             scored: task,
-            duration_s: crate::rt::clock::ns_to_s(
-                end_ns.min(self.limit_ns).saturating_sub(self.from_ns),
-            ),
+            duration_s: ns_to_s(end_ns.min(self.limit_ns).saturating_sub(self.from_ns)),
             counters: release.counters,
             lateness: release.lateness,
             servo_delay: release.servo_delay,
@@ -317,9 +316,10 @@ pub struct ReleaseFigures {
 mod tests {
     use super::*;
     use crate::config::FirmwareConfig;
+    use crate::rt::clock::NS_PER_S;
     use crate::sync::ArmCommand;
 
-    const START_NS: u64 = 1_000_000_000;
+    const START_NS: u64 = NS_PER_S;
 
     /// The platform a fixed `offset_m` along x from its command (at home), known from
     /// `known_from_ns` on (`now_ns` at or after it).

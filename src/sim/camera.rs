@@ -16,7 +16,7 @@ use serde::Deserialize;
 use crate::counters::Counter;
 use crate::estimator::montecarlo::gaussian;
 use crate::kinematics::Pose;
-use crate::rt::clock::{Clock, s_to_ns};
+use crate::rt::clock::{Clock, s_to_ns, s_to_signed_ns};
 use crate::vision::datagram::encode;
 use crate::vision::registration::Registration;
 use crate::vision::{ALL_AXES_VALID, Observation};
@@ -146,7 +146,7 @@ impl CameraModel {
     /// Frame `k` of a camera started at `start_ns`.
     pub fn frame(&mut self, start_ns: u64, k: u64) -> CameraFrame {
         let nominal = start_ns + s_to_ns(k as f64 / self.cfg.fps);
-        let jitter = (gaussian(&mut self.rng) * self.cfg.jitter_s * 1e9) as i64;
+        let jitter = s_to_signed_ns(gaussian(&mut self.rng) * self.cfg.jitter_s);
         let detected = self.rng.random::<f64>() >= self.cfg.drop_fraction;
         CameraFrame {
             capture_ns: nominal.saturating_add_signed(jitter),
@@ -255,20 +255,21 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rt::clock::{NS_PER_S, ns_to_s};
 
     #[test]
     fn frames_keep_the_rate_and_drop_about_the_configured_fraction() {
         let cfg = CameraConfig::default();
         let mut m = CameraModel::new(&cfg);
-        let frames: Vec<CameraFrame> = (0..15_000).map(|k| m.frame(1_000_000_000, k)).collect();
+        let frames: Vec<CameraFrame> = (0..15_000).map(|k| m.frame(NS_PER_S, k)).collect();
         let dropped = frames.iter().filter(|f| !f.detected).count() as f64 / frames.len() as f64;
         assert!((dropped - 0.1).abs() < 0.01, "{dropped}");
-        let span = (frames.last().unwrap().capture_ns - frames[0].capture_ns) as f64 * 1e-9;
+        let span = ns_to_s(frames.last().unwrap().capture_ns - frames[0].capture_ns);
         assert!((span - 14_999.0 / 15.0).abs() < 0.01, "{span}");
         let jitter: Vec<f64> = frames
             .iter()
             .enumerate()
-            .map(|(k, f)| f.capture_ns as f64 * 1e-9 - 1.0 - k as f64 / 15.0)
+            .map(|(k, f)| ns_to_s(f.capture_ns) - 1.0 - k as f64 / 15.0)
             .collect();
         let rms = (jitter.iter().map(|j| j * j).sum::<f64>() / jitter.len() as f64).sqrt();
         assert!((rms - 0.002).abs() < 2e-4, "{rms}");

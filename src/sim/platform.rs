@@ -73,7 +73,7 @@ use crate::config::FirmwareConfig;
 use crate::kinematics::{Actuators, FkParams, LEGS, Platform, Pose};
 use crate::motion::{Profile, ProfileError, Ramped};
 use crate::record::{PlatformItem, PlatformTap, Taps};
-use crate::rt::clock::{ns_to_s, s_to_ns};
+use crate::rt::clock::{NS_PER_S, ns_to_s, s_to_ns};
 use crate::rt::controller::{
     ControllerCounts, ControllerTiming, LoopState, PlatformController, StartError, StopLevel,
     StopReason,
@@ -86,7 +86,7 @@ pub const HISTORY_S: f64 = 4.0;
 pub const BOOT_STEP_NS: u64 = 100_000;
 /// Simulated time after which a boot that neither finished nor failed counts as stalled
 /// (the boot machine's own timeouts end it long before).
-const MAX_BOOT_NS: u64 = 600 * 1_000_000_000;
+const MAX_BOOT_NS: u64 = 600 * NS_PER_S;
 
 /// Why the simulated platform could not be built.
 #[derive(Debug, Error)]
@@ -446,7 +446,7 @@ impl SimPlatform {
         let monitor = Monitor::new(csp, Arc::clone(&fault), run.end_ns);
         let scale = csp.counts_per_unit;
         let offset = csp.offset_counts.map(f64::from);
-        let history_cycles = ((HISTORY_S * 1e9 / period_ns as f64).ceil() as usize).max(2);
+        let history_cycles = (s_to_ns(HISTORY_S).div_ceil(period_ns) as usize).max(2);
         let mut sim = SimPlatform {
             platform: cfg.platform.clone(),
             profile,
@@ -859,7 +859,7 @@ mod tests {
             }],
             ..SimDrivesConfig::default()
         };
-        let start = 1_000_000_000;
+        let start = NS_PER_S;
         let mut routed = SimPlatform::new(&cfg, &drives, start).unwrap();
         let mut broadcast = SimPlatform::new(&cfg, &drives, start).unwrap();
         broadcast.broadcast_all = true;

@@ -3,6 +3,7 @@
 //! Owns the keys, their defaults and their validation (key path relative to the section and
 //! the reason). Parsing the addresses is done here once, so the ingest shell can rely on it.
 
+use crate::rt::clock::NS_PER_S;
 use serde::{Deserialize, Serialize};
 use std::net::{IpAddr, SocketAddr};
 
@@ -104,7 +105,7 @@ impl VisionConfig {
                 format!("{} is outside 2..={MAX_RING_CAPACITY}", self.ring_capacity),
             ));
         }
-        if self.future_tolerance_ns > 1_000_000_000 {
+        if self.future_tolerance_ns > NS_PER_S {
             return Err((
                 "future_tolerance_ns".into(),
                 format!("{} ns is more than 1 s", self.future_tolerance_ns),
@@ -122,7 +123,7 @@ impl VisionConfig {
         in_range("sender_timeout_s", self.sender_timeout_s, 0.0, 60.0, "s")?;
         in_range("max_jump_m", self.max_jump_m, 0.0, 1.0, "m")?;
         in_range("max_speed_m_s", self.max_speed_m_s, 0.0, 10.0, "m/s")?;
-        if self.max_time_jump_ns == 0 || self.max_time_jump_ns > 1_000_000_000 {
+        if self.max_time_jump_ns == 0 || self.max_time_jump_ns > NS_PER_S {
             return Err((
                 "max_time_jump_ns".into(),
                 format!("{} is outside 1..=1000000000", self.max_time_jump_ns),

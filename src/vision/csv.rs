@@ -7,6 +7,7 @@
 //! splits the fields (so a field may be quoted); blank lines are skipped; no other leniency.
 
 use super::{AXIS_NAMES, Observation};
+use crate::rt::clock::checked_s_to_ns;
 use crate::table::{TableError, csv_records};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -82,12 +83,8 @@ pub fn parse_csv(text: &str) -> Result<Vec<Observation>, CsvError> {
             });
         }
         let t = number(&cols[0], line, "t")?.ok_or(CsvError::MissingTime { line })?;
-        let t_ns = t * 1e9;
-        if t < 0.0 || t_ns >= u64::MAX as f64 {
-            return Err(CsvError::BadTime { line, t });
-        }
         // Compared after rounding to the nanosecond stamps the estimator works on.
-        let t_ns = t_ns.round() as u64;
+        let t_ns = checked_s_to_ns(t).ok_or(CsvError::BadTime { line, t })?;
         if let Some((p, p_ns)) = previous
             && t_ns <= p_ns
         {

@@ -93,7 +93,11 @@ impl IngestCore {
             )
             .ok()?;
         match self.registration.apply(obs) {
-            Ok(obs) => Some(Received { obs, arrival_ns }),
+            Ok(registered) => Some(Received {
+                obs: registered,
+                raw: obs,
+                arrival_ns,
+            }),
             Err(e) => {
                 self.validator
                     .counters_mut()
@@ -329,6 +333,9 @@ mod tests {
         for (got, want) in r.obs.pose.iter().zip([0.01, 0.0, 0.005, 0.0, 0.0, 0.0]) {
             assert!((got - want).abs() < 1e-12, "{:?}", r.obs.pose);
         }
+        // What a recording keeps: the datagram as sent, in the camera's frame.
+        assert_eq!(r.raw, camera_obs);
+        assert_eq!(Ok(r.obs), registration.apply(r.raw));
         // Only some translation axes: counted, never delivered unregistered.
         let partial = Observation {
             valid: 0b111_011,

@@ -53,7 +53,11 @@ impl Observation {
 /// (CLOCK_MONOTONIC ns, read by the ingest shell), so end-to-end latency can be measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Received {
+    /// Registered into the arm's base frame: what the estimator works on.
     pub obs: Observation,
+    /// The datagram's observation as the camera sent it (camera frame, validated, before
+    /// registration): what a recording keeps.
+    pub raw: Observation,
     pub arrival_ns: u64,
 }
 

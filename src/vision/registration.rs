@@ -71,6 +71,22 @@ impl Registration {
         }
     }
 
+    /// From its two transforms as [`Registration::parts`] gives them (a recording's copy).
+    pub fn from_parts(
+        base_from_camera: Isometry3<f64>,
+        marker_home_in_camera: Isometry3<f64>,
+    ) -> Registration {
+        Registration {
+            base_from_camera,
+            marker_home_in_camera,
+        }
+    }
+
+    /// ᵇT_c and ᶜT_m0, exactly as held (so a copy maps observations bit for bit the same).
+    pub fn parts(&self) -> (Isometry3<f64>, Isometry3<f64>) {
+        (self.base_from_camera, self.marker_home_in_camera)
+    }
+
     /// No registration: observations pass unchanged.
     pub fn is_identity(&self) -> bool {
         *self == Registration::default()

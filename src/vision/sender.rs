@@ -7,9 +7,10 @@
 
 use super::datagram::encode;
 use super::{ALL_AXES_VALID, Observation};
-use crate::estimator::montecarlo::gaussian;
+use crate::rt::clock::{hz_to_period_ns, ns_to_s};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 use std::f64::consts::TAU;
 use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr, UdpSocket};
 use std::time::Duration;
@@ -41,7 +42,7 @@ pub fn send_sine<C: Fn() -> u64>(
     };
     let socket = UdpSocket::bind(bind)?;
     let mut rng = ChaCha8Rng::seed_from_u64(s.seed);
-    let period_ns = (1e9 / s.rate_hz) as u64;
+    let period_ns = hz_to_period_ns(s.rate_hz);
     let count = (s.duration_s * s.rate_hz).floor() as u64;
     let t0 = clock();
     for k in 0..count {
@@ -51,8 +52,11 @@ pub fn send_sine<C: Fn() -> u64>(
             std::thread::sleep(Duration::from_nanos(deadline - now));
         }
         let t_ns = clock();
-        let t = (t_ns - t0) as f64 * 1e-9;
-        let mut pose: [f64; 6] = std::array::from_fn(|_| s.noise * gaussian(&mut rng));
+        let t = ns_to_s(t_ns - t0);
+        let mut pose: [f64; 6] = std::array::from_fn(|_| {
+            let n: f64 = StandardNormal.sample(&mut rng);
+            s.noise * n
+        });
         pose[s.axis.min(5)] += s.amplitude * (TAU * s.frequency_hz * t).sin();
         let obs = Observation {
             seq: k,

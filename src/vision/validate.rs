@@ -439,11 +439,12 @@ impl Validator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rt::clock::NS_PER_S;
     use std::net::{Ipv4Addr, SocketAddrV4};
 
     const LOCAL: SocketAddr = SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 5000));
     const FORGER: SocketAddr = SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 6000));
-    const S: u64 = 1_000_000_000;
+    const S: u64 = NS_PER_S;
     /// The camera's capture-to-arrival latency in these tests.
     const LATENCY: u64 = 40_000_000;
     /// Frame period, 15 Hz.

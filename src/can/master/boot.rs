@@ -507,6 +507,7 @@ mod tests {
     use crate::can::frame::CanFrame;
     use crate::can::master::test_support::*;
     use crate::can::sim_drive::{InjectedFault, SimNetwork};
+    use crate::rt::clock::NS_PER_S;
 
     #[test]
     fn boot_configures_and_enables_all_six_drives() {
@@ -676,6 +677,6 @@ mod tests {
         assert_eq!(interpolation_period(500_000), (5, -4));
         assert_eq!(interpolation_period(2_500_000), (25, -4));
         assert_eq!(interpolation_period(250_000), (25, -5));
-        assert_eq!(interpolation_period(1_000_000_000), (100, -2));
+        assert_eq!(interpolation_period(NS_PER_S), (100, -2));
     }
 }

@@ -261,6 +261,7 @@ mod tests {
     use crate::can::master::FaultKind;
     use crate::can::master::test_support::*;
     use crate::can::sim_drive::InjectedFault;
+    use crate::rt::clock::ns_to_s;
 
     #[test]
     fn emcy_trips_the_fault_flag_and_quick_stops_every_drive() {
@@ -342,7 +343,7 @@ mod tests {
         // a 0.2 m/s ramp: healthy drives lag ~0.6 mm, the stalled one passes the 50 mm window
         let t0 = t;
         let reports = run(&mut net, &mut c, &mut m, &mut t, 400, |t| {
-            [0.0005 + 0.2 * (t - t0) as f64 * 1e-9; 6]
+            [0.0005 + 0.2 * ns_to_s(t - t0); 6]
         });
         assert_eq!(reports.len(), 1, "{reports:?}");
         assert!(fault.is_set());
