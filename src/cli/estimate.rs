@@ -13,6 +13,7 @@ use crate::estimator::offline::{OfflineError, estimate_at};
 use crate::estimator::service::{LatencyQuantiles, ServiceSummary};
 use crate::estimator::traces::TraceReport;
 use crate::estimator::{Estimator, LockState};
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use crate::vision::csv::{CsvError, read_csv_file};
 use crate::vision::sender::SineStream;
 
@@ -73,14 +74,14 @@ pub fn estimate(args: &EstimateArgs) -> Result<(), Failure> {
         CsvError::Io { .. } => Failure::system(&e),
         _ => Failure::input(format!("{}: {e}", args.input.display())),
     })?;
-    let at_ns = args.at.map(|t| (t * 1e9).round() as u64);
+    let at_ns = args.at.map(s_to_ns);
     let report = estimate_at(&mut est, &cfg.vision.registration, &rows, at_ns).map_err(|e| {
         let input = args.input.display();
         match e {
             OfflineError::NoneBefore { at_ns, first_ns } => Failure::input(format!(
                 "{input}: no observation at or before --at {} s (the first is at {} s)",
-                at_ns as f64 * 1e-9,
-                first_ns as f64 * 1e-9
+                ns_to_s(at_ns),
+                ns_to_s(first_ns)
             )),
             _ => Failure::input(format!("{input}: {e}")),
         }

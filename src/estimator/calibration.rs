@@ -17,6 +17,7 @@ use super::model::{Extremum, ExtremumKind};
 // truth's rule, so the live calibration confirms what the bench would.
 use super::traces::PROMINENCE;
 use super::window::SampleWindow;
+use crate::rt::clock::s_to_ns_f64;
 
 /// Predictions waiting for their turning point.
 const PENDING: usize = 32;
@@ -95,7 +96,7 @@ impl Calibration {
             t_ns: ex.t_ns,
             std_s: ex.t_std_s,
             kind: ex.kind,
-            period_ns: period_s * 1e9,
+            period_ns: s_to_ns_f64(period_s),
         };
         // A free slot, else the oldest prediction gives way.
         let slot = self
@@ -230,6 +231,7 @@ mod tests {
     use super::super::model::PhaseModel;
     use super::*;
     use crate::estimator::linalg::MAX_M;
+    use crate::rt::clock::{ns_to_s, s_to_ns};
     use std::f64::consts::TAU;
 
     fn z_shape() -> Shape {
@@ -256,7 +258,7 @@ mod tests {
 
     fn ex(t_s: f64, std_s: f64, kind: ExtremumKind) -> Extremum {
         Extremum {
-            t_ns: (t_s * 1e9) as u64,
+            t_ns: s_to_ns(t_s),
             kind,
             position: 0.0,
             t_std_s: std_s,
@@ -270,7 +272,7 @@ mod tests {
         let mut t = 0.0;
         while t <= until {
             let y = (TAU * t / 4.0).sin();
-            win.push((t * 1e9) as u64, [0.0, 0.0, y, 0.0, 0.0, 0.0], 0b100);
+            win.push(s_to_ns(t), [0.0, 0.0, y, 0.0, 0.0, 0.0], 0b100);
             t += 1.0 / 15.0;
         }
         win
@@ -287,11 +289,11 @@ mod tests {
         for k in 2..12 {
             let t_max = 1.0 + 4.0 * k as f64;
             c.record(
-                ((t_max - 1.0) * 1e9) as u64,
+                s_to_ns(t_max - 1.0),
                 &ex(t_max + 0.2, 0.05, ExtremumKind::Max),
                 4.0,
             );
-            c.resolve(((t_max - 0.5) * 1e9) as u64, &win, &s, 2.0);
+            c.resolve(s_to_ns(t_max - 0.5), &win, &s, 2.0);
         }
         assert_eq!(c.confirmed(), 9);
         let want = ((PRIOR + 16.0 * (0..9).map(|k| FORGET.powi(k)).sum::<f64>())
@@ -303,7 +305,7 @@ mod tests {
         for k in 12..14 {
             let t_max = 1.0 + 4.0 * k as f64;
             c.record(
-                ((t_max - 1.0) * 1e9) as u64,
+                s_to_ns(t_max - 1.0),
                 &ex(t_max, 0.05, ExtremumKind::Max),
                 4.0,
             );
@@ -318,7 +320,7 @@ mod tests {
     fn a_turning_point_is_found_where_the_motion_turns_and_nowhere_else() {
         let win = sine_window(20.0);
         let s = z_shape();
-        let ns = |t: f64| (t * 1e9) as u64;
+        let ns = s_to_ns;
         // The minimum at 7 s, searched for within ±2 s of 7.3 s.
         let t = turning_point(
             &win,
@@ -328,7 +330,7 @@ mod tests {
             ns(7.3),
             0.6,
         );
-        assert!((t.unwrap() as f64 * 1e-9 - 7.0).abs() < 0.02, "{t:?}");
+        assert!((ns_to_s(t.unwrap()) - 7.0).abs() < 0.02, "{t:?}");
         // The nearest of two maxima (1 and 5 s) to 3.5 s.
         let t = turning_point(
             &win,
@@ -338,7 +340,7 @@ mod tests {
             ns(3.5),
             0.6,
         );
-        assert!((t.unwrap() as f64 * 1e-9 - 5.0).abs() < 0.02, "{t:?}");
+        assert!((ns_to_s(t.unwrap()) - 5.0).abs() < 0.02, "{t:?}");
         // Within 7.5–8.8 s the sine only rises; a wiggle smaller than the prominence is none.
         assert!(
             turning_point(

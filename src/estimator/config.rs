@@ -6,6 +6,7 @@
 
 use super::still::StillConfig;
 use crate::config::check::within;
+use crate::rt::clock::s_to_ns;
 use serde::{Deserialize, Serialize};
 
 /// Most extra harmonics the model may carry beyond the fundamental.
@@ -259,7 +260,7 @@ impl EstimatorConfig {
 
     /// Window length in ns.
     pub fn window_ns(&self) -> u64 {
-        (self.window_s * 1e9) as u64
+        s_to_ns(self.window_s)
     }
 }
 

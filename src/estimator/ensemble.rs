@@ -21,6 +21,7 @@
 use super::linalg::MAX_M;
 use super::model::PhaseModel;
 use super::window::SampleWindow;
+use crate::rt::clock::{elapsed_s, s_to_ns_f64};
 use std::f64::consts::{PI, TAU};
 
 /// The local members: span (periods) and whether the phase is refined on the whole shape
@@ -244,11 +245,11 @@ fn basis(theta: f64, terms: usize) -> [f64; MAX_M] {
 
 impl Shape {
     fn theta(&self, t_ns: u64) -> f64 {
-        self.phase.psi(super::fit::rel_s(t_ns, self.phase.t0_ns)) - self.phi_c
+        self.phase.psi(elapsed_s(self.phase.t0_ns, t_ns)) - self.phi_c
     }
 
     fn period_ns(&self) -> f64 {
-        TAU / self.phase.omega * 1e9
+        s_to_ns_f64(TAU / self.phase.omega)
     }
 
     /// Sample `i` of the window as (time, channel value), when it has the channel's axes.
@@ -521,7 +522,7 @@ impl Ensemble {
     /// and the empirical phase variance growing with the horizon (half of it at once, the
     /// other half as a random walk reaching it a quarter period ahead).
     pub(super) fn phase_model(&self, s: &Shape) -> PhaseModel {
-        let dt = super::fit::rel_s(self.t_ns, s.phase.t0_ns);
+        let dt = elapsed_s(s.phase.t0_ns, self.t_ns);
         let quarter = 0.25 * TAU / s.phase.omega;
         PhaseModel {
             t0_ns: self.t_ns,
@@ -540,6 +541,7 @@ impl Ensemble {
 mod tests {
     use super::super::model::shape;
     use super::*;
+    use crate::rt::clock::{ns_to_s, s_to_ns};
 
     fn sine_shape(omega: f64) -> Shape {
         let mut coef = [0.0; MAX_M];
@@ -580,7 +582,7 @@ mod tests {
         };
         for k in 0..600u64 {
             let t = k as f64 / 15.0;
-            win.push((t * 1e9) as u64, [0.0, 0.0, y(t), 0.0, 0.0, 0.0], 0b100);
+            win.push(s_to_ns(t), [0.0, 0.0, y(t), 0.0, 0.0, 0.0], 0b100);
         }
         let now = win.newest_t().unwrap();
         let mut sums = Sums::new(win.capacity(), s.terms);
@@ -596,7 +598,7 @@ mod tests {
         assert!(e.phase_var < 1e-6 && e.value_rms < 1e-5, "{e:?}");
         // Prediction through the phase model: exact half a period on.
         let ph = e.phase_model(&s);
-        let t = now as f64 * 1e-9 + 2.0;
+        let t = ns_to_s(now) + 2.0;
         let th = ph.psi(2.0) - s.phi_c;
         let v = e.fit.c + e.fit.a * shape(&s.coef, s.terms, th);
         assert!((v - y(t)).abs() < 1e-5, "{v} vs {}", y(t));

@@ -7,6 +7,7 @@
 use super::config::MAX_EXTREMA;
 use super::fit::FitFailure;
 use super::model::{Extremum, ExtremumKind, MotionModel};
+use crate::rt::clock::ns_to_s;
 use crate::vision::AXIS_NAMES;
 use serde::Serialize;
 
@@ -189,7 +190,7 @@ impl Estimate {
             })
         };
         EstimateReport {
-            t: self.t_ns as f64 * 1e-9,
+            t: ns_to_s(self.t_ns),
             state: self.state,
             source: self.source,
             dominant_axis: AXIS_NAMES[self.dominant_axis.min(5)],
@@ -211,11 +212,11 @@ impl Estimate {
                 .extrema()
                 .iter()
                 .map(|e| ExtremumReport {
-                    t: e.t_ns as f64 * 1e-9,
+                    t: ns_to_s(e.t_ns),
                     kind: e.kind,
                     position: e.position,
                     std_s: e.t_std_s,
-                    window: [e.window_ns[0] as f64 * 1e-9, e.window_ns[1] as f64 * 1e-9],
+                    window: [ns_to_s(e.window_ns[0]), ns_to_s(e.window_ns[1])],
                 })
                 .collect(),
         }

@@ -9,6 +9,7 @@
 
 use super::linalg::{Cholesky, MAX_M, Mat, Vector};
 use super::window::SampleWindow;
+use crate::rt::clock::elapsed_s;
 use serde::Serialize;
 use std::f64::consts::{FRAC_PI_4, TAU};
 
@@ -85,7 +86,7 @@ impl FitData {
         self.t_ref_ns = t0 + (t1 - t0) / 2;
         for i in 0..self.n {
             let (t_ns, y, valid) = win.get(i);
-            self.t[i] = rel_s(t_ns, self.t_ref_ns);
+            self.t[i] = elapsed_s(self.t_ref_ns, t_ns);
             self.mask[i] = valid;
             for a in 0..6 {
                 let seen = valid & (1 << a) != 0;
@@ -154,15 +155,6 @@ fn harmonics(b: &mut [f64; 2 * MAX_TERMS], c1: f64, s1: f64, terms: usize) {
         let (c, s) = (b[2 * h - 2], b[2 * h - 1]);
         b[2 * h] = c * c1 - s * s1;
         b[2 * h + 1] = s * c1 + c * s1;
-    }
-}
-
-/// Seconds from `t_ref_ns` to `t_ns` (negative before).
-pub(super) fn rel_s(t_ns: u64, t_ref_ns: u64) -> f64 {
-    if t_ns >= t_ref_ns {
-        (t_ns - t_ref_ns) as f64 * 1e-9
-    } else {
-        -((t_ref_ns - t_ns) as f64 * 1e-9)
     }
 }
 
@@ -284,7 +276,7 @@ fn whiteness(d: &mut FitData, a: usize) -> (f64, f64) {
 /// Leaves the basis at the previous fit's frequency (its coefficients are moved to this
 /// window's time reference instead of its phasors to the previous one's).
 fn prior_weights(d: &mut FitData, f: &BatchFit, k: f64, active: &[bool; 6]) {
-    let shift = rel_s(d.t_ref_ns, f.t_ref_ns);
+    let shift = elapsed_s(f.t_ref_ns, d.t_ref_ns);
     d.fill_basis(f.omega, f.terms);
     for a in (0..6).filter(|&a| active[a] && f.axes[a].observed) {
         let c = &f.axes[a].coef;
@@ -718,6 +710,7 @@ fn solve_axis_m<const M: usize>(
 mod tests {
     use super::super::window::SampleWindow;
     use super::*;
+    use crate::rt::clock::s_to_ns;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -732,7 +725,7 @@ mod tests {
             let outlier = if i % 50 == 7 { 0.02 } else { 0.0 };
             let z = 0.02 * (w * t).sin() + 0.006 * (2.0 * w * t + 0.4).cos() + noise + outlier;
             let y = 0.004 * (w * t + 1.0).sin() + noise;
-            win.push((t * 1e9) as u64, [0.0, y, z, 0.0, 0.0, 0.0], 0b110);
+            win.push(s_to_ns(t), [0.0, y, z, 0.0, 0.0, 0.0], 0b110);
         }
         let mut d = FitData::new(1000);
         d.load(&win);

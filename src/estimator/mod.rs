@@ -52,6 +52,7 @@ pub use estimate::{
 pub use fit::FitFailure;
 pub use model::{Extremum, ExtremumKind};
 
+use crate::rt::clock::{elapsed_s, ns_to_s, s_to_ns};
 use crate::vision::{AXIS_NAMES, Observation};
 use fit::{BatchFit, FitData, FitParams};
 use linalg::MAX_M;
@@ -227,7 +228,7 @@ impl Estimator {
                 pose[a] = obs.pose[a];
             }
         }
-        let dt = self.last_t_ns.map_or(0.0, |l| (obs.t_ns - l) as f64 * 1e-9);
+        let dt = self.last_t_ns.map_or(0.0, |l| ns_to_s(obs.t_ns - l));
         self.last_t_ns = Some(obs.t_ns);
         self.window.push(obs.t_ns, pose, valid);
         self.estimate.latest = Some(LatestObservation {
@@ -309,7 +310,7 @@ impl Estimator {
     }
 
     fn schedule_refit(&mut self, now_ns: u64) {
-        self.next_refit_ns = now_ns.saturating_add((self.cfg.refit_period_s * 1e9) as u64);
+        self.next_refit_ns = now_ns.saturating_add(s_to_ns(self.cfg.refit_period_s));
     }
 
     /// A marker that has not moved overrides whatever the fit says.
@@ -573,7 +574,7 @@ impl Estimator {
             Some(tr) if keep && !tr.diverged() => tr.rebase(shape),
             _ => {
                 let t_last = self.window.newest_t().unwrap_or(f.t_ref_ns);
-                let dt = fit::rel_s(t_last, f.t_ref_ns);
+                let dt = elapsed_s(f.t_ref_ns, t_last);
                 let c01 = psi_omega + dt * f.omega_var;
                 self.tracker = Some(Tracker::new(
                     shape,
@@ -637,7 +638,7 @@ impl Estimator {
         e.t_ns = now;
         e.samples = self.window.len();
         e.span_s = match (self.window.oldest_t(), self.window.newest_t()) {
-            (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+            (Some(a), Some(b)) => ns_to_s(b - a),
             _ => 0.0,
         };
         e.window_overwritten = self.window.overwritten();
@@ -704,9 +705,9 @@ impl Estimator {
         e.dominant_weights = ch.weights;
         e.dominant_direction = ch.target.direction;
         e.normalized_residual = nis.max(0.0).sqrt();
-        let dt_now = fit::rel_s(now, model.phase.t0_ns);
+        let dt_now = elapsed_s(model.phase.t0_ns, now);
         let psi_now = model.phase.psi(dt_now);
-        let dt_ref = fit::rel_s(now, f.t_ref_ns);
+        let dt_ref = elapsed_s(f.t_ref_ns, now);
         for a in 0..6 {
             let ax = &f.axes[a];
             if !ax.observed {
@@ -753,7 +754,7 @@ impl Estimator {
         let lock = &self.cfg.lock;
         let missing = self
             .last_seen_ns
-            .is_none_or(|t| now.saturating_sub(t) as f64 * 1e-9 > self.cfg.missing_timeout_s);
+            .is_none_or(|t| ns_to_s(now.saturating_sub(t)) > self.cfg.missing_timeout_s);
         let period = TAU / omega;
         // A frequency pinned to an edge of the band is no rhythm within it.
         let [lo, hi] = self.cfg.band_hz;
@@ -801,7 +802,7 @@ mod tests {
     const Z_ONLY: u8 = 0b100;
 
     fn ns(t: f64) -> u64 {
-        (t * 1e9).round() as u64
+        s_to_ns(t)
     }
 
     fn camera(noise: f64, axes: u8) -> Camera {
@@ -883,7 +884,7 @@ mod tests {
         let (_, e) = run(EstimatorConfig::default(), &obs);
         assert_eq!(e.state, LockState::Locked);
         assert!((e.frequency_hz - 0.3).abs() < 1e-9, "{}", e.frequency_hz);
-        let t = e.t_ns as f64 * 1e-9;
+        let t = ns_to_s(e.t_ns);
         let th = w * (t - T0);
         let x = &e.axes[0];
         assert!((x.amplitude - 0.02).abs() < 1e-9 && (x.offset - 0.01).abs() < 1e-9);
@@ -896,13 +897,13 @@ mod tests {
         // closed form from the truth at the camera's sample times.
         let (mut sxx, mut syy, mut sxy, mut mx, mut my) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for o in &obs {
-            let q = truth(o.t_ns as f64 * 1e-9);
+            let q = truth(ns_to_s(o.t_ns));
             (mx, my) = (mx + q[0], my + q[1]);
         }
         let n = obs.len() as f64;
         (mx, my) = (mx / n, my / n);
         for o in &obs {
-            let q = truth(o.t_ns as f64 * 1e-9);
+            let q = truth(ns_to_s(o.t_ns));
             let (dx, dy) = (q[0] - mx, q[1] - my);
             (sxx, syy, sxy) = (sxx + dx * dx, syy + dy * dy, sxy + dx * dy);
         }
@@ -930,7 +931,7 @@ mod tests {
             d[0] * q[0] + d[1] * q[1]
         };
         for x in e.extrema() {
-            let tx = x.t_ns as f64 * 1e-9;
+            let tx = ns_to_s(x.t_ns);
             let h = 1e-3;
             let slope = (along(tx + h) - along(tx - h)) / (2.0 * h);
             let curv = along(tx + h) + along(tx - h) - 2.0 * along(tx);
@@ -1067,7 +1068,7 @@ mod tests {
             };
             est.push(&o).unwrap();
             if est.update(o.t_ns).state == LockState::Locked && locked_after.is_none() {
-                locked_after = Some((o.t_ns - t_end) as f64 * 1e-9 - 2.0);
+                locked_after = Some(ns_to_s(o.t_ns - t_end) - 2.0);
             }
         }
         let wait = locked_after.expect("locks again");

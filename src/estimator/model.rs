@@ -10,6 +10,7 @@
 use super::config::MAX_EXTREMA;
 use super::fit::MAX_TERMS;
 use super::linalg::MAX_M;
+use crate::rt::clock::{elapsed_s, s_to_ns, s_to_ns_f64};
 use serde::Serialize;
 use std::f64::consts::TAU;
 
@@ -361,15 +362,15 @@ pub(super) fn channel_coefs(coef: &[Coefs; 6], w: &[f64; 6]) -> Coefs {
 }
 
 pub(super) fn ns_at(t0_ns: u64, dt_s: f64) -> u64 {
-    let t = t0_ns as f64 + dt_s * 1e9;
+    let t = t0_ns as f64 + s_to_ns_f64(dt_s);
     if t <= 0.0 {
         0
     } else if t >= u64::MAX as f64 {
         u64::MAX
     } else if dt_s >= 0.0 {
-        t0_ns.saturating_add((dt_s * 1e9).round() as u64)
+        t0_ns.saturating_add(s_to_ns(dt_s))
     } else {
-        t0_ns.saturating_sub((-dt_s * 1e9).round() as u64)
+        t0_ns.saturating_sub(s_to_ns(-dt_s))
     }
 }
 
@@ -398,7 +399,7 @@ impl MotionModel {
 
     /// Predicted pose at `t_ns`.
     pub(super) fn predict(&self, t_ns: u64) -> [f64; 6] {
-        let dt = super::fit::rel_s(t_ns, self.phase.t0_ns);
+        let dt = elapsed_s(self.phase.t0_ns, t_ns);
         let theta = self.phase.psi(dt) - self.phi_c;
         std::array::from_fn(|a| {
             self.coef[a][0]
@@ -462,7 +463,7 @@ impl MotionModel {
                 };
             }
         }
-        let dt_now = super::fit::rel_s(now_ns, self.phase.t0_ns);
+        let dt_now = elapsed_s(self.phase.t0_ns, now_ns);
         let psi_now = self.phase.psi(dt_now);
         let mut cycle = ((psi_now - ex.psi[0]) / TAU).floor() - 1.0;
         let mut count = 0;
@@ -505,6 +506,7 @@ impl MotionModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rt::clock::ns_to_s;
     use std::f64::consts::PI;
 
     fn sine_model(omega: f64, amplitude: f64) -> MotionModel {
@@ -573,7 +575,7 @@ mod tests {
             (6.0, ExtremumKind::Max, 0.01),
         ];
         for (e, (t, k, p)) in out[..n].iter().zip(expect) {
-            assert!((e.t_ns as f64 * 1e-9 - t).abs() < 1e-9, "{e:?}");
+            assert!((ns_to_s(e.t_ns) - t).abs() < 1e-9, "{e:?}");
             assert_eq!(e.kind, k);
             // The turning point's value, damped by the phase uncertainty at that time.
             let var = m.phase.psi_var(t - 1.0);

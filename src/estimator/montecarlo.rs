@@ -13,6 +13,7 @@ use super::config::{EstimatorConfig, TrackingMode};
 use super::crb::{SineModel, crb};
 use super::model::ExtremumKind;
 use super::{ConfigError, Estimator, LockState};
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use crate::vision::{ALL_AXES_VALID, Observation};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -72,7 +73,7 @@ impl Camera {
             }
             out.push(Observation {
                 seq: k,
-                t_ns: (t * 1e9).round() as u64,
+                t_ns: s_to_ns(t),
                 pose,
                 valid: self.axes,
                 quality: 1.0,
@@ -190,17 +191,17 @@ pub fn run_stationary(
             continue;
         }
         times.clear();
-        times.extend(obs.iter().map(|o| o.t_ns as f64 * 1e-9));
+        times.extend(obs.iter().map(|o| ns_to_s(o.t_ns)));
         let model = SineModel {
             offset: 0.0,
             amplitude: s.amplitude,
             frequency_hz: s.frequency_hz,
             phase_rad: phase,
         };
-        let Ok(bound) = crb(&times, &model, s.camera.noise, last as f64 * 1e-9) else {
+        let Ok(bound) = crb(&times, &model, s.camera.noise, ns_to_s(last)) else {
             continue;
         };
-        let t_pred = x.t_ns as f64 * 1e-9;
+        let t_pred = ns_to_s(x.t_ns);
         let t_true = nearest_sine_extremum(omega, phase, x.kind, t_pred);
         ef.push(e.frequency_hz - s.frequency_hz);
         et.push(t_pred - t_true);
@@ -430,14 +431,14 @@ pub fn run_breathing(
         let mut base = Estimator::new(base_cfg.clone())?;
         let mut next_pred = T_BASE_S + s.warmup_s;
         for (i, o) in obs.iter().enumerate() {
-            let t = o.t_ns as f64 * 1e-9;
+            let t = ns_to_s(o.t_ns);
             if t >= next_pred {
-                let now = (next_pred * 1e9) as u64;
+                let now = s_to_ns(next_pred);
                 predictions += 1;
                 let e = *est.update_whole(now);
                 let b = *base.update_whole(now);
                 if let (LockState::Locked, Some(x)) = (e.state, e.extrema().first()) {
-                    let tp = x.t_ns as f64 * 1e-9;
+                    let tp = ns_to_s(x.t_ns);
                     let err = tp - motion.nearest(x.kind, tp);
                     et.push(err);
                     es.push(x.t_std_s);
@@ -449,7 +450,7 @@ pub fn run_breathing(
                     }
                 }
                 if let Some(x) = b.extrema().first() {
-                    let tp = x.t_ns as f64 * 1e-9;
+                    let tp = ns_to_s(x.t_ns);
                     eb.push(tp - motion.nearest(x.kind, tp));
                 }
                 if b.frequency_hz > 0.0 {
@@ -459,7 +460,7 @@ pub fn run_breathing(
                     recent.extend(
                         obs[..i]
                             .iter()
-                            .map(|o| (o.t_ns as f64 * 1e-9, o.pose[2]))
+                            .map(|o| (ns_to_s(o.t_ns), o.pose[2]))
                             .filter(|&(t, _)| t > tn - period),
                     );
                     if let Some((tp, kind, _)) = local_sine_next(&recent, TAU * b.frequency_hz, tn)
@@ -558,7 +559,7 @@ mod tests {
             for k in 0..30 {
                 instants += 1;
                 let now = T_BASE_S + 60.0 + 2.63 * k as f64;
-                let now_ns = (now * 1e9) as u64;
+                let now_ns = s_to_ns(now);
                 let mut est = Estimator::new(cfg.clone()).unwrap();
                 let mut base = Estimator::new(baseline_config(&cfg)).unwrap();
                 for o in obs.iter().take_while(|o| o.t_ns <= now_ns) {
@@ -570,7 +571,7 @@ mod tests {
                 if let (LockState::Locked, Some(x), Some(y)) =
                     (e.state, e.extrema().first(), b.extrema().first())
                 {
-                    let (tx, ty) = (x.t_ns as f64 * 1e-9, y.t_ns as f64 * 1e-9);
+                    let (tx, ty) = (ns_to_s(x.t_ns), ns_to_s(y.t_ns));
                     et.push(tx - motion.nearest(x.kind, tx));
                     eb.push(ty - motion.nearest(y.kind, ty));
                 }

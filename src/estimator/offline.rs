@@ -7,6 +7,7 @@ use thiserror::Error;
 
 use super::estimate::EstimateReport;
 use super::{Estimator, PushError};
+use crate::rt::clock::ns_to_s;
 use crate::vision::Observation;
 use crate::vision::registration::{Registration, Unregistrable};
 
@@ -20,7 +21,7 @@ pub enum OfflineError {
     #[error("row {row}: {source}")]
     Refused { row: u64, source: PushError },
     /// Every observation is after `at_ns`.
-    #[error("no observation at or before {} s (the first is at {} s)", *at_ns as f64 * 1e-9, *first_ns as f64 * 1e-9)]
+    #[error("no observation at or before {} s (the first is at {} s)", ns_to_s(*at_ns), ns_to_s(*first_ns))]
     NoneBefore { at_ns: u64, first_ns: u64 },
 }
 
@@ -61,6 +62,7 @@ pub fn estimate_at(
 mod tests {
     use super::*;
     use crate::estimator::EstimatorConfig;
+    use crate::rt::clock::s_to_ns;
     use crate::vision::ALL_AXES_VALID;
 
     /// A 0.25 Hz, 10 mm sine on z at 30 fps for `seconds`.
@@ -72,7 +74,7 @@ mod tests {
                 pose[2] = 0.01 * (std::f64::consts::TAU * 0.25 * t).sin();
                 Observation {
                     seq: i,
-                    t_ns: (t * 1e9).round() as u64,
+                    t_ns: s_to_ns(t),
                     pose,
                     valid: ALL_AXES_VALID,
                     quality: 1.0,

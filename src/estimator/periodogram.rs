@@ -574,6 +574,7 @@ mod tests {
     use super::super::window::SampleWindow;
     use super::*;
     use crate::estimator::montecarlo::gaussian;
+    use crate::rt::clock::s_to_ns;
     use nalgebra::{Matrix3, Vector3};
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -581,7 +582,7 @@ mod tests {
     fn load(samples: &[(f64, [f64; 6], u8)]) -> FitData {
         let mut win = SampleWindow::new(samples.len());
         for &(t, y, valid) in samples {
-            win.push((t * 1e9) as u64, y, valid);
+            win.push(s_to_ns(t), y, valid);
         }
         let mut d = FitData::new(samples.len());
         d.load(&win);

@@ -15,6 +15,7 @@
 //! included and the publication time, in a log allocated at start (end-to-end latency).
 
 use super::{ConfigError, Estimate, Estimator, EstimatorConfig, LockState};
+use crate::rt::clock::{s_to_duration, s_to_ns};
 use crate::seqlock::{SeqReader, SeqWriter, seqlock};
 use crate::vision::Received;
 use crate::vision::config::VisionConfig;
@@ -289,10 +290,10 @@ impl EstimatorService {
     {
         let est = Estimator::new(estimator.clone())?;
         let (writer, cell) = seqlock(Published::EMPTY);
-        let idle = Duration::from_secs_f64(estimator.missing_timeout_s / 4.0);
+        let idle = s_to_duration(estimator.missing_timeout_s / 4.0);
         let reader = EstimateReader {
             cell,
-            max_age_ns: (estimator.missing_timeout_s * 1e9) as u64,
+            max_age_ns: s_to_ns(estimator.missing_timeout_s),
         };
         let stop = Arc::new(AtomicBool::new(false));
         let (tx, rx) = sync_channel::<HeapCons<Received>>(1);
@@ -485,13 +486,13 @@ mod tests {
         assert!((e.frequency_hz - 2.0).abs() < 0.01, "{}", e.frequency_hz);
         assert_eq!(e.dominant_axis, 2);
         // No datagram for longer than missing_timeout_s: the published state must drop.
-        std::thread::sleep(Duration::from_secs_f64(est.missing_timeout_s * 1.5));
+        std::thread::sleep(s_to_duration(est.missing_timeout_s * 1.5));
         let now = monotonic_ns();
         assert!(reader.locked(now).is_none());
         let p = reader.latest().unwrap();
         assert_eq!(p.estimate.state, LockState::Lost);
         assert_eq!(p.arrival_ns, None);
-        assert!(now - p.published_ns < (est.missing_timeout_s * 1e9) as u64);
+        assert!(now - p.published_ns < s_to_ns(est.missing_timeout_s));
         let s = svc.stop().unwrap();
         assert_eq!((s.ingest.accepted, s.push_errors), (sent, 0));
         let included: u64 = s.latency.len() as u64 + s.latency_dropped;

@@ -12,6 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::window::SampleWindow;
+use crate::rt::clock::s_to_ns;
 
 /// When the marker counts as still (`[estimator.still]`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -44,7 +45,7 @@ pub(super) fn rest_pose(window: &SampleWindow, cfg: &StillConfig) -> Option<[f64
     let (Some(oldest), Some(newest)) = (window.oldest_t(), window.newest_t()) else {
         return None;
     };
-    let span_ns = (cfg.span_s * 1e9) as u64;
+    let span_ns = s_to_ns(cfg.span_s);
     if newest.saturating_sub(oldest) < span_ns {
         return None;
     }
@@ -124,7 +125,7 @@ mod tests {
                 0.0,
                 0.0,
             ];
-            w.push(1_000_000_000 + (t * 1e9) as u64, y, 0b111);
+            w.push(1_000_000_000 + s_to_ns(t), y, 0b111);
         }
         w
     }

@@ -24,6 +24,7 @@ use super::montecarlo::{Camera, baseline_config, local_sine_next};
 use super::target::target_point;
 use super::{ConfigError, Estimator, LockState};
 use crate::motion::{Origin, Playback, PlaybackFormat, PlaybackSpec, ProfileError, SignedAxis};
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -231,22 +232,22 @@ pub fn run_trace(
     let last_truth = truth.last().map_or(f64::NEG_INFINITY, |e| e.0);
     let mut recent = Vec::new();
     for (i, o) in obs.iter().enumerate() {
-        let t = o.t_ns as f64 * 1e-9;
+        let t = ns_to_s(o.t_ns);
         if t >= next && next + TRUTH_MARGIN_S <= last_truth {
-            let now = (next * 1e9) as u64;
+            let now = s_to_ns(next);
             predictions += 1;
             let e = *est.update_whole(now);
             let b = *base.update_whole(now);
             if let (LockState::Locked, Some(x)) = (e.state, e.extrema().first()) {
                 locked += 1;
-                let tp = x.t_ns as f64 * 1e-9;
+                let tp = ns_to_s(x.t_ns);
                 if let Some(tt) = nearest(&truth, x.kind, tp) {
                     et.push(tp - tt);
                     es.push(x.t_std_s);
                 }
                 ep.push(x.position - at_d(&e.dominant_direction, tp));
                 if let Some(y) = b.extrema().first() {
-                    let tb = y.t_ns as f64 * 1e-9;
+                    let tb = ns_to_s(y.t_ns);
                     if let Some(tt) = nearest(&truth, y.kind, tb) {
                         bt.push(tb - tt);
                     }
@@ -261,10 +262,7 @@ pub fn run_trace(
                             .iter()
                             .map(|o| {
                                 let q = target_point(&o.pose, &r);
-                                (
-                                    o.t_ns as f64 * 1e-9,
-                                    d[0] * q[0] + d[1] * q[1] + d[2] * q[2],
-                                )
+                                (ns_to_s(o.t_ns), d[0] * q[0] + d[1] * q[1] + d[2] * q[2])
                             })
                             .filter(|&(t, _)| t > next - period),
                     );

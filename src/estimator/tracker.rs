@@ -11,6 +11,7 @@
 
 use super::fit::MAX_TERMS;
 use super::model::{Coefs, PhaseModel};
+use crate::rt::clock::ns_to_s;
 use nalgebra::{Matrix4, RowVector4, Vector4};
 use std::f64::consts::TAU;
 
@@ -125,7 +126,7 @@ impl Tracker {
         if t_ns <= self.t_ns {
             return;
         }
-        let dt = (t_ns - self.t_ns) as f64 * 1e-9;
+        let dt = ns_to_s(t_ns - self.t_ns);
         let tau = self.shape.tau();
         let rho = (-dt / tau).exp();
         let g = tau * (1.0 - rho);
@@ -152,7 +153,7 @@ impl Tracker {
 
     /// One observation `y` of the channel at `t_ns`.
     pub(super) fn update(&mut self, t_ns: u64, y: f64) {
-        let dt = t_ns.saturating_sub(self.t_ns) as f64 * 1e-9;
+        let dt = ns_to_s(t_ns.saturating_sub(self.t_ns));
         self.predict_to(t_ns);
         let theta = self.x[0] - self.shape.phi_c;
         let (f, df) = self.shape.eval(theta);
@@ -218,6 +219,7 @@ impl Tracker {
 mod tests {
     use super::*;
     use crate::estimator::linalg::MAX_M;
+    use crate::rt::clock::s_to_ns;
 
     fn shape(omega: f64) -> TrackerShape {
         let mut coef = [0.0; MAX_M];
@@ -250,7 +252,7 @@ mod tests {
         let dt = 1.0 / 15.0;
         for k in 1..300 {
             let t = k as f64 * dt;
-            tr.update((t * 1e9) as u64, 0.01 * (wt * t).sin());
+            tr.update(s_to_ns(t), 0.01 * (wt * t).sin());
         }
         let t_end = 299.0 * dt;
         let err = (tr.phase_model().psi0 - (wt * t_end).rem_euclid(TAU) + TAU / 2.0)

@@ -21,6 +21,21 @@ pub fn ns_to_s(ns: u64) -> f64 {
     ns as f64 * 1e-9
 }
 
+/// The signed time from `from_ns` to `to_ns`, s (negative when `to_ns` is earlier).
+pub fn elapsed_s(from_ns: u64, to_ns: u64) -> f64 {
+    if to_ns >= from_ns {
+        ns_to_s(to_ns - from_ns)
+    } else {
+        -ns_to_s(from_ns - to_ns)
+    }
+}
+
+/// Seconds to nanoseconds kept as f64, for arithmetic on fractional ns (rates, spans
+/// compared with differences); round with [`s_to_ns`] at the edge.
+pub fn s_to_ns_f64(s: f64) -> f64 {
+    s * 1e9
+}
+
 /// Seconds to nanoseconds, rounded to the nearest ns and saturating: negative → 0, beyond
 /// u64 → u64::MAX, NaN → 0 (configuration is validated before it gets here; this only keeps
 /// a bad value from wrapping).
@@ -143,6 +158,15 @@ impl Clock for SimClock {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn elapsed_is_signed_and_f64_ns_is_exact_scaling() {
+        assert_eq!(elapsed_s(1_000_000_000, 3_500_000_000), 2.5);
+        assert_eq!(elapsed_s(3_500_000_000, 1_000_000_000), -2.5);
+        assert_eq!(elapsed_s(7, 7), 0.0);
+        assert_eq!(s_to_ns_f64(0.25), 250_000_000.0);
+        assert_eq!(s_to_ns_f64(-1.5e-9), -1.5);
+    }
 
     #[test]
     fn sim_clock_jumps_to_deadlines_and_never_back() {

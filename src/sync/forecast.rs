@@ -23,6 +23,7 @@ use crate::estimator::{
     Estimate, Extremum, ExtremumKind, LatestObservation, LockState, MAX_EXTREMA,
 };
 use crate::kinematics::Pose;
+use crate::rt::clock::{elapsed_s, s_to_ns, s_to_ns_f64};
 use nalgebra::{Matrix3, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
@@ -223,15 +224,15 @@ impl SineForecast {
         } else {
             (1.0 - delta_m.max(0.0) / amplitude_m).acos() / w
         };
-        let half_ns = (half_s * 1e9).round() as u64;
+        let half_ns = s_to_ns(half_s);
         // Phase at `made_ns`; extrema where the phase is π/2 + kπ.
-        let theta_now = w * signed_s(made_ns, t0_ns) + phase_rad;
+        let theta_now = w * elapsed_s(t0_ns, made_ns) + phase_rad;
         let mut k = ((theta_now - FRAC_PI_2) / PI).floor() + 1.0;
         let n = count.min(MAX_EXTREMA);
         while f.extrema_len < n {
             let theta = FRAC_PI_2 + k * PI;
             let dt_s = (theta - phase_rad) / w;
-            let t = t0_ns as f64 + dt_s * 1e9;
+            let t = t0_ns as f64 + s_to_ns_f64(dt_s);
             if t.is_finite() && t > made_ns as f64 && t < u64::MAX as f64 {
                 let t_ns = t.round() as u64;
                 let max = (k as i64).rem_euclid(2) == 0;
@@ -275,17 +276,9 @@ impl SineForecast {
         let mut d = [0.0; 3];
         if self.axis < 3 {
             d[self.axis] = self.amplitude_m
-                * (TAU * self.frequency_hz * signed_s(t_ns, self.t0_ns) + self.phase_rad).sin();
+                * (TAU * self.frequency_hz * elapsed_s(self.t0_ns, t_ns) + self.phase_rad).sin();
         }
         d
-    }
-}
-
-fn signed_s(t_ns: u64, t0_ns: u64) -> f64 {
-    if t_ns >= t0_ns {
-        (t_ns - t0_ns) as f64 * 1e-9
-    } else {
-        -((t0_ns - t_ns) as f64 * 1e-9)
     }
 }
 
@@ -379,7 +372,7 @@ mod tests {
         assert_eq!(e[1].t_ns, 4_000_000_000);
         assert_eq!(e[1].kind, ExtremumKind::Min);
         let half = (0.9f64).acos() / (TAU * 0.25);
-        assert_eq!(e[0].window_ns[1] - e[0].t_ns, (half * 1e9).round() as u64);
+        assert_eq!(e[0].window_ns[1] - e[0].t_ns, s_to_ns(half));
         let d = f.displacement(e[1].t_ns).unwrap();
         assert!((d[0] + 0.01).abs() < 1e-12 && d[1] == 0.0);
         assert!(

@@ -91,7 +91,7 @@ use super::latency::LatencyModel;
 use super::servo_delay::{MeasuredPose, ServoDelay};
 use super::step::Step;
 use crate::estimator::{Extremum, ExtremumKind, MAX_EXTREMA};
-use crate::rt::clock::s_to_ns;
+use crate::rt::clock::{ns_to_s, s_to_ns};
 use thiserror::Error;
 
 /// A `[sync]` key that failed validation.
@@ -272,7 +272,7 @@ impl SyncEvent {
             ..
         } = *self
         {
-            let held_s = held_ns as f64 * 1e-9;
+            let held_s = ns_to_s(held_ns);
             let tolerance_mm = tolerance_m * 1e3;
             return Some(match residual_m {
                 Some(r) => format!(
@@ -324,7 +324,7 @@ impl SyncEvent {
         let why = reason.map_or("no extremum predicted ahead", DeferReason::name);
         Some(format!(
             "step {step}: no usable window for {:.0} s (last reason: {why})",
-            t_ns.saturating_sub(since_ns) as f64 * 1e-9
+            ns_to_s(t_ns.saturating_sub(since_ns))
         ))
     }
 }
@@ -1405,7 +1405,7 @@ impl Scheduler {
         if now_ns.saturating_sub(t1) > OBSERVATION_MAX_AGE_NS {
             return None;
         }
-        Some((m1, distance(&m1, &m0) / (SPEED_BASELINE_NS as f64 * 1e-9)))
+        Some((m1, distance(&m1, &m0) / (ns_to_s(SPEED_BASELINE_NS))))
     }
 
     /// Whether the motion has no rhythm to synchronise with: the forecast has been neither
@@ -1517,12 +1517,11 @@ impl Scheduler {
         let (newest, recent) = departure(u64::MAX)?;
         let drift = match departure(newest.saturating_sub(GATE_SPAN_NS + 1)) {
             Some((_, earlier)) if drift => {
-                sub(&recent, &earlier).map(|d| d / (GATE_SPAN_NS as f64 * 1e-9))
+                sub(&recent, &earlier).map(|d| d / (ns_to_s(GATE_SPAN_NS)))
             }
             _ => [0.0; 3],
         };
-        let lead_s =
-            act_end_ns.saturating_sub(newest) as f64 * 1e-9 + 0.5 * GATE_SPAN_NS as f64 * 1e-9;
+        let lead_s = ns_to_s(act_end_ns.saturating_sub(newest)) + 0.5 * ns_to_s(GATE_SPAN_NS);
         let ahead = add(&recent, &drift.map(|v| v * lead_s));
         Some(add(&at(&f.pose(act_end_ns)?)?, &ahead))
     }

@@ -37,7 +37,7 @@
 //! set-points say counts as following and one that does not (frozen elsewhere) does not.
 
 use super::config::{SERVO_SETPOINTS, ServoDelayConfig};
-use crate::rt::clock::{ns_to_s, s_to_ns};
+use crate::rt::clock::{ns_to_s, s_to_ns, s_to_ns_f64};
 
 /// Candidate delays on the grid over `[min_s, max_s]`.
 pub const CANDIDATES: usize = 101;
@@ -135,7 +135,7 @@ impl ServoDelay {
             min_ns,
             step_ns: (span_ns / (CANDIDATES as u64 - 1)).max(1),
             gap_ns: servo_period_ns.saturating_mul(3),
-            window_ns: cfg.window_s * 1e9,
+            window_ns: s_to_ns_f64(cfg.window_s),
             min_samples: u64::from(cfg.min_samples),
             min_motion_m: cfg.min_motion_m,
             setpoints: vec![(0, [0.0; 3]); SERVO_SETPOINTS].into_boxed_slice(),
@@ -152,7 +152,7 @@ impl ServoDelay {
             samples: 0,
             fresh: 0,
             learned_ns: None,
-            track_window_ns: TRACK_WINDOW_S * 1e9,
+            track_window_ns: s_to_ns_f64(TRACK_WINDOW_S),
             track_sq: 0.0,
             track_weight: 0.0,
             track_last_ns: 0,
@@ -422,7 +422,7 @@ mod tests {
 
     /// A 0.2 Hz, 25 mm lateral motion, as the tissue moves.
     fn path(t_ns: u64) -> [f64; 3] {
-        let t = t_ns as f64 * 1e-9;
+        let t = ns_to_s(t_ns);
         [
             0.025 * (2.0 * std::f64::consts::PI * 0.2 * t).sin(),
             0.0,
