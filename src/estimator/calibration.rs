@@ -17,7 +17,7 @@ use super::model::{Extremum, ExtremumKind};
 // truth's rule, so the live calibration confirms what the bench would.
 use super::traces::PROMINENCE;
 use super::window::SampleWindow;
-use crate::rt::clock::s_to_ns_f64;
+use crate::rt::clock::{elapsed_s, s_to_ns_f64};
 
 /// Predictions waiting for their turning point.
 const PENDING: usize = 32;
@@ -87,7 +87,7 @@ impl Calibration {
         }
         if self
             .last_record_ns
-            .is_some_and(|t| now_ns >= t && ((now_ns - t) as f64) < RECORD_EVERY_S * 1e9)
+            .is_some_and(|t| now_ns >= t && ((now_ns - t) as f64) < s_to_ns_f64(RECORD_EVERY_S))
         {
             return;
         }
@@ -131,7 +131,7 @@ impl Calibration {
             let Some(t) = turning_point(win, shape, p.kind, span, p.t_ns, PROMINENCE * ptp) else {
                 continue;
             };
-            let z = ((p.t_ns as f64 - t as f64) * 1e-9 / p.std_s).clamp(-Z_MAX, Z_MAX);
+            let z = (elapsed_s(t, p.t_ns) / p.std_s).clamp(-Z_MAX, Z_MAX);
             self.z2 = FORGET * self.z2 + z * z;
             self.weight = FORGET * self.weight + 1.0;
             self.confirmed += 1;

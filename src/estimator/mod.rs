@@ -52,7 +52,7 @@ pub use estimate::{
 pub use fit::FitFailure;
 pub use model::{Extremum, ExtremumKind};
 
-use crate::rt::clock::{elapsed_s, ns_to_s, s_to_ns};
+use crate::rt::clock::{elapsed_s, ns_to_s, s_to_ns, s_to_ns_f64};
 use crate::vision::{AXIS_NAMES, Observation};
 use fit::{BatchFit, FitData, FitParams};
 use linalg::MAX_M;
@@ -615,9 +615,9 @@ impl Estimator {
             self.ensemble = None;
             return;
         };
-        let fresh = self
-            .ensemble
-            .is_some_and(|en| now >= en.t_ns && ((now - en.t_ns) as f64) < ENSEMBLE_PERIOD_S * 1e9);
+        let fresh = self.ensemble.is_some_and(|en| {
+            now >= en.t_ns && ((now - en.t_ns) as f64) < s_to_ns_f64(ENSEMBLE_PERIOD_S)
+        });
         if !fresh {
             self.ensemble = ensemble::predict(&shape, &self.window, &mut self.sums, now);
         }

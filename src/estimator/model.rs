@@ -583,8 +583,8 @@ mod tests {
             assert!((e.position - p * (-0.5 * var).exp()).abs() < 1e-12, "{e:?}");
             // |A cos(ω d)| … deviation from the peak is A(1 − cos ωd) = δ.
             let d = (1.0f64 - 0.1).acos() / w;
-            assert!(((e.t_ns - e.window_ns[0]) as f64 * 1e-9 - d).abs() < 1e-6);
-            assert!(((e.window_ns[1] - e.t_ns) as f64 * 1e-9 - d).abs() < 1e-6);
+            assert!((ns_to_s(e.t_ns - e.window_ns[0]) - d).abs() < 1e-6);
+            assert!((ns_to_s(e.window_ns[1] - e.t_ns) - d).abs() < 1e-6);
         }
         // Timing std: sqrt(var ψ)/ω with var ψ = 1e-6 + dt²·1e-8.
         let dt: f64 = 1.0;

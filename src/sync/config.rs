@@ -5,6 +5,7 @@
 //! relative to the section and the reason.
 
 use crate::config::check::within;
+use crate::rt::clock::hz_to_period_ns;
 use serde::{Deserialize, Serialize};
 
 /// Buckets of each execution-time histogram (one per move-length bin, plus the jaw).
@@ -413,7 +414,7 @@ impl SyncConfig {
 
     /// Period of the servo corrections, ns.
     pub fn servo_period_ns(&self) -> u64 {
-        (1e9 / self.servo_rate_hz).round().max(1.0) as u64
+        hz_to_period_ns(self.servo_rate_hz).max(1)
     }
 }
 
