@@ -1,7 +1,8 @@
 //! The simulator's settings through the binary: a firmware file that still carries one of
 //! the simulator's sections is refused (exit 2) with the key and its new home; a
 //! `--sim-config` file that changes one setting is what the simulated part runs with; a bad
-//! `--sim-config` is refused (exit 2) naming the file and the key, before anything starts.
+//! `--sim-config` is refused (exit 2) naming the file and the key, before anything starts,
+//! by the commands that simulate that part; a part that is real reads no section of it.
 
 mod sim_common;
 
@@ -112,6 +113,7 @@ fn a_sim_config_that_changes_one_setting_is_what_the_simulator_runs() {
 #[test]
 fn a_bad_sim_config_is_refused_naming_the_file_and_the_key() {
     let dir = sim_common::scratch("settings", "bad");
+    // `platform` runs only the drives: it reads `[drives]` alone.
     for (name, settings, key) in [
         ("rate.toml", "[arm]\nrate_hz = 0.0\n", "arm.rate_hz"),
         (
@@ -129,11 +131,20 @@ fn a_bad_sim_config_is_refused_naming_the_file_and_the_key() {
     ] {
         let path = dir.join(name);
         std::fs::write(&path, settings).unwrap();
-        for args in [
+        let mut commands = vec![
             vec!["run", "--sim-config", s(&path)],
-            vec!["platform", "--duration", "1", "--sim-config", s(&path)],
             vec!["sim", "cutting", "--trials", "1", "--sim-config", s(&path)],
-        ] {
+        ];
+        if key.starts_with("drives.") {
+            commands.push(vec![
+                "platform",
+                "--duration",
+                "1",
+                "--sim-config",
+                s(&path),
+            ]);
+        }
+        for args in commands {
             let o = intersync(&args);
             let err = text(&o.stderr);
             assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
@@ -152,4 +163,59 @@ fn a_bad_sim_config_is_refused_naming_the_file_and_the_key() {
         err.starts_with(&format!("intersync: {}: cannot read: ", missing.display())),
         "{err}"
     );
+}
+
+#[test]
+fn an_unknown_section_is_refused_by_every_simulated_part() {
+    let dir = sim_common::scratch("settings", "section");
+    let path = sim_config(&dir, "[platform]\nname = \"x\"\n");
+    for args in [
+        vec!["run", "--sim-config", s(&path)],
+        vec!["platform", "--duration", "1", "--sim-config", s(&path)],
+        vec!["sim", "cutting", "--trials", "1", "--sim-config", s(&path)],
+    ] {
+        let o = intersync(&args);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.starts_with(&format!("intersync: {}: platform: ", path.display())),
+            "{args:?}: {err}"
+        );
+    }
+}
+
+#[test]
+fn a_part_that_is_real_reads_no_simulator_settings() {
+    let dir = sim_common::scratch("settings", "real");
+    // Not TOML at all: any part that read the file would refuse it.
+    let broken = sim_config(&dir, "bad = [\n");
+    // `platform` on the simulated bus reads `[drives]` only: a broken camera is not its.
+    let camera = dir.join("camera.toml");
+    std::fs::write(&camera, "[camera]\nfps = 0.0\n").unwrap();
+    let o = intersync(&["platform", "--duration", "0.2", "--sim-config", s(&camera)]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    // Every part real (the box example, on a serial adapter that is not there): the run
+    // gets as far as opening the bus, and stops for that, not for the simulator's file.
+    let boxed = concat!(env!("CARGO_MANIFEST_DIR"), "/firmware_cfg/box-example.toml");
+    let tty = dir.join("no-such-tty");
+    let can = format!("slcan:{}", tty.display());
+    for args in [
+        vec!["run", "--config", boxed, "--can", &can, "--time-limit", "1"],
+        vec![
+            "platform",
+            "--config",
+            boxed,
+            "--can",
+            &can,
+            "--duration",
+            "1",
+        ],
+    ] {
+        let o = intersync(&[&args[..], &["--sim-config", s(&broken)]].concat());
+        let err = text(&o.stderr);
+        assert!(err.starts_with("parts: CAN drives real"), "{args:?}: {err}");
+        assert!(err.contains("no-such-tty"), "{args:?}: {err}");
+        assert!(!err.contains(s(&broken)), "{args:?}: {err}");
+        assert!(!o.status.success(), "{args:?}: {err}");
+    }
 }

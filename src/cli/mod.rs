@@ -19,7 +19,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 use crate::config::{ConfigError, FirmwareConfig};
-use crate::sim::settings::SimSettings;
+use crate::sim::settings::SimSource;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -163,12 +163,9 @@ pub struct SimConfigArg {
 }
 
 impl SimConfigArg {
-    /// The settings for the box `cfg`: the file, or the embedded ones.
-    pub fn load(&self, cfg: &FirmwareConfig) -> Result<SimSettings, Failure> {
-        Ok(SimSettings::load_or_default(
-            self.sim_config.as_deref(),
-            cfg,
-        )?)
+    /// The file, or the embedded settings; each simulated part reads its section.
+    pub fn source(&self) -> SimSource {
+        SimSource::new(self.sim_config.as_deref())
     }
 }
 

@@ -92,14 +92,17 @@ pub fn platform(args: &PlatformArgs) -> Result<(), Failure> {
     cfg.can.canopen_csp.clear_faults_at_boot |= args.clear_faults;
     let profile = checked_profile(&cfg, args.profile.as_deref(), args.duration)?;
     // The platform job uses only the CAN part.
-    let sim = args.sim.load(&cfg)?;
+    let drives = args
+        .sim
+        .source()
+        .drives(&cfg, args.can.as_ref().unwrap_or(&cfg.can.backend))?;
     announce_parts(&cfg, &cfg.parts(args.can.as_ref())[..1])?;
     let (outcome, recorded) = run_platform(
         &cfg,
         PlatformSpec {
             profile,
             can: args.can.as_ref(),
-            drives: &sim.drives,
+            drives: &drives,
             settings: rt_settings(&cfg, args.require_rt),
             period_ns: cfg.rt.period_ns(),
             max_latency_us: MAX_LATENCY_US,
@@ -193,13 +196,16 @@ pub fn latency(args: &LatencyArgs) -> Result<(), Failure> {
         require_rt: cfg.rt.require_rt,
     };
     let profile = checked_profile(&cfg, args.profile.as_deref(), Some(args.duration))?;
-    let sim = args.sim.load(&cfg)?;
+    let drives = args
+        .sim
+        .source()
+        .drives(&cfg, args.can.as_ref().unwrap_or(&cfg.can.backend))?;
     let outcome = measure_latency(
         &cfg,
         PlatformSpec {
             profile,
             can: args.can.as_ref(),
-            drives: &sim.drives,
+            drives: &drives,
             settings,
             period_ns,
             max_latency_us: args.histogram.unwrap_or(MAX_LATENCY_US),

@@ -89,7 +89,8 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         )));
     }
     let profile = checked_profile(&cfg, None, None)?;
-    let sim = args.sim.load(&cfg)?;
+    let bus = args.can.as_ref().unwrap_or(&cfg.can.backend);
+    let sim = (args.sim.source()).parts(&cfg, bus, args.task == Task::Debridement)?;
     announce_parts(&cfg, &cfg.parts(args.can.as_ref()))?;
     let report = realtime::run(
         &cfg,

@@ -63,7 +63,7 @@ use crate::session::show::Show;
 use crate::session::supervisor::{PlatformAt, PlatformView, ReleaseFigures, Supervisor};
 use crate::session::task::{Contact, Stopped, Task};
 use crate::sim::camera;
-use crate::sim::settings::SimSettings;
+use crate::sim::settings::{SimParts, SimSettings};
 use crate::sync::thread::Inbox;
 use crate::sync::{ReleaseInputs, ReleaseLoop, ReleaseReport, Scheduler, Step, SyncEvent};
 use crate::vision::validate::DropCounters;
@@ -187,8 +187,9 @@ pub struct RunSpec<'a> {
     /// Refuse to start without SCHED_FIFO and mlockall (or `rt.require_rt`).
     pub require_rt: bool,
     pub record: Option<&'a Path>,
-    /// The simulator's settings, read by the simulated parts (drives, camera, arm, grasp).
-    pub sim: &'a SimSettings,
+    /// The simulator's settings the simulated parts (drives, camera, arm, the debridement
+    /// grasp) read ([`crate::sim::settings::SimSource::parts`]); a real part reads none.
+    pub sim: &'a SimParts,
 }
 
 /// What a run produced: how the platform ran, and the trial's summary (with what was
@@ -325,7 +326,7 @@ pub fn run(
 /// [`spawn_component`]).
 struct RtTrial<'a> {
     cfg: &'a FirmwareConfig,
-    sim: &'a SimSettings,
+    sim: &'a SimParts,
     spec: &'a TrialSpec,
     /// The profile's t = 0.
     start_ns: u64,
@@ -384,7 +385,7 @@ impl RtTrial<'_> {
 /// From `at_s` after the profile's t = 0 (`start_ns`), for `for_s` or to the end: the
 /// injected `fault` (`[drives] inject`, sim backend only).
 fn stall_window(
-    sim: &SimSettings,
+    sim: &SimParts,
     spec: &TrialSpec,
     start_ns: u64,
     fault: SimFault,
@@ -1070,7 +1071,7 @@ impl<'a> Parts<'a> for RtParts<'a> {
 #[allow(clippy::too_many_arguments)]
 fn trial(
     cfg: &FirmwareConfig,
-    sim: &SimSettings,
+    sim: &SimParts,
     spec: &TrialSpec,
     truth: Platform<'_>,
     platform_rt: RtSettings,
@@ -1131,7 +1132,7 @@ fn trial(
 #[allow(clippy::too_many_arguments)]
 fn prepare<'a>(
     cfg: &'a FirmwareConfig,
-    sim: &'a SimSettings,
+    sim: &'a SimParts,
     spec: &'a TrialSpec,
     truth: Platform<'a>,
     platform_rt: RtSettings,
@@ -1215,6 +1216,7 @@ pub fn component_names(
     task: Task,
     show: &dyn Show,
 ) -> Result<Vec<&'static str>, TrialError> {
+    let sim = &SimParts::from(sim);
     let commanded = Arc::new(cfg.motion.build(None, None).map_err(TrialError::input)?);
     let spec = TrialSpec {
         task,
