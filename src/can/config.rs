@@ -10,7 +10,7 @@
 //! firmware key.
 
 use crate::can::sim_drive::DriveParams;
-use crate::config::check::positive_up_to;
+use crate::validate::positive_up_to;
 use serde::{Deserialize, Deserializer};
 use std::fmt;
 use std::path::PathBuf;

@@ -10,20 +10,10 @@
 
 use serde::Deserialize;
 
+pub use crate::peer::PeerBackend;
+
 use crate::can::Backend;
 use crate::dvrk::DvrkConfig;
-
-/// What stands at the other end of a UDP peer of the box (the camera's tracker, the dVRK's
-/// streamer): `vision.backend` and `dvrk.backend`, as `can.backend` says it for the drives.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PeerBackend {
-    /// The simulator stands in for the peer (its model: the `--sim-config` settings).
-    #[default]
-    Sim,
-    /// The real peer, over UDP.
-    Udp,
-}
 
 /// A part of the box that has a simulated stand-in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]

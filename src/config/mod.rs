@@ -11,7 +11,6 @@
 //! firmware file that still carries one of those sections is refused with its new home
 //! ([`moved`]). This module imports nothing of `crate::sim`.
 
-pub mod check;
 pub mod deployment;
 mod error;
 mod facts;
@@ -23,10 +22,10 @@ use std::path::Path;
 
 use serde::Deserialize;
 
+pub use crate::rt::limiter::ActuatorLimits;
 pub use deployment::{DeploymentConfig, PeerBackend};
 pub use error::{ConfigError, deserialize};
 pub use facts::DerivedFacts;
-pub use platform::ActuatorLimits;
 
 use crate::can::CanConfig;
 use crate::can::busload::BusLoad;

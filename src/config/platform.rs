@@ -7,6 +7,7 @@ use serde::Deserialize;
 
 use crate::kinematics::geometry::{Horns, paired_layout, tangential_horn_azimuths};
 use crate::kinematics::{Actuator, LEGS, Platform, Pose};
+use crate::rt::limiter::ActuatorLimits;
 
 /// (key path relative to the section, reason).
 pub(super) type Issue = (String, String);
@@ -285,14 +286,6 @@ fn derived_home_height(
         ));
     }
     Ok(heights[0])
-}
-
-/// Per-leg limits in actuator units: m/s and m/s² for prismatic legs, rad/s and rad/s² for
-/// rotary horns.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ActuatorLimits {
-    pub max_velocity_per_s: f64,
-    pub max_acceleration_per_s2: f64,
 }
 
 #[derive(Debug, Deserialize)]

@@ -6,8 +6,8 @@
 //! the reason). Addresses are parsed here once so the shells can rely on them.
 
 use super::codec::{MAX_ARM_NAME, StateEncoding};
-use crate::config::PeerBackend;
-use crate::config::check::positive_up_to;
+use crate::peer::PeerBackend;
+use crate::validate::positive_up_to;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
 

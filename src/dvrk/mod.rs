@@ -90,7 +90,7 @@ where
     C: Fn() -> u64 + Send + Clone + 'static,
 {
     let client = ArmClient::start(cfg, clock.clone())?;
-    let sim = if cfg.backend == crate::config::PeerBackend::Sim {
+    let sim = if cfg.backend == crate::peer::PeerBackend::Sim {
         let bind = cfg.streamer_addr().map_err(StartError::config)?;
         Some(sim::spawn(arm, &cfg.arm, bind, client.local_addr(), clock)?)
     } else {

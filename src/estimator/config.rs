@@ -5,8 +5,8 @@
 //! path relative to the section and the reason.
 
 use super::still::StillConfig;
-use crate::config::check::within;
 use crate::rt::clock::s_to_ns;
+use crate::validate::within;
 use serde::{Deserialize, Serialize};
 
 /// Most extra harmonics the model may carry beyond the fundamental.

@@ -3,8 +3,8 @@
 //! actuator velocity limit. Runs once before motion starts, never on the RT path.
 
 use super::{Profile, ProfileError};
-use crate::config::ActuatorLimits;
 use crate::kinematics::{AXIS_NAMES, Platform};
+use crate::rt::limiter::ActuatorLimits;
 
 /// Most samples one check may take (e.g. 28 hours at 1 ms).
 pub const MAX_SAMPLES: f64 = 1e8;

@@ -82,7 +82,7 @@ impl RtConfig {
     pub fn validate_against(
         &self,
         platform: &crate::kinematics::Platform,
-        limits: &crate::config::ActuatorLimits,
+        limits: &crate::rt::limiter::ActuatorLimits,
     ) -> Result<(), (String, String)> {
         let Ok(home) = platform.inverse(&crate::kinematics::Pose::ZERO) else {
             return Ok(());

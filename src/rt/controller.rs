@@ -11,8 +11,8 @@
 //! the setpoints are held while the sink sends quick stop for `stop_ramp_s`. The shell
 //! (`periodic`) owns the clock.
 
-use crate::config::ActuatorLimits;
 use crate::kinematics::{Actuators, LEGS, Platform, Pose};
+use crate::rt::limiter::ActuatorLimits;
 
 use super::clock::{ns_to_s, s_to_ns};
 use super::config::RtConfig;

@@ -1,8 +1,15 @@
 //! Safety limits on actuator setpoints: clamp to the actuator range, then limit each leg's
 //! velocity and acceleration. Every intervention is counted; none is silent.
 
-use crate::config::ActuatorLimits;
 use crate::kinematics::{Actuators, LEGS};
+
+/// Per-leg limits in actuator units: m/s and m/s² for prismatic legs, rad/s and rad/s² for
+/// rotary horns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActuatorLimits {
+    pub max_velocity_per_s: f64,
+    pub max_acceleration_per_s2: f64,
+}
 
 /// How often each limit acted (one count per leg per cycle).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

@@ -7,7 +7,7 @@
 //! experiment varies. Validation
 //! returns the key path relative to the section and the reason.
 
-use crate::config::check::{Issue, positive_up_to, within};
+use crate::validate::{Issue, positive_up_to, within};
 use serde::{Deserialize, Serialize};
 
 /// Most trials per condition.

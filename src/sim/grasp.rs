@@ -18,8 +18,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::check::{positive_up_to, within};
 use crate::estimator::montecarlo::gaussian;
+use crate::validate::{positive_up_to, within};
 
 /// The simulated grasp (the simulator's `[grasp]`); lengths in m.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

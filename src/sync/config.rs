@@ -4,8 +4,8 @@
 //! Owns the keys, their units, their defaults and their validation, which returns the key path
 //! relative to the section and the reason.
 
-use crate::config::check::within;
 use crate::rt::clock::hz_to_period_ns;
+use crate::validate::within;
 use serde::{Deserialize, Serialize};
 
 /// Buckets of each execution-time histogram (one per move-length bin, plus the jaw).

@@ -4,7 +4,7 @@
 //! is when the motion sits at its mean. Validation returns the key path relative to the
 //! section and the reason.
 
-use crate::config::check::within;
+use crate::validate::within;
 use serde::{Deserialize, Serialize};
 
 /// Most inclusions a debridement may list.

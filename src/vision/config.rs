@@ -13,7 +13,7 @@ use std::net::{IpAddr, SocketAddr};
 pub struct VisionConfig {
     /// Where observations come from: `sim`, the simulated camera (the embedded default;
     /// its model is the simulator's `[camera]`), or `udp`, a real tracker's datagrams.
-    pub backend: crate::config::PeerBackend,
+    pub backend: crate::peer::PeerBackend,
     /// UDP address the ingest thread binds, `host:port`.
     pub listen: String,
     /// Source IP addresses accepted; datagrams from any other address are dropped and counted.
@@ -62,7 +62,7 @@ pub struct VisionConfig {
 impl Default for VisionConfig {
     fn default() -> Self {
         VisionConfig {
-            backend: crate::config::PeerBackend::Sim,
+            backend: crate::peer::PeerBackend::Sim,
             listen: "127.0.0.1:47800".to_string(),
             allow_sources: vec!["127.0.0.1".to_string()],
             clock_offset_ns: 0,

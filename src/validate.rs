@@ -1,5 +1,6 @@
 //! Range checks shared by the config sections' `validate` functions: each refuses a value
-//! with its key and a reason naming the value and the allowed range.
+//! with its key and a reason naming the value and the allowed range. A leaf module, so
+//! every section (and `config`, which gathers them) can use it without a cycle.
 
 /// A refused key path and the reason.
 pub type Issue = (String, String);
